@@ -1,0 +1,38 @@
+//! The seam between agents and worlds.
+
+use crate::{Action, ActionConfig, CoreError, Episode, Observation, Pose, Vec3};
+
+/// What one low-level action did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutcome {
+    pub pose: Pose,
+    /// The move was blocked (in part): the agent ended further than 1e-5 m from where the
+    /// unobstructed move would have put it (habitat-sim's rule).
+    pub collided: bool,
+}
+
+/// An environment the agent acts in: the built-in world, a Habitat bridge or a robot bridge.
+/// Everything above this trait works the same with any of them.
+///
+/// Environments do not end episodes themselves: the episode runner counts actions and stops
+/// on STOP or at the step limit, so the rule is the same for every backend.
+pub trait Environment {
+    /// Start `episode`: place the agent at its start pose.
+    fn reset(&mut self, episode: &Episode) -> Result<(), CoreError>;
+    /// Execute one low-level action. STOP does not move the agent.
+    fn step(&mut self, action: Action) -> Result<StepOutcome, CoreError>;
+    /// The agent's current pose.
+    fn pose(&self) -> Pose;
+    /// Render the sensors at the current pose.
+    fn observe(&mut self) -> Result<Observation, CoreError>;
+    /// Shortest navigable distance (metres) between two points; `f64::INFINITY` when no path
+    /// exists.
+    fn geodesic_distance(&mut self, from: Vec3, to: Vec3) -> Result<f64, CoreError>;
+    /// Corner points of a shortest navigable path from `from` to `to` (both included); empty
+    /// when no path exists.
+    fn shortest_path(&mut self, from: Vec3, to: Vec3) -> Result<Vec<Vec3>, CoreError>;
+    /// Whether the agent's base can stand at `point`.
+    fn is_navigable(&self, point: Vec3) -> bool;
+    /// Sizes of the low-level actions.
+    fn action_config(&self) -> ActionConfig;
+}

@@ -1,0 +1,77 @@
+//! Episodes in the R2R-CE schema (`R2R_VLNCE_v1-2_preprocessed`), field for field.
+
+use serde::{Deserialize, Serialize};
+
+/// One R2R-CE episode: one instruction on one path.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Episode {
+    pub episode_id: u64,
+    pub trajectory_id: u64,
+    /// `mp3d/<scan>/<scan>.glb` for Matterport scenes, `clash/<name>/<name>.json` for scenes of
+    /// the built-in world.
+    pub scene_id: String,
+    pub start_position: [f64; 3],
+    /// Quaternion `[x, y, z, w]`.
+    pub start_rotation: [f64; 4],
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub info: Option<EpisodeInfo>,
+    /// Absent on the test split.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub goals: Vec<Goal>,
+    pub instruction: Instruction,
+    /// Absent on the test split.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_path: Option<Vec<[f64; 3]>>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EpisodeInfo {
+    /// Geodesic start-to-goal distance (metres); d0 of SPL.
+    pub geodesic_distance: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Goal {
+    pub position: [f64; 3],
+    pub radius: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Instruction {
+    pub instruction_text: String,
+    /// Vocabulary ids, zero-padded to a fixed length (200 in R2R-CE).
+    pub instruction_tokens: Vec<u32>,
+}
+
+impl Episode {
+    /// The (first) goal position, if the split has goals.
+    pub fn goal_position(&self) -> Option<crate::Vec3> {
+        self.goals
+            .first()
+            .map(|g| crate::Vec3::from_array(g.position))
+    }
+    pub fn start_position(&self) -> crate::Vec3 {
+        crate::Vec3::from_array(self.start_position)
+    }
+    pub fn start_pose(&self) -> crate::Pose {
+        crate::Pose::new(
+            self.start_position(),
+            crate::heading_from_quat(self.start_rotation),
+        )
+    }
+}
+
+/// A dense ground-truth follower path, as the `{split}_gt.json.gz` files store one per episode:
+/// the start and the position after every MOVE_FORWARD, the number of forward steps and all
+/// action ids (STOP last).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GroundTruthPath {
+    pub locations: Vec<[f64; 3]>,
+    pub forward_steps: usize,
+    pub actions: Vec<u8>,
+}

@@ -1,0 +1,32 @@
+//! Core types shared by every part of clash.
+//!
+//! Conventions follow Habitat (and therefore R2R-CE) exactly, so that real episode files fit
+//! without conversion:
+//! - y is up; positions are `[x, y, z]` in metres;
+//! - at heading 0 the agent looks along −z; heading grows counter-clockwise seen from above
+//!   (a TURN_LEFT adds the turn angle);
+//! - rotations are quaternions `[x, y, z, w]` about the y axis, as R2R-CE stores them.
+//!
+//! Nothing here knows which environment (built-in world, Habitat bridge, robot) is behind the
+//! [`Environment`] trait.
+
+pub mod action;
+pub mod env;
+pub mod episode;
+pub mod error;
+pub mod follower;
+pub mod geometry;
+pub mod observation;
+
+pub use action::{Action, ActionConfig};
+pub use env::{Environment, StepOutcome};
+pub use episode::{Episode, EpisodeInfo, Goal, GroundTruthPath, Instruction};
+pub use error::CoreError;
+pub use follower::GeodesicFollower;
+pub use geometry::{heading_from_quat, quat_from_heading, wrap_angle_rad, Pose};
+pub use observation::{
+    DepthImage, LidarConfig, LidarScan, Observation, Panorama, RgbImage, SensorConfig,
+};
+
+/// Re-exported so that users of the core types use the same vector type.
+pub use glam::DVec3 as Vec3;

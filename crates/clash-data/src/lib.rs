@@ -1,0 +1,13 @@
+//! R2R-CE episode files (`{split}.json.gz`, `{split}_gt.json.gz`) in the exact layout and
+//! schema of `R2R_VLNCE_v1-2_preprocessed`, with validation that names the file, the episode
+//! and the field of every problem.
+
+pub mod error;
+pub mod r2r;
+pub mod vocab;
+
+pub use error::DataError;
+pub use r2r::{
+    read_gt, read_split, split_paths, write_gt, write_split, Dataset, GtFile, SplitFile,
+};
+pub use vocab::Vocab;

@@ -1,0 +1,28 @@
+use std::path::PathBuf;
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum EvalError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: line {line}: {reason}")]
+    BadRecord {
+        path: PathBuf,
+        line: usize,
+        reason: String,
+    },
+    #[error("run directory {dir} was started with other arguments ({what}); use another --out or delete it")]
+    ManifestMismatch { dir: PathBuf, what: String },
+    #[error("episode {episode_id}: {source}")]
+    Episode {
+        episode_id: u64,
+        source: clash_agent::AgentError,
+    },
+    #[error("bad --shard `{0}`: expected i/n with 0 ≤ i < n")]
+    BadShard(String),
+    #[error("merge: {0}")]
+    Merge(String),
+}

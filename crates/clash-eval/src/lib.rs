@@ -1,0 +1,18 @@
+//! Evaluation: the measures of VLN-CE (registered by name, computed from an episode trace),
+//! the episode runner (parallel, resumable, shardable) and the reports.
+//!
+//! The split mirrors habitat-lab: the *environment* moves the agent, the *task* here (the
+//! recorder) ends episodes at STOP or the step limit and records the trace, and the
+//! *measures* are pure functions of that trace.
+
+pub mod error;
+pub mod measures;
+pub mod recorder;
+pub mod report;
+pub mod runner;
+
+pub use error::EvalError;
+pub use measures::{dtw, registry, EpisodeTrace, Measure, MeasureInput};
+pub use recorder::Recorder;
+pub use report::{markdown_table, Summary};
+pub use runner::{merge_runs, run_eval, EpisodeRecord, EvalSpec, RunManifest};

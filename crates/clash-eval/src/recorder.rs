@@ -1,0 +1,110 @@
+//! The task layer between an agent and its environment: ends the episode at STOP or at the
+//! step limit, and records the trace the measures are computed from.
+
+use crate::measures::EpisodeTrace;
+use clash_core::{
+    Action, ActionConfig, CoreError, Environment, Episode, Observation, Pose, StepOutcome, Vec3,
+};
+
+/// Wraps an environment for one episode.
+pub struct Recorder<'a> {
+    inner: &'a mut dyn Environment,
+    goal: Option<Vec3>,
+    max_steps: usize,
+    pub trace: EpisodeTrace,
+    over: bool,
+}
+
+impl<'a> Recorder<'a> {
+    /// Reset `inner` to `episode` and start recording.
+    pub fn start(
+        inner: &'a mut dyn Environment,
+        episode: &Episode,
+        max_steps: usize,
+    ) -> Result<Self, CoreError> {
+        inner.reset(episode)?;
+        let goal = episode.goal_position();
+        let mut r = Self {
+            inner,
+            goal,
+            max_steps,
+            trace: EpisodeTrace::default(),
+            over: false,
+        };
+        let pose = r.inner.pose();
+        r.push(pose)?;
+        Ok(r)
+    }
+
+    fn push(&mut self, pose: Pose) -> Result<(), CoreError> {
+        let p = pose.position.to_array();
+        if self.trace.positions.last() == Some(&p) {
+            // Turning in place: the heading of the current entry changes.
+            if let Some(h) = self.trace.headings.last_mut() {
+                *h = pose.heading_rad;
+            }
+            return Ok(());
+        }
+        self.trace.positions.push(p);
+        self.trace.headings.push(pose.heading_rad);
+        if let Some(goal) = self.goal {
+            let d = self.inner.geodesic_distance(pose.position, goal)?;
+            self.trace.distances.push(d);
+        }
+        Ok(())
+    }
+
+    pub fn is_over(&self) -> bool {
+        self.over
+    }
+
+    pub fn finish(self) -> EpisodeTrace {
+        self.trace
+    }
+}
+
+impl Environment for Recorder<'_> {
+    fn reset(&mut self, _episode: &Episode) -> Result<(), CoreError> {
+        Err(CoreError::Backend(
+            "the episode runner resets environments; agents may not".into(),
+        ))
+    }
+
+    fn step(&mut self, action: Action) -> Result<StepOutcome, CoreError> {
+        if self.over {
+            return Err(CoreError::EpisodeOver);
+        }
+        let out = self.inner.step(action)?;
+        self.trace.steps += 1;
+        if out.collided {
+            self.trace.collisions += 1;
+        }
+        self.push(out.pose)?;
+        if action == Action::Stop {
+            self.trace.stopped = true;
+            self.over = true;
+        } else if self.trace.steps >= self.max_steps {
+            self.over = true;
+        }
+        Ok(out)
+    }
+
+    fn pose(&self) -> Pose {
+        self.inner.pose()
+    }
+    fn observe(&mut self) -> Result<Observation, CoreError> {
+        self.inner.observe()
+    }
+    fn geodesic_distance(&mut self, from: Vec3, to: Vec3) -> Result<f64, CoreError> {
+        self.inner.geodesic_distance(from, to)
+    }
+    fn shortest_path(&mut self, from: Vec3, to: Vec3) -> Result<Vec<Vec3>, CoreError> {
+        self.inner.shortest_path(from, to)
+    }
+    fn is_navigable(&self, point: Vec3) -> bool {
+        self.inner.is_navigable(point)
+    }
+    fn action_config(&self) -> ActionConfig {
+        self.inner.action_config()
+    }
+}

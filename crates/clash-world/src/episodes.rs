@@ -1,0 +1,549 @@
+//! R2R-style episodes on built-in scenes: paths between rooms, reference nodes, dense
+//! follower paths and three instructions per path.
+
+use crate::env::WorldEnv;
+use crate::geodesic::DistanceField;
+use crate::house::{generate_house, HouseConfig};
+use crate::scene::{Category, Scene};
+use crate::speaker::{speak, Event};
+use crate::world::{scene_id, SceneLibrary, World};
+use clash_core::geometry::{heading_from_direction, wrap_angle_rad};
+use clash_core::{
+    Action, ActionConfig, Environment, Episode, EpisodeInfo, GeodesicFollower, Goal,
+    GroundTruthPath, Instruction, Pose, SensorConfig, Vec3,
+};
+use glam::DVec2;
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+/// One split to generate.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SplitSpec {
+    pub name: String,
+    /// Which scene set the split's paths are drawn in (`train`, `val_unseen`, `test`).
+    pub scene_set: String,
+    pub paths_per_scene: usize,
+    /// The test split hides goals, reference paths and geodesic distances, as R2R-CE's.
+    pub hide_goals: bool,
+}
+
+/// Everything `clash gen` needs. Defaults: R2R-CE's scene counts (61 train scenes shared by
+/// train and val_seen, 11 val_unseen, 18 test).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default)]
+pub struct DatasetConfig {
+    pub seed: u64,
+    pub house: HouseConfig,
+    /// (scene set, number of scenes)
+    pub scene_sets: Vec<(String, usize)>,
+    pub splits: Vec<SplitSpec>,
+    pub min_geodesic_m: f64,
+    pub max_geodesic_m: f64,
+    pub instructions_per_path: usize,
+    pub min_reference_nodes: usize,
+    pub max_reference_nodes: usize,
+    /// Spacing of reference nodes along the path (R2R's nav-graph nodes are ~2 m apart).
+    pub node_spacing_m: f64,
+    pub goal_radius_m: f64,
+}
+
+impl Default for DatasetConfig {
+    fn default() -> Self {
+        let split = |name: &str, set: &str, n: usize, hide: bool| SplitSpec {
+            name: name.into(),
+            scene_set: set.into(),
+            paths_per_scene: n,
+            hide_goals: hide,
+        };
+        Self {
+            seed: 0,
+            house: HouseConfig::default(),
+            scene_sets: vec![
+                ("train".into(), 61),
+                ("val_unseen".into(), 11),
+                ("test".into(), 18),
+            ],
+            splits: vec![
+                split("train", "train", 20, false),
+                split("val_seen", "train", 2, false),
+                split("val_unseen", "val_unseen", 24, false),
+                split("test", "test", 20, true),
+            ],
+            min_geodesic_m: 5.0,
+            max_geodesic_m: 20.0,
+            instructions_per_path: 3,
+            min_reference_nodes: 4,
+            max_reference_nodes: 7,
+            node_spacing_m: 2.2,
+            goal_radius_m: 3.0,
+        }
+    }
+}
+
+/// A generated split: episodes (instruction tokens left empty for the data layer to fill) and
+/// ground-truth follower paths by episode id.
+#[derive(Debug, Clone, Default)]
+pub struct GeneratedSplit {
+    pub episodes: Vec<Episode>,
+    pub gt: BTreeMap<u64, GroundTruthPath>,
+}
+
+#[derive(Debug, Clone)]
+pub struct GeneratedDataset {
+    pub scenes: Vec<Scene>,
+    pub splits: Vec<(String, GeneratedSplit)>,
+}
+
+fn mix(seed: u64, a: u64, b: u64) -> u64 {
+    let mut h = seed ^ 0x51_7C_C1_B7_27_22_0A_95;
+    for v in [a, b] {
+        h = (h ^ v).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        h ^= h >> 31;
+    }
+    h
+}
+
+fn set_index(name: &str) -> u64 {
+    name.bytes().fold(1469598103934665603u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(1099511628211)
+    })
+}
+
+/// The scenes of every scene set, generated in parallel-safe order (one seed per scene).
+pub fn generate_scenes(cfg: &DatasetConfig) -> Vec<Scene> {
+    let mut out = Vec::new();
+    for (set, n) in &cfg.scene_sets {
+        for i in 0..*n {
+            let name = format!("{set}-{i:03}");
+            out.push(generate_house(
+                &name,
+                mix(cfg.seed, set_index(set), i as u64),
+                &cfg.house,
+            ));
+        }
+    }
+    out
+}
+
+/// A path before instructions are written.
+#[derive(Debug, Clone)]
+pub struct SampledPath {
+    pub start: Pose,
+    pub goal: Vec3,
+    pub geodesic_m: f64,
+    pub reference: Vec<Vec3>,
+    pub gt: GroundTruthPath,
+    pub events: Vec<Event>,
+}
+
+/// Sample `count` paths in one scene. Deterministic in `seed`.
+pub fn sample_paths(
+    world: &Arc<World>,
+    library: &Arc<SceneLibrary>,
+    cfg: &DatasetConfig,
+    count: usize,
+    seed: u64,
+) -> Vec<SampledPath> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut env = WorldEnv::new(
+        library.clone(),
+        SensorConfig::default(),
+        ActionConfig::default(),
+    );
+    let mut out = Vec::new();
+    let mut attempts = 0;
+    while out.len() < count && attempts < count * 40 {
+        attempts += 1;
+        if let Some(p) = sample_one(world, &mut env, cfg, &mut rng) {
+            out.push(p);
+        }
+    }
+    out
+}
+
+fn random_point_in_room(
+    world: &World,
+    room: usize,
+    min_clearance: f64,
+    rng: &mut ChaCha8Rng,
+) -> Option<DVec2> {
+    let r = world.scene.rooms[room].rect.shrink(0.15);
+    for _ in 0..60 {
+        let p = DVec2::new(
+            rng.gen_range(r.min[0]..r.max[0]),
+            rng.gen_range(r.min[1]..r.max[1]),
+        );
+        if world.nav.clearance(p) > min_clearance {
+            return Some(p);
+        }
+    }
+    None
+}
+
+fn sample_one(
+    world: &Arc<World>,
+    env: &mut WorldEnv,
+    cfg: &DatasetConfig,
+    rng: &mut ChaCha8Rng,
+) -> Option<SampledPath> {
+    let scene = &world.scene;
+    let nav = &world.nav;
+    // Goal: near a landmark object in some room.
+    let candidates: Vec<usize> = scene
+        .objects
+        .iter()
+        .enumerate()
+        .filter(|(_, o)| o.category != Category::Rug)
+        .map(|(i, _)| i)
+        .collect();
+    let landmark = *candidates.choose(rng)?;
+    let obj = &scene.objects[landmark];
+    let goal_room = obj.room;
+    let fp = obj.footprint();
+    let mut goal = None;
+    for _ in 0..40 {
+        let p = DVec2::new(
+            rng.gen_range(fp.min[0] - 1.0..fp.max[0] + 1.0),
+            rng.gen_range(fp.min[1] - 1.0..fp.max[1] + 1.0),
+        );
+        let d = fp.distance([p.x, p.y]);
+        if (0.3..=1.0).contains(&d)
+            && nav.clearance(p) > 0.05
+            && scene.room_at([p.x, p.y]).map(|r| r.id) == Some(goal_room)
+        {
+            goal = Some(p);
+            break;
+        }
+    }
+    let goal = goal?;
+    let start_rooms: Vec<usize> = (0..scene.rooms.len()).filter(|&r| r != goal_room).collect();
+    let start_room = *start_rooms.choose(rng)?;
+    let start = random_point_in_room(world, start_room, 0.1, rng)?;
+    let field = DistanceField::compute(nav, goal)?;
+    let d0 = field.distance(nav, start);
+    if !(d0.is_finite() && d0 >= cfg.min_geodesic_m && d0 <= cfg.max_geodesic_m) {
+        return None;
+    }
+    let corners = field.path(nav, start);
+    if corners.len() < 2 {
+        return None;
+    }
+    let heading = rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI);
+    let start_pose = Pose::new(Vec3::new(start.x, 0.0, start.y), heading);
+    let goal3 = Vec3::new(goal.x, 0.0, goal.y);
+    // Dense follower path: the geodesic follower on the low-level actions.
+    env.place(&scene_id(&scene.name), start_pose).ok()?;
+    let follower = GeodesicFollower::default();
+    let mut locations = vec![start_pose.position.to_array()];
+    let mut actions = Vec::new();
+    let mut forward = 0;
+    for _ in 0..ActionConfig::default().max_steps {
+        let a = follower.next_action(env, goal3).ok()??;
+        actions.push(a.id());
+        if a == Action::Stop {
+            break;
+        }
+        env.step(a).ok()?;
+        if a == Action::MoveForward {
+            forward += 1;
+            locations.push(env.pose().position.to_array());
+        }
+    }
+    if actions.last() != Some(&Action::Stop.id()) {
+        return None;
+    }
+    let reference = reference_nodes(&corners, cfg);
+    let events = path_events(world, &corners, &locations, start_pose, landmark);
+    Some(SampledPath {
+        start: start_pose,
+        goal: goal3,
+        geodesic_m: d0,
+        reference,
+        gt: GroundTruthPath {
+            locations,
+            forward_steps: forward,
+            actions,
+        },
+        events,
+    })
+}
+
+fn polyline_length(p: &[DVec2]) -> f64 {
+    p.windows(2).map(|w| (w[1] - w[0]).length()).sum()
+}
+
+fn point_at(p: &[DVec2], s: f64) -> DVec2 {
+    let mut acc = 0.0;
+    for w in p.windows(2) {
+        let l = (w[1] - w[0]).length();
+        if acc + l >= s && l > 0.0 {
+            return w[0] + (w[1] - w[0]) * ((s - acc) / l);
+        }
+        acc += l;
+    }
+    *p.last().unwrap_or(&DVec2::ZERO)
+}
+
+/// Reference nodes at equal arc length along the geodesic, start and goal included.
+fn reference_nodes(corners: &[DVec2], cfg: &DatasetConfig) -> Vec<Vec3> {
+    let len = polyline_length(corners);
+    let n = ((len / cfg.node_spacing_m).round() as usize + 1)
+        .clamp(cfg.min_reference_nodes, cfg.max_reference_nodes);
+    (0..n)
+        .map(|i| {
+            let p = point_at(corners, len * i as f64 / (n - 1) as f64);
+            Vec3::new(p.x, 0.0, p.y)
+        })
+        .collect()
+}
+
+/// Read a path as speaker events, in walking order.
+fn path_events(
+    world: &World,
+    corners: &[DVec2],
+    locations: &[[f64; 3]],
+    start: Pose,
+    landmark: usize,
+) -> Vec<Event> {
+    let scene = &world.scene;
+    let dense: Vec<DVec2> = locations.iter().map(|l| DVec2::new(l[0], l[2])).collect();
+    let mut arc = vec![0.0];
+    for w in dense.windows(2) {
+        arc.push(arc.last().copied().unwrap_or(0.0) + (w[1] - w[0]).length());
+    }
+    let total = *arc.last().unwrap_or(&0.0);
+    let mut timed: Vec<(f64, Event)> = Vec::new();
+    // Initial orientation.
+    if corners.len() >= 2 {
+        let h0 = heading_from_direction(Vec3::new(
+            corners[1].x - corners[0].x,
+            0.0,
+            corners[1].y - corners[0].y,
+        ));
+        let d = wrap_angle_rad(h0 - start.heading_rad);
+        if d.abs() > 135f64.to_radians() {
+            timed.push((-1.0, Event::TurnAround));
+        } else if d.abs() > 45f64.to_radians() {
+            timed.push((
+                -1.0,
+                Event::Turn {
+                    left: d > 0.0,
+                    sharp: false,
+                },
+            ));
+        }
+    }
+    // Rooms along the dense path.
+    let room_of = |p: DVec2| scene.room_at([p.x, p.y]).map(|r| r.id);
+    let mut current = room_of(dense[0]);
+    let mut exited = false;
+    for (k, p) in dense.iter().enumerate() {
+        let r = room_of(*p);
+        if r.is_some() && r != current {
+            if let (Some(prev), false) = (current, exited) {
+                timed.push((arc[k] - 0.01, Event::Exit(scene.rooms[prev].room_type)));
+                exited = true;
+            }
+            if let Some(r) = r {
+                timed.push((arc[k], Event::Enter(scene.rooms[r].room_type)));
+            }
+            current = r;
+        }
+    }
+    // Turns at corners of the geodesic (merging corners closer than 0.6 m).
+    let mut s = 0.0;
+    let mut pending: Option<(f64, f64)> = None; // (arc, accumulated turn)
+    for i in 1..corners.len().saturating_sub(1) {
+        s += (corners[i] - corners[i - 1]).length();
+        let a = heading_from_direction(Vec3::new(
+            corners[i].x - corners[i - 1].x,
+            0.0,
+            corners[i].y - corners[i - 1].y,
+        ));
+        let b = heading_from_direction(Vec3::new(
+            corners[i + 1].x - corners[i].x,
+            0.0,
+            corners[i + 1].y - corners[i].y,
+        ));
+        let d = wrap_angle_rad(b - a);
+        pending = match pending {
+            Some((ps, acc)) if s - ps < 0.6 => Some((ps, acc + d)),
+            Some((ps, acc)) => {
+                push_turn(&mut timed, ps, acc);
+                Some((s, d))
+            }
+            None => Some((s, d)),
+        };
+    }
+    if let Some((ps, acc)) = pending {
+        push_turn(&mut timed, ps, acc);
+    }
+    // Objects passed closely (not the landmark, not in the start room), the two biggest.
+    let start_room = room_of(dense[0]);
+    let mut passes: Vec<(f64, f64, String)> = Vec::new();
+    for (i, o) in scene.objects.iter().enumerate() {
+        if i == landmark
+            || Some(o.room) == start_room
+            || matches!(
+                o.category,
+                Category::Rug | Category::Painting | Category::Mirror
+            )
+        {
+            continue;
+        }
+        let fp = o.footprint();
+        let (k, d) = dense
+            .iter()
+            .enumerate()
+            .map(|(k, p)| (k, fp.distance([p.x, p.y])))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap_or((0, f64::INFINITY));
+        if d < 1.0 && arc[k] > 1.0 && arc[k] < total - 1.5 {
+            passes.push((arc[k], fp.area(), o.describe()));
+        }
+    }
+    passes.sort_by(|a, b| b.1.total_cmp(&a.1));
+    for (s, _, name) in passes.into_iter().take(2) {
+        timed.push((s, Event::Pass(name)));
+    }
+    timed.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // A long stretch without events reads as "walk straight".
+    let mut events = Vec::new();
+    let mut last = 0.0;
+    for (s, e) in timed {
+        if s - last > 3.5 {
+            events.push(Event::Straight);
+        }
+        last = s.max(last);
+        events.push(e);
+    }
+    let obj = &scene.objects[landmark];
+    events.push(Event::Stop {
+        landmark: obj.describe(),
+        room: scene.rooms[obj.room].room_type,
+    });
+    events
+}
+
+fn push_turn(timed: &mut Vec<(f64, Event)>, s: f64, d: f64) {
+    if d.abs() > 35f64.to_radians() {
+        timed.push((
+            s,
+            Event::Turn {
+                left: d > 0.0,
+                sharp: d.abs() > 110f64.to_radians(),
+            },
+        ));
+    }
+}
+
+/// Write the instructions of a path: `n` of them, with decreasing detail.
+pub fn instructions_for(path: &SampledPath, n: usize, rng: &mut impl Rng) -> Vec<String> {
+    (0..n)
+        .map(|i| {
+            speak(
+                &path.events,
+                0.9 - 0.55 * i as f64 / n.max(2).saturating_sub(1) as f64,
+                rng,
+            )
+        })
+        .collect()
+}
+
+/// Generate the whole dataset. `progress` is called once per finished (split, scene) job.
+pub fn generate_dataset(
+    cfg: &DatasetConfig,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> GeneratedDataset {
+    use rayon::prelude::*;
+    let scenes = generate_scenes(cfg);
+    let library = Arc::new(SceneLibrary::from_scenes(
+        scenes.clone(),
+        crate::nav::NavConfig::default(),
+    ));
+    // Jobs: (split index, scene index within the split's scene set).
+    let mut jobs = Vec::new();
+    for (si, sp) in cfg.splits.iter().enumerate() {
+        for (k, s) in scenes
+            .iter()
+            .filter(|s| s.name.starts_with(&format!("{}-", sp.scene_set)))
+            .enumerate()
+        {
+            jobs.push((si, k, s.name.clone()));
+        }
+    }
+    let total = jobs.len();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<(usize, String, Vec<(SampledPath, Vec<String>)>)> = jobs
+        .par_iter()
+        .map(|(si, k, name)| {
+            let sp = &cfg.splits[*si];
+            let world = library.get(name).ok();
+            let seed = mix(cfg.seed, set_index(&sp.name), *k as u64);
+            let paths = match world {
+                Some(w) => sample_paths(&w, &library, cfg, sp.paths_per_scene, seed),
+                None => Vec::new(),
+            };
+            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xA5A5);
+            let with_text = paths
+                .into_iter()
+                .map(|p| {
+                    let t = instructions_for(&p, cfg.instructions_per_path, &mut rng);
+                    (p, t)
+                })
+                .collect();
+            progress(
+                done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
+                total,
+            );
+            (*si, name.clone(), with_text)
+        })
+        .collect();
+    let mut splits: Vec<(String, GeneratedSplit)> = cfg
+        .splits
+        .iter()
+        .map(|s| (s.name.clone(), GeneratedSplit::default()))
+        .collect();
+    let mut trajectory_id = 0u64;
+    for (si, name, paths) in results {
+        let sp = &cfg.splits[si];
+        let split = &mut splits[si].1;
+        for (p, texts) in paths {
+            trajectory_id += 1;
+            for text in texts {
+                let episode_id = split.episodes.len() as u64 + 1;
+                let ep = Episode {
+                    episode_id,
+                    trajectory_id,
+                    scene_id: scene_id(&name),
+                    start_position: p.start.position.to_array(),
+                    start_rotation: p.start.rotation_xyzw(),
+                    info: (!sp.hide_goals).then_some(EpisodeInfo {
+                        geodesic_distance: p.geodesic_m,
+                    }),
+                    goals: if sp.hide_goals {
+                        Vec::new()
+                    } else {
+                        vec![Goal {
+                            position: p.goal.to_array(),
+                            radius: cfg.goal_radius_m,
+                        }]
+                    },
+                    instruction: Instruction {
+                        instruction_text: text,
+                        instruction_tokens: Vec::new(),
+                    },
+                    reference_path: (!sp.hide_goals)
+                        .then(|| p.reference.iter().map(|v| v.to_array()).collect()),
+                };
+                split.gt.insert(episode_id, p.gt.clone());
+                split.episodes.push(ep);
+            }
+        }
+    }
+    GeneratedDataset { scenes, splits }
+}

@@ -1,0 +1,149 @@
+use crate::dataset::ensure_builtin;
+use crate::progress::bar;
+use anyhow::{bail, Context, Result};
+use clash_agent::make_agent;
+use clash_core::{ActionConfig, Environment, SensorConfig};
+use clash_data::Dataset;
+use clash_eval::report::sweep_table;
+use clash_eval::runner::{parse_shard, shard};
+use clash_eval::{markdown_table, merge_runs, run_eval, EvalSpec, RunManifest};
+use clash_world::{SceneLibrary, WorldEnv};
+use std::path::PathBuf;
+use std::sync::Arc;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Dataset directory in the R2R-CE layout; the built-in default dataset when left out.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    #[arg(long)]
+    split: String,
+    /// random, handcrafted or oracle.
+    #[arg(long)]
+    agent: String,
+    /// Only the first N episodes of the split, in file order.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Run slice i of n (0 ≤ i < n) of the (limited) episode list.
+    #[arg(long)]
+    shard: Option<String>,
+    /// Run directory; rerunning into it resumes.
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value_t = 3.0)]
+    success_distance: f64,
+    /// Low-level action limit per episode (VLN-CE: 500).
+    #[arg(long, default_value_t = 500)]
+    max_steps: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+pub fn run(a: Args) -> Result<()> {
+    if let Some(t) = a.threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .build_global()
+            .context("setting up threads")?;
+    }
+    make_agent(&a.agent)?;
+    let data_dir = match &a.data {
+        Some(d) => d.clone(),
+        None => ensure_builtin()?,
+    };
+    let ds = Dataset::new(&data_dir);
+    let split = ds.split(&a.split)?;
+    let gt = ds.gt(&a.split)?;
+    if let Some(e) = split.episodes.first() {
+        if !e.scene_id.starts_with("clash/") {
+            bail!(
+                "split {} refers to scenes like `{}`, which the built-in world cannot load: run it through a Habitat bridge with the Matterport scenes",
+                a.split,
+                e.scene_id
+            );
+        }
+    }
+    let mut episodes = split.episodes;
+    if let Some(n) = a.limit {
+        episodes.truncate(n);
+    }
+    let shard_spec = a.shard.as_deref().map(parse_shard).transpose()?;
+    let episodes = match shard_spec {
+        Some((i, n)) => shard(&episodes, i, n).to_vec(),
+        None => episodes,
+    };
+    let library = Arc::new(SceneLibrary::new(
+        data_dir.join("scenes"),
+        Default::default(),
+    ));
+    let actions = ActionConfig {
+        max_steps: a.max_steps,
+        ..Default::default()
+    };
+    // Baseline agents look at no image: render nothing (the agent asks via observe()).
+    let sensors = SensorConfig::default();
+    let manifest = RunManifest {
+        split: a.split.clone(),
+        agent: a.agent.clone(),
+        data: data_dir.display().to_string(),
+        limit: a.limit,
+        shard: shard_spec,
+        success_distance: a.success_distance,
+        max_steps: a.max_steps,
+        seed: a.seed,
+        options: Default::default(),
+    };
+    let spec = EvalSpec {
+        manifest,
+        out_dir: a.out.clone(),
+        episodes: &episodes,
+        gt: gt.as_ref(),
+    };
+    let pb = bar(episodes.len(), "episodes");
+    let make_env = || -> Result<Box<dyn Environment>, String> {
+        Ok(Box::new(WorldEnv::new(library.clone(), sensors, actions)))
+    };
+    let agent_name = a.agent.clone();
+    let outcome = run_eval(&spec, &make_env, &|| make_agent(&agent_name), &|done, _| {
+        pb.set_position(done as u64)
+    })?;
+    pb.finish_and_clear();
+    println!("{}", markdown_table(&[&outcome.summary]));
+    println!("{}", sweep_table(&outcome.summary));
+    println!(
+        "ran {} episodes in {:.1} s ({} already done); results in {}",
+        outcome.ran,
+        outcome.wall_time_s,
+        episodes.len() - outcome.ran - outcome.failed.len(),
+        a.out.display()
+    );
+    if !outcome.failed.is_empty() {
+        for (id, e) in outcome.failed.iter().take(10) {
+            eprintln!("episode {id} failed: {e}");
+        }
+        bail!(
+            "{} episodes failed (not written; rerun the same command to retry them)",
+            outcome.failed.len()
+        );
+    }
+    Ok(())
+}
+
+#[derive(clap::Args)]
+pub struct MergeArgs {
+    /// Output run directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// Run directories to join.
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+}
+
+pub fn merge(a: MergeArgs) -> Result<()> {
+    let s = merge_runs(&a.runs, &a.out)?;
+    println!("{}", markdown_table(&[&s]));
+    Ok(())
+}

@@ -1,0 +1,5 @@
+pub mod bench;
+pub mod data;
+pub mod eval;
+pub mod gen;
+pub mod render;

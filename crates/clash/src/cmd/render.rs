@@ -1,0 +1,171 @@
+use crate::dataset::ensure_builtin;
+use anyhow::{bail, Context, Result};
+use clash_core::{ActionConfig, Environment, Pose, SensorConfig, Vec3};
+use clash_world::{image_io, load_scene, SceneLibrary, WorldEnv};
+use std::path::PathBuf;
+use std::sync::Arc;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Dataset directory (for --scene names and --episode); the built-in default when left out.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Scene name in the dataset (e.g. val_unseen-000), or a path to a scene JSON file.
+    #[arg(long)]
+    scene: Option<String>,
+    /// Agent pose "x,z,heading_deg"; default: the first navigable point near the first room's centre.
+    #[arg(long)]
+    pose: Option<String>,
+    /// Take scene, start pose, goal and gt path from this episode of --split.
+    #[arg(long)]
+    episode: Option<u64>,
+    #[arg(long, default_value = "val_unseen")]
+    split: String,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// Width of the equirectangular panorama (height is half).
+    #[arg(long, default_value_t = 1024)]
+    pano_width: usize,
+}
+
+fn parse_pose(s: &str) -> Result<Pose> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("--pose `{s}`: expected x,z,heading_deg"))?;
+    if v.len() != 3 || v.iter().any(|x| !x.is_finite()) {
+        bail!("--pose `{s}`: expected three finite numbers x,z,heading_deg");
+    }
+    Ok(Pose::new(Vec3::new(v[0], 0.0, v[1]), v[2].to_radians()))
+}
+
+pub fn run(a: Args) -> Result<()> {
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let data_dir = match &a.data {
+        Some(d) => d.clone(),
+        None => ensure_builtin()?,
+    };
+    let mut goal = None;
+    let mut gt_path: Vec<[f64; 2]> = Vec::new();
+    let (library, scene_key, mut pose) = if let Some(id) = a.episode {
+        let ds = clash_data::Dataset::new(&data_dir);
+        let split = ds.split(&a.split)?;
+        let ep = split
+            .episodes
+            .iter()
+            .find(|e| e.episode_id == id)
+            .with_context(|| format!("episode {id} is not in split {}", a.split))?;
+        goal = ep.goal_position().map(|g| [g.x, g.z]);
+        if let Some(gt) = ds
+            .gt(&a.split)?
+            .and_then(|g| g.get(&id.to_string()).cloned())
+        {
+            gt_path = gt.locations.iter().map(|l| [l[0], l[2]]).collect();
+        }
+        println!("episode {id}: {}", ep.instruction.instruction_text);
+        (
+            Arc::new(SceneLibrary::new(
+                data_dir.join("scenes"),
+                Default::default(),
+            )),
+            ep.scene_id.clone(),
+            Some(ep.start_pose()),
+        )
+    } else {
+        let scene = a
+            .scene
+            .clone()
+            .context("give --scene NAME|FILE or --episode ID")?;
+        let path = PathBuf::from(&scene);
+        if path.extension().is_some_and(|e| e == "json") && path.is_file() {
+            let s = load_scene(&path)?;
+            let name = s.name.clone();
+            (
+                Arc::new(SceneLibrary::from_scenes(vec![s], Default::default())),
+                name,
+                None,
+            )
+        } else {
+            (
+                Arc::new(SceneLibrary::new(
+                    data_dir.join("scenes"),
+                    Default::default(),
+                )),
+                scene,
+                None,
+            )
+        }
+    };
+    if let Some(p) = &a.pose {
+        pose = Some(parse_pose(p)?);
+    }
+    let world = library.get(&scene_key)?;
+    let pose = match pose {
+        Some(p) => p,
+        None => {
+            let c = world.scene.rooms[0].rect.center();
+            let (i, j) = clash_world::geodesic::nearest_free_cell(
+                &world.nav,
+                glam::DVec2::new(c[0], c[1]),
+                5.0,
+            )
+            .context("the scene has no navigable point")?;
+            let p = world.nav.grid.centre(i, j);
+            Pose::new(Vec3::new(p.x, 0.0, p.y), 0.0)
+        }
+    };
+    let mut env = WorldEnv::new(
+        library.clone(),
+        SensorConfig::default(),
+        ActionConfig::default(),
+    );
+    env.place(&scene_key, pose)?;
+    let obs = env.observe()?;
+    let views: Vec<&clash_core::RgbImage> = obs
+        .panorama
+        .views
+        .iter()
+        .filter_map(|v| v.rgb.as_ref())
+        .collect();
+    image_io::save_rgb(
+        &image_io::concat_horizontal(&views),
+        &a.out.join("views.png"),
+    )?;
+    let eye = [pose.position.x, 1.25, pose.position.z];
+    let (eq, eq_depth) =
+        world
+            .renderer
+            .render_equirect(eye, pose.heading_rad, a.pano_width, a.pano_width / 2);
+    image_io::save_rgb(&eq, &a.out.join("panorama.png"))?;
+    image_io::save_depth(&eq_depth, 10.0, &a.out.join("panorama_depth.png"))?;
+    if let Some(d) = obs.panorama.views.first().and_then(|v| v.depth.as_ref()) {
+        image_io::save_depth(d, 10.0, &a.out.join("depth_front.png"))?;
+    }
+    if let Some(scan) = &obs.lidar {
+        image_io::save_lidar(scan, &a.out.join("lidar.png"))?;
+    }
+    let geo: Vec<[f64; 2]> = match goal {
+        Some(g) => env
+            .shortest_path(pose.position, Vec3::new(g[0], 0.0, g[1]))?
+            .iter()
+            .map(|p| [p.x, p.z])
+            .collect(),
+        None => Vec::new(),
+    };
+    let path = if gt_path.is_empty() { geo } else { gt_path };
+    image_io::save_top_down(
+        image_io::top_down(&world, Some(pose), &path, goal, 40.0),
+        &a.out.join("topdown.png"),
+    )?;
+    println!(
+        "scene {} pose [{:.2}, {:.2}] heading {:.0}°: wrote panorama.png, panorama_depth.png, views.png, depth_front.png, lidar.png, topdown.png to {}",
+        world.scene.name,
+        pose.position.x,
+        pose.position.z,
+        pose.heading_rad.to_degrees(),
+        a.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,64 @@
+//! `clash`: the command-line front end. Each subcommand is a thin layer over the libraries.
+
+mod cmd;
+mod dataset;
+mod progress;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "clash",
+    version,
+    about = "CLASH: collaborative large-small hierarchy for vision-and-language navigation in continuous environments"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Generate a dataset of the built-in world in the R2R-CE layout.
+    Gen(cmd::gen::Args),
+    /// Inspect episode files.
+    Data {
+        #[command(subcommand)]
+        command: cmd::data::Command,
+    },
+    /// Run an agent on a split and measure it.
+    Eval(cmd::eval::Args),
+    /// Join the results of several runs (shards) into one.
+    Merge(cmd::eval::MergeArgs),
+    /// Write pictures of a scene: panorama, views, depth, LiDAR, top-down map.
+    Render(cmd::render::Args),
+    /// Benchmarks that print a table.
+    Bench {
+        #[command(subcommand)]
+        command: cmd::bench::Command,
+    },
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("CLASH_LOG")
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Gen(a) => cmd::gen::run(a),
+        Command::Data { command } => cmd::data::run(command),
+        Command::Eval(a) => cmd::eval::run(a),
+        Command::Merge(a) => cmd::eval::merge(a),
+        Command::Render(a) => cmd::render::run(a),
+        Command::Bench { command } => cmd::bench::run(command),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
