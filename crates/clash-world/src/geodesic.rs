@@ -121,7 +121,7 @@ impl DistanceField {
                     continue;
                 }
                 let cm = g.centre(ni, nj);
-                let (cand, par) = if g.line_of_sight(p_point, cm) {
+                let (cand, par) = if g.line_of_sight(p_point, cm) || nav.segment_free(p_point, cm) {
                     (p_dist + (cm - p_point).length(), pk)
                 } else {
                     (d + (cm - ck).length(), k as u32)
