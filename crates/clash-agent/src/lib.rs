@@ -46,7 +46,7 @@ pub const KNOWN_AGENTS: &[&str] = &["random", "handcrafted", "oracle"];
 pub fn make_agent(name: &str) -> Result<Box<dyn Agent>, AgentError> {
     Ok(match name {
         "random" => Box::new(RandomAgent::default()),
-        "handcrafted" => Box::new(HandcraftedAgent::default()),
+        "handcrafted" => Box::new(HandcraftedAgent),
         "oracle" => Box::new(OracleAgent::default()),
         other => return Err(AgentError::Unknown(other.to_string())),
     })

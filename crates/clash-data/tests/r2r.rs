@@ -23,16 +23,27 @@ fn real(split: &str, file: &str) -> PathBuf {
 
 #[test]
 fn real_splits_load_with_their_true_counts() {
-    for (split, n, scenes) in [("train", 10819, 61), ("val_seen", 778, 53), ("val_unseen", 1839, 11), ("test", 3408, 18)] {
-        let s = read_split(&real(split, &format!("{split}.json.gz"))).unwrap_or_else(|e| panic!("{e}"));
+    for (split, n, scenes) in [
+        ("train", 10819, 61),
+        ("val_seen", 778, 53),
+        ("val_unseen", 1839, 11),
+        ("test", 3408, 18),
+    ] {
+        let s =
+            read_split(&real(split, &format!("{split}.json.gz"))).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(s.episodes.len(), n, "{split}");
-        let sc: std::collections::BTreeSet<_> = s.episodes.iter().map(|e| e.scene_id.clone()).collect();
+        let sc: std::collections::BTreeSet<_> =
+            s.episodes.iter().map(|e| e.scene_id.clone()).collect();
         assert_eq!(sc.len(), scenes, "{split} scenes");
-        assert_eq!(s.instruction_vocab.num_vocab, s.instruction_vocab.itos.len());
+        assert_eq!(
+            s.instruction_vocab.num_vocab,
+            s.instruction_vocab.itos.len()
+        );
         let with_goals = s.episodes.iter().filter(|e| !e.goals.is_empty()).count();
         assert_eq!(with_goals, if split == "test" { 0 } else { n });
     }
-    let gt = read_gt(&real("val_unseen", "val_unseen_gt.json.gz")).unwrap_or_else(|e| panic!("{e}"));
+    let gt =
+        read_gt(&real("val_unseen", "val_unseen_gt.json.gz")).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(gt.len(), 1839);
     let g = &gt["1"];
     assert_eq!(g.locations.len(), g.forward_steps + 1);
@@ -45,7 +56,10 @@ fn real_episode_fields_round_trip() {
     let e = &s.episodes[0];
     assert_eq!(e.episode_id, 1);
     assert_eq!(e.scene_id, "mp3d/zsNo4HB9uLZ/zsNo4HB9uLZ.glb");
-    assert!((e.info.as_ref().map(|i| i.geodesic_distance).unwrap_or(0.0) - 7.9608235359191895).abs() < 1e-12);
+    assert!(
+        (e.info.as_ref().map(|i| i.geodesic_distance).unwrap_or(0.0) - 7.9608235359191895).abs()
+            < 1e-12
+    );
     assert_eq!(e.instruction.instruction_tokens.len(), 200);
     let v = serde_json::to_value(e).expect("serialise");
     let back: clash_core::Episode = serde_json::from_value(v).expect("parse");
@@ -71,42 +85,93 @@ fn malformed_files_name_file_episode_and_field() {
     let dir = tempfile::tempdir().expect("tmp");
     // Truncated gzip.
     let good = dir.path().join("good.json.gz");
-    gz(&good, &format!(r#"{{"episodes": [{}], "instruction_vocab": {VOCAB}}}"#, episode("")));
+    gz(
+        &good,
+        &format!(
+            r#"{{"episodes": [{}], "instruction_vocab": {VOCAB}}}"#,
+            episode("")
+        ),
+    );
     assert_eq!(read_split(&good).expect("good file").episodes.len(), 1);
     let bytes = std::fs::read(&good).expect("read");
     let cut = dir.path().join("cut.json.gz");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).expect("write");
     let e = read_split(&cut).expect_err("truncated");
-    assert!(matches!(e, DataError::Decode { .. }) && e.to_string().contains("cut.json.gz"), "{e}");
+    assert!(
+        matches!(e, DataError::Decode { .. }) && e.to_string().contains("cut.json.gz"),
+        "{e}"
+    );
 
     // Missing field: drop `goals`' radius.
     let missing = dir.path().join("missing.json.gz");
     let ep = episode("").replace(r#", "radius": 3.0"#, "");
-    gz(&missing, &format!(r#"{{"episodes": [{}], "instruction_vocab": {VOCAB}}}"#, ep));
+    gz(
+        &missing,
+        &format!(r#"{{"episodes": [{}], "instruction_vocab": {VOCAB}}}"#, ep),
+    );
     let e = read_split(&missing).expect_err("missing field").to_string();
-    assert!(e.contains("missing.json.gz") && e.contains("episode_id 7") && e.contains("goals[0].radius") && e.contains("missing"), "{e}");
+    assert!(
+        e.contains("missing.json.gz")
+            && e.contains("episode_id 7")
+            && e.contains("goals[0].radius")
+            && e.contains("missing"),
+        "{e}"
+    );
 
     // Wrong type: start_position as a string, in the second episode.
     let wrong = dir.path().join("wrong.json.gz");
-    let ep2 = episode("").replace(r#""episode_id": 7"#, r#""episode_id": 8"#).replace("[0, 0, 0]", r#""here""#);
-    gz(&wrong, &format!(r#"{{"episodes": [{}, {}], "instruction_vocab": {VOCAB}}}"#, episode(""), ep2));
+    let ep2 = episode("")
+        .replace(r#""episode_id": 7"#, r#""episode_id": 8"#)
+        .replace("[0, 0, 0]", r#""here""#);
+    gz(
+        &wrong,
+        &format!(
+            r#"{{"episodes": [{}, {}], "instruction_vocab": {VOCAB}}}"#,
+            episode(""),
+            ep2
+        ),
+    );
     let e = read_split(&wrong).expect_err("wrong type").to_string();
-    assert!(e.contains("wrong.json.gz") && e.contains("episode #1") && e.contains("episode_id 8") && e.contains("start_position"), "{e}");
+    assert!(
+        e.contains("wrong.json.gz")
+            && e.contains("episode #1")
+            && e.contains("episode_id 8")
+            && e.contains("start_position"),
+        "{e}"
+    );
 
     // Invalid value: a non-unit quaternion.
     let quat = dir.path().join("quat.json.gz");
-    gz(&quat, &format!(r#"{{"episodes": [{}], "instruction_vocab": {VOCAB}}}"#, episode("").replace("[0, 0, 0, 1]", "[0, 0, 0, 2]")));
+    gz(
+        &quat,
+        &format!(
+            r#"{{"episodes": [{}], "instruction_vocab": {VOCAB}}}"#,
+            episode("").replace("[0, 0, 0, 1]", "[0, 0, 0, 2]")
+        ),
+    );
     let e = read_split(&quat).expect_err("bad quaternion").to_string();
-    assert!(e.contains("start_rotation") && e.contains("unit quaternion"), "{e}");
+    assert!(
+        e.contains("start_rotation") && e.contains("unit quaternion"),
+        "{e}"
+    );
 
     // Not gzip at all.
     let plain = dir.path().join("plain.json.gz");
     std::fs::write(&plain, "{}").expect("write");
-    assert!(read_split(&plain).expect_err("not gzip").to_string().contains("gzip"));
+    assert!(read_split(&plain)
+        .expect_err("not gzip")
+        .to_string()
+        .contains("gzip"));
 
     // A gt file with a bad action id.
     let gt = dir.path().join("x_gt.json.gz");
-    gz(&gt, r#"{"3": {"locations": [[0,0,0]], "forward_steps": 0, "actions": [9]}}"#);
+    gz(
+        &gt,
+        r#"{"3": {"locations": [[0,0,0]], "forward_steps": 0, "actions": [9]}}"#,
+    );
     let e = read_gt(&gt).expect_err("bad action").to_string();
-    assert!(e.contains("x_gt.json.gz") && e.contains("\"3\"") && e.contains("actions[0]"), "{e}");
+    assert!(
+        e.contains("x_gt.json.gz") && e.contains("\"3\"") && e.contains("actions[0]"),
+        "{e}"
+    );
 }

@@ -454,6 +454,9 @@ pub fn instructions_for(path: &SampledPath, n: usize, rng: &mut impl Rng) -> Vec
         .collect()
 }
 
+/// One finished (split, scene) job: split index, scene name, paths with their instructions.
+type SceneJob = (usize, String, Vec<(SampledPath, Vec<String>)>);
+
 /// Generate the whole dataset. `progress` is called once per finished (split, scene) job.
 pub fn generate_dataset(
     cfg: &DatasetConfig,
@@ -478,7 +481,7 @@ pub fn generate_dataset(
     }
     let total = jobs.len();
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let results: Vec<(usize, String, Vec<(SampledPath, Vec<String>)>)> = jobs
+    let results: Vec<SceneJob> = jobs
         .par_iter()
         .map(|(si, k, name)| {
             let sp = &cfg.splits[*si];

@@ -368,8 +368,8 @@ impl Renderer {
                 let (hit, s) = self.trace(&spans, eye[1], slope);
                 let c = self.shade(hit, o, dir, eye[1], slope, s);
                 let i = (v * width + u) * 3;
-                for ch in 0..3 {
-                    rgb.data[i + ch] = (c[ch].clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+                for (dst, v) in rgb.data[i..i + 3].iter_mut().zip(c) {
+                    *dst = (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
                 }
                 // Euclidean range along the ray.
                 depth.data_m[v * width + u] = (s * (1.0 + slope * slope).sqrt()).min(1e3) as f32;

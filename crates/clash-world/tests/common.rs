@@ -20,7 +20,10 @@ pub fn box_room(obstacle: Option<Rect>) -> Scene {
                 category: Category::Cabinet,
                 color: NamedColor::Red,
                 room: 0,
-                parts: vec![Part { bounds: Box3::new([r.min[0], 0.0, r.min[1]], [r.max[0], 1.0, r.max[1]]), rgb: [200, 40, 40] }],
+                parts: vec![Part {
+                    bounds: Box3::new([r.min[0], 0.0, r.min[1]], [r.max[0], 1.0, r.max[1]]),
+                    rgb: [200, 40, 40],
+                }],
             }]
         })
         .unwrap_or_default();

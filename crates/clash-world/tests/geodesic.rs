@@ -27,7 +27,10 @@ fn field_matches_visibility_graph_within_two_percent() {
     let mut worst: f64 = 0.0;
     let mut compared = 0;
     for seed in 0..4u64 {
-        let world = World::new(generate_house("g", seed, &HouseConfig::default()), NavConfig::default());
+        let world = World::new(
+            generate_house("g", seed, &HouseConfig::default()),
+            NavConfig::default(),
+        );
         let vg = VisibilityGraph::build(&world.nav);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         for _ in 0..6 {
@@ -37,7 +40,11 @@ fn field_matches_visibility_graph_within_two_percent() {
                 let p = random_free_point(&world, &mut rng);
                 let fd = field.distance(&world.nav, p);
                 let vd = vg.distance(&world.nav, p, target);
-                assert_eq!(fd.is_finite(), vd.is_finite(), "reachability differs at {p} → {target}");
+                assert_eq!(
+                    fd.is_finite(),
+                    vd.is_finite(),
+                    "reachability differs at {p} → {target}"
+                );
                 if !vd.is_finite() || vd < 1.0 {
                     continue;
                 }
@@ -49,7 +56,10 @@ fn field_matches_visibility_graph_within_two_percent() {
         }
     }
     assert!(compared > 100, "only {compared} pairs compared");
-    eprintln!("worst relative difference {:.3}% over {compared} pairs", 100.0 * worst);
+    eprintln!(
+        "worst relative difference {:.3}% over {compared} pairs",
+        100.0 * worst
+    );
 }
 
 #[test]
@@ -57,7 +67,10 @@ fn grid_values_are_euclidean_where_the_target_is_visible() {
     // The raw field (no straight-line shortcut at query time) must be within 1% of the
     // Euclidean distance wherever the segment to the target is free: 8-connected Dijkstra
     // would be up to 8% over.
-    let world = World::new(generate_house("g", 11, &HouseConfig::default()), NavConfig::default());
+    let world = World::new(
+        generate_house("g", 11, &HouseConfig::default()),
+        NavConfig::default(),
+    );
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
     let g = &world.nav.grid;
     let mut checked = 0;
@@ -70,7 +83,10 @@ fn grid_values_are_euclidean_where_the_target_is_visible() {
                 let d = field.dist[g.index(i, j)] as f64;
                 let e = (c - field.target).length();
                 if g.is_free(i, j) && e > 1.0 && world.nav.segment_free(c, field.target) {
-                    assert!(d <= e * 1.01 + 1e-6 && d >= e * (1.0 - 1e-6), "cell {i},{j}: field {d:.4} vs Euclidean {e:.4}");
+                    assert!(
+                        d <= e * 1.01 + 1e-6 && d >= e * (1.0 - 1e-6),
+                        "cell {i},{j}: field {d:.4} vs Euclidean {e:.4}"
+                    );
                     checked += 1;
                 }
             }
@@ -81,7 +97,10 @@ fn grid_values_are_euclidean_where_the_target_is_visible() {
 
 #[test]
 fn paths_are_navigable_polylines_of_the_field_length() {
-    let world = World::new(generate_house("g", 3, &HouseConfig::default()), NavConfig::default());
+    let world = World::new(
+        generate_house("g", 3, &HouseConfig::default()),
+        NavConfig::default(),
+    );
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
     for _ in 0..20 {
         let target = random_free_point(&world, &mut rng);
@@ -96,6 +115,9 @@ fn paths_are_navigable_polylines_of_the_field_length() {
         assert_eq!(path[0], p);
         assert!((*path.last().expect("end") - field.target).length() < 1e-9);
         let len: f64 = path.windows(2).map(|w| (w[1] - w[0]).length()).sum();
-        assert!((len - d).abs() / d.max(1.0) < 0.02, "path length {len:.3} vs distance {d:.3}");
+        assert!(
+            (len - d).abs() / d.max(1.0) < 0.02,
+            "path length {len:.3} vs distance {d:.3}"
+        );
     }
 }

@@ -17,13 +17,21 @@ fn houses_have_rooms_types_objects_and_colours_the_issue_asks_for() {
     for seed in 0..40 {
         let s = generate_house("h", seed, &HouseConfig::default());
         s.validate().expect("valid scene");
-        assert!((4..=9).contains(&s.rooms.len()), "seed {seed}: {} rooms", s.rooms.len());
+        assert!(
+            (4..=9).contains(&s.rooms.len()),
+            "seed {seed}: {} rooms",
+            s.rooms.len()
+        );
         types.extend(s.rooms.iter().map(|r| r.room_type));
         cats.extend(s.objects.iter().map(|o| o.category));
         colours.extend(s.objects.iter().map(|o| o.color));
         passages += s.doorways.iter().filter(|d| d.kind == "passage").count();
     }
-    assert_eq!(types.len(), RoomType::ALL.len(), "room types seen: {types:?}");
+    assert_eq!(
+        types.len(),
+        RoomType::ALL.len(),
+        "room types seen: {types:?}"
+    );
     assert!(cats.len() >= 20, "only {} categories: {cats:?}", cats.len());
     assert!(colours.len() >= 8, "only {} colours", colours.len());
     assert!(passages > 0, "no open passages generated");
@@ -33,18 +41,26 @@ fn houses_have_rooms_types_objects_and_colours_the_issue_asks_for() {
 #[test]
 fn room_types_look_different() {
     // Each type has its own floor colour and pattern: no two types share both.
-    let s = (0..20).map(|seed| generate_house("h", seed, &HouseConfig::default())).collect::<Vec<_>>();
+    let s = (0..20)
+        .map(|seed| generate_house("h", seed, &HouseConfig::default()))
+        .collect::<Vec<_>>();
     let mut by_type: std::collections::BTreeMap<RoomType, ([u8; 3], String)> = Default::default();
     for scene in &s {
         for r in &scene.rooms {
-            by_type.entry(r.room_type).or_insert((r.floor_rgb, format!("{:?}{:?}", r.floor_pattern, r.wall_pattern)));
+            by_type.entry(r.room_type).or_insert((
+                r.floor_rgb,
+                format!("{:?}{:?}", r.floor_pattern, r.wall_pattern),
+            ));
         }
     }
     let entries: Vec<_> = by_type.values().collect();
     for (i, a) in entries.iter().enumerate() {
         for b in &entries[i + 1..] {
             let dist: i32 = (0..3).map(|k| (a.0[k] as i32 - b.0[k] as i32).abs()).sum();
-            assert!(dist > 40 || a.1 != b.1, "two room types look alike: {a:?} {b:?}");
+            assert!(
+                dist > 40 || a.1 != b.1,
+                "two room types look alike: {a:?} {b:?}"
+            );
         }
     }
 }
@@ -52,16 +68,26 @@ fn room_types_look_different() {
 #[test]
 fn every_room_is_reachable_from_every_other() {
     for seed in 0..15 {
-        let world = World::new(generate_house("h", seed, &HouseConfig::default()), NavConfig::default());
+        let world = World::new(
+            generate_house("h", seed, &HouseConfig::default()),
+            NavConfig::default(),
+        );
         let rooms = &world.scene.rooms;
         let c0 = rooms[0].rect.center();
-        let (i, j) = nearest_free_cell(&world.nav, DVec2::new(c0[0], c0[1]), 3.0).expect("room 0 has free space");
+        let (i, j) = nearest_free_cell(&world.nav, DVec2::new(c0[0], c0[1]), 3.0)
+            .expect("room 0 has free space");
         let field = DistanceField::compute(&world.nav, world.nav.grid.centre(i, j)).expect("field");
         for r in rooms {
             let c = r.rect.center();
-            let (i, j) = nearest_free_cell(&world.nav, DVec2::new(c[0], c[1]), 3.0).unwrap_or_else(|| panic!("seed {seed}: {} has no free space", r.room_type));
+            let (i, j) = nearest_free_cell(&world.nav, DVec2::new(c[0], c[1]), 3.0)
+                .unwrap_or_else(|| panic!("seed {seed}: {} has no free space", r.room_type));
             let d = field.dist[world.nav.grid.index(i, j)];
-            assert!(d.is_finite(), "seed {seed}: {} (room {}) unreachable", r.room_type, r.id);
+            assert!(
+                d.is_finite(),
+                "seed {seed}: {} (room {}) unreachable",
+                r.room_type,
+                r.id
+            );
         }
     }
 }
@@ -87,7 +113,10 @@ fn malformed_scene_files_are_rejected_with_the_reason() {
     s.objects[0].room = 99;
     clash_world::save_scene(&s, &p).expect("save");
     let e = clash_world::load_scene(&p).expect_err("bad room");
-    assert!(e.to_string().contains("objects[0].room") && e.to_string().contains("bad.json"), "{e}");
+    assert!(
+        e.to_string().contains("objects[0].room") && e.to_string().contains("bad.json"),
+        "{e}"
+    );
     std::fs::write(&p, "{\"format_version\": 1, \"name\": 3}").expect("write");
     let e = clash_world::load_scene(&p).expect_err("bad json");
     assert!(e.to_string().contains("bad.json"), "{e}");

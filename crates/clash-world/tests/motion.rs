@@ -8,10 +8,17 @@ use clash_world::{SceneLibrary, WorldEnv};
 use std::sync::Arc;
 
 fn env_at(x: f64, z: f64, heading_deg: f64, sliding: bool) -> WorldEnv {
-    let nav = NavConfig { allow_sliding: sliding, ..Default::default() };
+    let nav = NavConfig {
+        allow_sliding: sliding,
+        ..Default::default()
+    };
     let lib = Arc::new(SceneLibrary::from_scenes(vec![common::box_room(None)], nav));
     let mut env = WorldEnv::new(lib, SensorConfig::default(), ActionConfig::default());
-    env.place("box", Pose::new(Vec3::new(x, 0.0, z), heading_deg.to_radians())).expect("navigable start");
+    env.place(
+        "box",
+        Pose::new(Vec3::new(x, 0.0, z), heading_deg.to_radians()),
+    )
+    .expect("navigable start");
     env
 }
 
@@ -20,7 +27,11 @@ fn free_forward_step_is_exact_and_does_not_collide() {
     let mut env = env_at(2.0, 2.0, 0.0, true);
     let out = env.step(Action::MoveForward).expect("step");
     assert!(!out.collided);
-    assert!((out.pose.position - Vec3::new(2.0, 0.0, 1.75)).length() < 1e-9, "{:?}", out.pose.position);
+    assert!(
+        (out.pose.position - Vec3::new(2.0, 0.0, 1.75)).length() < 1e-9,
+        "{:?}",
+        out.pose.position
+    );
 }
 
 #[test]
@@ -67,13 +78,24 @@ fn turns_change_heading_by_the_turn_angle_only() {
 #[test]
 fn never_leaves_free_space_on_random_walks() {
     let obstacle = clash_world::scene::Rect::new([1.5, 1.5], [2.5, 2.5]);
-    let lib = Arc::new(SceneLibrary::from_scenes(vec![common::box_room(Some(obstacle))], NavConfig::default()));
+    let lib = Arc::new(SceneLibrary::from_scenes(
+        vec![common::box_room(Some(obstacle))],
+        NavConfig::default(),
+    ));
     let mut env = WorldEnv::new(lib, SensorConfig::default(), ActionConfig::default());
-    env.place("box", Pose::new(Vec3::new(0.5, 0.0, 0.5), 0.0)).expect("start");
+    env.place("box", Pose::new(Vec3::new(0.5, 0.0, 0.5), 0.0))
+        .expect("start");
     let mut s = 99u64;
     for _ in 0..5000 {
-        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        let a = [Action::MoveForward, Action::MoveForward, Action::TurnLeft, Action::TurnRight][(s >> 33) as usize % 4];
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let a = [
+            Action::MoveForward,
+            Action::MoveForward,
+            Action::TurnLeft,
+            Action::TurnRight,
+        ][(s >> 33) as usize % 4];
         let out = env.step(a).expect("step");
         let p = out.pose.position;
         assert!(env.is_navigable(p), "left free space at {p:?}");
@@ -86,8 +108,13 @@ fn never_leaves_free_space_on_random_walks() {
 
 #[test]
 fn start_in_an_obstacle_is_refused_with_a_clear_error() {
-    let lib = Arc::new(SceneLibrary::from_scenes(vec![common::box_room(None)], NavConfig::default()));
+    let lib = Arc::new(SceneLibrary::from_scenes(
+        vec![common::box_room(None)],
+        NavConfig::default(),
+    ));
     let mut env = WorldEnv::new(lib, SensorConfig::default(), ActionConfig::default());
-    let err = env.place("box", Pose::new(Vec3::new(0.02, 0.0, 2.0), 0.0)).expect_err("inside the wall margin");
+    let err = env
+        .place("box", Pose::new(Vec3::new(0.02, 0.0, 2.0), 0.0))
+        .expect_err("inside the wall margin");
     assert!(err.to_string().contains("not navigable"), "{err}");
 }

@@ -8,9 +8,16 @@ use clash_world::{SceneLibrary, WorldEnv};
 use std::sync::Arc;
 
 fn env(x: f64, z: f64, heading_deg: f64, obstacle: Option<Rect>) -> WorldEnv {
-    let lib = Arc::new(SceneLibrary::from_scenes(vec![common::box_room(obstacle)], Default::default()));
+    let lib = Arc::new(SceneLibrary::from_scenes(
+        vec![common::box_room(obstacle)],
+        Default::default(),
+    ));
     let mut env = WorldEnv::new(lib, SensorConfig::default(), ActionConfig::default());
-    env.place("box", Pose::new(Vec3::new(x, 0.0, z), heading_deg.to_radians())).expect("start");
+    env.place(
+        "box",
+        Pose::new(Vec3::new(x, 0.0, z), heading_deg.to_radians()),
+    )
+    .expect("start");
     env
 }
 
@@ -68,11 +75,27 @@ fn lidar_ranges_match_the_room() {
     let scan = e.render_lidar().expect("scan");
     assert_eq!(scan.ranges_m.len(), 360);
     // Ahead (−z): the obstacle's face at z = 1.5, 1.5 m away. Left (+90°, −x): wall at x = 0.
-    assert!((scan.ranges_m[0] - 1.5).abs() < 1e-4, "ahead {}", scan.ranges_m[0]);
-    assert!((scan.ranges_m[90] - 2.0).abs() < 1e-4, "left {}", scan.ranges_m[90]);
+    assert!(
+        (scan.ranges_m[0] - 1.5).abs() < 1e-4,
+        "ahead {}",
+        scan.ranges_m[0]
+    );
+    assert!(
+        (scan.ranges_m[90] - 2.0).abs() < 1e-4,
+        "left {}",
+        scan.ranges_m[90]
+    );
     // Behind (+z): wall at z = 4. Right (−90°, +x): wall at x = 4.
-    assert!((scan.ranges_m[180] - 1.0).abs() < 1e-4, "behind {}", scan.ranges_m[180]);
-    assert!((scan.ranges_m[270] - 2.0).abs() < 1e-4, "right {}", scan.ranges_m[270]);
+    assert!(
+        (scan.ranges_m[180] - 1.0).abs() < 1e-4,
+        "behind {}",
+        scan.ranges_m[180]
+    );
+    assert!(
+        (scan.ranges_m[270] - 2.0).abs() < 1e-4,
+        "right {}",
+        scan.ranges_m[270]
+    );
 }
 
 #[test]

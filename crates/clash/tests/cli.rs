@@ -13,7 +13,12 @@ fn bin() -> Command {
 
 fn ok(out: Output) -> String {
     let stdout = String::from_utf8_lossy(&out.stdout).to_string();
-    assert!(out.status.success(), "command failed: {}\nstdout: {stdout}\nstderr: {}", out.status, String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "command failed: {}\nstdout: {stdout}\nstderr: {}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
     stdout
 }
 
@@ -41,18 +46,39 @@ fn fixture() -> &'static Fixture {
         let root = tmp.path().to_path_buf();
         std::fs::write(root.join("small.json"), SMALL).expect("config");
         let data = root.join("data");
-        ok(bin().args(["gen", "--seed", "3", "--config"]).arg(root.join("small.json")).arg("--out").arg(&data).output().expect("run"));
-        Fixture { _tmp: tmp, root, data }
+        ok(bin()
+            .args(["gen", "--seed", "3", "--config"])
+            .arg(root.join("small.json"))
+            .arg("--out")
+            .arg(&data)
+            .output()
+            .expect("run"));
+        Fixture {
+            _tmp: tmp,
+            root,
+            data,
+        }
     })
 }
 
 fn read_json(p: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).expect("json")
+    serde_json::from_str(
+        &std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())),
+    )
+    .expect("json")
 }
 
 fn eval(args: &[&str], out: &Path) -> Output {
     let f = fixture();
-    bin().arg("eval").arg("--data").arg(&f.data).args(args).arg("--out").arg(out).output().expect("run")
+    bin()
+        .arg("eval")
+        .arg("--data")
+        .arg(&f.data)
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("run")
 }
 
 fn files_under(dir: &Path) -> Vec<PathBuf> {
@@ -76,7 +102,13 @@ fn files_under(dir: &Path) -> Vec<PathBuf> {
 fn gen_is_byte_identical_for_the_same_seed_and_checks_clean() {
     let f = fixture();
     let again = f.root.join("again");
-    ok(bin().args(["gen", "--seed", "3", "--config"]).arg(f.root.join("small.json")).arg("--out").arg(&again).output().expect("run"));
+    ok(bin()
+        .args(["gen", "--seed", "3", "--config"])
+        .arg(f.root.join("small.json"))
+        .arg("--out")
+        .arg(&again)
+        .output()
+        .expect("run"));
     let a = files_under(&f.data);
     assert_eq!(a, files_under(&again));
     for split in ["train", "val_seen", "val_unseen", "test"] {
@@ -84,16 +116,38 @@ fn gen_is_byte_identical_for_the_same_seed_and_checks_clean() {
         assert!(a.contains(&PathBuf::from(format!("{split}/{split}_gt.json.gz"))));
     }
     for p in &a {
-        assert!(std::fs::read(f.data.join(p)).expect("read") == std::fs::read(again.join(p)).expect("read"), "{} differs", p.display());
+        assert!(
+            std::fs::read(f.data.join(p)).expect("read")
+                == std::fs::read(again.join(p)).expect("read"),
+            "{} differs",
+            p.display()
+        );
     }
-    let out = ok(bin().args(["data", "check"]).arg(f.data.join("val_unseen/val_unseen.json.gz")).output().expect("run"));
+    let out = ok(bin()
+        .args(["data", "check"])
+        .arg(f.data.join("val_unseen/val_unseen.json.gz"))
+        .output()
+        .expect("run"));
     assert!(out.contains("episodes: 36"), "{out}");
-    let out = ok(bin().args(["data", "check"]).arg(f.data.join("test/test_gt.json.gz")).output().expect("run"));
+    let out = ok(bin()
+        .args(["data", "check"])
+        .arg(f.data.join("test/test_gt.json.gz"))
+        .output()
+        .expect("run"));
     assert!(out.contains("episodes: 6"), "{out}");
     // A different seed gives different data.
     let other = f.root.join("other");
-    ok(bin().args(["gen", "--seed", "4", "--config"]).arg(f.root.join("small.json")).arg("--out").arg(&other).output().expect("run"));
-    assert_ne!(std::fs::read(f.data.join("train/train.json.gz")).ok(), std::fs::read(other.join("train/train.json.gz")).ok());
+    ok(bin()
+        .args(["gen", "--seed", "4", "--config"])
+        .arg(f.root.join("small.json"))
+        .arg("--out")
+        .arg(&other)
+        .output()
+        .expect("run"));
+    assert_ne!(
+        std::fs::read(f.data.join("train/train.json.gz")).ok(),
+        std::fs::read(other.join("train/train.json.gz")).ok()
+    );
 }
 
 #[test]
@@ -103,14 +157,39 @@ fn oracle_succeeds_random_does_not_and_files_have_the_contract_fields() {
     let table = ok(eval(&["--split", "val_unseen", "--agent", "oracle"], &out));
     assert!(table.contains("| oracle | val_unseen |"), "{table}");
     let s = read_json(&out.join("summary.json"));
-    for k in ["episodes", "tl", "ne", "osr", "sr", "spl", "ndtw", "sdtw", "steps", "collisions"] {
+    for k in [
+        "episodes",
+        "tl",
+        "ne",
+        "osr",
+        "sr",
+        "spl",
+        "ndtw",
+        "sdtw",
+        "steps",
+        "collisions",
+    ] {
         assert!(s.get(k).is_some(), "summary lacks {k}");
     }
     assert_eq!(s["episodes"], 36);
-    assert!(s["sr"].as_f64().expect("sr") >= 0.99 && s["spl"].as_f64().expect("spl") >= 0.95, "{s}");
+    assert!(
+        s["sr"].as_f64().expect("sr") >= 0.99 && s["spl"].as_f64().expect("spl") >= 0.95,
+        "{s}"
+    );
     let line = std::fs::read_to_string(out.join("episodes.jsonl")).expect("jsonl");
     let first: Value = serde_json::from_str(line.lines().next().expect("a line")).expect("json");
-    for k in ["episode_id", "tl", "ne", "osr", "sr", "spl", "ndtw", "sdtw", "steps", "collisions"] {
+    for k in [
+        "episode_id",
+        "tl",
+        "ne",
+        "osr",
+        "sr",
+        "spl",
+        "ndtw",
+        "sdtw",
+        "steps",
+        "collisions",
+    ] {
         assert!(first.get(k).is_some(), "episode record lacks {k}");
     }
     // Leaderboard predictions: positions only where the agent moved, the last one stops.
@@ -126,7 +205,10 @@ fn oracle_succeeds_random_does_not_and_files_have_the_contract_fields() {
         }
     }
     let rand_out = f.root.join("run-random");
-    ok(eval(&["--split", "val_unseen", "--agent", "random"], &rand_out));
+    ok(eval(
+        &["--split", "val_unseen", "--agent", "random"],
+        &rand_out,
+    ));
     let r = read_json(&rand_out.join("summary.json"));
     assert!(r["sr"].as_f64().expect("sr") < 0.1, "{r}");
 }
@@ -136,20 +218,69 @@ fn results_do_not_depend_on_threads_and_shards_merge_to_the_whole() {
     let f = fixture();
     let one = f.root.join("t1");
     let two = f.root.join("t2");
-    ok(eval(&["--split", "train", "--agent", "random", "--limit", "60", "--threads", "1"], &one));
-    ok(eval(&["--split", "train", "--agent", "random", "--limit", "60", "--threads", "2"], &two));
-    assert_eq!(read_json(&one.join("summary.json")), read_json(&two.join("summary.json")));
-    assert_eq!(read_json(&one.join("predictions.json")), read_json(&two.join("predictions.json")));
+    ok(eval(
+        &[
+            "--split",
+            "train",
+            "--agent",
+            "random",
+            "--limit",
+            "60",
+            "--threads",
+            "1",
+        ],
+        &one,
+    ));
+    ok(eval(
+        &[
+            "--split",
+            "train",
+            "--agent",
+            "random",
+            "--limit",
+            "60",
+            "--threads",
+            "2",
+        ],
+        &two,
+    ));
+    assert_eq!(
+        read_json(&one.join("summary.json")),
+        read_json(&two.join("summary.json"))
+    );
+    assert_eq!(
+        read_json(&one.join("predictions.json")),
+        read_json(&two.join("predictions.json"))
+    );
     let s0 = f.root.join("s0");
     let s1 = f.root.join("s1");
-    ok(eval(&["--split", "train", "--agent", "random", "--limit", "60", "--shard", "0/2"], &s0));
-    ok(eval(&["--split", "train", "--agent", "random", "--limit", "60", "--shard", "1/2"], &s1));
+    ok(eval(
+        &[
+            "--split", "train", "--agent", "random", "--limit", "60", "--shard", "0/2",
+        ],
+        &s0,
+    ));
+    ok(eval(
+        &[
+            "--split", "train", "--agent", "random", "--limit", "60", "--shard", "1/2",
+        ],
+        &s1,
+    ));
     assert_eq!(read_json(&s0.join("summary.json"))["episodes"], 30);
     let merged = f.root.join("merged");
-    ok(bin().args(["merge", "--out"]).arg(&merged).arg(&s0).arg(&s1).output().expect("run"));
+    ok(bin()
+        .args(["merge", "--out"])
+        .arg(&merged)
+        .arg(&s0)
+        .arg(&s1)
+        .output()
+        .expect("run"));
     let mut a = read_json(&merged.join("summary.json"));
     let b = read_json(&one.join("summary.json"));
-    assert_eq!(a.as_object_mut().map(|o| o.len()), b.as_object().map(|o| o.len()));
+    assert_eq!(
+        a.as_object_mut().map(|o| o.len()),
+        b.as_object().map(|o| o.len())
+    );
     assert_eq!(a, b);
 }
 
@@ -157,20 +288,33 @@ fn results_do_not_depend_on_threads_and_shards_merge_to_the_whole() {
 fn a_run_killed_with_sigkill_resumes_to_the_same_summary() {
     let f = fixture();
     let full = f.root.join("full");
-    ok(eval(&["--split", "train", "--agent", "random", "--threads", "1"], &full));
+    ok(eval(
+        &["--split", "train", "--agent", "random", "--threads", "1"],
+        &full,
+    ));
     let killed = f.root.join("killed");
     let mut child = bin()
         .arg("eval")
         .arg("--data")
         .arg(&f.data)
-        .args(["--split", "train", "--agent", "random", "--threads", "1", "--out"])
+        .args([
+            "--split",
+            "train",
+            "--agent",
+            "random",
+            "--threads",
+            "1",
+            "--out",
+        ])
         .arg(&killed)
         .spawn()
         .expect("spawn");
     let jsonl = killed.join("episodes.jsonl");
     let t0 = std::time::Instant::now();
     loop {
-        let n = std::fs::read_to_string(&jsonl).map(|s| s.lines().count()).unwrap_or(0);
+        let n = std::fs::read_to_string(&jsonl)
+            .map(|s| s.lines().count())
+            .unwrap_or(0);
         if n >= 20 || t0.elapsed().as_secs() > 60 {
             break;
         }
@@ -178,13 +322,24 @@ fn a_run_killed_with_sigkill_resumes_to_the_same_summary() {
     }
     child.kill().expect("SIGKILL");
     let status = child.wait().expect("wait");
-    assert!(!status.success(), "the run finished before it could be killed");
-    let done = std::fs::read_to_string(&jsonl).map(|s| s.lines().count()).unwrap_or(0);
+    assert!(
+        !status.success(),
+        "the run finished before it could be killed"
+    );
+    let done = std::fs::read_to_string(&jsonl)
+        .map(|s| s.lines().count())
+        .unwrap_or(0);
     assert!(done < 360, "all {done} episodes were done before the kill");
     // Restart: the same command continues where it stopped.
-    let out = ok(eval(&["--split", "train", "--agent", "random", "--threads", "1"], &killed));
+    let out = ok(eval(
+        &["--split", "train", "--agent", "random", "--threads", "1"],
+        &killed,
+    ));
     assert!(out.contains("already done"), "{out}");
-    assert_eq!(read_json(&full.join("summary.json")), read_json(&killed.join("summary.json")));
+    assert_eq!(
+        read_json(&full.join("summary.json")),
+        read_json(&killed.join("summary.json"))
+    );
     let lines = std::fs::read_to_string(&jsonl).expect("jsonl");
     assert_eq!(lines.lines().count(), 360, "episodes lost or repeated");
 }
@@ -193,18 +348,54 @@ fn a_run_killed_with_sigkill_resumes_to_the_same_summary() {
 fn a_cut_last_line_is_repaired_on_resume() {
     let f = fixture();
     let run = f.root.join("cut");
-    ok(eval(&["--split", "val_unseen", "--agent", "oracle", "--limit", "10"], &run));
+    ok(eval(
+        &[
+            "--split",
+            "val_unseen",
+            "--agent",
+            "oracle",
+            "--limit",
+            "10",
+        ],
+        &run,
+    ));
     let jsonl = run.join("episodes.jsonl");
     let text = std::fs::read_to_string(&jsonl).expect("jsonl");
     let keep: Vec<&str> = text.lines().take(4).collect();
     let partial = &text.lines().nth(4).expect("line")[..30];
     std::fs::write(&jsonl, format!("{}\n{partial}", keep.join("\n"))).expect("write");
     let before = read_json(&run.join("summary.json"));
-    ok(eval(&["--split", "val_unseen", "--agent", "oracle", "--limit", "10"], &run));
-    assert_eq!(std::fs::read_to_string(&jsonl).expect("jsonl").lines().count(), 10);
+    ok(eval(
+        &[
+            "--split",
+            "val_unseen",
+            "--agent",
+            "oracle",
+            "--limit",
+            "10",
+        ],
+        &run,
+    ));
+    assert_eq!(
+        std::fs::read_to_string(&jsonl)
+            .expect("jsonl")
+            .lines()
+            .count(),
+        10
+    );
     assert_eq!(before, read_json(&run.join("summary.json")));
     // Other arguments into the same run directory are refused.
-    let e = eval(&["--split", "val_unseen", "--agent", "random", "--limit", "10"], &run);
+    let e = eval(
+        &[
+            "--split",
+            "val_unseen",
+            "--agent",
+            "random",
+            "--limit",
+            "10",
+        ],
+        &run,
+    );
     assert!(!e.status.success());
     assert!(String::from_utf8_lossy(&e.stderr).contains("other arguments"));
 }
@@ -212,13 +403,34 @@ fn a_cut_last_line_is_repaired_on_resume() {
 #[test]
 fn bad_inputs_fail_with_clear_errors() {
     let f = fixture();
-    let e = eval(&["--split", "val_unseen", "--agent", "nosuch"], &f.root.join("x"));
+    let e = eval(
+        &["--split", "val_unseen", "--agent", "nosuch"],
+        &f.root.join("x"),
+    );
     assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("unknown agent"));
-    let e = eval(&["--split", "val_unseen", "--agent", "oracle", "--shard", "2/2"], &f.root.join("y"));
+    let e = eval(
+        &[
+            "--split",
+            "val_unseen",
+            "--agent",
+            "oracle",
+            "--shard",
+            "2/2",
+        ],
+        &f.root.join("y"),
+    );
     assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("--shard"));
     let e = eval(&["--split", "test", "--agent", "oracle"], &f.root.join("z"));
-    assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("needs the goal"), "{}", String::from_utf8_lossy(&e.stderr));
-    let e = bin().args(["data", "check"]).arg(f.root.join("nope.json.gz")).output().expect("run");
+    assert!(
+        !e.status.success() && String::from_utf8_lossy(&e.stderr).contains("needs the goal"),
+        "{}",
+        String::from_utf8_lossy(&e.stderr)
+    );
+    let e = bin()
+        .args(["data", "check"])
+        .arg(f.root.join("nope.json.gz"))
+        .output()
+        .expect("run");
     assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("nope.json.gz"));
 }
 
@@ -226,8 +438,22 @@ fn bad_inputs_fail_with_clear_errors() {
 fn render_writes_pictures() {
     let f = fixture();
     let out = f.root.join("pics");
-    ok(bin().arg("render").arg("--data").arg(&f.data).args(["--split", "val_unseen", "--episode", "1", "--out"]).arg(&out).output().expect("run"));
-    for name in ["panorama.png", "panorama_depth.png", "views.png", "depth_front.png", "lidar.png", "topdown.png"] {
+    ok(bin()
+        .arg("render")
+        .arg("--data")
+        .arg(&f.data)
+        .args(["--split", "val_unseen", "--episode", "1", "--out"])
+        .arg(&out)
+        .output()
+        .expect("run"));
+    for name in [
+        "panorama.png",
+        "panorama_depth.png",
+        "views.png",
+        "depth_front.png",
+        "lidar.png",
+        "topdown.png",
+    ] {
         let p = out.join(name);
         let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
         assert!(bytes.starts_with(b"\x89PNG"), "{name} is not a PNG");
