@@ -2,7 +2,6 @@
 //! follower paths and three instructions per path.
 
 use crate::env::WorldEnv;
-use crate::geodesic::DistanceField;
 use crate::house::{generate_house, HouseConfig};
 use crate::scene::{Category, Scene};
 use crate::speaker::{speak, Event};
@@ -221,13 +220,27 @@ fn sample_one(
     }
     let goal = goal?;
     let start_rooms: Vec<usize> = (0..scene.rooms.len()).filter(|&r| r != goal_room).collect();
-    let start_room = *start_rooms.choose(rng)?;
-    let start = random_point_in_room(world, start_room, 0.1, rng)?;
-    let field = DistanceField::compute(nav, goal)?;
-    let d0 = field.distance(nav, start);
-    if !(d0.is_finite() && d0 >= cfg.min_geodesic_m && d0 <= cfg.max_geodesic_m) {
-        return None;
+    env.place(
+        &scene_id(&scene.name),
+        Pose::new(Vec3::new(goal.x, 0.0, goal.y), 0.0),
+    )
+    .ok()?;
+    // Through the environment's cache, so that the follower below reuses it.
+    let field = env.field(Vec3::new(goal.x, 0.0, goal.y)).ok()?;
+    // One field serves several start candidates: the field is the expensive part.
+    let mut found = None;
+    for _ in 0..12 {
+        let start_room = *start_rooms.choose(rng)?;
+        let Some(start) = random_point_in_room(world, start_room, 0.1, rng) else {
+            continue;
+        };
+        let d0 = field.distance(nav, start);
+        if d0.is_finite() && d0 >= cfg.min_geodesic_m && d0 <= cfg.max_geodesic_m {
+            found = Some((start, d0));
+            break;
+        }
     }
+    let (start, d0) = found?;
     let corners = field.path(nav, start);
     if corners.len() < 2 {
         return None;
