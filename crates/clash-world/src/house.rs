@@ -407,9 +407,9 @@ fn style_room(id: usize, t: RoomType, rect: Rect, rng: &mut ChaCha8Rng) -> Room 
             WallPattern::Plain,
         ),
         RoomType::Bathroom => (
+            [110, 175, 200],
             [235, 235, 235],
-            [120, 180, 200],
-            FloorPattern::Checker,
+            FloorPattern::Tiles,
             [200, 235, 240],
             WallPattern::Tiled,
         ),

@@ -13,7 +13,7 @@ fn fnv1a(bytes: &[u8]) -> u64 {
     })
 }
 
-const HOUSE_HASH: u64 = 0xa1f97d8f0c7667a8;
+const HOUSE_HASH: u64 = 0xdf53f9186a31e522;
 const WALK_HASH: u64 = 0xceb74f8c122f8f0d;
 
 #[test]

@@ -40,27 +40,34 @@ fn houses_have_rooms_types_objects_and_colours_the_issue_asks_for() {
 
 #[test]
 fn room_types_look_different() {
-    // Each type has its own floor colour and pattern: no two types share both.
-    let s = (0..20)
+    // Two types look alike only if floor, second floor and wall colours are all close and the
+    // patterns are the same: no pair of types may.
+    let scenes = (0..20)
         .map(|seed| generate_house("h", seed, &HouseConfig::default()))
         .collect::<Vec<_>>();
-    let mut by_type: std::collections::BTreeMap<RoomType, ([u8; 3], String)> = Default::default();
-    for scene in &s {
+    let mut by_type: std::collections::BTreeMap<RoomType, &clash_world::scene::Room> =
+        Default::default();
+    for scene in &scenes {
         for r in &scene.rooms {
-            by_type.entry(r.room_type).or_insert((
-                r.floor_rgb,
-                format!("{:?}{:?}", r.floor_pattern, r.wall_pattern),
-            ));
+            by_type.entry(r.room_type).or_insert(r);
         }
     }
-    let entries: Vec<_> = by_type.values().collect();
-    for (i, a) in entries.iter().enumerate() {
-        for b in &entries[i + 1..] {
-            let dist: i32 = (0..3).map(|k| (a.0[k] as i32 - b.0[k] as i32).abs()).sum();
-            assert!(
-                dist > 40 || a.1 != b.1,
-                "two room types look alike: {a:?} {b:?}"
-            );
+    assert_eq!(by_type.len(), RoomType::ALL.len());
+    let close = |a: [u8; 3], b: [u8; 3]| {
+        (0..3)
+            .map(|k| (a[k] as i32 - b[k] as i32).abs())
+            .sum::<i32>()
+            < 60
+    };
+    let rooms: Vec<_> = by_type.values().collect();
+    for (i, a) in rooms.iter().enumerate() {
+        for b in &rooms[i + 1..] {
+            let alike = close(a.floor_rgb, b.floor_rgb)
+                && close(a.floor_rgb2, b.floor_rgb2)
+                && close(a.wall_rgb, b.wall_rgb)
+                && a.floor_pattern == b.floor_pattern
+                && a.wall_pattern == b.wall_pattern;
+            assert!(!alike, "{} and {} look alike", a.room_type, b.room_type);
         }
     }
 }

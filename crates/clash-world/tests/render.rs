@@ -55,7 +55,8 @@ fn views_go_clockwise_from_the_heading() {
 fn floor_is_seen_below_the_horizon_at_the_right_distance() {
     // The bottom row of a 90° view looks 45°·(1 − 1/W) down; from 1.25 m the floor is then
     // ≈ 1.25 m ahead in z-depth at the centre column.
-    let e = env(2.0, 3.5, 180.0, None);
+    // Facing +z from z = 0.5: the far wall is 3.5 m away, beyond where the bottom row meets the floor.
+    let e = env(2.0, 0.5, 180.0, None);
     let pano = e.render_panorama().expect("render");
     let front = pano.views[0].depth.as_ref().expect("depth");
     let w = front.width as f64;
@@ -104,7 +105,7 @@ fn rgb_sees_the_red_obstacle_ahead() {
     let e = env(2.0, 3.0, 0.0, Some(obstacle));
     let pano = e.render_panorama().expect("render");
     let rgb = pano.views[0].rgb.as_ref().expect("rgb");
-    // The obstacle (1 m tall, camera at 1.25 m) fills the image centre just below the horizon.
-    let [r, g, b] = rgb.pixel(rgb.width / 2, rgb.height / 2 + 10);
+    // 40 rows below the horizon the ray is at 0.71 m height when it reaches the box 1.5 m ahead.
+    let [r, g, b] = rgb.pixel(rgb.width / 2, rgb.height / 2 + 40);
     assert!(r > 120 && g < 60 && b < 60, "centre pixel {r},{g},{b}");
 }
