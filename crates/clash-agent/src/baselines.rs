@@ -1,7 +1,7 @@
 //! Baseline agents: VLN-CE's random and handcrafted agents, and an oracle that follows the
 //! geodesic path (it uses the goal, so it measures the world and the metrics, not a policy).
 
-use crate::{is_episode_over, Agent, AgentError};
+use crate::{act, Agent, AgentError};
 use clash_core::{Action, Environment, Episode, GeodesicFollower};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -49,11 +49,8 @@ impl Agent for RandomAgent {
                     break;
                 }
             }
-            match env.step(a) {
-                Ok(_) if a == Action::Stop => return Ok(()),
-                Ok(_) => {}
-                Err(e) if is_episode_over(&e) => return Ok(()),
-                Err(e) => return Err(e.into()),
+            if !act(env, a)? {
+                return Ok(());
             }
         }
     }
@@ -80,10 +77,8 @@ impl Agent for HandcraftedAgent {
             .chain(std::iter::repeat_n(Action::MoveForward, 37))
             .chain([Action::Stop]);
         for a in plan {
-            match env.step(a) {
-                Ok(_) => {}
-                Err(e) if is_episode_over(&e) => return Ok(()),
-                Err(e) => return Err(e.into()),
+            if !act(env, a)? {
+                return Ok(());
             }
         }
         Ok(())
@@ -119,11 +114,8 @@ impl Agent for OracleAgent {
                 .follower
                 .next_action(env, goal)?
                 .unwrap_or(Action::Stop);
-            match env.step(a) {
-                Ok(_) if a == Action::Stop => return Ok(()),
-                Ok(_) => {}
-                Err(e) if is_episode_over(&e) => return Ok(()),
-                Err(e) => return Err(e.into()),
+            if !act(env, a)? {
+                return Ok(());
             }
         }
     }

@@ -34,6 +34,16 @@ pub trait Agent: Send {
     ) -> Result<(), AgentError>;
 }
 
+/// Take one action. `Ok(false)` when the episode is over afterwards or already was: after
+/// STOP, or when the runner's step limit is reached.
+pub fn act(env: &mut dyn Environment, action: clash_core::Action) -> Result<bool, AgentError> {
+    match env.step(action) {
+        Ok(_) => Ok(action != clash_core::Action::Stop),
+        Err(e) if is_episode_over(&e) => Ok(false),
+        Err(e) => Err(e.into()),
+    }
+}
+
 /// Whether an environment error is the runner's normal end of episode.
 pub fn is_episode_over(e: &CoreError) -> bool {
     matches!(e, CoreError::EpisodeOver)

@@ -59,18 +59,12 @@ impl DistanceField {
         let r = 2i64;
         for dj in -r..=r {
             for di in -r..=r {
-                let (i, j) = (ti as i64 + di, tj as i64 + dj);
-                if i < 0
-                    || j < 0
-                    || i >= g.nx as i64
-                    || j >= g.nz as i64
-                    || !g.is_free(i as usize, j as usize)
-                {
+                let Some((i, j)) = g.free_cell(ti as i64 + di, tj as i64 + dj) else {
                     continue;
-                }
-                let c = g.centre(i as usize, j as usize);
+                };
+                let c = g.centre(i, j);
                 if g.line_of_sight(src_point, c) || (di == 0 && dj == 0) {
-                    let k = g.index(i as usize, j as usize);
+                    let k = g.index(i, j);
                     dist[k] = (c - src_point).length();
                     parent[k] = SOURCE;
                     heap.push(Entry(dist[k], k as u32));
@@ -227,18 +221,12 @@ pub fn nearest_free_cell(nav: &NavMap, p: DVec2, max_m: f64) -> Option<(usize, u
                 if di.abs() != ring && dj.abs() != ring {
                     continue;
                 }
-                let (i, j) = (ci + di, cj + dj);
-                if i < 0
-                    || j < 0
-                    || i >= g.nx as i64
-                    || j >= g.nz as i64
-                    || !g.is_free(i as usize, j as usize)
-                {
+                let Some((i, j)) = g.free_cell(ci + di, cj + dj) else {
                     continue;
-                }
-                let d = (g.centre(i as usize, j as usize) - p).length();
+                };
+                let d = (g.centre(i, j) - p).length();
                 if best.is_none_or(|(_, bd)| d < bd) {
-                    best = Some(((i as usize, j as usize), d));
+                    best = Some(((i, j), d));
                 }
             }
         }

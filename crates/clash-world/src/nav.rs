@@ -160,6 +160,15 @@ impl NavGrid {
     pub fn is_free(&self, i: usize, j: usize) -> bool {
         self.free[self.index(i, j)]
     }
+    /// The cell (i, j) if it lies on the grid and is free.
+    pub fn free_cell(&self, i: i64, j: i64) -> Option<(usize, usize)> {
+        (i >= 0
+            && j >= 0
+            && i < self.nx as i64
+            && j < self.nz as i64
+            && self.free[j as usize * self.nx + i as usize])
+            .then_some((i as usize, j as usize))
+    }
     /// Whether every cell the segment a→b passes through is free (a supercover walk).
     pub fn line_of_sight(&self, a: DVec2, b: DVec2) -> bool {
         let res = self.resolution_m;
@@ -194,11 +203,7 @@ impl NavGrid {
         } else {
             f64::INFINITY
         };
-        let nx = self.nx as i64;
-        let nz = self.nz as i64;
-        let free = |i: i64, j: i64| {
-            i >= 0 && j >= 0 && i < nx && j < nz && self.free[(j * nx + i) as usize]
-        };
+        let free = |i: i64, j: i64| self.free_cell(i, j).is_some();
         loop {
             if !free(i, j) {
                 return false;
