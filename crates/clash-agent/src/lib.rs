@@ -5,6 +5,7 @@
 //! agents treat as the normal end of their loop.
 
 pub mod baselines;
+pub mod hierarchical;
 
 use clash_core::{CoreError, Environment, Episode};
 use thiserror::Error;
@@ -19,6 +20,10 @@ pub enum AgentError {
     NeedsGoal { agent: String, episode_id: u64 },
     #[error("unknown agent `{0}` (known: {known})", known = KNOWN_AGENTS.join(", "))]
     Unknown(String),
+    #[error("{0}")]
+    Component(String),
+    #[error("bad agent option: {0}")]
+    Option(String),
 }
 
 /// An agent that navigates one episode at a time.
@@ -50,14 +55,65 @@ pub fn is_episode_over(e: &CoreError) -> bool {
 }
 
 /// The agents `clash eval --agent` knows in this build.
-pub const KNOWN_AGENTS: &[&str] = &["random", "handcrafted", "oracle"];
+pub const KNOWN_AGENTS: &[&str] = &["random", "handcrafted", "oracle", "oracle-hier"];
 
-/// Make an agent by name.
-pub fn make_agent(name: &str) -> Result<Box<dyn Agent>, AgentError> {
-    Ok(match name {
+/// Which agent and which parts: `--agent`, `--waypoints`, `--controller`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct AgentSpec {
+    pub name: String,
+    /// `lidar` or `learned`.
+    pub waypoints: String,
+    /// `tryout`, `slide` or `map`.
+    pub controller: String,
+}
+
+impl AgentSpec {
+    pub fn new(name: &str) -> Self {
+        Self {
+            name: name.into(),
+            waypoints: "lidar".into(),
+            controller: "slide".into(),
+        }
+    }
+    /// Whether the agent uses the hierarchical parts (and so the part flags matter).
+    pub fn is_hierarchical(&self) -> bool {
+        self.name == "oracle-hier"
+    }
+}
+
+/// Make a waypoint predictor by its command-line name.
+pub fn make_predictor(
+    name: &str,
+) -> Result<Box<dyn clash_waypoints::WaypointPredictor>, AgentError> {
+    match name {
+        "lidar" => Ok(Box::new(clash_waypoints::lidar::LidarWaypointPredictor::new(Default::default()).map_err(|e| AgentError::Option(e.to_string()))?)),
+        "learned" => Err(AgentError::Option("--waypoints learned needs the learned waypoint predictor, which this build does not have yet; use --waypoints lidar".into())),
+        other => Err(AgentError::Option(format!("unknown --waypoints `{other}` (known: lidar, learned)"))),
+    }
+}
+
+/// Make an agent.
+pub fn make_agent(spec: &AgentSpec) -> Result<Box<dyn Agent>, AgentError> {
+    Ok(match spec.name.as_str() {
         "random" => Box::new(RandomAgent::default()),
         "handcrafted" => Box::new(HandcraftedAgent),
         "oracle" => Box::new(OracleAgent::default()),
+        "oracle-hier" => {
+            let controller = clash_control::make_controller(&spec.controller).ok_or_else(|| {
+                AgentError::Option(format!(
+                    "unknown --controller `{}` (known: {})",
+                    spec.controller,
+                    clash_control::CONTROLLERS.join(", ")
+                ))
+            })?;
+            let label = format!("oracle-hier[{},{}]", spec.waypoints, spec.controller);
+            Box::new(hierarchical::HierarchicalAgent::new(
+                label,
+                make_predictor(&spec.waypoints)?,
+                Box::new(hierarchical::OracleHighLevel::default()),
+                controller,
+            ))
+        }
         other => return Err(AgentError::Unknown(other.to_string())),
     })
 }

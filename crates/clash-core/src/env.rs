@@ -25,6 +25,18 @@ pub trait Environment {
     fn pose(&self) -> Pose;
     /// Render the sensors at the current pose.
     fn observe(&mut self) -> Result<Observation, CoreError>;
+    /// Render only the parts asked for (an empty panorama or no LiDAR otherwise). Backends
+    /// where sensors cost time override it; the default renders everything.
+    fn observe_parts(&mut self, panorama: bool, lidar: bool) -> Result<Observation, CoreError> {
+        let mut o = self.observe()?;
+        if !panorama {
+            o.panorama.views.clear();
+        }
+        if !lidar {
+            o.lidar = None;
+        }
+        Ok(o)
+    }
     /// Shortest navigable distance (metres) between two points; `f64::INFINITY` when no path
     /// exists.
     fn geodesic_distance(&mut self, from: Vec3, to: Vec3) -> Result<f64, CoreError>;

@@ -95,6 +95,9 @@ impl Environment for Recorder<'_> {
     fn observe(&mut self) -> Result<Observation, CoreError> {
         self.inner.observe()
     }
+    fn observe_parts(&mut self, panorama: bool, lidar: bool) -> Result<Observation, CoreError> {
+        self.inner.observe_parts(panorama, lidar)
+    }
     fn geodesic_distance(&mut self, from: Vec3, to: Vec3) -> Result<f64, CoreError> {
         self.inner.geodesic_distance(from, to)
     }

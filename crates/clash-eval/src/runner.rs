@@ -62,6 +62,19 @@ pub struct RunManifest {
     pub options: BTreeMap<String, String>,
 }
 
+impl RunManifest {
+    /// The agent with its parts, as tables show it: `oracle-hier[lidar,map]`.
+    pub fn agent_label(&self) -> String {
+        match (
+            self.options.get("waypoints"),
+            self.options.get("controller"),
+        ) {
+            (Some(w), Some(c)) => format!("{}[{w},{c}]", self.agent),
+            _ => self.agent.clone(),
+        }
+    }
+}
+
 /// Inputs of an evaluation.
 pub struct EvalSpec<'a> {
     pub manifest: RunManifest,
@@ -317,7 +330,7 @@ pub fn write_outputs(
 ) -> Result<Summary, EvalError> {
     let summary = Summary::from_records(
         &manifest.split,
-        &manifest.agent,
+        &manifest.agent_label(),
         manifest.success_distance,
         records,
     );

@@ -40,14 +40,21 @@ pub struct NmsConfig {
 
 impl Default for NmsConfig {
     fn default() -> Self {
-        Self { mode: NmsMode::Clean, max_predictions: 5, sigma: (7.0, 5.0) }
+        Self {
+            mode: NmsMode::Clean,
+            max_predictions: 5,
+            sigma: (7.0, 5.0),
+        }
     }
 }
 
 impl NmsConfig {
     /// CLASH's window (10, 7).
     pub fn clash() -> Self {
-        Self { sigma: (10.0, 7.0), ..Self::default() }
+        Self {
+            sigma: (10.0, 7.0),
+            ..Self::default()
+        }
     }
 }
 
@@ -65,7 +72,9 @@ impl Peak {
     }
     /// Counter-clockwise heading relative to the agent.
     pub fn heading_rad(&self) -> f64 {
-        clash_core::wrap_angle_rad(-(self.angle_index as f64) * std::f64::consts::TAU / ANGLES as f64)
+        clash_core::wrap_angle_rad(
+            -(self.angle_index as f64) * std::f64::consts::TAU / ANGLES as f64,
+        )
     }
 }
 
@@ -80,7 +89,12 @@ pub fn softmax(logits: &[f32]) -> Result<Vec<f64>, WaypointError> {
 
 fn check(logits: &[f32]) -> Result<(), WaypointError> {
     if logits.len() != ANGLES * DISTANCES {
-        return Err(WaypointError::HeatmapShape { got: logits.len(), angles: ANGLES, distances: DISTANCES, expected: ANGLES * DISTANCES });
+        return Err(WaypointError::HeatmapShape {
+            got: logits.len(),
+            angles: ANGLES,
+            distances: DISTANCES,
+            expected: ANGLES * DISTANCES,
+        });
     }
     if let Some((index, &value)) = logits.iter().enumerate().find(|(_, v)| !v.is_finite()) {
         return Err(WaypointError::HeatmapValue { index, value });
@@ -114,7 +128,11 @@ pub fn nms(probs: &[f64], cfg: &NmsConfig) -> Vec<Peak> {
                     break;
                 }
                 let (ci, cj) = (k / DISTANCES, k % DISTANCES);
-                out.push(Peak { angle_index: ci, distance_index: cj, prob: probs[k] });
+                out.push(Peak {
+                    angle_index: ci,
+                    distance_index: cj,
+                    prob: probs[k],
+                });
                 for i in 0..ANGLES {
                     let di = (i as i64 - ci as i64).rem_euclid(ANGLES as i64);
                     let di = di.min(ANGLES as i64 - di) as f64;
@@ -150,7 +168,9 @@ pub fn nms(probs: &[f64], cfg: &NmsConfig) -> Vec<Peak> {
                         continue;
                     }
                     for x in 0..w {
-                        let dx = (x as f64 - mu_x).abs().min((x as f64 - mu_x + w as f64).abs());
+                        let dx = (x as f64 - mu_x)
+                            .abs()
+                            .min((x as f64 - mu_x + w as f64).abs());
                         if dx <= sd {
                             supp[y * w + x] = 0.0;
                         }
@@ -162,7 +182,11 @@ pub fn nms(probs: &[f64], cfg: &NmsConfig) -> Vec<Peak> {
                 for j in 0..w {
                     let v = output[(i + 1) * w + j];
                     if v > 0.0 {
-                        out.push(Peak { angle_index: i, distance_index: j, prob: v });
+                        out.push(Peak {
+                            angle_index: i,
+                            distance_index: j,
+                            prob: v,
+                        });
                     }
                 }
             }
@@ -172,9 +196,16 @@ pub fn nms(probs: &[f64], cfg: &NmsConfig) -> Vec<Peak> {
 }
 
 /// Logits → waypoints in the robot and world frames.
-pub fn decode(logits: &[f32], cfg: &NmsConfig, pose: &Pose) -> Result<Vec<Waypoint>, WaypointError> {
+pub fn decode(
+    logits: &[f32],
+    cfg: &NmsConfig,
+    pose: &Pose,
+) -> Result<Vec<Waypoint>, WaypointError> {
     let probs = softmax(logits)?;
-    Ok(nms(&probs, cfg).into_iter().map(|p| Waypoint::from_polar(pose, p.distance_m(), p.heading_rad(), p.prob)).collect())
+    Ok(nms(&probs, cfg)
+        .into_iter()
+        .map(|p| Waypoint::from_polar(pose, p.distance_m(), p.heading_rad(), p.prob))
+        .collect())
 }
 
 #[cfg(test)]
@@ -191,7 +222,9 @@ mod tests {
     }
 
     fn cells(p: &[Peak]) -> Vec<(usize, usize)> {
-        p.iter().map(|p| (p.angle_index, p.distance_index)).collect()
+        p.iter()
+            .map(|p| (p.angle_index, p.distance_index))
+            .collect()
     }
 
     /// Worked by hand. Peaks (angle, distance, p):
@@ -209,11 +242,27 @@ mod tests {
     /// reported in row-major order of the cropped map.
     #[test]
     fn worked_example_clean_and_reference() {
-        let m = map(&[(60, 6, 0.30), (55, 1, 0.20), (65, 2, 0.15), (118, 5, 0.10), (2, 5, 0.09), (90, 0, 0.05)]);
+        let m = map(&[
+            (60, 6, 0.30),
+            (55, 1, 0.20),
+            (65, 2, 0.15),
+            (118, 5, 0.10),
+            (2, 5, 0.09),
+            (90, 0, 0.05),
+        ]);
         let clean = nms(&m, &NmsConfig::default());
         assert_eq!(cells(&clean), vec![(60, 6), (118, 5), (90, 0)]);
-        let reference = nms(&m, &NmsConfig { mode: NmsMode::Reference, ..Default::default() });
-        assert_eq!(cells(&reference), vec![(2, 5), (55, 1), (60, 6), (90, 0), (118, 5)]);
+        let reference = nms(
+            &m,
+            &NmsConfig {
+                mode: NmsMode::Reference,
+                ..Default::default()
+            },
+        );
+        assert_eq!(
+            cells(&reference),
+            vec![(2, 5), (55, 1), (60, 6), (90, 0), (118, 5)]
+        );
     }
 
     /// The global maximum at angle 119 is found first in the padding row above angle 0 (its
@@ -222,9 +271,21 @@ mod tests {
     #[test]
     fn reference_loses_a_peak_in_the_padding_row() {
         let m = map(&[(119, 3, 0.5), (30, 3, 0.2), (60, 3, 0.1), (90, 3, 0.05)]);
-        let cfg = NmsConfig { max_predictions: 4, ..Default::default() };
-        assert_eq!(cells(&nms(&m, &cfg)), vec![(119, 3), (30, 3), (60, 3), (90, 3)]);
-        let r = nms(&m, &NmsConfig { mode: NmsMode::Reference, ..cfg });
+        let cfg = NmsConfig {
+            max_predictions: 4,
+            ..Default::default()
+        };
+        assert_eq!(
+            cells(&nms(&m, &cfg)),
+            vec![(119, 3), (30, 3), (60, 3), (90, 3)]
+        );
+        let r = nms(
+            &m,
+            &NmsConfig {
+                mode: NmsMode::Reference,
+                ..cfg
+            },
+        );
         // Iteration 1 picks pad row 0 (cropped); 2 picks row 120 = angle 119; 3 and 4 pick 30, 60.
         assert_eq!(cells(&r), vec![(30, 3), (60, 3), (119, 3)]);
     }
@@ -234,7 +295,15 @@ mod tests {
         let mut logits = vec![0.0f32; ANGLES * DISTANCES];
         logits[30 * DISTANCES + 7] = 20.0; // 90° clockwise = to the right, 2.0 m
         let pose = Pose::new(clash_core::Vec3::ZERO, 0.0);
-        let w = decode(&logits, &NmsConfig { max_predictions: 1, ..Default::default() }, &pose).expect("decode");
+        let w = decode(
+            &logits,
+            &NmsConfig {
+                max_predictions: 1,
+                ..Default::default()
+            },
+            &pose,
+        )
+        .expect("decode");
         assert_eq!(w.len(), 1);
         assert!((w[0].distance_m - 2.0).abs() < 1e-12);
         assert!((w[0].heading_rad + std::f64::consts::FRAC_PI_2).abs() < 1e-12);
@@ -244,9 +313,15 @@ mod tests {
 
     #[test]
     fn bad_heatmaps_are_errors() {
-        assert!(matches!(softmax(&[0.0; 100]), Err(WaypointError::HeatmapShape { got: 100, .. })));
+        assert!(matches!(
+            softmax(&[0.0; 100]),
+            Err(WaypointError::HeatmapShape { got: 100, .. })
+        ));
         let mut v = vec![0.0f32; ANGLES * DISTANCES];
         v[7] = f32::NAN;
-        assert!(matches!(softmax(&v), Err(WaypointError::HeatmapValue { index: 7, .. })));
+        assert!(matches!(
+            softmax(&v),
+            Err(WaypointError::HeatmapValue { index: 7, .. })
+        ));
     }
 }

@@ -31,7 +31,12 @@ impl Waypoint {
     pub fn from_polar(pose: &Pose, distance_m: f64, heading_rad: f64, score: f64) -> Self {
         let h = clash_core::wrap_angle_rad(heading_rad);
         let dir = clash_core::geometry::forward_from_heading(pose.heading_rad + h);
-        Self { distance_m, heading_rad: h, position: pose.position + dir * distance_m, score }
+        Self {
+            distance_m,
+            heading_rad: h,
+            position: pose.position + dir * distance_m,
+            score,
+        }
     }
 }
 
@@ -44,7 +49,12 @@ pub enum WaypointError {
     #[error("LiDAR scan: angle increment {0} is not a positive finite angle")]
     BadIncrement(f64),
     #[error("heatmap has {got} values, expected {angles} × {distances} = {expected}")]
-    HeatmapShape { got: usize, angles: usize, distances: usize, expected: usize },
+    HeatmapShape {
+        got: usize,
+        angles: usize,
+        distances: usize,
+        expected: usize,
+    },
     #[error("heatmap value {index} is {value} (not finite)")]
     HeatmapValue { index: usize, value: f32 },
     #[error("waypoint config: {0}")]
@@ -54,6 +64,14 @@ pub enum WaypointError {
 /// Anything that proposes waypoints from an observation.
 pub trait WaypointPredictor: Send {
     fn name(&self) -> &str;
+    /// Whether `predict` reads the panorama (the agent renders only what is needed).
+    fn needs_panorama(&self) -> bool {
+        false
+    }
+    /// Whether `predict` reads the LiDAR scan.
+    fn needs_lidar(&self) -> bool {
+        false
+    }
     /// Candidates around the agent. `obs` carries the sensors the predictor needs.
     fn predict(&mut self, obs: &clash_core::Observation) -> Result<Vec<Waypoint>, PredictError>;
 }

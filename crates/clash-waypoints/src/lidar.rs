@@ -74,6 +74,8 @@ pub struct LidarPrediction {
     pub invalid_rays: usize,
     /// Reachable navigable cells that were clustered.
     pub reachable_cells: usize,
+    /// Their centres in the robot frame (forward, left), the points K-means saw.
+    pub points: Vec<(f64, f64)>,
 }
 
 /// The predictor with its scratch buffers (reused between scans).
@@ -85,7 +87,10 @@ pub struct LidarWaypointPredictor {
 impl LidarWaypointPredictor {
     pub fn new(config: LidarConfig) -> Result<Self, WaypointError> {
         if config.grid_cells < 4 || !(config.resolution_m > 0.0) || config.clusters == 0 {
-            return Err(WaypointError::Config(format!("grid_cells {} / resolution {} / clusters {} are not usable", config.grid_cells, config.resolution_m, config.clusters)));
+            return Err(WaypointError::Config(format!(
+                "grid_cells {} / resolution {} / clusters {} are not usable",
+                config.grid_cells, config.resolution_m, config.clusters
+            )));
         }
         Ok(Self { config })
     }
@@ -107,7 +112,8 @@ impl LidarWaypointPredictor {
         let cell = |u: f64, v: f64| -> Option<usize> {
             let a = ((u + half) / res).floor();
             let b = ((v + half) / res).floor();
-            (a >= 0.0 && b >= 0.0 && (a as usize) < n && (b as usize) < n).then(|| b as usize * n + a as usize)
+            (a >= 0.0 && b >= 0.0 && (a as usize) < n && (b as usize) < n)
+                .then(|| b as usize * n + a as usize)
         };
         const UNKNOWN: u8 = 0;
         const FREE: u8 = 1;
@@ -125,7 +131,11 @@ impl LidarWaypointPredictor {
             let a = k as f64 * scan.angle_increment_rad;
             let (du, dv) = (a.cos(), a.sin());
             // Infinite = no return within range: free as far as the map reaches.
-            let free_to = if r.is_finite() { r.min(reach) } else { reach.min(scan.range_max_m.max(0.0)) };
+            let free_to = if r.is_finite() {
+                r.min(reach)
+            } else {
+                reach.min(scan.range_max_m.max(0.0))
+            };
             let steps = (free_to / (res * 0.5)).ceil() as usize;
             for s in 0..steps {
                 let t = s as f64 * res * 0.5;
@@ -149,12 +159,16 @@ impl LidarWaypointPredictor {
         }
         let dist = distance_transform(&state.iter().map(|s| *s == OCCUPIED).collect::<Vec<_>>(), n);
         let inflate_cells = (c.robot_radius_m + c.inflation_margin_m) / res;
-        let navigable: Vec<bool> = (0..n * n).map(|i| state[i] == FREE && dist[i] > inflate_cells).collect();
+        let navigable: Vec<bool> = (0..n * n)
+            .map(|i| state[i] == FREE && dist[i] > inflate_cells)
+            .collect();
         let centre = |i: usize| ((i % n) as f64 + 0.5) * res - half;
         let centre_v = |i: usize| ((i / n) as f64 + 0.5) * res - half;
         // Flood fill from navigable cells near the robot.
         let mut reachable = vec![false; n * n];
-        let mut stack: Vec<usize> = (0..n * n).filter(|&i| navigable[i] && centre(i).hypot(centre_v(i)) <= c.seed_radius_m).collect();
+        let mut stack: Vec<usize> = (0..n * n)
+            .filter(|&i| navigable[i] && centre(i).hypot(centre_v(i)) <= c.seed_radius_m)
+            .collect();
         for &i in &stack {
             reachable[i] = true;
         }
@@ -179,10 +193,18 @@ impl LidarWaypointPredictor {
                 visit(i + n);
             }
         }
-        let points: Vec<(f64, f64, usize)> = (0..n * n).filter(|&i| reachable[i]).map(|i| (centre(i), centre_v(i), i)).collect();
+        let points: Vec<(f64, f64, usize)> = (0..n * n)
+            .filter(|&i| reachable[i])
+            .map(|i| (centre(i), centre_v(i), i))
+            .collect();
         let reachable_cells = points.len();
         if points.is_empty() {
-            return Ok(LidarPrediction { waypoints: Vec::new(), invalid_rays: invalid, reachable_cells });
+            return Ok(LidarPrediction {
+                waypoints: Vec::new(),
+                invalid_rays: invalid,
+                reachable_cells,
+                points: Vec::new(),
+            });
         }
         let xy: Vec<(f64, f64)> = points.iter().map(|p| (p.0, p.1)).collect();
         let (centres, assign) = kmeans(&xy, c.clusters, c.max_iterations, c.tolerance_m, c.seed);
@@ -196,9 +218,17 @@ impl LidarWaypointPredictor {
             let best = members
                 .iter()
                 .copied()
-                .min_by(|&a, &b| ((xy[a].0 - cu).powi(2) + (xy[a].1 - cv).powi(2)).total_cmp(&((xy[b].0 - cu).powi(2) + (xy[b].1 - cv).powi(2))))
+                .min_by(|&a, &b| {
+                    ((xy[a].0 - cu).powi(2) + (xy[a].1 - cv).powi(2))
+                        .total_cmp(&((xy[b].0 - cu).powi(2) + (xy[b].1 - cv).powi(2)))
+                })
                 .unwrap_or(members[0]);
-            cands.push((xy[best].0, xy[best].1, members.len() as f64 / xy.len() as f64, points[best].2));
+            cands.push((
+                xy[best].0,
+                xy[best].1,
+                members.len() as f64 / xy.len() as f64,
+                points[best].2,
+            ));
         }
         cands.sort_by(|a, b| b.2.total_cmp(&a.2).then(a.3.cmp(&b.3)));
         let mut kept: Vec<(f64, f64, f64)> = Vec::new();
@@ -207,13 +237,24 @@ impl LidarWaypointPredictor {
             if clearance < c.min_obstacle_distance_m || u.hypot(v) < c.min_robot_distance_m {
                 continue;
             }
-            if kept.iter().any(|k| (k.0 - u).hypot(k.1 - v) < c.min_separation_m) {
+            if kept
+                .iter()
+                .any(|k| (k.0 - u).hypot(k.1 - v) < c.min_separation_m)
+            {
                 continue;
             }
             kept.push((u, v, share));
         }
-        let waypoints = kept.into_iter().map(|(u, v, share)| Waypoint::from_polar(pose, u.hypot(v), v.atan2(u), share)).collect();
-        Ok(LidarPrediction { waypoints, invalid_rays: invalid, reachable_cells })
+        let waypoints = kept
+            .into_iter()
+            .map(|(u, v, share)| Waypoint::from_polar(pose, u.hypot(v), v.atan2(u), share))
+            .collect();
+        Ok(LidarPrediction {
+            waypoints,
+            invalid_rays: invalid,
+            reachable_cells,
+            points: xy,
+        })
     }
 }
 
@@ -221,7 +262,10 @@ impl LidarWaypointPredictor {
 /// (Felzenszwalb & Huttenlocher's separable transform). Infinite where there is none.
 pub fn distance_transform(occupied: &[bool], n: usize) -> Vec<f64> {
     let inf = 1e20;
-    let mut f: Vec<f64> = occupied.iter().map(|&o| if o { 0.0 } else { inf }).collect();
+    let mut f: Vec<f64> = occupied
+        .iter()
+        .map(|&o| if o { 0.0 } else { inf })
+        .collect();
     let mut buf = vec![0.0; n];
     let mut out = vec![0.0; n];
     // Columns then rows, on squared distances.
@@ -239,7 +283,15 @@ pub fn distance_transform(occupied: &[bool], n: usize) -> Vec<f64> {
         edt_1d(&buf, &mut out);
         f[b * n..(b + 1) * n].copy_from_slice(&out);
     }
-    f.into_iter().map(|d| if d >= inf / 2.0 { f64::INFINITY } else { d.sqrt() }).collect()
+    f.into_iter()
+        .map(|d| {
+            if d >= inf / 2.0 {
+                f64::INFINITY
+            } else {
+                d.sqrt()
+            }
+        })
+        .collect()
 }
 
 /// 1-D squared distance transform of a sampled function (lower envelope of parabolas).
@@ -253,7 +305,8 @@ fn edt_1d(f: &[f64], d: &mut [f64]) {
     for q in 1..n {
         loop {
             let p = v[k];
-            let s = ((f[q] + (q * q) as f64) - (f[p] + (p * p) as f64)) / (2.0 * q as f64 - 2.0 * p as f64);
+            let s = ((f[q] + (q * q) as f64) - (f[p] + (p * p) as f64))
+                / (2.0 * q as f64 - 2.0 * p as f64);
             if s <= z[k] && k > 0 {
                 k -= 1;
                 continue;
@@ -283,7 +336,13 @@ fn edt_1d(f: &[f64], d: &mut [f64]) {
 }
 
 /// Lloyd's K-means with k-means++ seeding. Returns centres and the cluster of every point.
-pub fn kmeans(points: &[(f64, f64)], k: usize, max_iter: usize, tol: f64, seed: u64) -> (Vec<(f64, f64)>, Vec<usize>) {
+pub fn kmeans(
+    points: &[(f64, f64)],
+    k: usize,
+    max_iter: usize,
+    tol: f64,
+    seed: u64,
+) -> (Vec<(f64, f64)>, Vec<usize>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let k = k.min(points.len()).max(1);
     let d2 = |a: (f64, f64), b: (f64, f64)| (a.0 - b.0).powi(2) + (a.1 - b.1).powi(2);
@@ -360,8 +419,18 @@ mod tests {
         let d = distance_transform(&occ, n);
         for b in 0..n {
             for a in 0..n {
-                let brute = (0..n * n).filter(|&i| occ[i]).map(|i| (((i % n) as f64 - a as f64).powi(2) + ((i / n) as f64 - b as f64).powi(2)).sqrt()).fold(f64::INFINITY, f64::min);
-                assert!((d[b * n + a] - brute).abs() < 1e-9, "({a},{b}): {} vs {brute}", d[b * n + a]);
+                let brute = (0..n * n)
+                    .filter(|&i| occ[i])
+                    .map(|i| {
+                        (((i % n) as f64 - a as f64).powi(2) + ((i / n) as f64 - b as f64).powi(2))
+                            .sqrt()
+                    })
+                    .fold(f64::INFINITY, f64::min);
+                assert!(
+                    (d[b * n + a] - brute).abs() < 1e-9,
+                    "({a},{b}): {} vs {brute}",
+                    d[b * n + a]
+                );
             }
         }
     }
@@ -377,6 +446,28 @@ mod tests {
         let (c, _) = kmeans(&pts, 2, 100, 1e-9, 3);
         let mut c = c;
         c.sort_by(|a, b| a.0.total_cmp(&b.0));
-        assert!((c[0].0 - 0.245).abs() < 1e-9 && (c[1].0 - 10.245).abs() < 1e-9, "{c:?}");
+        assert!(
+            (c[0].0 - 0.245).abs() < 1e-9 && (c[1].0 - 10.245).abs() < 1e-9,
+            "{c:?}"
+        );
+    }
+}
+
+impl crate::WaypointPredictor for LidarWaypointPredictor {
+    fn name(&self) -> &str {
+        "lidar"
+    }
+    fn needs_lidar(&self) -> bool {
+        true
+    }
+    fn predict(
+        &mut self,
+        obs: &clash_core::Observation,
+    ) -> Result<Vec<Waypoint>, crate::PredictError> {
+        let scan = obs
+            .lidar
+            .as_ref()
+            .ok_or(crate::PredictError::Missing("a LiDAR scan"))?;
+        Ok(LidarWaypointPredictor::predict(self, scan, &obs.pose)?.waypoints)
     }
 }

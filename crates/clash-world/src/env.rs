@@ -223,6 +223,24 @@ impl Environment for WorldEnv {
         })
     }
 
+    fn observe_parts(&mut self, panorama: bool, lidar: bool) -> Result<Observation, CoreError> {
+        let panorama = if panorama {
+            self.render_panorama()?
+        } else {
+            Panorama { views: Vec::new() }
+        };
+        let lidar = if lidar {
+            Some(self.render_lidar()?)
+        } else {
+            None
+        };
+        Ok(Observation {
+            pose: self.pose,
+            panorama,
+            lidar,
+        })
+    }
+
     fn geodesic_distance(&mut self, from: Vec3, to: Vec3) -> Result<f64, CoreError> {
         let field = self.field(to)?;
         let world = self.world()?;

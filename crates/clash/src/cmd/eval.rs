@@ -1,7 +1,7 @@
 use crate::dataset::ensure_builtin;
 use crate::progress::bar;
 use anyhow::{bail, Context, Result};
-use clash_agent::make_agent;
+use clash_agent::{make_agent, AgentSpec};
 use clash_core::{ActionConfig, Environment, SensorConfig};
 use clash_data::Dataset;
 use clash_eval::report::sweep_table;
@@ -18,9 +18,16 @@ pub struct Args {
     data: Option<PathBuf>,
     #[arg(long)]
     split: String,
-    /// random, handcrafted or oracle.
+    /// random, handcrafted, oracle, or oracle-hier (hierarchical: waypoints → map → oracle
+    /// high-level policy → controller).
     #[arg(long)]
     agent: String,
+    /// Waypoint predictor of hierarchical agents: lidar or learned.
+    #[arg(long, default_value = "lidar")]
+    waypoints: String,
+    /// Low-level controller of hierarchical agents: tryout, slide or map.
+    #[arg(long, default_value = "slide")]
+    controller: String,
     /// Only the first N episodes of the split, in file order.
     #[arg(long)]
     limit: Option<usize>,
@@ -49,7 +56,12 @@ pub fn run(a: Args) -> Result<()> {
             .build_global()
             .context("setting up threads")?;
     }
-    make_agent(&a.agent)?;
+    let agent_spec = AgentSpec {
+        name: a.agent.clone(),
+        waypoints: a.waypoints.clone(),
+        controller: a.controller.clone(),
+    };
+    make_agent(&agent_spec)?;
     let data_dir = match &a.data {
         Some(d) => d.clone(),
         None => ensure_builtin()?,
@@ -94,7 +106,16 @@ pub fn run(a: Args) -> Result<()> {
         success_distance: a.success_distance,
         max_steps: a.max_steps,
         seed: a.seed,
-        options: Default::default(),
+        options: if agent_spec.is_hierarchical() {
+            [
+                ("waypoints".to_string(), a.waypoints.clone()),
+                ("controller".to_string(), a.controller.clone()),
+            ]
+            .into_iter()
+            .collect()
+        } else {
+            Default::default()
+        },
     };
     let spec = EvalSpec {
         manifest,
@@ -106,8 +127,7 @@ pub fn run(a: Args) -> Result<()> {
     let make_env = || -> Result<Box<dyn Environment>, String> {
         Ok(Box::new(WorldEnv::new(library.clone(), sensors, actions)))
     };
-    let agent_name = a.agent.clone();
-    let outcome = run_eval(&spec, &make_env, &|| make_agent(&agent_name), &|done, _| {
+    let outcome = run_eval(&spec, &make_env, &|| make_agent(&agent_spec), &|done, _| {
         pb.set_position(done as u64)
     })?;
     pb.finish_and_clear();

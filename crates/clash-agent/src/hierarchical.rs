@@ -1,0 +1,302 @@
+//! The hierarchical agent of ETPNav and CLASH: at each decision step, waypoints → topological
+//! map update → a high-level policy picks a ghost node or STOP → a controller walks there
+//! (back over visited nodes to the ghost's front, then to the ghost). The episode ends when
+//! the policy says STOP, when no ghost is left, or after `max_decisions` steps; the agent then
+//! walks to the visited node with the highest stop score and calls STOP.
+
+use crate::{act, AgentError};
+use clash_control::Controller;
+use clash_core::{Action, Environment, Episode, Observation, Pose};
+use clash_map::{Candidate, MapConfig, TopoMap};
+use clash_waypoints::WaypointPredictor;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// What a policy sees at a decision step.
+pub struct DecisionInput<'a> {
+    pub episode: &'a Episode,
+    pub map: &'a TopoMap,
+    /// Id of the visited node the agent stands at.
+    pub current: &'a str,
+    pub pose: Pose,
+    pub observation: &'a Observation,
+    pub step: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Choice {
+    Stop,
+    Ghost(String),
+}
+
+/// A policy's answer: the choice, the stop score stored on the current node, and the
+/// distribution over slots (`stop` and ghost ids) it chose from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Decision {
+    pub choice: Choice,
+    pub stop_score: f64,
+    pub probs: Vec<(String, f64)>,
+}
+
+/// Chooses among {stop} ∪ ghosts. RSMP and UCM implement it later.
+pub trait HighLevelPolicy: Send {
+    fn name(&self) -> String;
+    fn reset(&mut self, _episode: &Episode) {}
+    fn needs_panorama(&self) -> bool {
+        false
+    }
+    fn decide(
+        &mut self,
+        env: &mut dyn Environment,
+        input: &DecisionInput,
+    ) -> Result<Decision, AgentError>;
+}
+
+/// Picks the ghost geodesically closest to the goal; stops when within the success distance.
+/// Privileged (reads the goal): it measures the low level alone.
+#[derive(Debug, Clone)]
+pub struct OracleHighLevel {
+    pub success_distance_m: f64,
+}
+
+impl Default for OracleHighLevel {
+    fn default() -> Self {
+        Self {
+            success_distance_m: 3.0,
+        }
+    }
+}
+
+impl HighLevelPolicy for OracleHighLevel {
+    fn name(&self) -> String {
+        "oracle".into()
+    }
+    fn decide(
+        &mut self,
+        env: &mut dyn Environment,
+        input: &DecisionInput,
+    ) -> Result<Decision, AgentError> {
+        let goal = input
+            .episode
+            .goal_position()
+            .ok_or_else(|| AgentError::NeedsGoal {
+                agent: "oracle-hier".into(),
+                episode_id: input.episode.episode_id,
+            })?;
+        let here = env.geodesic_distance(input.pose.position, goal)?;
+        let mut probs = vec![(
+            "stop".to_string(),
+            if here <= self.success_distance_m {
+                1.0
+            } else {
+                0.0
+            },
+        )];
+        let mut best: Option<(String, f64)> = None;
+        for g in input.map.ghosts.values() {
+            let d = env.geodesic_distance(g.position, goal)?;
+            probs.push((g.id.clone(), 0.0));
+            if d.is_finite() && best.as_ref().is_none_or(|(_, bd)| d < *bd) {
+                best = Some((g.id.clone(), d));
+            }
+        }
+        let choice = match best {
+            Some((id, _)) if here > self.success_distance_m => Choice::Ghost(id),
+            _ => Choice::Stop,
+        };
+        if let Choice::Ghost(id) = &choice {
+            for p in &mut probs {
+                if &p.0 == id {
+                    p.1 = 1.0;
+                }
+            }
+        }
+        // Closer to the goal = better place to stop.
+        Ok(Decision {
+            choice,
+            stop_score: -here,
+            probs,
+        })
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HierarchicalConfig {
+    /// Decision steps per episode (ETPNav: max_traj_len 15).
+    pub max_decisions: usize,
+    pub map: MapConfig,
+}
+
+impl Default for HierarchicalConfig {
+    fn default() -> Self {
+        Self {
+            max_decisions: 15,
+            map: MapConfig::default(),
+        }
+    }
+}
+
+/// Counters of one episode, for logs and tables.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct HierarchicalStats {
+    pub decisions: usize,
+    pub waypoints_predicted: usize,
+    pub controller_calls: usize,
+    pub controller_failures: usize,
+}
+
+/// The hierarchical agent.
+pub struct HierarchicalAgent {
+    pub label: String,
+    pub predictor: Box<dyn WaypointPredictor>,
+    pub policy: Box<dyn HighLevelPolicy>,
+    pub controller: Box<dyn Controller>,
+    pub config: HierarchicalConfig,
+    pub last_map: Option<TopoMap>,
+    pub stats: HierarchicalStats,
+}
+
+impl HierarchicalAgent {
+    pub fn new(
+        label: impl Into<String>,
+        predictor: Box<dyn WaypointPredictor>,
+        policy: Box<dyn HighLevelPolicy>,
+        controller: Box<dyn Controller>,
+    ) -> Self {
+        Self {
+            label: label.into(),
+            predictor,
+            policy,
+            controller,
+            config: HierarchicalConfig::default(),
+            last_map: None,
+            stats: HierarchicalStats::default(),
+        }
+    }
+
+    /// Walk along visited nodes `path` (the first is where we are). `Ok(false)` if the episode ended.
+    fn walk(
+        &mut self,
+        env: &mut dyn Environment,
+        map: &TopoMap,
+        path: &[String],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<bool, AgentError> {
+        for id in path.iter().skip(1) {
+            let Some(node) = map.nodes.get(id) else {
+                continue;
+            };
+            if !self.go(env, node.position, rng)? {
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    }
+
+    fn go(
+        &mut self,
+        env: &mut dyn Environment,
+        target: clash_core::Vec3,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<bool, AgentError> {
+        let out = self.controller.go_to(env, target, rng)?;
+        self.stats.controller_calls += 1;
+        if !out.reached {
+            self.stats.controller_failures += 1;
+        }
+        Ok(!out.episode_over)
+    }
+}
+
+impl crate::Agent for HierarchicalAgent {
+    fn name(&self) -> String {
+        self.label.clone()
+    }
+
+    fn run_episode(
+        &mut self,
+        env: &mut dyn Environment,
+        episode: &Episode,
+        seed: u64,
+    ) -> Result<(), AgentError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut map = TopoMap::new(self.config.map);
+        self.controller.reset();
+        self.policy.reset(episode);
+        self.stats = HierarchicalStats::default();
+        let want_pano = self.predictor.needs_panorama() || self.policy.needs_panorama();
+        let want_lidar = self.predictor.needs_lidar();
+        for step in 0..self.config.max_decisions {
+            let obs = env.observe_parts(want_pano, want_lidar)?;
+            let waypoints = self.predictor.predict(&obs).map_err(|e| {
+                AgentError::Component(format!("waypoint predictor {}: {e}", self.predictor.name()))
+            })?;
+            self.stats.waypoints_predicted += waypoints.len();
+            let cands: Vec<Candidate> = waypoints
+                .iter()
+                .map(|w| Candidate {
+                    position: w.position,
+                    feature: Vec::new(),
+                })
+                .collect();
+            let cur = map.update(obs.pose.position, step, Vec::new(), &cands);
+            if map.ghosts.is_empty() {
+                break;
+            }
+            let decision = self.policy.decide(
+                env,
+                &DecisionInput {
+                    episode,
+                    map: &map,
+                    current: &cur,
+                    pose: obs.pose,
+                    observation: &obs,
+                    step,
+                },
+            )?;
+            self.stats.decisions += 1;
+            map.set_stop_score(&cur, decision.stop_score);
+            let ghost = match decision.choice {
+                Choice::Stop => break,
+                Choice::Ghost(g) => g,
+            };
+            let Some((front, _)) = map.ghost_front(&cur, &ghost) else {
+                // A ghost with no reachable front cannot be walked to: drop it.
+                map.consume_ghost(&ghost);
+                continue;
+            };
+            let path = map.path(&cur, &front).unwrap_or_default();
+            if !self.walk(env, &map, &path, &mut rng)? {
+                self.last_map = Some(map);
+                return Ok(());
+            }
+            let Some(g) = map.consume_ghost(&ghost) else {
+                continue;
+            };
+            if !self.go(env, g.position, &mut rng)? {
+                self.last_map = Some(map);
+                return Ok(());
+            }
+        }
+        // Go to the best place to stop, then stop.
+        let here = env.pose().position;
+        let from = map
+            .localize(here)
+            .map(str::to_string)
+            .or_else(|| map.current.clone());
+        if let (Some(from), Some(best)) = (from, map.best_stop_node().map(|n| n.id.clone())) {
+            if from != best {
+                let path = map.path(&from, &best).unwrap_or_default();
+                if !self.walk(env, &map.clone(), &path, &mut rng)? {
+                    self.last_map = Some(map);
+                    return Ok(());
+                }
+            }
+        }
+        act(env, Action::Stop)?;
+        self.last_map = Some(map);
+        Ok(())
+    }
+}

@@ -1,0 +1,128 @@
+//! Point-goal controllers: walk the agent to a waypoint with the low-level actions
+//! (paper Sec. "Local Navigation Controller").
+//!
+//! - [`tryout::Tryout`]: ETPNav's rotate-then-forward with the Tryout heuristic;
+//! - [`straight::SlideStraight`]: ETPNav's default with sliding on (rotate, then forward);
+//! - [`map::MapController`]: an occupancy grid built online from LiDAR, A* with inflation and
+//!   path following, replanning on collision: the stand-in for SLAM + `move_base`.
+//!
+//! A learned point-goal policy (DD-PPO) implements the same [`Controller`] trait later.
+
+pub mod map;
+pub mod straight;
+pub mod tryout;
+
+use clash_core::geometry::{heading_from_direction, wrap_angle_rad};
+use clash_core::{Action, CoreError, Environment, Vec3};
+use rand_chacha::ChaCha8Rng;
+
+/// What one `go_to` did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ControlOutcome {
+    /// Ended within the controller's tolerance of the target.
+    pub reached: bool,
+    pub steps: usize,
+    pub collisions: usize,
+    /// The episode ended (the runner's step limit) while walking.
+    pub episode_over: bool,
+}
+
+/// Walks to a target point.
+pub trait Controller: Send {
+    fn name(&self) -> &str;
+    /// Forget per-episode state (maps).
+    fn reset(&mut self) {}
+    fn go_to(
+        &mut self,
+        env: &mut dyn Environment,
+        target: Vec3,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<ControlOutcome, CoreError>;
+}
+
+/// Take one action, counting it. `Ok(false)` when the episode is over.
+pub(crate) fn act(
+    env: &mut dyn Environment,
+    a: Action,
+    out: &mut ControlOutcome,
+) -> Result<bool, CoreError> {
+    match env.step(a) {
+        Ok(o) => {
+            out.steps += 1;
+            if o.collided {
+                out.collisions += 1;
+            }
+            Ok(true)
+        }
+        Err(CoreError::EpisodeOver) => {
+            out.episode_over = true;
+            Ok(false)
+        }
+        Err(e) => Err(e),
+    }
+}
+
+/// One forward step; returns whether the position changed (and whether the episode goes on).
+pub(crate) fn forward(
+    env: &mut dyn Environment,
+    out: &mut ControlOutcome,
+) -> Result<(bool, bool), CoreError> {
+    let before = env.pose().position;
+    let alive = act(env, Action::MoveForward, out)?;
+    let moved = (env.pose().position - before).length() > 1e-4;
+    Ok((alive, moved))
+}
+
+/// Turn by `deg` counter-clockwise, quantised to the turn angle: `round(deg / unit)` turns,
+/// left up to 180°, right (the other way round) above, as ETPNav turns.
+pub(crate) fn turn_deg(
+    env: &mut dyn Environment,
+    deg: f64,
+    out: &mut ControlOutcome,
+) -> Result<bool, CoreError> {
+    let unit = env.action_config().turn_angle_deg;
+    let d = deg.rem_euclid(360.0);
+    let (action, amount) = if d > 180.0 {
+        (Action::TurnRight, 360.0 - d)
+    } else {
+        (Action::TurnLeft, d)
+    };
+    for _ in 0..(amount / unit).round() as usize {
+        if !act(env, action, out)? {
+            return Ok(false);
+        }
+    }
+    Ok(true)
+}
+
+/// Turn to face `target` (quantised).
+pub(crate) fn face(
+    env: &mut dyn Environment,
+    target: Vec3,
+    out: &mut ControlOutcome,
+) -> Result<bool, CoreError> {
+    let pose = env.pose();
+    let d = target - pose.position;
+    if (d.x * d.x + d.z * d.z).sqrt() < 1e-9 {
+        return Ok(true);
+    }
+    let err = wrap_angle_rad(heading_from_direction(d) - pose.heading_rad).to_degrees();
+    turn_deg(env, err, out)
+}
+
+pub(crate) fn horizontal_distance(a: Vec3, b: Vec3) -> f64 {
+    ((a.x - b.x).powi(2) + (a.z - b.z).powi(2)).sqrt()
+}
+
+/// Make a controller by its command-line name.
+pub fn make_controller(name: &str) -> Option<Box<dyn Controller>> {
+    Some(match name {
+        "tryout" => Box::new(tryout::Tryout::default()),
+        "slide" => Box::new(straight::SlideStraight),
+        "map" => Box::new(map::MapController::default()),
+        _ => return None,
+    })
+}
+
+/// Names `make_controller` knows.
+pub const CONTROLLERS: &[&str] = &["tryout", "slide", "map"];
