@@ -117,7 +117,7 @@ pub(crate) fn horizontal_distance(a: Vec3, b: Vec3) -> f64 {
 /// Make a controller by its command-line name.
 pub fn make_controller(name: &str) -> Option<Box<dyn Controller>> {
     Some(match name {
-        "tryout" => Box::new(tryout::Tryout::default()),
+        "tryout" => Box::new(tryout::Tryout),
         "slide" => Box::new(straight::SlideStraight),
         "map" => Box::new(map::MapController::default()),
         _ => return None,

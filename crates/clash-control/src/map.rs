@@ -38,7 +38,7 @@ impl Default for MapControllerConfig {
             resolution_m: 0.05,
             size_m: 40.0,
             robot_radius_m: 0.1,
-            inflation_margin_m: 0.05,
+            inflation_margin_m: 0.1,
             max_steps: 80,
             goal_tolerance_m: 0.25,
             lookahead_m: 0.5,
@@ -315,7 +315,7 @@ impl Controller for MapController {
                     continue;
                 }
             }
-            let p = path.as_ref().map(|p| p.as_slice()).unwrap_or(&[]);
+            let p = path.as_deref().unwrap_or(&[]);
             // Progress along the plan: the nearest path point, then the first one beyond the
             // lookahead distance after it.
             let d = |q: &[f64; 2]| ((q[0] - pos.x).powi(2) + (q[1] - pos.z).powi(2)).sqrt();

@@ -86,7 +86,11 @@ pub struct LidarWaypointPredictor {
 
 impl LidarWaypointPredictor {
     pub fn new(config: LidarConfig) -> Result<Self, WaypointError> {
-        if config.grid_cells < 4 || !(config.resolution_m > 0.0) || config.clusters == 0 {
+        if config.grid_cells < 4
+            || !config.resolution_m.is_finite()
+            || config.resolution_m <= 0.0
+            || config.clusters == 0
+        {
             return Err(WaypointError::Config(format!(
                 "grid_cells {} / resolution {} / clusters {} are not usable",
                 config.grid_cells, config.resolution_m, config.clusters
@@ -405,6 +409,25 @@ pub fn kmeans(
     (centres, assign)
 }
 
+impl crate::WaypointPredictor for LidarWaypointPredictor {
+    fn name(&self) -> &str {
+        "lidar"
+    }
+    fn needs_lidar(&self) -> bool {
+        true
+    }
+    fn predict(
+        &mut self,
+        obs: &clash_core::Observation,
+    ) -> Result<Vec<Waypoint>, crate::PredictError> {
+        let scan = obs
+            .lidar
+            .as_ref()
+            .ok_or(crate::PredictError::Missing("a LiDAR scan"))?;
+        Ok(LidarWaypointPredictor::predict(self, scan, &obs.pose)?.waypoints)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -450,24 +473,5 @@ mod tests {
             (c[0].0 - 0.245).abs() < 1e-9 && (c[1].0 - 10.245).abs() < 1e-9,
             "{c:?}"
         );
-    }
-}
-
-impl crate::WaypointPredictor for LidarWaypointPredictor {
-    fn name(&self) -> &str {
-        "lidar"
-    }
-    fn needs_lidar(&self) -> bool {
-        true
-    }
-    fn predict(
-        &mut self,
-        obs: &clash_core::Observation,
-    ) -> Result<Vec<Waypoint>, crate::PredictError> {
-        let scan = obs
-            .lidar
-            .as_ref()
-            .ok_or(crate::PredictError::Missing("a LiDAR scan"))?;
-        Ok(LidarWaypointPredictor::predict(self, scan, &obs.pose)?.waypoints)
     }
 }

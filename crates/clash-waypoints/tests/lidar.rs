@@ -5,7 +5,10 @@ use clash_waypoints::lidar::{LidarConfig, LidarWaypointPredictor};
 use clash_waypoints::WaypointError;
 
 /// Robot frame (u forward, v left) segments; ray k at angle k·1° counter-clockwise.
-fn scan(segments: &[((f64, f64), (f64, f64))], max_range: f64) -> LidarScan {
+/// A wall from one (u, v) point to another.
+type Segment = ((f64, f64), (f64, f64));
+
+fn scan(segments: &[Segment], max_range: f64) -> LidarScan {
     let rays = 360;
     let ranges = (0..rays)
         .map(|k| {

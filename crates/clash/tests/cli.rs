@@ -214,6 +214,62 @@ fn oracle_succeeds_random_does_not_and_files_have_the_contract_fields() {
 }
 
 #[test]
+fn hierarchical_oracle_walks_with_every_controller() {
+    let f = fixture();
+    for c in ["map", "tryout", "slide"] {
+        let out = f.root.join(format!("hier-{c}"));
+        let table = ok(eval(
+            &[
+                "--split",
+                "val_unseen",
+                "--agent",
+                "oracle-hier",
+                "--waypoints",
+                "lidar",
+                "--controller",
+                c,
+            ],
+            &out,
+        ));
+        assert!(
+            table.contains(&format!("oracle-hier[lidar,{c}]")),
+            "{table}"
+        );
+        let s = read_json(&out.join("summary.json"));
+        assert!(s["sr"].as_f64().expect("sr") >= 0.8, "{c}: {s}");
+    }
+    let e = eval(
+        &[
+            "--split",
+            "val_unseen",
+            "--agent",
+            "oracle-hier",
+            "--waypoints",
+            "learned",
+        ],
+        &f.root.join("hier-learned"),
+    );
+    assert!(
+        !e.status.success()
+            && String::from_utf8_lossy(&e.stderr).contains("learned waypoint predictor")
+    );
+    let e = eval(
+        &[
+            "--split",
+            "val_unseen",
+            "--agent",
+            "oracle-hier",
+            "--controller",
+            "nope",
+        ],
+        &f.root.join("hier-nope"),
+    );
+    assert!(
+        !e.status.success() && String::from_utf8_lossy(&e.stderr).contains("unknown --controller")
+    );
+}
+
+#[test]
 fn results_do_not_depend_on_threads_and_shards_merge_to_the_whole() {
     let f = fixture();
     let one = f.root.join("t1");

@@ -26,7 +26,7 @@ pub struct Args {
     #[arg(long, default_value = "lidar")]
     waypoints: String,
     /// Low-level controller of hierarchical agents: tryout, slide or map.
-    #[arg(long, default_value = "slide")]
+    #[arg(long, default_value = "map")]
     controller: String,
     /// Only the first N episodes of the split, in file order.
     #[arg(long)]
