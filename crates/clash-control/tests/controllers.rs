@@ -14,47 +14,7 @@ use std::sync::Arc;
 
 /// A 6 m × 6 m room (x, z ∈ [0, 6]) with optional floor obstacles.
 fn room(obstacles: &[Rect]) -> Scene {
-    let h = 2.5;
-    let walls = vec![
-        Box3::new([-0.1, 0.0, -0.1], [6.1, h, 0.0]),
-        Box3::new([-0.1, 0.0, 6.0], [6.1, h, 6.1]),
-        Box3::new([-0.1, 0.0, -0.1], [0.0, h, 6.1]),
-        Box3::new([6.0, 0.0, -0.1], [6.1, h, 6.1]),
-    ];
-    let objects = obstacles
-        .iter()
-        .enumerate()
-        .map(|(id, r)| Object {
-            id,
-            category: Category::Cabinet,
-            color: NamedColor::Red,
-            room: 0,
-            parts: vec![Part {
-                bounds: Box3::new([r.min[0], 0.0, r.min[1]], [r.max[0], 1.0, r.max[1]]),
-                rgb: [200, 40, 40],
-            }],
-        })
-        .collect();
-    Scene {
-        format_version: SCENE_FORMAT_VERSION,
-        name: "room".into(),
-        seed: 0,
-        ceiling_height_m: h,
-        footprint: Rect::new([-0.1, -0.1], [6.1, 6.1]),
-        rooms: vec![Room {
-            id: 0,
-            room_type: RoomType::Office,
-            rect: Rect::new([0.0, 0.0], [6.0, 6.0]),
-            floor_rgb: [110, 115, 120],
-            floor_rgb2: [110, 115, 120],
-            floor_pattern: FloorPattern::Carpet,
-            wall_rgb: [170, 205, 160],
-            wall_pattern: WallPattern::Plain,
-        }],
-        walls,
-        doorways: vec![],
-        objects,
-    }
+    Scene::box_room("room", 6.0, 6.0, obstacles)
 }
 
 /// Records the actions taken.

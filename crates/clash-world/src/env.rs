@@ -206,21 +206,11 @@ impl Environment for WorldEnv {
     }
 
     fn observe(&mut self) -> Result<Observation, CoreError> {
-        let panorama = if self.sensors.rgb || self.sensors.depth {
-            self.render_panorama()?
-        } else {
-            Panorama { views: Vec::new() }
-        };
-        let lidar = if self.sensors.lidar.enabled {
-            Some(self.render_lidar()?)
-        } else {
-            None
-        };
-        Ok(Observation {
-            pose: self.pose,
-            panorama,
-            lidar,
-        })
+        let (pano, lidar) = (
+            self.sensors.rgb || self.sensors.depth,
+            self.sensors.lidar.enabled,
+        );
+        self.observe_parts(pano, lidar)
     }
 
     fn observe_parts(&mut self, panorama: bool, lidar: bool) -> Result<Observation, CoreError> {

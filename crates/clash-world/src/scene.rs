@@ -309,6 +309,54 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// A single walled room with its floor over x ∈ [0, width], z ∈ [0, depth] (walls 0.1 m
+    /// thick outside it, ceiling 2.5 m) and 1 m tall red cabinets on the given floor
+    /// rectangles: a hand-built scene for tests, examples and controller tuning.
+    pub fn box_room(name: &str, width_m: f64, depth_m: f64, obstacles: &[Rect]) -> Scene {
+        let h = 2.5;
+        let (w, d) = (width_m, depth_m);
+        let walls = vec![
+            Box3::new([-0.1, 0.0, -0.1], [w + 0.1, h, 0.0]),
+            Box3::new([-0.1, 0.0, d], [w + 0.1, h, d + 0.1]),
+            Box3::new([-0.1, 0.0, -0.1], [0.0, h, d + 0.1]),
+            Box3::new([w, 0.0, -0.1], [w + 0.1, h, d + 0.1]),
+        ];
+        let objects = obstacles
+            .iter()
+            .enumerate()
+            .map(|(id, r)| Object {
+                id,
+                category: Category::Cabinet,
+                color: NamedColor::Red,
+                room: 0,
+                parts: vec![Part {
+                    bounds: Box3::new([r.min[0], 0.0, r.min[1]], [r.max[0], 1.0, r.max[1]]),
+                    rgb: NamedColor::Red.rgb(),
+                }],
+            })
+            .collect();
+        Scene {
+            format_version: SCENE_FORMAT_VERSION,
+            name: name.into(),
+            seed: 0,
+            ceiling_height_m: h,
+            footprint: Rect::new([-0.1, -0.1], [w + 0.1, d + 0.1]),
+            rooms: vec![Room {
+                id: 0,
+                room_type: RoomType::LivingRoom,
+                rect: Rect::new([-0.05, -0.05], [w + 0.05, d + 0.05]),
+                floor_rgb: [150, 100, 60],
+                floor_rgb2: [140, 90, 50],
+                floor_pattern: FloorPattern::Planks,
+                wall_rgb: [220, 200, 170],
+                wall_pattern: WallPattern::Plain,
+            }],
+            walls,
+            doorways: vec![],
+            objects,
+        }
+    }
+
     /// The room whose rectangle contains `p` (x, z), if any.
     pub fn room_at(&self, p: [f64; 2]) -> Option<&Room> {
         self.rooms.iter().find(|r| r.rect.contains(p))
