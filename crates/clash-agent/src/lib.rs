@@ -65,6 +65,22 @@ pub struct AgentSpec {
     pub waypoints: String,
     /// `tryout`, `slide` or `map`.
     pub controller: String,
+    /// Checkpoint folder of the learned waypoint predictor (default: [`default_cwp_checkpoint`]).
+    pub waypoint_checkpoint: Option<std::path::PathBuf>,
+}
+
+/// The shipped learned waypoint predictor: `$CLASH_MODELS_DIR/cwp-tiny`, else the
+/// `models/cwp-tiny` folder of the source tree this binary was built from, else
+/// `./models/cwp-tiny`.
+pub fn default_cwp_checkpoint() -> std::path::PathBuf {
+    if let Some(d) = std::env::var_os("CLASH_MODELS_DIR") {
+        return std::path::PathBuf::from(d).join("cwp-tiny");
+    }
+    let built = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/cwp-tiny");
+    if built.is_dir() {
+        return built;
+    }
+    std::path::PathBuf::from("models/cwp-tiny")
 }
 
 impl AgentSpec {
@@ -72,23 +88,40 @@ impl AgentSpec {
         Self {
             name: name.into(),
             waypoints: "lidar".into(),
-            controller: "slide".into(),
+            controller: "map".into(),
+            waypoint_checkpoint: None,
         }
     }
     /// Whether the agent uses the hierarchical parts (and so the part flags matter).
     pub fn is_hierarchical(&self) -> bool {
         self.name == "oracle-hier"
     }
+    /// Whether any part reads RGB (none does yet: the learned waypoint predictor reads depth).
+    pub fn needs_rgb(&self) -> bool {
+        false
+    }
 }
 
 /// Make a waypoint predictor by its command-line name.
 pub fn make_predictor(
     name: &str,
+    checkpoint: Option<&std::path::Path>,
 ) -> Result<Box<dyn clash_waypoints::WaypointPredictor>, AgentError> {
     match name {
-        "lidar" => Ok(Box::new(clash_waypoints::lidar::LidarWaypointPredictor::new(Default::default()).map_err(|e| AgentError::Option(e.to_string()))?)),
-        "learned" => Err(AgentError::Option("--waypoints learned needs the learned waypoint predictor, which this build does not have yet; use --waypoints lidar".into())),
-        other => Err(AgentError::Option(format!("unknown --waypoints `{other}` (known: lidar, learned)"))),
+        "lidar" => Ok(Box::new(
+            clash_waypoints::lidar::LidarWaypointPredictor::new(Default::default())
+                .map_err(|e| AgentError::Option(e.to_string()))?,
+        )),
+        "learned" => {
+            let dir = checkpoint
+                .map(std::path::Path::to_path_buf)
+                .unwrap_or_else(default_cwp_checkpoint);
+            let p = clash_cwp::LearnedWaypointPredictor::load(&dir).map_err(|e| AgentError::Option(format!("learned waypoint predictor: {e} (train one with `clash train waypoints`, or pass --waypoint-checkpoint)")))?;
+            Ok(Box::new(p))
+        }
+        other => Err(AgentError::Option(format!(
+            "unknown --waypoints `{other}` (known: lidar, learned)"
+        ))),
     }
 }
 
@@ -109,7 +142,7 @@ pub fn make_agent(spec: &AgentSpec) -> Result<Box<dyn Agent>, AgentError> {
             let label = format!("oracle-hier[{},{}]", spec.waypoints, spec.controller);
             Box::new(hierarchical::HierarchicalAgent::new(
                 label,
-                make_predictor(&spec.waypoints)?,
+                make_predictor(&spec.waypoints, spec.waypoint_checkpoint.as_deref())?,
                 Box::new(hierarchical::OracleHighLevel::default()),
                 controller,
             ))

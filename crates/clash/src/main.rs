@@ -32,6 +32,13 @@ enum Command {
     Merge(cmd::eval::MergeArgs),
     /// Write pictures of a scene: panorama, views, depth, LiDAR, top-down map.
     Render(cmd::render::Args),
+    /// Train models on the built-in world.
+    Train {
+        #[command(subcommand)]
+        command: cmd::train::Command,
+    },
+    /// How well a learned waypoint predictor covers the target waypoints.
+    EvalWaypoints(cmd::train::EvalWaypointArgs),
     /// Benchmarks that print a table.
     Bench {
         #[command(subcommand)]
@@ -57,6 +64,8 @@ fn main() {
         Command::Merge(a) => cmd::eval::merge(a),
         Command::Render(a) => cmd::render::run(a),
         Command::Bench { command } => cmd::bench::run(command),
+        Command::Train { command } => cmd::train::run(command),
+        Command::EvalWaypoints(a) => cmd::train::eval_waypoints(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

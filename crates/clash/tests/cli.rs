@@ -238,6 +238,23 @@ fn hierarchical_oracle_walks_with_every_controller() {
         let s = read_json(&out.join("summary.json"));
         assert!(s["sr"].as_f64().expect("sr") >= 0.8, "{c}: {s}");
     }
+    // The shipped learned waypoint predictor.
+    let out = f.root.join("hier-learned");
+    ok(eval(
+        &[
+            "--split",
+            "val_unseen",
+            "--agent",
+            "oracle-hier",
+            "--waypoints",
+            "learned",
+            "--controller",
+            "tryout",
+        ],
+        &out,
+    ));
+    let s = read_json(&out.join("summary.json"));
+    assert!(s["sr"].as_f64().expect("sr") >= 0.7, "learned: {s}");
     let e = eval(
         &[
             "--split",
@@ -246,12 +263,16 @@ fn hierarchical_oracle_walks_with_every_controller() {
             "oracle-hier",
             "--waypoints",
             "learned",
+            "--waypoint-checkpoint",
+            "/nonexistent",
         ],
-        &f.root.join("hier-learned"),
+        &f.root.join("hier-learned-missing"),
     );
     assert!(
         !e.status.success()
-            && String::from_utf8_lossy(&e.stderr).contains("learned waypoint predictor")
+            && String::from_utf8_lossy(&e.stderr).contains("/nonexistent/config.json"),
+        "{}",
+        String::from_utf8_lossy(&e.stderr)
     );
     let e = eval(
         &[
@@ -267,6 +288,39 @@ fn hierarchical_oracle_walks_with_every_controller() {
     assert!(
         !e.status.success() && String::from_utf8_lossy(&e.stderr).contains("unknown --controller")
     );
+}
+
+#[test]
+fn train_waypoints_writes_a_checkpoint_that_eval_waypoints_reads() {
+    let f = fixture();
+    let ck = f.root.join("cwp");
+    let out = ok(bin()
+        .args([
+            "train",
+            "waypoints",
+            "--samples",
+            "60",
+            "--val-samples",
+            "20",
+            "--steps",
+            "10",
+            "--data",
+        ])
+        .arg(&f.data)
+        .arg("--out")
+        .arg(&ck)
+        .output()
+        .expect("run"));
+    assert!(out.contains("recall@0.5 m"), "{out}");
+    assert!(ck.join("model.safetensors").is_file() && ck.join("config.json").is_file());
+    let out = ok(bin()
+        .args(["eval-waypoints", "--samples", "10", "--data"])
+        .arg(&f.data)
+        .arg("--checkpoint")
+        .arg(&ck)
+        .output()
+        .expect("run"));
+    assert!(out.contains("learned (CWP tiny, depth) | 10 |"), "{out}");
 }
 
 #[test]

@@ -28,6 +28,9 @@ pub struct Args {
     /// Low-level controller of hierarchical agents: tryout, slide or map.
     #[arg(long, default_value = "map")]
     controller: String,
+    /// Checkpoint folder of the learned waypoint predictor (default: the shipped models/cwp-tiny).
+    #[arg(long)]
+    waypoint_checkpoint: Option<PathBuf>,
     /// Only the first N episodes of the split, in file order.
     #[arg(long)]
     limit: Option<usize>,
@@ -60,6 +63,7 @@ pub fn run(a: Args) -> Result<()> {
         name: a.agent.clone(),
         waypoints: a.waypoints.clone(),
         controller: a.controller.clone(),
+        waypoint_checkpoint: a.waypoint_checkpoint.clone(),
     };
     make_agent(&agent_spec)?;
     let data_dir = match &a.data {
@@ -96,7 +100,10 @@ pub fn run(a: Args) -> Result<()> {
         ..Default::default()
     };
     // Baseline agents look at no image: render nothing (the agent asks via observe()).
-    let sensors = SensorConfig::default();
+    let sensors = SensorConfig {
+        rgb: agent_spec.needs_rgb(),
+        ..SensorConfig::default()
+    };
     let manifest = RunManifest {
         split: a.split.clone(),
         agent: a.agent.clone(),

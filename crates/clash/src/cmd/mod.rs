@@ -3,3 +3,4 @@ pub mod data;
 pub mod eval;
 pub mod gen;
 pub mod render;
+pub mod train;

@@ -1,0 +1,292 @@
+//! `clash train waypoints` and `clash eval-waypoints`: the learned waypoint predictor on the
+//! built-in world.
+
+use crate::dataset::ensure_builtin;
+use crate::progress::bar;
+use anyhow::{bail, Context, Result};
+use clash_core::{ActionConfig, Environment, Pose, SensorConfig, Vec3};
+use clash_cwp::predictor::{save_checkpoint, CheckpointConfig};
+use clash_cwp::targets::{target_heatmap, target_waypoints, CoverageAcc};
+use clash_cwp::train::{evaluate_loss, train, Sample, TrainConfig};
+use clash_cwp::{CwpConfig, LearnedWaypointPredictor};
+use clash_waypoints::heatmap::NmsConfig;
+use clash_waypoints::lidar::LidarWaypointPredictor;
+use clash_waypoints::Waypoint;
+use clash_world::{SceneLibrary, WorldEnv};
+use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+#[derive(clap::Subcommand)]
+pub enum Command {
+    /// Train the learned waypoint predictor (CWP) on the built-in train scenes.
+    Waypoints(WaypointArgs),
+}
+
+#[derive(clap::Args)]
+pub struct WaypointArgs {
+    /// Dataset directory (its scenes are used); the built-in default when left out.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Checkpoint folder to write.
+    #[arg(long, default_value = "models/cwp-tiny")]
+    out: PathBuf,
+    /// Training poses (random navigable poses in the train scenes).
+    #[arg(long, default_value_t = 8000)]
+    samples: usize,
+    /// Validation poses (in the val_unseen scenes).
+    #[arg(long, default_value_t = 500)]
+    val_samples: usize,
+    #[arg(long, default_value_t = 3000)]
+    steps: usize,
+    #[arg(long, default_value_t = 32)]
+    batch: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+/// One pose with its panorama depth features and target waypoints.
+struct Posed {
+    sample: Option<Sample>,
+    obs: clash_core::Observation,
+    targets: Vec<Waypoint>,
+}
+
+fn scene_names(data: &std::path::Path, prefix: &str) -> Result<Vec<String>> {
+    let mut names: Vec<String> = std::fs::read_dir(data.join("scenes"))
+        .with_context(|| format!("reading {}", data.join("scenes").display()))?
+        .flatten()
+        .filter_map(|e| {
+            e.file_name()
+                .to_str()
+                .and_then(|n| n.strip_suffix(".json"))
+                .map(str::to_string)
+        })
+        .filter(|n| n.starts_with(prefix))
+        .collect();
+    names.sort();
+    if names.is_empty() {
+        bail!("no `{prefix}*` scenes in {}", data.join("scenes").display());
+    }
+    Ok(names)
+}
+
+/// Random navigable poses in `scenes`, rendered (depth only, `depth_px`²) with targets.
+fn make_samples(
+    lib: &Arc<SceneLibrary>,
+    scenes: &[String],
+    n: usize,
+    seed: u64,
+    cfg: &CwpConfig,
+    depth_px: usize,
+    what: &str,
+) -> Result<Vec<Posed>> {
+    let lidar = LidarWaypointPredictor::new(Default::default())?;
+    let pb = bar(n, what);
+    let out: Vec<Result<Posed>> = (0..n)
+        .into_par_iter()
+        .map(|k| {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+                seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            );
+            let name = &scenes[k % scenes.len()];
+            let world = lib.get(name)?;
+            let fp = world.scene.footprint;
+            let sensors = SensorConfig {
+                rgb: false,
+                depth_size_px: depth_px,
+                ..Default::default()
+            };
+            let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
+            let pose = loop {
+                let p = glam::DVec2::new(
+                    rng.gen_range(fp.min[0]..fp.max[0]),
+                    rng.gen_range(fp.min[1]..fp.max[1]),
+                );
+                if world.nav.clearance(p) > 0.05 {
+                    break Pose::new(
+                        Vec3::new(p.x, 0.0, p.y),
+                        rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI),
+                    );
+                }
+            };
+            env.place(name, pose)?;
+            let obs = env.observe_parts(true, false)?;
+            let targets = target_waypoints(&mut env, &lidar, 3.0)?;
+            let features = clash_cwp::features::depth_features(
+                &obs.panorama,
+                cfg.views,
+                cfg.depth_grid,
+                cfg.depth_max_m,
+            )?;
+            let sample = target_heatmap(&targets).map(|target| Sample { features, target });
+            pb.inc(1);
+            Ok(Posed {
+                sample,
+                obs,
+                targets,
+            })
+        })
+        .collect();
+    pb.finish_and_clear();
+    out.into_iter().collect()
+}
+
+pub fn run(c: Command) -> Result<()> {
+    match c {
+        Command::Waypoints(a) => waypoints(a),
+    }
+}
+
+fn waypoints(a: WaypointArgs) -> Result<()> {
+    let data = match &a.data {
+        Some(d) => d.clone(),
+        None => ensure_builtin()?,
+    };
+    let lib = Arc::new(SceneLibrary::new(data.join("scenes"), Default::default()));
+    let cfg = CwpConfig::tiny();
+    let t0 = std::time::Instant::now();
+    let train_scenes = scene_names(&data, "train-")?;
+    let val_scenes = scene_names(&data, "val_unseen-")?;
+    let train_set: Vec<Sample> = make_samples(
+        &lib,
+        &train_scenes,
+        a.samples,
+        a.seed,
+        &cfg,
+        64,
+        "train poses",
+    )?
+    .into_iter()
+    .filter_map(|p| p.sample)
+    .collect();
+    let val = make_samples(
+        &lib,
+        &val_scenes,
+        a.val_samples,
+        a.seed ^ 0xBEEF,
+        &cfg,
+        256,
+        "val poses",
+    )?;
+    let val_set: Vec<Sample> = val.iter().filter_map(|p| p.sample.clone()).collect();
+    println!(
+        "{} training samples, {} validation samples ({:.0} s)",
+        train_set.len(),
+        val_set.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    let tc = TrainConfig {
+        steps: a.steps,
+        batch: a.batch,
+        lr: a.lr,
+        seed: a.seed,
+        ..Default::default()
+    };
+    let pb = bar(tc.steps, "training");
+    let mut ema = None::<f32>;
+    let (varmap, model) = train(cfg, &tc, &train_set, &mut |step, loss| {
+        let e = ema.map_or(loss, |e| 0.98 * e + 0.02 * loss);
+        ema = Some(e);
+        pb.set_position(step as u64 + 1);
+        if step % 20 == 0 {
+            pb.set_message(format!("loss {e:.3}"));
+        }
+    })?;
+    pb.finish_and_clear();
+    let val_loss = evaluate_loss(&model, &val_set)?;
+    let nms = NmsConfig::default();
+    let ckpt = CheckpointConfig {
+        model: cfg,
+        nms,
+        training: serde_json::json!({
+            "data": data.display().to_string(), "samples": train_set.len(), "train": tc,
+            "val_samples": val_set.len(), "val_loss": val_loss, "seconds": t0.elapsed().as_secs_f64(),
+            "command": format!("clash train waypoints --samples {} --steps {} --batch {} --lr {} --seed {}", a.samples, a.steps, a.batch, a.lr, a.seed),
+        }),
+    };
+    save_checkpoint(&a.out, &varmap, &ckpt)?;
+    let learned = LearnedWaypointPredictor::load(&a.out)?;
+    let report = coverage_table(&learned, &val)?;
+    println!(
+        "validation loss {val_loss:.4}; checkpoint written to {} ({:.0} s total)\n\n{report}",
+        a.out.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn coverage_table(learned: &LearnedWaypointPredictor, val: &[Posed]) -> Result<String> {
+    let lidar = LidarWaypointPredictor::new(Default::default())?;
+    let mut acc_l = CoverageAcc::default();
+    let mut acc_r = CoverageAcc::default();
+    for p in val {
+        let pred = learned.predict_waypoints(&p.obs)?;
+        acc_l.add(&pred, &p.targets, 0.5);
+        // The LiDAR row predicts from the scan the targets were derived from: an upper bound,
+        // not a fair rival.
+        let _ = &lidar;
+        acc_r.add(&p.targets, &p.targets, 0.5);
+    }
+    let (l, r) = (acc_l.finish(), acc_r.finish());
+    let row = |name: &str, c: &clash_cwp::targets::Coverage| {
+        format!(
+            "| {name} | {} | {:.3} | {:.3} | {:.2} | {:.2} | {:.3} |\n",
+            c.samples,
+            c.recall,
+            c.precision,
+            c.mean_predicted,
+            c.mean_targets,
+            c.mean_target_error_m
+        )
+    };
+    Ok(format!(
+        "| predictor (val_unseen poses) | poses | recall@0.5 m | precision@0.5 m | predicted / pose | targets / pose | mean target error (m) |\n|---|---:|---:|---:|---:|---:|---:|\n{}",
+        row("learned (CWP tiny, depth)", &l) + &row("targets themselves (sanity: 1.0)", &r)
+    ))
+}
+
+#[derive(clap::Args)]
+pub struct EvalWaypointArgs {
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Checkpoint folder (default: the shipped models/cwp-tiny).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    #[arg(long, default_value_t = 500)]
+    samples: usize,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+/// How well the learned predictor's waypoints cover the targets on val_unseen poses.
+pub fn eval_waypoints(a: EvalWaypointArgs) -> Result<()> {
+    let data = match &a.data {
+        Some(d) => d.clone(),
+        None => ensure_builtin()?,
+    };
+    let dir = a
+        .checkpoint
+        .clone()
+        .unwrap_or_else(clash_agent::default_cwp_checkpoint);
+    let learned = LearnedWaypointPredictor::load(&dir)?;
+    let lib = Arc::new(SceneLibrary::new(data.join("scenes"), Default::default()));
+    let val = make_samples(
+        &lib,
+        &scene_names(&data, "val_unseen-")?,
+        a.samples,
+        a.seed,
+        &learned.model.config,
+        256,
+        "val poses",
+    )?;
+    println!(
+        "checkpoint {}\n\n{}",
+        dir.display(),
+        coverage_table(&learned, &val)?
+    );
+    Ok(())
+}
