@@ -291,6 +291,34 @@ fn hierarchical_oracle_walks_with_every_controller() {
 }
 
 #[test]
+fn sliding_off_is_recorded_and_tryout_copes_with_it() {
+    let f = fixture();
+    let out = f.root.join("no-slide");
+    ok(eval(
+        &[
+            "--split",
+            "val_unseen",
+            "--agent",
+            "oracle-hier",
+            "--controller",
+            "tryout",
+            "--no-sliding",
+        ],
+        &out,
+    ));
+    assert_eq!(
+        read_json(&out.join("run.json"))["options"]["sliding"],
+        "off"
+    );
+    assert!(
+        read_json(&out.join("summary.json"))["sr"]
+            .as_f64()
+            .expect("sr")
+            >= 0.8
+    );
+}
+
+#[test]
 fn train_waypoints_writes_a_checkpoint_that_eval_waypoints_reads() {
     let f = fixture();
     let ck = f.root.join("cwp");

@@ -47,6 +47,9 @@ pub struct Args {
     max_steps: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Turn off sliding along obstacles (R2R-CE slides; ETPNav ran Tryout with sliding off).
+    #[arg(long)]
+    no_sliding: bool,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -91,10 +94,11 @@ pub fn run(a: Args) -> Result<()> {
         Some((i, n)) => shard(&episodes, i, n).to_vec(),
         None => episodes,
     };
-    let library = Arc::new(SceneLibrary::new(
-        data_dir.join("scenes"),
-        Default::default(),
-    ));
+    let nav = clash_world::nav::NavConfig {
+        allow_sliding: !a.no_sliding,
+        ..Default::default()
+    };
+    let library = Arc::new(SceneLibrary::new(data_dir.join("scenes"), nav));
     let actions = ActionConfig {
         max_steps: a.max_steps,
         ..Default::default()
@@ -113,15 +117,26 @@ pub fn run(a: Args) -> Result<()> {
         success_distance: a.success_distance,
         max_steps: a.max_steps,
         seed: a.seed,
-        options: if agent_spec.is_hierarchical() {
-            [
-                ("waypoints".to_string(), a.waypoints.clone()),
-                ("controller".to_string(), a.controller.clone()),
-            ]
-            .into_iter()
-            .collect()
-        } else {
-            Default::default()
+        options: {
+            let mut o = std::collections::BTreeMap::new();
+            if agent_spec.is_hierarchical() {
+                o.insert("waypoints".to_string(), a.waypoints.clone());
+                o.insert("controller".to_string(), a.controller.clone());
+                if a.waypoints == "learned" {
+                    let ckpt = a
+                        .waypoint_checkpoint
+                        .clone()
+                        .unwrap_or_else(clash_agent::default_cwp_checkpoint);
+                    o.insert(
+                        "waypoint_checkpoint".to_string(),
+                        ckpt.display().to_string(),
+                    );
+                }
+            }
+            if a.no_sliding {
+                o.insert("sliding".to_string(), "off".to_string());
+            }
+            o
         },
     };
     let spec = EvalSpec {
