@@ -9,6 +9,7 @@ use clash_core::{
     StepOutcome, Vec3,
 };
 use glam::DVec2;
+use rayon::prelude::*;
 use std::collections::VecDeque;
 use std::sync::Arc;
 
@@ -111,7 +112,10 @@ impl WorldEnv {
         let eye = self.eye(world);
         let s = &self.sensors;
         let n = s.num_views.max(1);
+        // Views render in parallel (rayon): a single agent gets all cores, and inside a
+        // parallel evaluation the pool just interleaves them with other episodes.
         let views = (0..n)
+            .into_par_iter()
             .map(|i| {
                 // View i looks i·(360°/n) clockwise of the agent's heading.
                 let heading = self.pose.heading_rad - std::f64::consts::TAU * i as f64 / n as f64;

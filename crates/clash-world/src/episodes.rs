@@ -350,22 +350,30 @@ fn path_events(
             ));
         }
     }
-    // Rooms along the dense path.
+    // Rooms along the dense path. A path that clips the corner of a room near a doorway for a
+    // step or two has not entered it: a room counts once the path stays in it for at least
+    // `MIN_STAY` locations (or ends there).
+    const MIN_STAY: usize = 4;
     let room_of = |p: DVec2| scene.room_at([p.x, p.y]).map(|r| r.id);
-    let mut current = room_of(dense[0]);
+    let rooms: Vec<Option<usize>> = dense.iter().map(|p| room_of(*p)).collect();
+    let mut current = rooms[0];
     let mut exited = false;
-    for (k, p) in dense.iter().enumerate() {
-        let r = room_of(*p);
-        if r.is_some() && r != current {
+    let mut k = 0;
+    while k < rooms.len() {
+        let r = rooms[k];
+        let run = rooms[k..].iter().take_while(|x| **x == r).count();
+        let stays = run >= MIN_STAY || k + run == rooms.len();
+        if r.is_some() && r != current && stays {
             if let (Some(prev), false) = (current, exited) {
                 timed.push((arc[k] - 0.01, Event::Exit(scene.rooms[prev].room_type)));
                 exited = true;
             }
-            if let Some(r) = r {
-                timed.push((arc[k], Event::Enter(scene.rooms[r].room_type)));
+            if let Some(id) = r {
+                timed.push((arc[k], Event::Enter(scene.rooms[id].room_type)));
             }
             current = r;
         }
+        k += run.max(1);
     }
     // Turns at corners of the geodesic (merging corners closer than 0.6 m).
     let mut s = 0.0;

@@ -153,9 +153,57 @@ impl Renderer {
     }
 
     /// The sorted spans of a horizontal ray from `o` along unit `dir` up to `max_s`.
-    fn column_spans(&self, o: DVec2, dir: DVec2, max_s: f64, spans: &mut Vec<Span>) {
-        spans.clear();
+    /// Indices of the boxes a view looking along `fwd` with half field of view `half_rad` can
+    /// see: their footprint's angular extent from `o` overlaps the view's (boxes around the
+    /// camera are always kept). Culling once per view saves most slab tests per column.
+    fn view_boxes(&self, o: DVec2, fwd: DVec2, half_rad: f64) -> Vec<u32> {
+        let right = DVec2::new(-fwd.y, fwd.x);
+        let mut out = Vec::new();
         for (k, b) in self.boxes.iter().enumerate() {
+            let (x0, x1, z0, z1) = (b.min[0], b.max[0], b.min[2], b.max[2]);
+            if o.x >= x0 - 1e-6 && o.x <= x1 + 1e-6 && o.y >= z0 - 1e-6 && o.y <= z1 + 1e-6 {
+                out.push(k as u32);
+                continue;
+            }
+            // Angles of the corners relative to the view axis; a box that straddles the
+            // direction behind the camera spans more than π and is kept.
+            let mut lo = f64::INFINITY;
+            let mut hi = f64::NEG_INFINITY;
+            for c in [
+                DVec2::new(x0, z0),
+                DVec2::new(x1, z0),
+                DVec2::new(x0, z1),
+                DVec2::new(x1, z1),
+            ] {
+                let d = c - o;
+                let a = d.dot(right).atan2(d.dot(fwd));
+                lo = lo.min(a);
+                hi = hi.max(a);
+            }
+            let straddles_back = hi - lo > std::f64::consts::PI;
+            if straddles_back || (hi >= -half_rad - 1e-3 && lo <= half_rad + 1e-3) {
+                out.push(k as u32);
+            }
+        }
+        out
+    }
+
+    fn column_spans(&self, o: DVec2, dir: DVec2, max_s: f64, spans: &mut Vec<Span>) {
+        let all: Vec<u32> = (0..self.boxes.len() as u32).collect();
+        self.column_spans_of(&all, o, dir, max_s, spans);
+    }
+
+    fn column_spans_of(
+        &self,
+        candidates: &[u32],
+        o: DVec2,
+        dir: DVec2,
+        max_s: f64,
+        spans: &mut Vec<Span>,
+    ) {
+        spans.clear();
+        for &k in candidates {
+            let b = &self.boxes[k as usize];
             // Slab test in 2-D; keep boxes the ray starts inside too (s_in < 0).
             let mut t0 = f64::NEG_INFINITY;
             let mut t1 = f64::INFINITY;
@@ -191,7 +239,7 @@ impl Renderer {
                 s_in: t0,
                 s_out: t1,
                 face,
-                k: k as u32,
+                k,
             });
         }
         spans.sort_by(|a, b| a.s_in.total_cmp(&b.s_in));
@@ -298,6 +346,7 @@ impl Renderer {
         let half = (hfov_deg.to_radians() / 2.0).tan();
         let mut spans = Vec::new();
         let max_s = 50.0;
+        let visible = self.view_boxes(o, fwd, hfov_deg.to_radians() / 2.0);
         let rgb = (rgb_size > 0).then(|| {
             let mut img = RgbImage::new(rgb_size, rgb_size);
             let f = rgb_size as f64 / 2.0 / half;
@@ -305,7 +354,7 @@ impl Renderer {
                 let xc = u as f64 + 0.5 - rgb_size as f64 / 2.0;
                 let hn = (xc * xc + f * f).sqrt();
                 let dir = (fwd * f + right * xc) / hn;
-                self.column_spans(o, dir, max_s, &mut spans);
+                self.column_spans_of(&visible, o, dir, max_s, &mut spans);
                 for v in 0..rgb_size {
                     let yc = rgb_size as f64 / 2.0 - v as f64 - 0.5;
                     let slope = yc / hn;
@@ -326,7 +375,7 @@ impl Renderer {
                 let xc = u as f64 + 0.5 - depth_size as f64 / 2.0;
                 let hn = (xc * xc + f * f).sqrt();
                 let dir = (fwd * f + right * xc) / hn;
-                self.column_spans(o, dir, max_s, &mut spans);
+                self.column_spans_of(&visible, o, dir, max_s, &mut spans);
                 // z-depth = horizontal distance · cos(angle off the optical axis).
                 let cos = f / hn;
                 for v in 0..depth_size {
@@ -464,6 +513,44 @@ fn wall_colour(r: &RoomLook, x: f64, y: f64, z: f64, face: u8) -> [f32; 3] {
                 r.wall
             } else {
                 [r.wall[0] * 0.85, r.wall[1] * 0.85, r.wall[2] * 0.85]
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::house::{generate_house, HouseConfig};
+
+    /// Culling boxes per view must not change a single depth value: compare against tracing
+    /// every column through all boxes.
+    #[test]
+    fn view_culling_is_exact() {
+        let scene = generate_house("c", 5, &HouseConfig::default());
+        let r = Renderer::new(&scene);
+        let c = scene.rooms[0].rect.center();
+        let eye = [c[0], 1.25, c[1]];
+        for heading in [0.0f64, 0.7, 2.0, -2.5] {
+            let size = 64;
+            let (_, depth) = r.render_view(eye, heading, 90.0, 0, size, (0.0, 10.0));
+            let depth = depth.expect("depth");
+            let o = DVec2::new(eye[0], eye[2]);
+            let fwd = DVec2::new(-heading.sin(), -heading.cos());
+            let right = DVec2::new(-fwd.y, fwd.x);
+            let f = size as f64 / 2.0;
+            let mut spans = Vec::new();
+            for u in 0..size {
+                let xc = u as f64 + 0.5 - size as f64 / 2.0;
+                let hn = (xc * xc + f * f).sqrt();
+                let dir = (fwd * f + right * xc) / hn;
+                r.column_spans(o, dir, 50.0, &mut spans);
+                for v in 0..size {
+                    let yc = size as f64 / 2.0 - v as f64 - 0.5;
+                    let (_, s) = r.trace(&spans, eye[1], yc / hn);
+                    let want = (s * f / hn).clamp(0.0, 10.0) as f32;
+                    assert_eq!(depth.at(u, v), want, "heading {heading}, pixel {u},{v}");
+                }
             }
         }
     }

@@ -7,7 +7,7 @@ use clash_world::episodes::{generate_dataset, DatasetConfig};
 use std::path::{Path, PathBuf};
 
 /// Version of the built-in dataset; bump when generation changes so caches regenerate.
-pub const BUILTIN_VERSION: &str = "v1";
+pub const BUILTIN_VERSION: &str = "v2";
 
 /// Where the built-in default dataset is cached: `$CLASH_DATA_DIR`, else
 /// `$XDG_CACHE_HOME/clash/builtin-<version>-seed0`, else `~/.cache/clash/…`.

@@ -86,6 +86,10 @@ fn world(seconds: f64) -> Result<()> {
     })?;
     rows.push(("steps/s (move + turn, sliding)".into(), r, n));
 
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .context("thread pool")?;
     for (label, rgb, depth) in [
         ("default: RGB 224², depth 256²", 224, 256),
         ("small: RGB 64², depth 64²", 64, 64),
@@ -97,11 +101,25 @@ fn world(seconds: f64) -> Result<()> {
         };
         let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
         env.place(&name, start)?;
+        let (r, n) = one.install(|| {
+            rate(seconds, || {
+                env.render_panorama()?;
+                Ok(())
+            })
+        })?;
+        rows.push((format!("panoramas/s, 12 views, {label}"), r, n));
         let (r, n) = rate(seconds, || {
             env.render_panorama()?;
             Ok(())
         })?;
-        rows.push((format!("panoramas/s, 12 views, {label}"), r, n));
+        rows.push((
+            format!(
+                "panoramas/s, 12 views, {label}, views in parallel on {} threads",
+                rayon::current_num_threads()
+            ),
+            r,
+            n,
+        ));
     }
     let env2 = {
         let mut e = WorldEnv::new(
@@ -137,7 +155,7 @@ fn world(seconds: f64) -> Result<()> {
         n,
     ));
 
-    println!("| measurement (one thread) | rate | samples |\n|---|---:|---:|");
+    println!("| measurement (one thread unless said) | rate | samples |\n|---|---:|---:|");
     for (label, r, n) in rows {
         println!("| {label} | {r:.1} | {n} |");
     }
