@@ -220,16 +220,23 @@ fn waypoints(a: WaypointArgs) -> Result<()> {
 }
 
 fn coverage_table(learned: &LearnedWaypointPredictor, val: &[Posed]) -> Result<String> {
-    let lidar = LidarWaypointPredictor::new(Default::default())?;
     let mut acc_l = CoverageAcc::default();
     let mut acc_r = CoverageAcc::default();
     for p in val {
         let pred = learned.predict_waypoints(&p.obs)?;
         acc_l.add(&pred, &p.targets, 0.5);
-        // The LiDAR row predicts from the scan the targets were derived from: an upper bound,
-        // not a fair rival.
-        let _ = &lidar;
-        acc_r.add(&p.targets, &p.targets, 0.5);
+        // A blind baseline: five waypoints 1.5 m away every 72°, whatever the agent sees.
+        let ring: Vec<Waypoint> = (0..5)
+            .map(|k| {
+                Waypoint::from_polar(
+                    &p.obs.pose,
+                    1.5,
+                    k as f64 * std::f64::consts::TAU / 5.0,
+                    0.2,
+                )
+            })
+            .collect();
+        acc_r.add(&ring, &p.targets, 0.5);
     }
     let (l, r) = (acc_l.finish(), acc_r.finish());
     let row = |name: &str, c: &clash_cwp::targets::Coverage| {
@@ -245,7 +252,7 @@ fn coverage_table(learned: &LearnedWaypointPredictor, val: &[Posed]) -> Result<S
     };
     Ok(format!(
         "| predictor (val_unseen poses) | poses | recall@0.5 m | precision@0.5 m | predicted / pose | targets / pose | mean target error (m) |\n|---|---:|---:|---:|---:|---:|---:|\n{}",
-        row("learned (CWP tiny, depth)", &l) + &row("targets themselves (sanity: 1.0)", &r)
+        row("learned (CWP tiny, depth)", &l) + &row("blind ring: 5 × 72° at 1.5 m", &r)
     ))
 }
 
