@@ -214,3 +214,28 @@ pub fn top_down(
 pub fn save_top_down(img: image::RgbImage, path: &Path) -> Result<(), WorldError> {
     save(path, img)
 }
+
+/// Draw lines and discs given in world coordinates (x, z) onto a [`top_down`] image made with
+/// the same `px_per_m`: for trajectories, topological maps, waypoints.
+pub fn overlay(
+    img: &mut image::RgbImage,
+    world: &World,
+    px_per_m: f64,
+    lines: &[([f64; 2], [f64; 2], [u8; 3])],
+    discs: &[([f64; 2], f64, [u8; 3])],
+) {
+    let fp = world.scene.footprint;
+    let margin = 0.5;
+    let tx = |x: f64| (x - fp.min[0] + margin) * px_per_m;
+    let ty = |z: f64| (z - fp.min[1] + margin) * px_per_m;
+    let mut cv = Canvas {
+        img: std::mem::take(img),
+    };
+    for (a, b, c) in lines {
+        cv.line(tx(a[0]), ty(a[1]), tx(b[0]), ty(b[1]), 2.0, *c);
+    }
+    for (p, r, c) in discs {
+        cv.disc(tx(p[0]), ty(p[1]), *r, *c);
+    }
+    *img = cv.img;
+}

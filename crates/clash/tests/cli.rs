@@ -580,7 +580,7 @@ fn render_writes_pictures() {
         .arg("render")
         .arg("--data")
         .arg(&f.data)
-        .args(["--split", "val_unseen", "--episode", "1", "--out"])
+        .args(["--split", "val_unseen", "--episode", "1", "--hier", "--out"])
         .arg(&out)
         .output()
         .expect("run"));
@@ -591,9 +591,15 @@ fn render_writes_pictures() {
         "depth_front.png",
         "lidar.png",
         "topdown.png",
+        "topomap.png",
     ] {
         let p = out.join(name);
         let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
         assert!(bytes.starts_with(b"\x89PNG"), "{name} is not a PNG");
     }
+    let map: Value = read_json(&out.join("topomap.json"));
+    assert!(
+        map["nodes"].as_object().is_some_and(|n| !n.is_empty()),
+        "no visited nodes in the saved map"
+    );
 }
