@@ -53,3 +53,55 @@ pub fn depth_features(
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clash_core::observation::{DepthImage, View};
+
+    fn pano(n: usize, w: usize, fill: f32) -> Panorama {
+        Panorama {
+            views: (0..n)
+                .map(|i| View {
+                    heading_rad: i as f64,
+                    rgb: None,
+                    depth: Some(DepthImage {
+                        width: w,
+                        height: w,
+                        data_m: vec![fill; w * w],
+                    }),
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn pooling_normalises_and_survives_nan_pixels() {
+        let mut p = pano(12, 8, 5.0);
+        // One NaN pixel is left out of its cell's mean; a cell of only NaN reads as far (1.0).
+        if let Some(d) = p.views[0].depth.as_mut() {
+            d.data_m[0] = f32::NAN;
+            for y in 4..8 {
+                for x in 4..8 {
+                    d.data_m[y * 8 + x] = f32::NAN;
+                }
+            }
+        }
+        let f = depth_features(&p, 12, 2, 10.0).expect("features");
+        assert_eq!(f.len(), 12 * 4);
+        assert_eq!(&f[..4], &[0.5, 0.5, 0.5, 1.0]);
+        assert!(f[4..].iter().all(|v| *v == 0.5));
+    }
+
+    #[test]
+    fn wrong_panoramas_are_errors() {
+        assert!(depth_features(&pano(11, 8, 1.0), 12, 2, 10.0).is_err());
+        assert!(depth_features(&pano(12, 1, 1.0), 12, 2, 10.0).is_err());
+        let mut p = pano(12, 8, 1.0);
+        p.views[3].depth = None;
+        let e = depth_features(&p, 12, 2, 10.0)
+            .expect_err("no depth")
+            .to_string();
+        assert!(e.contains("view 3"), "{e}");
+    }
+}
