@@ -289,7 +289,7 @@ impl crate::Agent for HierarchicalAgent {
         if let (Some(from), Some(best)) = (from, map.best_stop_node().map(|n| n.id.clone())) {
             if from != best {
                 let path = map.path(&from, &best).unwrap_or_default();
-                if !self.walk(env, &map.clone(), &path, &mut rng)? {
+                if !self.walk(env, &map, &path, &mut rng)? {
                     self.last_map = Some(map);
                     return Ok(());
                 }

@@ -58,7 +58,7 @@ pub fn is_episode_over(e: &CoreError) -> bool {
 pub const KNOWN_AGENTS: &[&str] = &["random", "handcrafted", "oracle", "oracle-hier"];
 
 /// Which agent and which parts: `--agent`, `--waypoints`, `--controller`.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct AgentSpec {
     pub name: String,
     /// `lidar` or `learned`.
@@ -67,6 +67,8 @@ pub struct AgentSpec {
     pub controller: String,
     /// Checkpoint folder of the learned waypoint predictor (default: [`default_cwp_checkpoint`]).
     pub waypoint_checkpoint: Option<std::path::PathBuf>,
+    /// The evaluation's success distance: the oracle high-level policy stops within it.
+    pub success_distance_m: f64,
 }
 
 /// The shipped learned waypoint predictor: `$CLASH_MODELS_DIR/cwp-tiny`, else the
@@ -90,6 +92,7 @@ impl AgentSpec {
             waypoints: "lidar".into(),
             controller: "map".into(),
             waypoint_checkpoint: None,
+            success_distance_m: 3.0,
         }
     }
     /// Whether the agent uses the hierarchical parts (and so the part flags matter).
@@ -143,7 +146,9 @@ pub fn make_agent(spec: &AgentSpec) -> Result<Box<dyn Agent>, AgentError> {
             Box::new(hierarchical::HierarchicalAgent::new(
                 label,
                 make_predictor(&spec.waypoints, spec.waypoint_checkpoint.as_deref())?,
-                Box::new(hierarchical::OracleHighLevel::default()),
+                Box::new(hierarchical::OracleHighLevel {
+                    success_distance_m: spec.success_distance_m,
+                }),
                 controller,
             ))
         }

@@ -47,7 +47,8 @@ impl WorldEnv {
 
     /// Load a scene and place the agent, without an episode.
     pub fn place(&mut self, scene_id: &str, pose: Pose) -> Result<(), CoreError> {
-        let world = self.library.get(scene_id)?;
+        self.use_scene(scene_id)?;
+        let world = self.world()?;
         if !world
             .nav
             .is_navigable(DVec2::new(pose.position.x, pose.position.z))
@@ -57,12 +58,19 @@ impl WorldEnv {
                 pose.position.x, pose.position.y, pose.position.z
             )));
         }
+        self.pose = pose;
+        Ok(())
+    }
+
+    /// Make `scene_id` the current scene (for distance fields and paths) without moving the
+    /// agent; the field cache is kept when the scene does not change.
+    pub fn use_scene(&mut self, scene_id: &str) -> Result<(), CoreError> {
+        let world = self.library.get(scene_id)?;
         if self.scene_name != world.scene.name {
             self.fields.clear();
         }
         self.scene_name = world.scene.name.clone();
         self.world = Some(world);
-        self.pose = pose;
         Ok(())
     }
 

@@ -220,11 +220,7 @@ fn sample_one(
     }
     let goal = goal?;
     let start_rooms: Vec<usize> = (0..scene.rooms.len()).filter(|&r| r != goal_room).collect();
-    env.place(
-        &scene_id(&scene.name),
-        Pose::new(Vec3::new(goal.x, 0.0, goal.y), 0.0),
-    )
-    .ok()?;
+    env.use_scene(&scene_id(&scene.name)).ok()?;
     // Through the environment's cache, so that the follower below reuses it.
     let field = env.field(Vec3::new(goal.x, 0.0, goal.y)).ok()?;
     // One field serves several start candidates: the field is the expensive part.

@@ -188,9 +188,9 @@ impl Renderer {
         out
     }
 
-    fn column_spans(&self, o: DVec2, dir: DVec2, max_s: f64, spans: &mut Vec<Span>) {
-        let all: Vec<u32> = (0..self.boxes.len() as u32).collect();
-        self.column_spans_of(&all, o, dir, max_s, spans);
+    /// Every box index (for rays that can go anywhere, as the equirect panorama's).
+    fn all_boxes(&self) -> Vec<u32> {
+        (0..self.boxes.len() as u32).collect()
     }
 
     fn column_spans_of(
@@ -405,11 +405,12 @@ impl Renderer {
         let mut rgb = RgbImage::new(width, height);
         let mut depth = DepthImage::new(width, height);
         let mut spans = Vec::new();
+        let all = self.all_boxes();
         for u in 0..width {
             let h = heading_rad + std::f64::consts::PI
                 - std::f64::consts::TAU * (u as f64 + 0.5) / width as f64;
             let dir = DVec2::new(-h.sin(), -h.cos());
-            self.column_spans(o, dir, 50.0, &mut spans);
+            self.column_spans_of(&all, o, dir, 50.0, &mut spans);
             for v in 0..height {
                 let elev = std::f64::consts::FRAC_PI_2
                     - std::f64::consts::PI * (v as f64 + 0.5) / height as f64;
@@ -540,11 +541,12 @@ mod tests {
             let right = DVec2::new(-fwd.y, fwd.x);
             let f = size as f64 / 2.0;
             let mut spans = Vec::new();
+            let all = r.all_boxes();
             for u in 0..size {
                 let xc = u as f64 + 0.5 - size as f64 / 2.0;
                 let hn = (xc * xc + f * f).sqrt();
                 let dir = (fwd * f + right * xc) / hn;
-                r.column_spans(o, dir, 50.0, &mut spans);
+                r.column_spans_of(&all, o, dir, 50.0, &mut spans);
                 for v in 0..size {
                     let yc = size as f64 / 2.0 - v as f64 - 0.5;
                     let (_, s) = r.trace(&spans, eye[1], yc / hn);

@@ -67,6 +67,7 @@ pub fn run(a: Args) -> Result<()> {
         waypoints: a.waypoints.clone(),
         controller: a.controller.clone(),
         waypoint_checkpoint: a.waypoint_checkpoint.clone(),
+        success_distance_m: a.success_distance,
     };
     make_agent(&agent_spec)?;
     let data_dir = match &a.data {
@@ -103,7 +104,7 @@ pub fn run(a: Args) -> Result<()> {
         max_steps: a.max_steps,
         ..Default::default()
     };
-    // Baseline agents look at no image: render nothing (the agent asks via observe()).
+    // Sensors render only when asked (observe_parts); RGB is off unless a part reads it.
     let sensors = SensorConfig {
         rgb: agent_spec.needs_rgb(),
         ..SensorConfig::default()
