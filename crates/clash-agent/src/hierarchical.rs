@@ -8,7 +8,7 @@ use crate::{act, AgentError};
 use clash_control::Controller;
 use clash_core::{Action, Environment, Episode, Observation, Pose};
 use clash_map::{Candidate, MapConfig, TopoMap};
-use clash_waypoints::WaypointPredictor;
+use clash_waypoints::{Waypoint, WaypointPredictor};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -21,7 +21,17 @@ pub struct DecisionInput<'a> {
     pub current: &'a str,
     pub pose: Pose,
     pub observation: &'a Observation,
+    /// This step's waypoints, in the order of `map.last_assignment`.
+    pub waypoints: &'a [Waypoint],
     pub step: usize,
+}
+
+/// What a policy stores in the map for the current observation: the visited node's feature
+/// and one feature per waypoint (ghosts average the features of the candidates merged in).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct MapFeatures {
+    pub node: Vec<f32>,
+    pub candidates: Vec<Vec<f32>>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -45,6 +55,14 @@ pub trait HighLevelPolicy: Send {
     fn reset(&mut self, _episode: &Episode) {}
     fn needs_panorama(&self) -> bool {
         false
+    }
+    /// Features to store in the map before it is updated with this observation.
+    fn map_features(
+        &mut self,
+        _observation: &Observation,
+        _waypoints: &[Waypoint],
+    ) -> Result<MapFeatures, AgentError> {
+        Ok(MapFeatures::default())
     }
     fn decide(
         &mut self,
@@ -234,14 +252,20 @@ impl crate::Agent for HierarchicalAgent {
                 AgentError::Component(format!("waypoint predictor {}: {e}", self.predictor.name()))
             })?;
             self.stats.waypoints_predicted += waypoints.len();
+            let mut features = self.policy.map_features(&obs, &waypoints)?;
             let cands: Vec<Candidate> = waypoints
                 .iter()
-                .map(|w| Candidate {
+                .enumerate()
+                .map(|(i, w)| Candidate {
                     position: w.position,
-                    feature: Vec::new(),
+                    feature: features
+                        .candidates
+                        .get_mut(i)
+                        .map(std::mem::take)
+                        .unwrap_or_default(),
                 })
                 .collect();
-            let cur = map.update(obs.pose.position, step, Vec::new(), &cands);
+            let cur = map.update(obs.pose.position, step, features.node, &cands);
             if map.ghosts.is_empty() {
                 break;
             }
@@ -253,6 +277,7 @@ impl crate::Agent for HierarchicalAgent {
                     current: &cur,
                     pose: obs.pose,
                     observation: &obs,
+                    waypoints: &waypoints,
                     step,
                 },
             )?;

@@ -6,6 +6,7 @@
 
 pub mod baselines;
 pub mod hierarchical;
+pub mod rsmp;
 
 use clash_core::{CoreError, Environment, Episode};
 use thiserror::Error;
@@ -55,7 +56,7 @@ pub fn is_episode_over(e: &CoreError) -> bool {
 }
 
 /// The agents `clash eval --agent` knows in this build.
-pub const KNOWN_AGENTS: &[&str] = &["random", "handcrafted", "oracle", "oracle-hier"];
+pub const KNOWN_AGENTS: &[&str] = &["random", "handcrafted", "oracle", "oracle-hier", "rsmp"];
 
 /// Which agent and which parts: `--agent`, `--waypoints`, `--controller`.
 #[derive(Debug, Clone, PartialEq)]
@@ -67,6 +68,8 @@ pub struct AgentSpec {
     pub controller: String,
     /// Checkpoint folder of the learned waypoint predictor (default: [`default_cwp_checkpoint`]).
     pub waypoint_checkpoint: Option<std::path::PathBuf>,
+    /// RSMP planner checkpoint (`rsmp`); the shipped one when `None`.
+    pub checkpoint: Option<std::path::PathBuf>,
     /// The evaluation's success distance: the oracle high-level policy stops within it.
     pub success_distance_m: f64,
 }
@@ -85,6 +88,45 @@ pub fn default_cwp_checkpoint() -> std::path::PathBuf {
     std::path::PathBuf::from("models/cwp-tiny")
 }
 
+/// The shipped RSMP planner: `$CLASH_MODELS_DIR/rsmp-tiny`, else the repository's
+/// `models/rsmp-tiny`.
+pub fn default_rsmp_checkpoint() -> std::path::PathBuf {
+    if let Some(d) = std::env::var_os("CLASH_MODELS_DIR") {
+        return std::path::PathBuf::from(d).join("rsmp-tiny");
+    }
+    let built = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/rsmp-tiny");
+    if built.is_dir() {
+        return built;
+    }
+    std::path::PathBuf::from("models/rsmp-tiny")
+}
+
+/// Planners loaded once per process and shared by every agent (evaluation builds one agent
+/// per worker).
+pub fn load_planner(
+    dir: &std::path::Path,
+) -> Result<std::sync::Arc<clash_rsmp::Planner>, AgentError> {
+    use std::collections::HashMap;
+    use std::sync::{Arc, Mutex, OnceLock};
+    type Cache = Mutex<HashMap<std::path::PathBuf, Arc<clash_rsmp::Planner>>>;
+    static CACHE: OnceLock<Cache> = OnceLock::new();
+    let key = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf());
+    let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
+    let mut map = cache
+        .lock()
+        .map_err(|_| AgentError::Component("planner cache poisoned".into()))?;
+    if let Some(p) = map.get(&key) {
+        return Ok(p.clone());
+    }
+    let p = Arc::new(clash_rsmp::Planner::load(dir).map_err(|e| {
+        AgentError::Option(format!(
+            "RSMP checkpoint: {e} (train one with `clash train rsmp`, or pass --checkpoint)"
+        ))
+    })?);
+    map.insert(key, p.clone());
+    Ok(p)
+}
+
 impl AgentSpec {
     pub fn new(name: &str) -> Self {
         Self {
@@ -92,6 +134,7 @@ impl AgentSpec {
             waypoints: "lidar".into(),
             controller: "map".into(),
             waypoint_checkpoint: None,
+            checkpoint: None,
             success_distance_m: 3.0,
         }
     }
@@ -129,6 +172,35 @@ pub fn make_predictor(
 }
 
 /// Make an agent.
+fn make_controller_named(name: &str) -> Result<Box<dyn clash_control::Controller>, AgentError> {
+    clash_control::make_controller(name).ok_or_else(|| {
+        AgentError::Option(format!(
+            "unknown --controller `{name}` (known: {})",
+            clash_control::CONTROLLERS.join(", ")
+        ))
+    })
+}
+
+/// `rsmp` for the shipped planner, `rsmp:<folder name>` for another.
+fn policy_label(dir: &std::path::Path) -> String {
+    let shipped = default_rsmp_checkpoint();
+    let same = dir
+        .canonicalize()
+        .ok()
+        .zip(shipped.canonicalize().ok())
+        .is_some_and(|(a, b)| a == b);
+    if same {
+        "rsmp".into()
+    } else {
+        format!(
+            "rsmp:{}",
+            dir.file_name()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        )
+    }
+}
+
 pub fn make_agent(spec: &AgentSpec) -> Result<Box<dyn Agent>, AgentError> {
     Ok(match spec.name.as_str() {
         "random" => Box::new(RandomAgent::default()),
@@ -149,6 +221,28 @@ pub fn make_agent(spec: &AgentSpec) -> Result<Box<dyn Agent>, AgentError> {
                 Box::new(hierarchical::OracleHighLevel {
                     success_distance_m: spec.success_distance_m,
                 }),
+                controller,
+            ))
+        }
+        "rsmp" => {
+            let controller = make_controller_named(&spec.controller)?;
+            let dir = spec
+                .checkpoint
+                .clone()
+                .unwrap_or_else(default_rsmp_checkpoint);
+            let planner = load_planner(&dir)?;
+            let policy =
+                rsmp::RsmpPolicy::new(planner, rsmp::RsmpMode::Greedy, spec.success_distance_m);
+            let label = format!(
+                "{}[{},{}]",
+                policy_label(&dir),
+                spec.waypoints,
+                spec.controller
+            );
+            Box::new(hierarchical::HierarchicalAgent::new(
+                label,
+                make_predictor(&spec.waypoints, spec.waypoint_checkpoint.as_deref())?,
+                Box::new(policy),
                 controller,
             ))
         }

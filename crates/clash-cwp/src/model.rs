@@ -1,7 +1,9 @@
 //! The CWP network: depth features → view transformer (±1 neighbour attention) → heatmap.
 
 use candle_core::{DType, Device, Module, Tensor, D};
-use candle_nn::{layer_norm, linear, LayerNorm, Linear, VarBuilder};
+use candle_nn::{linear, Linear, VarBuilder};
+// Differentiable versions: candle-nn's fused layer norm and softmax have no backward pass.
+use clash_nn::{layer_norm, LayerNorm};
 use serde::{Deserialize, Serialize};
 
 /// Sizes. `tiny` is trained on the built-in world; CWP's published model uses hidden 768,
@@ -90,7 +92,7 @@ impl EncoderLayer {
         let k = split(self.k.forward(x)?)?;
         let v = split(self.v.forward(x)?)?;
         let scores = (q.matmul(&k.transpose(2, 3)?.contiguous()?)? / (d as f64).sqrt())?;
-        let att = candle_nn::ops::softmax_last_dim(&scores.broadcast_add(mask)?)?;
+        let att = clash_nn::softmax_last_dim(&scores.broadcast_add(mask)?)?;
         let ctx = att
             .matmul(&v)?
             .transpose(1, 2)?

@@ -65,12 +65,17 @@ pub struct RunManifest {
 impl RunManifest {
     /// The agent with its parts, as tables show it: `oracle-hier[lidar,map]`.
     pub fn agent_label(&self) -> String {
+        // A planner other than the shipped one shows its folder name: `rsmp:rsmp-nocausal`.
+        let agent = match self.options.get("planner") {
+            Some(p) if p != "rsmp-tiny" => format!("{}:{p}", self.agent),
+            _ => self.agent.clone(),
+        };
         match (
             self.options.get("waypoints"),
             self.options.get("controller"),
         ) {
-            (Some(w), Some(c)) => format!("{}[{w},{c}]", self.agent),
-            _ => self.agent.clone(),
+            (Some(w), Some(c)) => format!("{agent}[{w},{c}]"),
+            _ => agent,
         }
     }
 }

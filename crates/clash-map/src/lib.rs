@@ -88,6 +88,19 @@ pub struct TopoMap {
     prev: BTreeMap<String, BTreeMap<String, String>>,
     ghost_counter: usize,
     pub current: Option<String>,
+    /// Where each candidate of the last [`TopoMap::update`] went, in candidate order (a
+    /// planner's local branch maps its candidate logits onto map slots with it).
+    #[serde(default)]
+    pub last_assignment: Vec<Assigned>,
+}
+
+/// The map slot a candidate of the last update went to.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Assigned {
+    /// It localised to this visited node (an edge was added).
+    Node(String),
+    /// It created or merged into this ghost.
+    Ghost(String),
 }
 
 fn dist(a: Vec3, b: Vec3) -> f64 {
@@ -159,9 +172,11 @@ impl TopoMap {
                 self.add_edge(p, &cur);
             }
         }
+        self.last_assignment.clear();
         for c in candidates {
             if let Some(node) = self.localize(c.position).map(str::to_string) {
                 self.add_edge(&cur, &node);
+                self.last_assignment.push(Assigned::Node(node));
                 continue;
             }
             let near_ghost = if self.config.merge_ghost {
@@ -190,10 +205,12 @@ impl TopoMap {
                             g.fronts.push(cur.clone());
                         }
                     }
+                    self.last_assignment.push(Assigned::Ghost(gid));
                 }
                 None => {
                     let id = format!("g{}", self.ghost_counter);
                     self.ghost_counter += 1;
+                    self.last_assignment.push(Assigned::Ghost(id.clone()));
                     self.ghosts.insert(
                         id.clone(),
                         Ghost {

@@ -39,6 +39,9 @@ enum Command {
     },
     /// How well a learned waypoint predictor covers the target waypoints.
     EvalWaypoints(cmd::train::EvalWaypointArgs),
+    /// Calibration records of RSMP: candidate probabilities and the teacher's action per
+    /// decision step, on a calibration split.
+    Calibrate(cmd::calibrate::Args),
     /// Benchmarks that print a table.
     Bench {
         #[command(subcommand)]
@@ -64,6 +67,7 @@ fn main() {
         Command::Merge(a) => cmd::eval::merge(a),
         Command::Render(a) => cmd::render::run(a),
         Command::Bench { command } => cmd::bench::run(command),
+        Command::Calibrate(a) => cmd::calibrate::run(a),
         Command::Train { command } => cmd::train::run(command),
         Command::EvalWaypoints(a) => cmd::train::eval_waypoints(a),
     };

@@ -603,3 +603,105 @@ fn render_writes_pictures() {
         "no visited nodes in the saved map"
     );
 }
+
+/// The shipped RSMP planner drives the hierarchical agent end to end: summary fields, a
+/// label naming it, and every episode finishing with STOP or the step limit.
+#[test]
+fn rsmp_agent_runs_on_the_shipped_checkpoint() {
+    let f = fixture();
+    let out = f.root.join("run-rsmp");
+    ok(eval(
+        &["--split", "val_unseen", "--agent", "rsmp", "--limit", "4"],
+        &out,
+    ));
+    let s = read_json(&out.join("summary.json"));
+    assert_eq!(s["episodes"], 4);
+    for k in ["sr", "spl", "ndtw", "ne", "tl"] {
+        assert!(s[k].as_f64().is_some(), "summary lacks {k}: {s}");
+    }
+    let rows = std::fs::read_to_string(out.join("episodes.jsonl")).expect("jsonl");
+    assert_eq!(rows.lines().count(), 4);
+    let manifest = read_json(&out.join("run.json"));
+    assert_eq!(manifest["options"]["planner"], "rsmp-tiny", "{manifest}");
+
+    // Another checkpoint is named in the options; a missing one is a clear error.
+    let missing = f.root.join("no-such-planner");
+    let o = eval(
+        &[
+            "--split",
+            "val_unseen",
+            "--agent",
+            "rsmp",
+            "--limit",
+            "1",
+            "--checkpoint",
+            missing.to_str().expect("utf8"),
+        ],
+        &f.root.join("run-rsmp-missing"),
+    );
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("no-such-planner") && err.contains("clash train rsmp"),
+        "{err}"
+    );
+}
+
+/// Calibration records: one JSON line per decision step, probabilities summing to one over
+/// the candidates, the true index inside them.
+#[test]
+fn calibrate_writes_records_with_the_true_action() {
+    let f = fixture();
+    let path = f.root.join("cal/records.jsonl");
+    let stdout = ok(bin()
+        .args(["calibrate", "--data"])
+        .arg(&f.data)
+        .args([
+            "--split",
+            "train",
+            "--fraction",
+            "0.5",
+            "--limit",
+            "6",
+            "--records",
+        ])
+        .arg(&path)
+        .output()
+        .expect("run"));
+    assert!(
+        stdout.contains("decision steps from 6 episodes"),
+        "{stdout}"
+    );
+    let text = std::fs::read_to_string(&path).expect("records");
+    let rows: Vec<Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json line"))
+        .collect();
+    assert!(rows.len() >= 6, "{} rows", rows.len());
+    let mut episodes = std::collections::BTreeSet::new();
+    for r in &rows {
+        let probs: Vec<f64> = r["probs"]
+            .as_array()
+            .expect("probs")
+            .iter()
+            .map(|p| p.as_f64().expect("f64"))
+            .collect();
+        let cands = r["candidates"].as_array().expect("candidates");
+        assert_eq!(probs.len(), cands.len());
+        assert_eq!(cands[0], "stop");
+        assert!((probs.iter().sum::<f64>() - 1.0).abs() < 1e-4, "{r}");
+        let t = r["true_index"].as_u64().expect("true_index") as usize;
+        assert!(t < cands.len());
+        episodes.insert(r["episode_id"].as_u64().expect("id"));
+    }
+    assert_eq!(episodes.len(), 6);
+    // The teacher ends every episode with STOP: each episode's last record says stop.
+    let mut last = std::collections::BTreeMap::new();
+    for r in &rows {
+        last.insert(r["episode_id"].as_u64(), r["true_index"].as_u64());
+    }
+    assert!(
+        last.values().filter(|t| **t == Some(0)).count() >= 4,
+        "{last:?}"
+    );
+}

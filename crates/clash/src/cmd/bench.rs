@@ -27,6 +27,17 @@ pub enum Command {
         #[arg(long)]
         no_python: bool,
     },
+    /// RSMP forward latency per decision step (median, p99) for the `tiny` and `base`
+    /// configs on CPU, with random weights at typical sizes; plus the shipped planner's
+    /// whole decision (view CNN + network) and its instruction encoding.
+    Rsmp {
+        /// Forward passes to time per row.
+        #[arg(long, default_value_t = 100)]
+        iters: usize,
+        /// Print one JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn rate(seconds: f64, mut f: impl FnMut() -> Result<()>) -> Result<(f64, usize)> {
@@ -49,6 +60,7 @@ pub fn run(c: Command) -> Result<()> {
             scans,
             no_python,
         } => waypoints(json, scans, no_python),
+        Command::Rsmp { iters, json } => super::bench_rsmp::run(iters, json),
     }
 }
 
@@ -162,7 +174,7 @@ fn world(seconds: f64) -> Result<()> {
     Ok(())
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
+pub(crate) fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[((q * sorted.len() as f64) as usize).min(sorted.len().saturating_sub(1))]
 }
 

@@ -18,8 +18,8 @@ pub struct Args {
     data: Option<PathBuf>,
     #[arg(long)]
     split: String,
-    /// random, handcrafted, oracle, or oracle-hier (hierarchical: waypoints → map → oracle
-    /// high-level policy → controller).
+    /// random, handcrafted, oracle, oracle-hier (hierarchical: waypoints → map → oracle
+    /// high-level policy → controller), or rsmp (the hierarchical agent with the small planner).
     #[arg(long)]
     agent: String,
     /// Waypoint predictor of hierarchical agents: lidar or learned.
@@ -31,6 +31,9 @@ pub struct Args {
     /// Checkpoint folder of the learned waypoint predictor (default: the shipped models/cwp-tiny).
     #[arg(long)]
     waypoint_checkpoint: Option<PathBuf>,
+    /// RSMP planner checkpoint folder of `--agent rsmp` (default: the shipped models/rsmp-tiny).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
     /// Only the first N episodes of the split, in file order.
     #[arg(long)]
     limit: Option<usize>,
@@ -67,6 +70,7 @@ pub fn run(a: Args) -> Result<()> {
         waypoints: a.waypoints.clone(),
         controller: a.controller.clone(),
         waypoint_checkpoint: a.waypoint_checkpoint.clone(),
+        checkpoint: a.checkpoint.clone(),
         success_distance_m: a.success_distance,
     };
     make_agent(&agent_spec)?;
@@ -133,6 +137,18 @@ pub fn run(a: Args) -> Result<()> {
                         ckpt.display().to_string(),
                     );
                 }
+            }
+            if a.agent == "rsmp" {
+                let ckpt = a
+                    .checkpoint
+                    .clone()
+                    .unwrap_or_else(clash_agent::default_rsmp_checkpoint);
+                o.insert("checkpoint".to_string(), ckpt.display().to_string());
+                let name = ckpt
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                o.insert("planner".to_string(), name);
             }
             if a.no_sliding {
                 o.insert("sliding".to_string(), "off".to_string());

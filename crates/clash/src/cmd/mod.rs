@@ -1,6 +1,9 @@
 pub mod bench;
+pub mod bench_rsmp;
+pub mod calibrate;
 pub mod data;
 pub mod eval;
 pub mod gen;
 pub mod render;
 pub mod train;
+pub mod train_rsmp;

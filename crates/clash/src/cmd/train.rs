@@ -22,6 +22,8 @@ use std::sync::Arc;
 pub enum Command {
     /// Train the learned waypoint predictor (CWP) on the built-in train scenes.
     Waypoints(WaypointArgs),
+    /// Train the small planner (RSMP): text encoder export, view CNN, dictionaries, DAgger.
+    Rsmp(super::train_rsmp::RsmpArgs),
 }
 
 #[derive(clap::Args)]
@@ -55,7 +57,7 @@ struct Posed {
     targets: Vec<Waypoint>,
 }
 
-fn scene_names(data: &std::path::Path, prefix: &str) -> Result<Vec<String>> {
+pub(crate) fn scene_names(data: &std::path::Path, prefix: &str) -> Result<Vec<String>> {
     let mut names: Vec<String> = std::fs::read_dir(data.join("scenes"))
         .with_context(|| format!("reading {}", data.join("scenes").display()))?
         .flatten()
@@ -138,6 +140,7 @@ fn make_samples(
 pub fn run(c: Command) -> Result<()> {
     match c {
         Command::Waypoints(a) => waypoints(a),
+        Command::Rsmp(a) => super::train_rsmp::run(a),
     }
 }
 

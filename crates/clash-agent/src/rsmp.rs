@@ -1,0 +1,287 @@
+//! RSMP as the hierarchical agent's high-level policy, with the teacher used for imitation
+//! learning (DAgger) and for calibration records.
+//!
+//! Teacher (the and ETPNav's expert): stop when the agent is within the success
+//! distance of the goal (geodesic), else the ghost geodesically closest to the goal.
+
+use crate::hierarchical::{Choice, Decision, DecisionInput, HighLevelPolicy, MapFeatures};
+use crate::AgentError;
+use clash_core::{Environment, Episode, Observation};
+use clash_rsmp::sample::{build_sample, heading_weights, mean_views, mix_views};
+use clash_rsmp::{DecisionSample, Planner, TextStates};
+use clash_waypoints::Waypoint;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::sync::{Arc, Mutex};
+
+/// How the policy acts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RsmpMode {
+    /// argmax of RSMP's probabilities (evaluation).
+    Greedy,
+    /// Follow the teacher with probability `teacher_prob`, else RSMP's argmax (DAgger; CLASH's
+    /// sample_ratio 0.75). `teacher_prob = 1` is behaviour cloning and skips the network.
+    Dagger { teacher_prob: f64 },
+    /// Always follow the teacher and record RSMP's probabilities (calibration records).
+    Calibrate,
+}
+
+/// One decision step of a calibration run (JSONL row).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationRecord {
+    pub episode_id: u64,
+    pub step: usize,
+    /// Slot ids: `stop` then the ghosts.
+    pub candidates: Vec<String>,
+    pub probs: Vec<f64>,
+    /// Index into `candidates` of the teacher's action.
+    pub true_index: usize,
+}
+
+/// What a run collects for training or calibration.
+#[derive(Default)]
+pub struct Collected {
+    pub samples: Vec<DecisionSample>,
+    pub records: Vec<CalibrationRecord>,
+}
+
+pub struct RsmpPolicy {
+    pub planner: Arc<Planner>,
+    pub mode: RsmpMode,
+    pub success_distance_m: f64,
+    /// Where samples (with teacher labels) and calibration records go, if anywhere.
+    pub sink: Option<Arc<Mutex<Collected>>>,
+    pub keep_samples: bool,
+    text: Option<Arc<TextStates>>,
+    views: Vec<f32>,
+    episode_id: u64,
+    rng: ChaCha8Rng,
+    label: String,
+}
+
+impl RsmpPolicy {
+    pub fn new(planner: Arc<Planner>, mode: RsmpMode, success_distance_m: f64) -> Self {
+        let label = planner
+            .dir
+            .file_name()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "rsmp".into());
+        Self {
+            planner,
+            mode,
+            success_distance_m,
+            sink: None,
+            keep_samples: false,
+            text: None,
+            views: Vec::new(),
+            episode_id: 0,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            label,
+        }
+    }
+
+    fn teacher(
+        &self,
+        env: &mut dyn Environment,
+        input: &DecisionInput,
+        sample: &DecisionSample,
+    ) -> Result<(u32, f64), AgentError> {
+        let goal = input
+            .episode
+            .goal_position()
+            .ok_or_else(|| AgentError::NeedsGoal {
+                agent: "rsmp teacher".into(),
+                episode_id: input.episode.episode_id,
+            })?;
+        let here = env.geodesic_distance(input.pose.position, goal)?;
+        if here <= self.success_distance_m {
+            return Ok((0, here));
+        }
+        let mut best: Option<(u32, f64)> = None;
+        for (slot, id) in sample.slot_ids.iter().enumerate().skip(1) {
+            let Some(g) = input.map.ghosts.get(id) else {
+                continue;
+            };
+            let d = env.geodesic_distance(g.position, goal)?;
+            if d.is_finite() && best.is_none_or(|(_, bd)| d < bd) {
+                best = Some((slot as u32, d));
+            }
+        }
+        Ok((best.map(|b| b.0).unwrap_or(0), here))
+    }
+}
+
+fn argmax(p: &[f32]) -> usize {
+    p.iter()
+        .enumerate()
+        .fold(
+            (0, f32::NEG_INFINITY),
+            |m, (i, &v)| if v > m.1 { (i, v) } else { m },
+        )
+        .0
+}
+
+impl HighLevelPolicy for RsmpPolicy {
+    fn name(&self) -> String {
+        format!("rsmp[{}]", self.label)
+    }
+
+    fn reset(&mut self, episode: &Episode) {
+        self.episode_id = episode.episode_id;
+        self.rng = ChaCha8Rng::seed_from_u64(episode.episode_id ^ 0x5253_4d50);
+        self.text = None;
+        // Encoding errors surface at the first decision (reset cannot fail).
+        if let Ok(t) = self
+            .planner
+            .encode_text(&episode.instruction.instruction_text)
+        {
+            self.text = Some(t);
+        }
+    }
+
+    fn needs_panorama(&self) -> bool {
+        true
+    }
+
+    fn map_features(
+        &mut self,
+        observation: &Observation,
+        waypoints: &[Waypoint],
+    ) -> Result<MapFeatures, AgentError> {
+        let pano = &observation.panorama;
+        if pano.views.is_empty() {
+            return Err(AgentError::Component(
+                "rsmp needs the RGB-D panorama".into(),
+            ));
+        }
+        let cfg = &self.planner.config.rsmp;
+        self.views = self
+            .planner
+            .view_features(pano)
+            .map_err(|e| AgentError::Component(format!("rsmp view features: {e}")))?;
+        if self.views.len() != cfg.views * cfg.view_dim {
+            return Err(AgentError::Component(format!(
+                "rsmp: panorama gave {} view features, the model reads {} views",
+                self.views.len() / cfg.view_dim.max(1),
+                cfg.views
+            )));
+        }
+        Ok(MapFeatures {
+            node: mean_views(&self.views, cfg.views, cfg.view_dim),
+            candidates: waypoints
+                .iter()
+                .map(|w| {
+                    mix_views(
+                        &self.views,
+                        &heading_weights(w.heading_rad, cfg.views),
+                        cfg.view_dim,
+                    )
+                })
+                .collect(),
+        })
+    }
+
+    fn decide(
+        &mut self,
+        env: &mut dyn Environment,
+        input: &DecisionInput,
+    ) -> Result<Decision, AgentError> {
+        let text = match &self.text {
+            Some(t) => t.clone(),
+            None => {
+                let t = self
+                    .planner
+                    .encode_text(&input.episode.instruction.instruction_text)
+                    .map_err(|e| AgentError::Component(format!("rsmp instruction: {e}")))?;
+                self.text = Some(t.clone());
+                t
+            }
+        };
+        let cfg = &self.planner.config.rsmp;
+        let mut sample = build_sample(
+            text,
+            self.views.clone(),
+            (cfg.views, cfg.view_dim),
+            input.map,
+            input.current,
+            &input.pose,
+            input.waypoints,
+        )
+        .map_err(|e| AgentError::Component(format!("rsmp: {e}")))?;
+        let need_net =
+            !matches!(self.mode, RsmpMode::Dagger { teacher_prob } if teacher_prob >= 1.0);
+        let probs = if need_net {
+            self.planner
+                .probabilities(&sample)
+                .map_err(|e| AgentError::Component(format!("rsmp forward: {e}")))?
+        } else {
+            vec![0.0; sample.slot_ids.len()]
+        };
+        let (teacher, here_m) = match self.mode {
+            RsmpMode::Greedy => (None, None),
+            _ => {
+                let (t, here) = self.teacher(env, input, &sample)?;
+                (Some(t), Some(here))
+            }
+        };
+        let slot = match (self.mode, teacher) {
+            (RsmpMode::Dagger { teacher_prob }, Some(t)) => {
+                if self.rng.gen::<f64>() < teacher_prob {
+                    t as usize
+                } else {
+                    argmax(&probs)
+                }
+            }
+            (RsmpMode::Calibrate, Some(t)) => t as usize,
+            _ => argmax(&probs),
+        };
+        // Selectable slots: stop and ghosts (visited nodes are masked to probability 0).
+        let selectable: Vec<usize> = (0..sample.slot_ids.len())
+            .filter(|&i| i == 0 || input.map.ghosts.contains_key(&sample.slot_ids[i]))
+            .collect();
+        if let (Some(sink), Some(t)) = (&self.sink, teacher) {
+            let mut s = sink
+                .lock()
+                .map_err(|_| AgentError::Component("rsmp sample sink poisoned".into()))?;
+            if self.mode == RsmpMode::Calibrate {
+                let true_index = selectable
+                    .iter()
+                    .position(|&i| i == t as usize)
+                    .unwrap_or(0);
+                s.records.push(CalibrationRecord {
+                    episode_id: self.episode_id,
+                    step: input.step,
+                    candidates: selectable
+                        .iter()
+                        .map(|&i| sample.slot_ids[i].clone())
+                        .collect(),
+                    probs: selectable.iter().map(|&i| probs[i] as f64).collect(),
+                    true_index,
+                });
+            }
+            if self.keep_samples {
+                sample.label = Some(t);
+                s.samples.push(sample.clone());
+            }
+        }
+        let choice = if slot == 0 {
+            Choice::Stop
+        } else {
+            Choice::Ghost(sample.slot_ids[slot].clone())
+        };
+        Ok(Decision {
+            choice,
+            // ETPNav keeps the stop probability as the node's stop score; pure behaviour
+            // cloning has no network output and ranks nodes by the teacher's distance.
+            stop_score: match (need_net, here_m) {
+                (false, Some(h)) => -h,
+                _ => probs.first().copied().unwrap_or(0.0) as f64,
+            },
+            probs: selectable
+                .iter()
+                .map(|&i| (sample.slot_ids[i].clone(), probs[i] as f64))
+                .collect(),
+        })
+    }
+}

@@ -1,0 +1,75 @@
+//! Time training steps of the tiny config (forward + backward + AdamW) at batch 32, with
+//! typical decision-step sizes: `cargo run --release -p clash-rsmp --example train_step`.
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use clash_rsmp::sample::{collate, heading_weights, CandSlot, NodeSlot};
+use clash_rsmp::{DecisionSample, Dictionaries, Rsmp, RsmpConfig, TextStates};
+use std::sync::Arc;
+use std::time::Instant;
+
+fn main() -> anyhow::Result<()> {
+    let mut cfg = RsmpConfig::tiny(80, 384);
+    if std::env::var("NOCAUSAL").is_ok() {
+        cfg.causal = clash_rsmp::CausalConfig::all(false);
+    }
+    if std::env::var("NOLOCAL").is_ok() {
+        cfg.local_branch = false;
+    }
+    let train = std::env::var("EVALMODE").is_err();
+    let vm = VarMap::new();
+    let m = Rsmp::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu))?;
+    let d = Dictionaries::zeros(&cfg, &Device::Cpu)?;
+    let mk = |k: usize| {
+        let nodes: Vec<NodeSlot> = (0..15)
+            .map(|i| NodeSlot {
+                feature: vec![0.1 * k as f32; 80],
+                ghost: i > 3,
+                step: 0,
+                pos: [0.1; 7],
+            })
+            .collect();
+        DecisionSample {
+            text: Arc::new(TextStates {
+                data: vec![0.01; 40 * 384],
+                len: 40,
+                dim: 384,
+            }),
+            views: vec![0.2; 12 * 80],
+            cands: (0..8)
+                .map(|c| CandSlot {
+                    interp: heading_weights(c as f64, 12),
+                    pos: [0.1, 0.2, 0.3],
+                    node: Some(4 + c),
+                    back: false,
+                })
+                .collect(),
+            nodes,
+            pair_dist: vec![0.1; 16 * 16],
+            slot_ids: (0..16).map(|i| i.to_string()).collect(),
+            label: Some(5),
+        }
+    };
+    let samples: Vec<DecisionSample> = (0..16).map(mk).collect();
+    let refs: Vec<&DecisionSample> = samples.iter().collect();
+    let mut opt = AdamW::new(vm.all_vars(), ParamsAdamW::default())?;
+    let labels = Tensor::from_vec(vec![5u32; 16], 16, &Device::Cpu)?;
+    for i in 0..6 {
+        let t = Instant::now();
+        let b = collate(&refs, 12, 80, 384)?;
+        let t1 = t.elapsed();
+        let out = m.forward(&b, &d, train)?;
+        let t2 = t.elapsed();
+        let loss = candle_nn::loss::cross_entropy(&out.fused, &labels)?;
+        let grads = loss.backward()?;
+        let t3 = t.elapsed();
+        opt.step(&grads)?;
+        println!(
+            "{i}: collate {:?} forward {:?} backward {:?} total {:?}",
+            t1,
+            t2 - t1,
+            t3 - t2,
+            t.elapsed()
+        );
+    }
+    Ok(())
+}

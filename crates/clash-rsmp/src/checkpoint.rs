@@ -1,0 +1,200 @@
+//! A planner checkpoint: one folder with every weight RSMP needs at run time.
+//!
+//! ```text
+//! config.json               PlannerConfig (RSMP sizes and switches, visual encoder, provenance)
+//! rsmp.safetensors          the network
+//! cnn.safetensors           the view CNN
+//! dictionaries.safetensors  the confounder dictionaries
+//! text/                     the text encoder (config.json, tokenizer.json, model.safetensors)
+//! ```
+
+use crate::model::{Batch, Dictionaries, Rsmp, RsmpConfig};
+use crate::sample::{collate, DecisionSample, TextStates};
+use crate::text::{load_f32, TextEncoder};
+use crate::visual::{ViewCnn, VisualConfig};
+use crate::RsmpError;
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
+use clash_core::Panorama;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// File names inside a checkpoint folder.
+pub struct PlannerFiles;
+
+impl PlannerFiles {
+    pub const CONFIG: &'static str = "config.json";
+    pub const RSMP: &'static str = "rsmp.safetensors";
+    pub const CNN: &'static str = "cnn.safetensors";
+    pub const DICTS: &'static str = "dictionaries.safetensors";
+    pub const TEXT: &'static str = "text";
+}
+
+pub const FORMAT_VERSION: u32 = 1;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlannerConfig {
+    pub format_version: u32,
+    pub rsmp: RsmpConfig,
+    pub visual: VisualConfig,
+    /// How it was made (command line, steps, data); informational.
+    #[serde(default)]
+    pub provenance: serde_json::Value,
+}
+
+fn err(path: &Path, reason: impl Into<String>) -> RsmpError {
+    RsmpError::Checkpoint {
+        path: path.to_path_buf(),
+        reason: reason.into(),
+    }
+}
+
+/// Build a module from a safetensors file; a missing or mis-shaped tensor is an error naming
+/// the file and the tensor.
+pub fn load_module<T>(
+    path: &Path,
+    build: impl FnOnce(VarBuilder) -> candle_core::Result<T>,
+) -> Result<T, RsmpError> {
+    let tensors = load_f32(path)?;
+    let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
+    build(vb).map_err(|e| err(path, e.to_string()))
+}
+
+pub fn load_dictionaries(path: &Path, cfg: &RsmpConfig) -> Result<Dictionaries, RsmpError> {
+    let mut t = load_f32(path)?;
+    let mut take = |name: &str| {
+        t.remove(name)
+            .ok_or_else(|| err(path, format!("missing dictionary `{name}`")))
+    };
+    let d = Dictionaries {
+        text_backdoor: take("text_backdoor")?,
+        visual_backdoor: take("visual_backdoor")?,
+        text_frontdoor: take("text_frontdoor")?,
+        view_frontdoor: take("view_frontdoor")?,
+        node_frontdoor: take("node_frontdoor")?,
+    };
+    d.check(cfg).map_err(|e| err(path, e))?;
+    Ok(d)
+}
+
+pub fn read_config(dir: &Path) -> Result<PlannerConfig, RsmpError> {
+    let path = dir.join(PlannerFiles::CONFIG);
+    if !dir.is_dir() {
+        return Err(err(dir, "checkpoint folder not found"));
+    }
+    let text = std::fs::read_to_string(&path).map_err(|e| err(&path, e.to_string()))?;
+    let cfg: PlannerConfig =
+        serde_json::from_str(&text).map_err(|e| err(&path, format!("bad config: {e}")))?;
+    if cfg.format_version != FORMAT_VERSION {
+        return Err(err(
+            &path,
+            format!(
+                "format_version {} (this build reads {FORMAT_VERSION})",
+                cfg.format_version
+            ),
+        ));
+    }
+    cfg.rsmp.validate().map_err(|e| err(&path, e))?;
+    Ok(cfg)
+}
+
+/// A loaded planner: network, view CNN, dictionaries and text encoder.
+pub struct Planner {
+    pub config: PlannerConfig,
+    pub rsmp: Rsmp,
+    pub cnn: ViewCnn,
+    pub dicts: Dictionaries,
+    pub text: TextEncoder,
+    pub dir: PathBuf,
+}
+
+impl Planner {
+    pub fn load(dir: &Path) -> Result<Self, RsmpError> {
+        let config = read_config(dir)?;
+        let rsmp = load_module(&dir.join(PlannerFiles::RSMP), |vb| {
+            Rsmp::new(&config.rsmp, vb)
+        })?;
+        let cnn = load_module(&dir.join(PlannerFiles::CNN), |vb| {
+            ViewCnn::new(config.visual, vb)
+        })?;
+        let dicts = load_dictionaries(&dir.join(PlannerFiles::DICTS), &config.rsmp)?;
+        let text = TextEncoder::load(&dir.join(PlannerFiles::TEXT), config.rsmp.max_text_len)?;
+        if text.hidden() != config.rsmp.text_dim {
+            return Err(err(
+                &dir.join(PlannerFiles::TEXT),
+                format!(
+                    "text encoder is {}-d, the network reads {}-d",
+                    text.hidden(),
+                    config.rsmp.text_dim
+                ),
+            ));
+        }
+        if config.visual.view_dim() != config.rsmp.view_dim {
+            return Err(err(
+                &dir.join(PlannerFiles::CONFIG),
+                format!(
+                    "visual features are {}-d, the network reads {}-d",
+                    config.visual.view_dim(),
+                    config.rsmp.view_dim
+                ),
+            ));
+        }
+        Ok(Self {
+            config,
+            rsmp,
+            cnn,
+            dicts,
+            text,
+            dir: dir.to_path_buf(),
+        })
+    }
+
+    /// Token states of an instruction.
+    pub fn encode_text(&self, instruction: &str) -> Result<Arc<TextStates>, RsmpError> {
+        encode_text(&self.text, instruction)
+    }
+
+    pub fn view_features(&self, pano: &Panorama) -> Result<Vec<f32>, RsmpError> {
+        self.cnn.panorama_features(pano)
+    }
+
+    pub fn batch(&self, samples: &[&DecisionSample]) -> Result<Batch, RsmpError> {
+        let c = &self.config.rsmp;
+        collate(samples, c.views, c.view_dim, c.text_dim)
+    }
+
+    /// Slot probabilities of one decision step (softmax of the fused logits).
+    pub fn probabilities(&self, sample: &DecisionSample) -> Result<Vec<f32>, RsmpError> {
+        let batch = self.batch(&[sample])?;
+        let out = self.rsmp.forward(&batch, &self.dicts, false)?;
+        let p = candle_nn::ops::softmax_last_dim(&out.fused)?;
+        let p = p.squeeze(0)?.to_vec1::<f32>()?;
+        Ok(p[..sample.slot_ids.len()].to_vec())
+    }
+}
+
+/// Token states of one instruction as a sample holds them.
+pub fn encode_text(text: &TextEncoder, instruction: &str) -> Result<Arc<TextStates>, RsmpError> {
+    let e = text.encode(&[instruction])?;
+    let states: Tensor = e.states.squeeze(0)?;
+    let (len, dim) = states.dims2()?;
+    Ok(Arc::new(TextStates {
+        data: states.flatten_all()?.to_vec1::<f32>()?,
+        len,
+        dim,
+    }))
+}
+
+/// Write `config.json`; the weight files are written by their owners (VarMap::save).
+pub fn write_config(dir: &Path, cfg: &PlannerConfig) -> Result<(), RsmpError> {
+    std::fs::create_dir_all(dir).map_err(|e| err(dir, e.to_string()))?;
+    let path = dir.join(PlannerFiles::CONFIG);
+    let s = serde_json::to_string_pretty(cfg).map_err(|e| err(&path, e.to_string()))?;
+    std::fs::write(&path, s + "\n").map_err(|e| err(&path, e.to_string()))
+}
+
+pub fn save_dictionaries(path: &Path, d: &Dictionaries) -> Result<(), RsmpError> {
+    candle_core::safetensors::save(&d.to_map(), path).map_err(|e| err(path, e.to_string()))
+}

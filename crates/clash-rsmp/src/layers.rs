@@ -1,0 +1,256 @@
+//! Transformer building blocks (post-LN, as BERT and DUET): multi-head attention with an
+//! additive bias, a self-attention layer, DUET's cross-modal layer, and the causal
+//! adjustment modules of paper Eq. 1–2.
+
+use candle_core::{Module, Result, Tensor, D};
+use candle_nn::{linear, Linear, VarBuilder};
+
+/// Additive attention bias from a key mask `[B, L]` (1 keep, 0 drop): `[B, 1, 1, L]`.
+pub fn key_bias(mask: &Tensor) -> Result<Tensor> {
+    ((mask - 1.0)? * 1e9)?.unsqueeze(1)?.unsqueeze(1)
+}
+
+pub use clash_nn::LayerNorm;
+
+pub fn ln(dim: usize, vb: VarBuilder) -> Result<LayerNorm> {
+    clash_nn::layer_norm(dim, 1e-12, vb)
+}
+
+fn maybe_dropout(x: &Tensor, p: f64, train: bool) -> Result<Tensor> {
+    if train && p > 0.0 {
+        candle_nn::ops::dropout(x, p as f32)
+    } else {
+        Ok(x.clone())
+    }
+}
+
+/// Multi-head attention. `bias` broadcasts to `[B, heads, Lq, Lk]`.
+#[derive(Debug, Clone)]
+pub struct Attention {
+    q: Linear,
+    k: Linear,
+    v: Linear,
+    o: Linear,
+    heads: usize,
+}
+
+impl Attention {
+    pub fn new(hidden: usize, heads: usize, vb: VarBuilder) -> Result<Self> {
+        if heads == 0 || !hidden.is_multiple_of(heads) {
+            candle_core::bail!("hidden {hidden} is not a multiple of heads {heads}");
+        }
+        Ok(Self {
+            q: linear(hidden, hidden, vb.pp("q"))?,
+            k: linear(hidden, hidden, vb.pp("k"))?,
+            v: linear(hidden, hidden, vb.pp("v"))?,
+            o: linear(hidden, hidden, vb.pp("o"))?,
+            heads,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor, kv: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+        let (b, lq, h) = x.dims3()?;
+        let lk = kv.dim(1)?;
+        let dh = h / self.heads;
+        let split = |t: Tensor, l: usize| -> Result<Tensor> {
+            t.reshape((b, l, self.heads, dh))?
+                .transpose(1, 2)?
+                .contiguous()
+        };
+        let q = split(self.q.forward(x)?, lq)?;
+        let k = split(self.k.forward(kv)?, lk)?;
+        let v = split(self.v.forward(kv)?, lk)?;
+        let att = (q.matmul(&k.t()?)? * (1.0 / (dh as f64).sqrt()))?;
+        let att = match bias {
+            Some(bias) => att.broadcast_add(bias)?,
+            None => att,
+        };
+        // Differentiable: candle-nn's fused `softmax_last_dim` has no backward pass.
+        let att = clash_nn::softmax_last_dim(&att)?;
+        let out = att.matmul(&v)?.transpose(1, 2)?.reshape((b, lq, h))?;
+        self.o.forward(&out)
+    }
+}
+
+#[derive(Debug, Clone)]
+struct FeedForward {
+    up: Linear,
+    down: Linear,
+}
+
+impl FeedForward {
+    fn new(hidden: usize, inter: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            up: linear(hidden, inter, vb.pp("up"))?,
+            down: linear(inter, hidden, vb.pp("down"))?,
+        })
+    }
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.down.forward(&self.up.forward(x)?.gelu()?)
+    }
+}
+
+/// Self-attention + feed-forward, post-LN.
+#[derive(Debug, Clone)]
+pub struct SelfLayer {
+    attn: Attention,
+    ln1: LayerNorm,
+    ffn: FeedForward,
+    ln2: LayerNorm,
+    dropout: f64,
+}
+
+impl SelfLayer {
+    pub fn new(
+        hidden: usize,
+        heads: usize,
+        inter: usize,
+        dropout: f64,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        Ok(Self {
+            attn: Attention::new(hidden, heads, vb.pp("attn"))?,
+            ln1: ln(hidden, vb.pp("ln1"))?,
+            ffn: FeedForward::new(hidden, inter, vb.pp("ffn"))?,
+            ln2: ln(hidden, vb.pp("ln2"))?,
+            dropout,
+        })
+    }
+    pub fn forward(&self, x: &Tensor, bias: Option<&Tensor>, train: bool) -> Result<Tensor> {
+        let a = maybe_dropout(&self.attn.forward(x, x, bias)?, self.dropout, train)?;
+        let x = self.ln1.forward(&(x + a)?)?;
+        let f = maybe_dropout(&self.ffn.forward(&x)?, self.dropout, train)?;
+        self.ln2.forward(&(x + f)?)
+    }
+}
+
+/// DUET's cross-modal layer: cross-attention to the text, then (graph-aware) self-attention,
+/// then feed-forward; each post-LN with a residual.
+#[derive(Debug, Clone)]
+pub struct CrossLayer {
+    cross: Attention,
+    ln_c: LayerNorm,
+    inner: SelfLayer,
+    dropout: f64,
+}
+
+impl CrossLayer {
+    pub fn new(
+        hidden: usize,
+        heads: usize,
+        inter: usize,
+        dropout: f64,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        Ok(Self {
+            cross: Attention::new(hidden, heads, vb.pp("cross"))?,
+            ln_c: ln(hidden, vb.pp("ln_c"))?,
+            inner: SelfLayer::new(hidden, heads, inter, dropout, vb.pp("self"))?,
+            dropout,
+        })
+    }
+    pub fn forward(
+        &self,
+        x: &Tensor,
+        text: &Tensor,
+        text_bias: &Tensor,
+        self_bias: &Tensor,
+        train: bool,
+    ) -> Result<Tensor> {
+        let c = maybe_dropout(
+            &self.cross.forward(x, text, Some(text_bias))?,
+            self.dropout,
+            train,
+        )?;
+        let x = self.ln_c.forward(&(x + c)?)?;
+        self.inner.forward(&x, Some(self_bias), train)
+    }
+}
+
+fn expand_dict(dict: &Tensor, b: usize) -> Result<Tensor> {
+    let (k, h) = dict.dims2()?;
+    dict.unsqueeze(0)?.broadcast_as((b, k, h))?.contiguous()
+}
+
+/// Back-door adjustment (paper Eq. 1): `BA(x, z) = f_x(x) + E_z[f_z(z)]`, the expectation over
+/// the confounder dictionary taken with attention weights from `x` (as GOAT), then
+/// `LN(ψ(·))` (paper: `G_s = LN[ψ_s(BA(Q_s, Z_k))]`).
+#[derive(Debug, Clone)]
+pub struct BackDoor {
+    fx: Linear,
+    fz: Linear,
+    attn: Attention,
+    psi: Linear,
+    norm: LayerNorm,
+}
+
+impl BackDoor {
+    pub fn new(hidden: usize, dict_dim: usize, heads: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            fx: linear(hidden, hidden, vb.pp("fx"))?,
+            fz: linear(dict_dim, hidden, vb.pp("fz"))?,
+            attn: Attention::new(hidden, heads, vb.pp("attn"))?,
+            psi: linear(hidden, hidden, vb.pp("psi"))?,
+            norm: ln(hidden, vb.pp("ln"))?,
+        })
+    }
+    /// `x`: `[B, L, H]`; `dict`: `[K, dict_dim]`.
+    pub fn forward(&self, x: &Tensor, dict: &Tensor) -> Result<Tensor> {
+        let hx = self.fx.forward(x)?;
+        let z = expand_dict(&self.fz.forward(dict)?, x.dim(0)?)?;
+        let ez = self.attn.forward(&hx, &z, None)?;
+        let out = (x + self.psi.forward(&(hx + ez)?)?)?;
+        self.norm.forward(&out)
+    }
+}
+
+/// Front-door adjustment (paper Eq. 2): `FA(x, x') = E_x'[x'] + E_m|x[m]`, cross-sampling the
+/// global K-means dictionary with cross-attention and in-sampling the current input with
+/// self-attention.
+#[derive(Debug, Clone)]
+pub struct FrontDoor {
+    fz: Linear,
+    cross: Attention,
+    inner: Attention,
+    norm: LayerNorm,
+}
+
+impl FrontDoor {
+    pub fn new(hidden: usize, dict_dim: usize, heads: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            fz: linear(dict_dim, hidden, vb.pp("fz"))?,
+            cross: Attention::new(hidden, heads, vb.pp("cross"))?,
+            inner: Attention::new(hidden, heads, vb.pp("self"))?,
+            norm: ln(hidden, vb.pp("ln"))?,
+        })
+    }
+    pub fn forward(&self, x: &Tensor, dict: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+        let z = expand_dict(&self.fz.forward(dict)?, x.dim(0)?)?;
+        let ex = self.cross.forward(x, &z, None)?;
+        let em = self.inner.forward(x, x, bias)?;
+        self.norm.forward(&((x + ex)? + em)?)
+    }
+}
+
+/// DUET's prediction head: Linear → ReLU → LN → Linear(1).
+#[derive(Debug, Clone)]
+pub struct ScoreHead {
+    a: Linear,
+    norm: LayerNorm,
+    b: Linear,
+}
+
+impl ScoreHead {
+    pub fn new(hidden: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            a: linear(hidden, hidden, vb.pp("a"))?,
+            norm: ln(hidden, vb.pp("ln"))?,
+            b: linear(hidden, 1, vb.pp("b"))?,
+        })
+    }
+    /// `[B, L, H]` → `[B, L]`.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let h = self.norm.forward(&self.a.forward(x)?.relu()?)?;
+        self.b.forward(&h)?.squeeze(D::Minus1)
+    }
+}

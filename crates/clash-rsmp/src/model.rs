@@ -1,0 +1,486 @@
+//! The RSMP network (paper Sec. RSMP a–d, after DUET): text states → (back-door, front-door)
+//! → instruction memory; 12 view features + direction embedding → panorama self-attention →
+//! (back-door) → local branch over [CLS] + views + this step's candidates; map nodes →
+//! (front-door) → global branch with graph-aware self-attention; both cross-attend the
+//! instruction; fused logits `B_f = w·F_l + (1 − w)·F_g` over {stop} ∪ nodes (Eq. 7–8).
+
+use crate::layers::{
+    key_bias, ln, BackDoor, CrossLayer, FrontDoor, LayerNorm, ScoreHead, SelfLayer,
+};
+use candle_core::{DType, Device, Module, Result, Tensor, D};
+use candle_nn::{embedding, linear, Embedding, Linear, VarBuilder};
+use serde::{Deserialize, Serialize};
+
+/// Which causal modules are on (each can be switched off, paper Table "causal learning").
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CausalConfig {
+    /// Back-door over the text confounder dictionary (keyword / direction embeddings).
+    pub text_backdoor: bool,
+    /// Back-door over the visual confounder dictionary (room-type prototypes).
+    pub visual_backdoor: bool,
+    /// Front-door over the K-means dictionaries of text, view and node features.
+    pub frontdoor: bool,
+    /// K-means clusters per front-door dictionary (CLASH: 24).
+    pub frontdoor_clusters: usize,
+}
+
+impl CausalConfig {
+    pub fn all(on: bool) -> Self {
+        Self {
+            text_backdoor: on,
+            visual_backdoor: on,
+            frontdoor: on,
+            frontdoor_clusters: 24,
+        }
+    }
+}
+
+/// Sizes and switches, stored as `config.json` beside the weights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RsmpConfig {
+    pub hidden: usize,
+    pub heads: usize,
+    pub intermediate: usize,
+    /// Hidden size of the (frozen) text encoder's token states.
+    pub text_dim: usize,
+    /// Trainable self-attention layers over the text encoder's states.
+    pub text_layers: usize,
+    /// Size of one view's raw feature (visual encoder output + pooled depth).
+    pub view_dim: usize,
+    pub views: usize,
+    pub pano_layers: usize,
+    /// Cross-modal layers of each branch (local and global have their own).
+    pub cross_layers: usize,
+    /// Step embedding size (steps above it share the last row).
+    pub max_steps: usize,
+    pub max_text_len: usize,
+    pub dropout: f64,
+    /// Dropout on the raw view features while training (ETPNav's env_dropout).
+    pub feature_dropout: f64,
+    pub causal: CausalConfig,
+    pub local_branch: bool,
+    pub global_branch: bool,
+}
+
+impl RsmpConfig {
+    /// The model trained and shipped here.
+    pub fn tiny(view_dim: usize, text_dim: usize) -> Self {
+        Self {
+            hidden: 128,
+            heads: 4,
+            intermediate: 256,
+            text_dim,
+            text_layers: 0,
+            view_dim,
+            views: 12,
+            pano_layers: 1,
+            cross_layers: 2,
+            max_steps: 16,
+            max_text_len: 80,
+            dropout: 0.1,
+            feature_dropout: 0.2,
+            causal: CausalConfig::all(true),
+            local_branch: true,
+            global_branch: true,
+        }
+    }
+
+    /// DUET's shapes (768 hidden, 12 heads, 3072 intermediate; 2 panorama and 4 cross-modal
+    /// layers), so converted checkpoints of the published models fit. DUET's 9 text layers
+    /// are the text encoder itself here (a 9-layer BERT, `text_dim` 768).
+    pub fn base(view_dim: usize) -> Self {
+        Self {
+            hidden: 768,
+            heads: 12,
+            intermediate: 3072,
+            text_dim: 768,
+            text_layers: 0,
+            view_dim,
+            views: 12,
+            pano_layers: 2,
+            cross_layers: 4,
+            max_steps: 100,
+            max_text_len: 80,
+            dropout: 0.1,
+            feature_dropout: 0.3,
+            causal: CausalConfig::all(true),
+            local_branch: true,
+            global_branch: true,
+        }
+    }
+
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        if self.heads == 0 || !self.hidden.is_multiple_of(self.heads) {
+            return Err(format!(
+                "hidden {} must be a multiple of heads {}",
+                self.hidden, self.heads
+            ));
+        }
+        if !self.local_branch && !self.global_branch {
+            return Err("at least one of local_branch and global_branch must be on".into());
+        }
+        if self.views == 0 || self.view_dim == 0 || self.text_dim == 0 {
+            return Err("views, view_dim and text_dim must be positive".into());
+        }
+        if self.causal.frontdoor && self.causal.frontdoor_clusters == 0 {
+            return Err("frontdoor_clusters must be positive".into());
+        }
+        Ok(())
+    }
+}
+
+/// The confounder dictionaries (constants built from the training split, not trained).
+#[derive(Debug, Clone)]
+pub struct Dictionaries {
+    /// `[K_t, text_dim]`: embeddings of direction and landmark keywords.
+    pub text_backdoor: Tensor,
+    /// `[K_r, view_dim]`: mean view feature per room type.
+    pub visual_backdoor: Tensor,
+    /// `[24, text_dim]`, `[24, view_dim]`, `[24, view_dim]`: K-means centres of token,
+    /// view and map-node features.
+    pub text_frontdoor: Tensor,
+    pub view_frontdoor: Tensor,
+    pub node_frontdoor: Tensor,
+}
+
+impl Dictionaries {
+    pub const NAMES: [&'static str; 5] = [
+        "text_backdoor",
+        "visual_backdoor",
+        "text_frontdoor",
+        "view_frontdoor",
+        "node_frontdoor",
+    ];
+
+    /// Zero dictionaries of the right widths (tests, benchmarks, untrained models).
+    pub fn zeros(cfg: &RsmpConfig, dev: &Device) -> Result<Self> {
+        let k = cfg.causal.frontdoor_clusters.max(1);
+        Ok(Self {
+            text_backdoor: Tensor::zeros((8, cfg.text_dim), DType::F32, dev)?,
+            visual_backdoor: Tensor::zeros((9, cfg.view_dim), DType::F32, dev)?,
+            text_frontdoor: Tensor::zeros((k, cfg.text_dim), DType::F32, dev)?,
+            view_frontdoor: Tensor::zeros((k, cfg.view_dim), DType::F32, dev)?,
+            node_frontdoor: Tensor::zeros((k, cfg.view_dim), DType::F32, dev)?,
+        })
+    }
+
+    pub fn to_map(&self) -> std::collections::HashMap<String, Tensor> {
+        [
+            ("text_backdoor", &self.text_backdoor),
+            ("visual_backdoor", &self.visual_backdoor),
+            ("text_frontdoor", &self.text_frontdoor),
+            ("view_frontdoor", &self.view_frontdoor),
+            ("node_frontdoor", &self.node_frontdoor),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v.clone()))
+        .collect()
+    }
+
+    /// Check widths against the config; the error names the dictionary.
+    pub fn check(&self, cfg: &RsmpConfig) -> std::result::Result<(), String> {
+        let want = [
+            ("text_backdoor", &self.text_backdoor, cfg.text_dim),
+            ("visual_backdoor", &self.visual_backdoor, cfg.view_dim),
+            ("text_frontdoor", &self.text_frontdoor, cfg.text_dim),
+            ("view_frontdoor", &self.view_frontdoor, cfg.view_dim),
+            ("node_frontdoor", &self.node_frontdoor, cfg.view_dim),
+        ];
+        for (name, t, dim) in want {
+            let dims = t.dims();
+            if dims.len() != 2 || dims[1] != dim || dims[0] == 0 {
+                return Err(format!(
+                    "dictionary {name} has shape {dims:?}, expected [K, {dim}]"
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One padded batch of decision steps (see [`crate::sample::collate`]).
+#[derive(Debug, Clone)]
+pub struct Batch {
+    /// `[B, Lt, text_dim]`, `[B, Lt]`.
+    pub text: Tensor,
+    pub text_mask: Tensor,
+    /// `[B, V, view_dim]`, `[B, V, 4]` (sin/cos heading, sin/cos elevation).
+    pub views: Tensor,
+    pub view_dir: Tensor,
+    /// `[B, C, V]`: each candidate's view as linear-interpolation weights over the views.
+    pub cand_interp: Tensor,
+    /// `[B, C, 3]`: sin, cos of the relative heading and distance / 3 m.
+    pub cand_pos: Tensor,
+    /// `[B, C]`.
+    pub cand_mask: Tensor,
+    /// `[B, C, N]`: 1 where candidate c went to ghost node n.
+    pub cand_to_node: Tensor,
+    /// `[B, C]`: 1 where candidate c localised to a visited node (a way back).
+    pub cand_back: Tensor,
+    /// `[B, N, view_dim]`, `[B, N, 7]`, `[B, N]` u32 step ids, `[B, N]` u32 types
+    /// (1 visited, 2 ghost, 0 padding), `[B, N]` mask.
+    pub node_feat: Tensor,
+    pub node_pos: Tensor,
+    pub node_step: Tensor,
+    pub node_type: Tensor,
+    pub node_mask: Tensor,
+    /// `[B, 1+N, 1+N]`: shortest-path distances / 10 m (slot 0 is [CLS]/stop).
+    pub pair_dist: Tensor,
+    /// `[B, 1+N]`: 1 for selectable slots (stop and ghosts), 0 for visited and padding.
+    pub nav_mask: Tensor,
+}
+
+/// What a forward pass returns.
+#[derive(Debug, Clone)]
+pub struct RsmpOutput {
+    /// `[B, 1+N]` fused logits (slot 0 = stop), masked slots at −1e9.
+    pub fused: Tensor,
+    /// `[B, 1+N]` global-branch logits.
+    pub global: Tensor,
+    /// `[B, 1+N]` local-branch logits mapped onto the map slots.
+    pub local: Tensor,
+    /// `[B]` fusion weight w of the local branch.
+    pub fusion_weight: Tensor,
+}
+
+/// The network.
+#[derive(Debug, Clone)]
+pub struct Rsmp {
+    pub config: RsmpConfig,
+    text_proj: Linear,
+    text_ln: LayerNorm,
+    text_layers: Vec<SelfLayer>,
+    text_bd: BackDoor,
+    view_proj: Linear,
+    dir_proj: Linear,
+    view_ln: LayerNorm,
+    pano_layers: Vec<SelfLayer>,
+    vis_bd: BackDoor,
+    local_cls: Tensor,
+    local_type: Embedding,
+    cand_pos: Linear,
+    local_layers: Vec<CrossLayer>,
+    local_head: ScoreHead,
+    node_proj: Linear,
+    node_pos: Linear,
+    step_emb: Embedding,
+    type_emb: Embedding,
+    node_ln: LayerNorm,
+    graph_bias: Linear,
+    global_layers: Vec<CrossLayer>,
+    global_head: ScoreHead,
+    fd_text: FrontDoor,
+    fd_view: FrontDoor,
+    fd_node: FrontDoor,
+    fuse: Linear,
+}
+
+const NEG: f64 = -1e9;
+
+impl Rsmp {
+    pub fn new(config: &RsmpConfig, vb: VarBuilder) -> Result<Self> {
+        config.validate().map_err(candle_core::Error::msg)?;
+        let c = config;
+        let (h, nh, inter, p) = (c.hidden, c.heads, c.intermediate, c.dropout);
+        let layers = |n: usize, prefix: &str| -> Result<Vec<SelfLayer>> {
+            (0..n)
+                .map(|i| SelfLayer::new(h, nh, inter, p, vb.pp(format!("{prefix}.{i}"))))
+                .collect()
+        };
+        let cross = |n: usize, prefix: &str| -> Result<Vec<CrossLayer>> {
+            (0..n)
+                .map(|i| CrossLayer::new(h, nh, inter, p, vb.pp(format!("{prefix}.{i}"))))
+                .collect()
+        };
+        Ok(Self {
+            config: c.clone(),
+            text_proj: linear(c.text_dim, h, vb.pp("text_proj"))?,
+            text_ln: ln(h, vb.pp("text_ln"))?,
+            text_layers: layers(c.text_layers, "text_layers")?,
+            text_bd: BackDoor::new(h, c.text_dim, nh, vb.pp("text_backdoor"))?,
+            view_proj: linear(c.view_dim, h, vb.pp("view_proj"))?,
+            dir_proj: linear(4, h, vb.pp("dir_proj"))?,
+            view_ln: ln(h, vb.pp("view_ln"))?,
+            pano_layers: layers(c.pano_layers, "pano_layers")?,
+            vis_bd: BackDoor::new(h, c.view_dim, nh, vb.pp("visual_backdoor"))?,
+            local_cls: vb.get_with_hints(
+                h,
+                "local_cls",
+                candle_nn::init::DEFAULT_KAIMING_NORMAL,
+            )?,
+            local_type: embedding(2, h, vb.pp("local_type"))?,
+            cand_pos: linear(3, h, vb.pp("cand_pos"))?,
+            local_layers: cross(c.cross_layers, "local_layers")?,
+            local_head: ScoreHead::new(h, vb.pp("local_head"))?,
+            node_proj: linear(c.view_dim, h, vb.pp("node_proj"))?,
+            node_pos: linear(7, h, vb.pp("node_pos"))?,
+            step_emb: embedding(c.max_steps.max(1), h, vb.pp("step_emb"))?,
+            type_emb: embedding(3, h, vb.pp("type_emb"))?,
+            node_ln: ln(h, vb.pp("node_ln"))?,
+            graph_bias: linear(1, 1, vb.pp("graph_bias"))?,
+            global_layers: cross(c.cross_layers, "global_layers")?,
+            global_head: ScoreHead::new(h, vb.pp("global_head"))?,
+            fd_text: FrontDoor::new(h, c.text_dim, nh, vb.pp("frontdoor_text"))?,
+            fd_view: FrontDoor::new(h, c.view_dim, nh, vb.pp("frontdoor_view"))?,
+            fd_node: FrontDoor::new(h, c.view_dim, nh, vb.pp("frontdoor_node"))?,
+            fuse: linear(2 * h, 1, vb.pp("fuse"))?,
+        })
+    }
+
+    pub fn forward(&self, b: &Batch, dicts: &Dictionaries, train: bool) -> Result<RsmpOutput> {
+        let c = &self.config;
+        let bsz = b.text.dim(0)?;
+        let h = c.hidden;
+        // a. Language: Q_s, then G_s = LN[ψ_s(BA(Q_s, Z_k))], then R_s = FA(G_s, Z_us).
+        let text_bias = key_bias(&b.text_mask)?;
+        let mut t = self.text_ln.forward(&self.text_proj.forward(&b.text)?)?;
+        for l in &self.text_layers {
+            t = l.forward(&t, Some(&text_bias), train)?;
+        }
+        if c.causal.text_backdoor {
+            t = self.text_bd.forward(&t, &dicts.text_backdoor)?;
+        }
+        if c.causal.frontdoor {
+            t = self
+                .fd_text
+                .forward(&t, &dicts.text_frontdoor, Some(&text_bias))?;
+        }
+        // b. Panorama: Q_v = F_SA(ψ_v(F_V(E)) + φ_d(γ)), then Q̃_v = LN[ψ_r(BA(Q_v, Z_r))].
+        let views = if train && c.feature_dropout > 0.0 {
+            candle_nn::ops::dropout(&b.views, c.feature_dropout as f32)?
+        } else {
+            b.views.clone()
+        };
+        let mut v = self
+            .view_ln
+            .forward(&(self.view_proj.forward(&views)? + self.dir_proj.forward(&b.view_dir)?)?)?;
+        for l in &self.pano_layers {
+            v = l.forward(&v, None, train)?;
+        }
+        if c.causal.visual_backdoor {
+            v = self.vis_bd.forward(&v, &dicts.visual_backdoor)?;
+        }
+        let dev = v.device().clone();
+        let ones = |n: usize| Tensor::ones((bsz, n), DType::F32, &dev);
+
+        // c. Local branch: [CLS] + views + candidates (each the view at its heading plus a
+        // location embedding).
+        let nv = v.dim(1)?;
+        let nc = b.cand_mask.dim(1)?;
+        let (local_stop, cand_logits, local_cls) = if c.local_branch {
+            let type_ids = Tensor::from_vec(vec![0u32, 1], 2, &dev)?;
+            let types = self.local_type.forward(&type_ids)?;
+            let view_t = v.broadcast_add(&types.get(0)?)?;
+            let cand_t = (b.cand_interp.matmul(&v)? + self.cand_pos.forward(&b.cand_pos)?)?
+                .broadcast_add(&types.get(1)?)?;
+            let cls = self
+                .local_cls
+                .reshape((1, 1, h))?
+                .broadcast_as((bsz, 1, h))?;
+            let mut x = Tensor::cat(&[&cls, &view_t, &cand_t], 1)?;
+            let mask = Tensor::cat(&[&ones(1 + nv)?, &b.cand_mask], 1)?;
+            let bias = key_bias(&mask)?;
+            if c.causal.frontdoor {
+                x = self
+                    .fd_view
+                    .forward(&x, &dicts.view_frontdoor, Some(&bias))?;
+            }
+            for l in &self.local_layers {
+                x = l.forward(&x, &t, &text_bias, &bias, train)?;
+            }
+            let logits = self.local_head.forward(&x)?;
+            (
+                Some(logits.narrow(1, 0, 1)?),
+                Some(logits.narrow(1, 1 + nv, nc)?),
+                Some(x.narrow(1, 0, 1)?.squeeze(1)?),
+            )
+        } else {
+            (None, None, None)
+        };
+
+        // Global branch: [CLS] + map nodes, graph-aware self-attention.
+        let nn = b.node_mask.dim(1)?;
+        let (global_logits, global_cls) = if c.global_branch {
+            let mut steps = b.node_step.clamp(0u32, (c.max_steps.max(1) - 1) as u32)?;
+            steps = steps.to_dtype(DType::U32)?;
+            let nodes = (((self.node_proj.forward(&b.node_feat)?
+                + self.node_pos.forward(&b.node_pos)?)?
+                + self.step_emb.forward(&steps)?)?
+                + self.type_emb.forward(&b.node_type)?)?;
+            let nodes = self.node_ln.forward(&nodes)?;
+            let cls_type = self
+                .type_emb
+                .forward(&Tensor::from_vec(vec![0u32], 1, &dev)?)?
+                .reshape((1, 1, h))?
+                .broadcast_as((bsz, 1, h))?;
+            let mut g = Tensor::cat(&[&cls_type, &nodes], 1)?;
+            let mask = Tensor::cat(&[&ones(1)?, &b.node_mask], 1)?;
+            let kb = key_bias(&mask)?;
+            if c.causal.frontdoor {
+                g = self.fd_node.forward(&g, &dicts.node_frontdoor, Some(&kb))?;
+            }
+            // DUET: a learned affine of the pairwise distance added to the attention logits.
+            let gb = self
+                .graph_bias
+                .forward(&b.pair_dist.unsqueeze(D::Minus1)?)?
+                .squeeze(D::Minus1)?
+                .unsqueeze(1)?;
+            let bias = gb.broadcast_add(&kb)?;
+            for l in &self.global_layers {
+                g = l.forward(&g, &t, &text_bias, &bias, train)?;
+            }
+            (
+                Some(self.global_head.forward(&g)?),
+                Some(g.narrow(1, 0, 1)?.squeeze(1)?),
+            )
+        } else {
+            (None, None)
+        };
+
+        // d. Local candidate logits onto map slots (DUET): a ghost seen now takes the mean of
+        // its candidates' logits; other ghosts take the summed logits of the candidates that
+        // lead back to visited nodes.
+        let local_slots = match (&local_stop, &cand_logits) {
+            (Some(stop), Some(cl)) => {
+                let cl = (cl * &b.cand_mask)?;
+                let sum = cl.unsqueeze(1)?.matmul(&b.cand_to_node)?.squeeze(1)?;
+                let count = b.cand_to_node.sum(1)?;
+                let has = count.clamp(0.0, 1.0)?;
+                let mean = (sum / count.clamp(1.0, f64::MAX)?)?;
+                let bw = (&cl * &b.cand_back)?.sum_keepdim(1)?;
+                let nodes = ((&has * mean)? + (1.0 - &has)?.broadcast_mul(&bw)?)?;
+                Some(Tensor::cat(&[stop, &nodes], 1)?)
+            }
+            _ => None,
+        };
+        let zeros = Tensor::zeros((bsz, 1 + nn), DType::F32, &dev)?;
+        let (fused, w) = match (&global_logits, &local_slots) {
+            (Some(g), Some(l)) => {
+                let (Some(gc), Some(lc)) = (&global_cls, &local_cls) else {
+                    candle_core::bail!("internal: missing [CLS] states");
+                };
+                // w weighs the local branch (paper Eq. 7: B_f = w·F_l + (1 − w)·F_g).
+                let w = candle_nn::ops::sigmoid(&self.fuse.forward(&Tensor::cat(&[gc, lc], 1)?)?)?;
+                let fused = (l.broadcast_mul(&w)? + g.broadcast_mul(&(1.0 - &w)?)?)?;
+                (fused, w.squeeze(1)?)
+            }
+            (Some(g), None) => (g.clone(), Tensor::zeros(bsz, DType::F32, &dev)?),
+            (None, Some(l)) => (l.clone(), Tensor::ones(bsz, DType::F32, &dev)?),
+            (None, None) => candle_core::bail!("no branch is on"),
+        };
+        let masked = (fused + ((&b.nav_mask - 1.0)? * -NEG)?)?;
+        Ok(RsmpOutput {
+            fused: masked,
+            global: global_logits.unwrap_or_else(|| zeros.clone()),
+            local: local_slots.unwrap_or(zeros),
+            fusion_weight: w,
+        })
+    }
+}
+
+/// Cross-entropy of fused logits `[B, S]` against slot labels `[B]` (u32).
+pub fn cross_entropy(logits: &Tensor, labels: &Tensor) -> Result<Tensor> {
+    candle_nn::loss::cross_entropy(logits, labels)
+}

@@ -1,0 +1,353 @@
+//! One decision step as RSMP reads it ([`DecisionSample`]), built from the topological map,
+//! this step's waypoints and view features; and [`collate`] into a padded [`Batch`].
+//!
+//! The map stores raw (pre-encoder) view features: a visited node keeps the mean of its 12
+//! views, a ghost the view feature at its heading, averaged over the candidates merged into
+//! it. DUET stores the panorama encoder's outputs instead; keeping raw features lets training
+//! batch decision steps from many episodes without back-propagating through past panoramas
+//! (the learned `node_proj` plays the encoder's part for the map).
+
+use crate::model::Batch;
+use crate::RsmpError;
+use candle_core::{Device, Tensor};
+use clash_core::Pose;
+use clash_map::{Assigned, TopoMap};
+use clash_waypoints::Waypoint;
+use std::sync::Arc;
+
+/// Token states of one instruction from the frozen text encoder.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TextStates {
+    /// `[len][dim]` row-major.
+    pub data: Vec<f32>,
+    pub len: usize,
+    pub dim: usize,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct CandSlot {
+    /// Interpolation weights over the views (two neighbours are non-zero).
+    pub interp: Vec<f32>,
+    /// sin, cos of the relative heading, distance / 3 m.
+    pub pos: [f32; 3],
+    /// Index into `nodes` of the ghost it went to.
+    pub node: Option<usize>,
+    /// It localised to a visited node.
+    pub back: bool,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct NodeSlot {
+    pub feature: Vec<f32>,
+    pub ghost: bool,
+    pub step: u32,
+    pub pos: [f32; 7],
+}
+
+/// Everything one decision step needs; `label` is the teacher's slot (0 = stop) in training.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DecisionSample {
+    pub text: Arc<TextStates>,
+    /// `[V][view_dim]` row-major.
+    pub views: Vec<f32>,
+    pub cands: Vec<CandSlot>,
+    pub nodes: Vec<NodeSlot>,
+    /// `[(1+N)²]` shortest-path distances / 10 m, slot 0 = [CLS].
+    pub pair_dist: Vec<f32>,
+    /// `stop` then the node ids, in slot order.
+    pub slot_ids: Vec<String>,
+    pub label: Option<u32>,
+}
+
+/// Views of a 12-view panorama, relative heading of view i = −i·360°/V (clockwise).
+pub fn view_directions(views: usize) -> Vec<f32> {
+    (0..views)
+        .flat_map(|i| {
+            let h = -std::f64::consts::TAU * i as f64 / views as f64;
+            [h.sin() as f32, h.cos() as f32, 0.0, 1.0]
+        })
+        .collect()
+}
+
+/// Linear interpolation weights over the views for a relative heading (CCW positive).
+pub fn heading_weights(heading_rad: f64, views: usize) -> Vec<f32> {
+    let step = std::f64::consts::TAU / views as f64;
+    let u = (-heading_rad / step).rem_euclid(views as f64);
+    let i0 = (u.floor() as usize) % views;
+    let frac = (u - u.floor()) as f32;
+    let mut w = vec![0f32; views];
+    w[i0] += 1.0 - frac;
+    w[(i0 + 1) % views] += frac;
+    w
+}
+
+/// Weighted sum of view features.
+pub fn mix_views(views: &[f32], weights: &[f32], dim: usize) -> Vec<f32> {
+    let mut out = vec![0f32; dim];
+    for (i, w) in weights.iter().enumerate() {
+        if *w == 0.0 {
+            continue;
+        }
+        for (o, v) in out.iter_mut().zip(&views[i * dim..(i + 1) * dim]) {
+            *o += w * v;
+        }
+    }
+    out
+}
+
+/// Mean over the views.
+pub fn mean_views(views: &[f32], n: usize, dim: usize) -> Vec<f32> {
+    mix_views(views, &vec![1.0 / n as f32; n], dim)
+}
+
+/// Build the sample of the current step. `views` are this step's raw view features
+/// (`n_views × view_dim`, given as `dims`); the map must have been updated with `waypoints`
+/// (its `last_assignment` is read).
+pub fn build_sample(
+    text: Arc<TextStates>,
+    views: Vec<f32>,
+    (n_views, view_dim): (usize, usize),
+    map: &TopoMap,
+    current: &str,
+    pose: &Pose,
+    waypoints: &[Waypoint],
+) -> Result<DecisionSample, RsmpError> {
+    if views.len() != n_views * view_dim {
+        return Err(RsmpError::Observation(format!(
+            "view features have {} values, expected {n_views} × {view_dim}",
+            views.len()
+        )));
+    }
+    let mut slot_ids = vec!["stop".to_string()];
+    let mut nodes = Vec::new();
+    for n in map.nodes.values() {
+        let mut feature = n.feature.clone();
+        feature.resize(view_dim, 0.0);
+        nodes.push(NodeSlot {
+            feature,
+            ghost: false,
+            step: n.step as u32 + 1,
+            pos: map
+                .position_features(pose, current, &n.id)
+                .unwrap_or([0.0; 7]),
+        });
+        slot_ids.push(n.id.clone());
+    }
+    for g in map.ghosts.values() {
+        let mut feature = g.feature();
+        feature.resize(view_dim, 0.0);
+        nodes.push(NodeSlot {
+            feature,
+            ghost: true,
+            step: 0,
+            pos: map
+                .position_features(pose, current, &g.id)
+                .unwrap_or([0.0; 7]),
+        });
+        slot_ids.push(g.id.clone());
+    }
+    let index = |id: &str| slot_ids.iter().position(|s| s == id).map(|i| i - 1);
+    let mut cands = Vec::new();
+    for (w, a) in waypoints.iter().zip(&map.last_assignment) {
+        let (node, back) = match a {
+            Assigned::Ghost(id) => (index(id), false),
+            Assigned::Node(_) => (None, true),
+        };
+        cands.push(CandSlot {
+            interp: heading_weights(w.heading_rad, n_views),
+            pos: [
+                w.heading_rad.sin() as f32,
+                w.heading_rad.cos() as f32,
+                (w.distance_m / 3.0) as f32,
+            ],
+            node,
+            back,
+        });
+    }
+    let pair_dist = pair_distances(map, &slot_ids[1..]);
+    Ok(DecisionSample {
+        text,
+        views,
+        cands,
+        nodes,
+        pair_dist,
+        slot_ids,
+        label: None,
+    })
+}
+
+/// Pairwise shortest-path distances between slots (visited nodes through the graph; a ghost
+/// through its best front), / 10 m, with a leading zero row and column for [CLS].
+pub fn pair_distances(map: &TopoMap, ids: &[String]) -> Vec<f32> {
+    const FAR_M: f64 = 30.0;
+    let visited = |a: &str, b: &str| -> f64 {
+        if a == b {
+            0.0
+        } else {
+            map.shortest_distance(a, b).unwrap_or(FAR_M)
+        }
+    };
+    // Distance from a slot to a visited node.
+    let to_visited = |a: &str, v: &str| -> f64 {
+        match map.ghosts.get(a) {
+            Some(g) => g
+                .fronts
+                .iter()
+                .filter_map(|f| map.nodes.get(f).map(|n| (f, n)))
+                .map(|(f, n)| (g.position - n.position).length() + visited(f, v))
+                .fold(FAR_M, f64::min),
+            None => visited(a, v),
+        }
+    };
+    let n = ids.len();
+    let mut out = vec![0f32; (n + 1) * (n + 1)];
+    for i in 0..n {
+        for j in 0..n {
+            let (a, b) = (&ids[i], &ids[j]);
+            let d = if i == j {
+                0.0
+            } else {
+                match map.ghosts.get(b.as_str()) {
+                    Some(g) => g
+                        .fronts
+                        .iter()
+                        .filter_map(|f| map.nodes.get(f).map(|nd| (f, nd)))
+                        .map(|(f, nd)| (g.position - nd.position).length() + to_visited(a, f))
+                        .fold(FAR_M, f64::min),
+                    None => to_visited(a, b),
+                }
+            };
+            out[(i + 1) * (n + 1) + j + 1] = (d.min(FAR_M) / 10.0) as f32;
+        }
+    }
+    out
+}
+
+/// Pad a set of samples into one batch.
+pub fn collate(
+    samples: &[&DecisionSample],
+    n_views: usize,
+    view_dim: usize,
+    text_dim: usize,
+) -> Result<Batch, RsmpError> {
+    let b = samples.len();
+    if b == 0 {
+        return Err(RsmpError::Observation("empty batch".into()));
+    }
+    let lt = samples.iter().map(|s| s.text.len).max().unwrap_or(1).max(1);
+    let nc = samples
+        .iter()
+        .map(|s| s.cands.len())
+        .max()
+        .unwrap_or(0)
+        .max(1);
+    let nn = samples
+        .iter()
+        .map(|s| s.nodes.len())
+        .max()
+        .unwrap_or(0)
+        .max(1);
+    let mut text = vec![0f32; b * lt * text_dim];
+    let mut text_mask = vec![0f32; b * lt];
+    let mut views = vec![0f32; b * n_views * view_dim];
+    let dirs = view_directions(n_views);
+    let mut view_dir = Vec::with_capacity(b * n_views * 4);
+    let mut cand_interp = vec![0f32; b * nc * n_views];
+    let mut cand_pos = vec![0f32; b * nc * 3];
+    let mut cand_mask = vec![0f32; b * nc];
+    let mut cand_to_node = vec![0f32; b * nc * nn];
+    let mut cand_back = vec![0f32; b * nc];
+    let mut node_feat = vec![0f32; b * nn * view_dim];
+    let mut node_pos = vec![0f32; b * nn * 7];
+    let mut node_step = vec![0u32; b * nn];
+    let mut node_type = vec![0u32; b * nn];
+    let mut node_mask = vec![0f32; b * nn];
+    let mut pair = vec![0f32; b * (nn + 1) * (nn + 1)];
+    let mut nav = vec![0f32; b * (nn + 1)];
+    for (k, s) in samples.iter().enumerate() {
+        if s.text.dim != text_dim || s.text.data.len() != s.text.len * text_dim {
+            return Err(RsmpError::Observation(format!(
+                "text states are {}-d ({} values for {} tokens), the model reads {text_dim}-d",
+                s.text.dim,
+                s.text.data.len(),
+                s.text.len
+            )));
+        }
+        if s.views.len() != n_views * view_dim {
+            return Err(RsmpError::Observation(format!(
+                "sample has {} view values, expected {n_views} × {view_dim}",
+                s.views.len()
+            )));
+        }
+        text[k * lt * text_dim..k * lt * text_dim + s.text.data.len()]
+            .copy_from_slice(&s.text.data);
+        for j in 0..s.text.len {
+            text_mask[k * lt + j] = 1.0;
+        }
+        views[k * n_views * view_dim..(k + 1) * n_views * view_dim].copy_from_slice(&s.views);
+        view_dir.extend_from_slice(&dirs);
+        for (c, cs) in s.cands.iter().enumerate() {
+            let base = (k * nc + c) * n_views;
+            cand_interp[base..base + n_views].copy_from_slice(&cs.interp);
+            cand_pos[(k * nc + c) * 3..(k * nc + c) * 3 + 3].copy_from_slice(&cs.pos);
+            cand_mask[k * nc + c] = 1.0;
+            if let Some(n) = cs.node {
+                cand_to_node[(k * nc + c) * nn + n] = 1.0;
+            }
+            if cs.back {
+                cand_back[k * nc + c] = 1.0;
+            }
+        }
+        nav[k * (nn + 1)] = 1.0;
+        for (n, ns) in s.nodes.iter().enumerate() {
+            if ns.feature.len() != view_dim {
+                return Err(RsmpError::Observation(format!(
+                    "node {} has a {}-d feature, expected {view_dim}",
+                    s.slot_ids.get(n + 1).map(String::as_str).unwrap_or("?"),
+                    ns.feature.len()
+                )));
+            }
+            let base = (k * nn + n) * view_dim;
+            node_feat[base..base + view_dim].copy_from_slice(&ns.feature);
+            node_pos[(k * nn + n) * 7..(k * nn + n) * 7 + 7].copy_from_slice(&ns.pos);
+            node_step[k * nn + n] = ns.step;
+            node_type[k * nn + n] = if ns.ghost { 2 } else { 1 };
+            node_mask[k * nn + n] = 1.0;
+            if ns.ghost {
+                nav[k * (nn + 1) + n + 1] = 1.0;
+            }
+        }
+        let m = s.nodes.len() + 1;
+        if s.pair_dist.len() != m * m {
+            return Err(RsmpError::Observation(format!(
+                "pair distances have {} values for {m} slots",
+                s.pair_dist.len()
+            )));
+        }
+        for i in 0..m {
+            for j in 0..m {
+                pair[k * (nn + 1) * (nn + 1) + i * (nn + 1) + j] = s.pair_dist[i * m + j];
+            }
+        }
+    }
+    let dev = Device::Cpu;
+    let t = |v: Vec<f32>, shape: &[usize]| Tensor::from_vec(v, shape, &dev);
+    Ok(Batch {
+        text: t(text, &[b, lt, text_dim])?,
+        text_mask: t(text_mask, &[b, lt])?,
+        views: t(views, &[b, n_views, view_dim])?,
+        view_dir: t(view_dir, &[b, n_views, 4])?,
+        cand_interp: t(cand_interp, &[b, nc, n_views])?,
+        cand_pos: t(cand_pos, &[b, nc, 3])?,
+        cand_mask: t(cand_mask, &[b, nc])?,
+        cand_to_node: t(cand_to_node, &[b, nc, nn])?,
+        cand_back: t(cand_back, &[b, nc])?,
+        node_feat: t(node_feat, &[b, nn, view_dim])?,
+        node_pos: t(node_pos, &[b, nn, 7])?,
+        node_step: Tensor::from_vec(node_step, (b, nn), &dev)?,
+        node_type: Tensor::from_vec(node_type, (b, nn), &dev)?,
+        node_mask: t(node_mask, &[b, nn])?,
+        pair_dist: t(pair, &[b, nn + 1, nn + 1])?,
+        nav_mask: t(nav, &[b, nn + 1])?,
+    })
+}

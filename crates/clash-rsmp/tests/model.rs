@@ -1,0 +1,406 @@
+//! RSMP network behaviour: shapes, masking, fusion, causal switches, checkpoint round trips.
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use clash_rsmp::checkpoint::load_module;
+use clash_rsmp::sample::{collate, CandSlot, NodeSlot};
+use clash_rsmp::{CausalConfig, DecisionSample, Dictionaries, Rsmp, RsmpConfig, TextStates};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::sync::Arc;
+
+const VIEW_DIM: usize = 20;
+const TEXT_DIM: usize = 16;
+
+fn small_config() -> RsmpConfig {
+    let mut c = RsmpConfig::tiny(VIEW_DIM, TEXT_DIM);
+    c.hidden = 32;
+    c.intermediate = 64;
+    c.causal.frontdoor_clusters = 5;
+    c
+}
+
+fn randv(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
+    (0..n).map(|_| rng.gen_range(-1.0f32..1.0)).collect()
+}
+
+/// `visited` visited nodes then `ghosts` ghosts; candidate i goes to ghost i (if any), the last
+/// candidate leads back to a visited node.
+fn sample(seed: u64, visited: usize, ghosts: usize, tokens: usize) -> DecisionSample {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut nodes = Vec::new();
+    let mut slot_ids = vec!["stop".to_string()];
+    for i in 0..visited {
+        nodes.push(NodeSlot {
+            feature: randv(&mut rng, VIEW_DIM),
+            ghost: false,
+            step: i as u32 + 1,
+            pos: [0.1; 7],
+        });
+        slot_ids.push(i.to_string());
+    }
+    for g in 0..ghosts {
+        let mut pos = [0f32; 7];
+        pos.copy_from_slice(&randv(&mut rng, 7));
+        nodes.push(NodeSlot {
+            feature: randv(&mut rng, VIEW_DIM),
+            ghost: true,
+            step: 0,
+            pos,
+        });
+        slot_ids.push(format!("g{g}"));
+    }
+    let mut cands = Vec::new();
+    for g in 0..ghosts {
+        cands.push(CandSlot {
+            interp: clash_rsmp::sample::heading_weights(g as f64 * 0.7, 12),
+            pos: [0.3, 0.9, 0.5],
+            node: Some(visited + g),
+            back: false,
+        });
+    }
+    cands.push(CandSlot {
+        interp: clash_rsmp::sample::heading_weights(3.0, 12),
+        pos: [0.1, -0.99, 0.6],
+        node: None,
+        back: true,
+    });
+    let n = nodes.len() + 1;
+    DecisionSample {
+        text: Arc::new(TextStates {
+            data: randv(&mut rng, tokens * TEXT_DIM),
+            len: tokens,
+            dim: TEXT_DIM,
+        }),
+        views: randv(&mut rng, 12 * VIEW_DIM),
+        cands,
+        nodes,
+        pair_dist: (0..n * n).map(|k| ((k % 7) as f32) * 0.1).collect(),
+        slot_ids,
+        label: None,
+    }
+}
+
+fn dicts(cfg: &RsmpConfig, seed: u64) -> Dictionaries {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let dev = Device::Cpu;
+    let t = |rng: &mut ChaCha8Rng, r: usize, c: usize| {
+        Tensor::from_vec(randv(rng, r * c), (r, c), &dev).expect("tensor")
+    };
+    let k = cfg.causal.frontdoor_clusters;
+    Dictionaries {
+        text_backdoor: t(&mut rng, 6, cfg.text_dim),
+        visual_backdoor: t(&mut rng, 9, cfg.view_dim),
+        text_frontdoor: t(&mut rng, k, cfg.text_dim),
+        view_frontdoor: t(&mut rng, k, cfg.view_dim),
+        node_frontdoor: t(&mut rng, k, cfg.view_dim),
+    }
+}
+
+fn model(cfg: &RsmpConfig) -> (VarMap, Rsmp) {
+    let vm = VarMap::new();
+    let m = Rsmp::new(cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
+    (vm, m)
+}
+
+fn logits(m: &Rsmp, d: &Dictionaries, samples: &[&DecisionSample]) -> Vec<Vec<f32>> {
+    let b = collate(samples, 12, VIEW_DIM, TEXT_DIM).expect("collate");
+    m.forward(&b, d, false)
+        .expect("forward")
+        .fused
+        .to_vec2::<f32>()
+        .expect("vec")
+}
+
+fn max_abs_diff(a: &[Vec<f32>], b: &[Vec<f32>]) -> f32 {
+    a.iter()
+        .flatten()
+        .zip(b.iter().flatten())
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn shapes_and_masking_of_visited_and_padded_slots() {
+    let cfg = small_config();
+    let (_vm, m) = model(&cfg);
+    let d = dicts(&cfg, 1);
+    // Different sizes in one batch: the small one is padded (text, candidates, nodes).
+    let a = sample(1, 2, 4, 7);
+    let b = sample(2, 1, 2, 3);
+    let batch = collate(&[&a, &b], 12, VIEW_DIM, TEXT_DIM).expect("collate");
+    let out = m.forward(&batch, &d, false).expect("forward");
+    assert_eq!(out.fused.dims(), &[2, 7]);
+    assert_eq!(out.global.dims(), &[2, 7]);
+    assert_eq!(out.local.dims(), &[2, 7]);
+    assert_eq!(out.fusion_weight.dims(), &[2]);
+    let p = candle_nn::ops::softmax_last_dim(&out.fused)
+        .expect("softmax")
+        .to_vec2::<f32>()
+        .expect("vec");
+    // a: slots stop, 0, 1 (visited), g0..g3.
+    assert_eq!(p[0][1], 0.0);
+    assert_eq!(p[0][2], 0.0);
+    assert!(p[0][3..].iter().all(|&x| x > 0.0));
+    // b: stop, 0 (visited), g0, g1, then 3 padded slots.
+    assert_eq!(p[1][1], 0.0);
+    assert!(p[1][4..].iter().all(|&x| x == 0.0), "{:?}", p[1]);
+    for row in &p {
+        assert!((row.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+    }
+    // Padding does not change a sample's logits.
+    let alone = logits(&m, &d, &[&b]);
+    let together = logits(&m, &d, &[&a, &b]);
+    for j in 0..4 {
+        assert!(
+            (alone[0][j] - together[1][j]).abs() < 1e-4,
+            "{alone:?} vs {together:?}"
+        );
+    }
+    let w = out.fusion_weight.to_vec1::<f32>().expect("w");
+    assert!(w.iter().all(|&x| x > 0.0 && x < 1.0));
+}
+
+#[test]
+fn fusion_weight_moves_the_output_between_the_branches() {
+    let cfg = small_config();
+    let (vm, m) = model(&cfg);
+    let d = dicts(&cfg, 2);
+    let s = sample(3, 2, 3, 5);
+    let b = collate(&[&s], 12, VIEW_DIM, TEXT_DIM).expect("collate");
+    let set_bias = |v: f32| {
+        let data = vm.data().lock().expect("lock");
+        let bias = data.get("fuse.bias").expect("fuse.bias");
+        bias.set(&Tensor::new(&[v], &Device::Cpu).expect("t"))
+            .expect("set");
+        let w = data.get("fuse.weight").expect("fuse.weight");
+        w.set(&w.zeros_like().expect("z")).expect("set");
+    };
+    set_bias(40.0); // w ≈ 1: all local
+    let out = m.forward(&b, &d, false).expect("forward");
+    let f = out.fused.to_vec2::<f32>().expect("v");
+    let l = out.local.to_vec2::<f32>().expect("v");
+    for j in [0, 3, 4, 5] {
+        assert!((f[0][j] - l[0][j]).abs() < 1e-4);
+    }
+    set_bias(-40.0); // w ≈ 0: all global
+    let out = m.forward(&b, &d, false).expect("forward");
+    let f2 = out.fused.to_vec2::<f32>().expect("v");
+    let g = out.global.to_vec2::<f32>().expect("v");
+    for j in [0, 3, 4, 5] {
+        assert!((f2[0][j] - g[0][j]).abs() < 1e-4);
+    }
+    assert!(max_abs_diff(&f, &f2) > 1e-3);
+    // Ghosts not seen from here take the way-back logit of the local branch (DUET): with
+    // g0 and g1 no longer candidates, both get the same local value, unlike g2.
+    let mut s2 = s.clone();
+    s2.cands.drain(0..2);
+    let b2 = collate(&[&s2], 12, VIEW_DIM, TEXT_DIM).expect("collate");
+    let l2 = m
+        .forward(&b2, &d, false)
+        .expect("forward")
+        .local
+        .to_vec2::<f32>()
+        .expect("v");
+    assert_eq!(l2[0][3], l2[0][4]);
+    assert!((l2[0][3] - l2[0][5]).abs() > 1e-5);
+}
+
+#[test]
+fn causal_switches_and_the_local_branch_change_the_output() {
+    let cfg = small_config();
+    let (vm, m) = model(&cfg);
+    let d = dicts(&cfg, 3);
+    let s = sample(4, 1, 3, 6);
+    let base = logits(&m, &d, &[&s]);
+    let variants: Vec<(&str, RsmpConfig)> = vec![
+        ("text back-door off", {
+            let mut c = cfg.clone();
+            c.causal.text_backdoor = false;
+            c
+        }),
+        ("visual back-door off", {
+            let mut c = cfg.clone();
+            c.causal.visual_backdoor = false;
+            c
+        }),
+        ("front-door off", {
+            let mut c = cfg.clone();
+            c.causal.frontdoor = false;
+            c
+        }),
+        ("all causal off", {
+            let mut c = cfg.clone();
+            c.causal = CausalConfig::all(false);
+            c
+        }),
+        ("no local branch", {
+            let mut c = cfg.clone();
+            c.local_branch = false;
+            c
+        }),
+    ];
+    for (what, c) in variants {
+        // Same weights, other switches.
+        let m2 =
+            Rsmp::new(&c, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
+        let other = logits(&m2, &d, &[&s]);
+        assert!(max_abs_diff(&base, &other) > 1e-4, "{what} changed nothing");
+    }
+    // The dictionaries are read: other dictionary contents, other output.
+    let other = logits(&m, &dicts(&cfg, 99), &[&s]);
+    assert!(max_abs_diff(&base, &other) > 1e-4);
+    // Without the local branch the fused logits are the global ones.
+    let mut c = cfg.clone();
+    c.local_branch = false;
+    let m3 = Rsmp::new(&c, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
+    let b = collate(&[&s], 12, VIEW_DIM, TEXT_DIM).expect("collate");
+    let out = m3.forward(&b, &d, false).expect("forward");
+    let f = out.fused.to_vec2::<f32>().expect("v");
+    let g = out.global.to_vec2::<f32>().expect("v");
+    for j in [0, 2, 3, 4] {
+        assert_eq!(f[0][j], g[0][j]);
+    }
+}
+
+#[test]
+fn save_load_round_trip_gives_identical_logits() {
+    let cfg = small_config();
+    let (vm, m) = model(&cfg);
+    let d = dicts(&cfg, 4);
+    let s = sample(5, 2, 2, 4);
+    let dir = tempfile::tempdir().expect("tmp");
+    let path = dir.path().join("rsmp.safetensors");
+    vm.save(&path).expect("save");
+    let loaded = load_module(&path, |vb| Rsmp::new(&cfg, vb)).expect("load");
+    assert_eq!(logits(&m, &d, &[&s]), logits(&loaded, &d, &[&s]));
+}
+
+#[test]
+fn missing_or_misshaped_tensors_are_rejected_by_name() {
+    let cfg = small_config();
+    let (vm, _m) = model(&cfg);
+    let dir = tempfile::tempdir().expect("tmp");
+    let full: std::collections::HashMap<String, Tensor> = vm
+        .data()
+        .lock()
+        .expect("lock")
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+        .collect();
+    let mut missing = full.clone();
+    missing.remove("global_head.b.weight");
+    let p1 = dir.path().join("missing.safetensors");
+    candle_core::safetensors::save(&missing, &p1).expect("save");
+    let e = load_module(&p1, |vb| Rsmp::new(&cfg, vb))
+        .expect_err("must fail")
+        .to_string();
+    assert!(
+        e.contains("global_head.b.weight") && e.contains("missing.safetensors"),
+        "{e}"
+    );
+
+    let mut bad = full.clone();
+    bad.insert(
+        "view_proj.weight".into(),
+        Tensor::zeros((cfg.hidden, VIEW_DIM + 1), DType::F32, &Device::Cpu).expect("t"),
+    );
+    let p2 = dir.path().join("bad.safetensors");
+    candle_core::safetensors::save(&bad, &p2).expect("save");
+    let e = load_module(&p2, |vb| Rsmp::new(&cfg, vb))
+        .expect_err("must fail")
+        .to_string();
+    assert!(
+        e.contains("view_proj.weight") && e.contains("bad.safetensors"),
+        "{e}"
+    );
+
+    // A truncated file.
+    let bytes = std::fs::read(dir.path().join("bad.safetensors")).expect("read");
+    let p3 = dir.path().join("cut.safetensors");
+    std::fs::write(&p3, &bytes[..bytes.len() / 2]).expect("write");
+    let e = load_module(&p3, |vb| Rsmp::new(&cfg, vb))
+        .expect_err("must fail")
+        .to_string();
+    assert!(e.contains("cut.safetensors"), "{e}");
+}
+
+#[test]
+fn bad_sample_shapes_are_errors() {
+    let mut s = sample(6, 1, 2, 3);
+    s.views.pop();
+    let e = collate(&[&s], 12, VIEW_DIM, TEXT_DIM).expect_err("must fail");
+    assert!(e.to_string().contains("view values"), "{e}");
+    let mut s = sample(6, 1, 2, 3);
+    s.nodes[1].feature.push(0.0);
+    let e = collate(&[&s], 12, VIEW_DIM, TEXT_DIM).expect_err("must fail");
+    assert!(e.to_string().contains("g0"), "{e}");
+}
+
+#[test]
+fn training_learns_a_rule_that_the_node_features_reveal() {
+    use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+    // Label: the ghost whose position feature [0] (sin of its heading) is largest.
+    let cfg = small_config();
+    let (vm, m) = model(&cfg);
+    let d = dicts(&cfg, 5);
+    let mut samples: Vec<DecisionSample> = (0..64).map(|k| sample(100 + k, 2, 4, 5)).collect();
+    for s in &mut samples {
+        let best = (0..s.nodes.len())
+            .filter(|&i| s.nodes[i].ghost)
+            .max_by(|&a, &b| s.nodes[a].pos[0].total_cmp(&s.nodes[b].pos[0]))
+            .expect("ghost");
+        s.label = Some(best as u32 + 1);
+    }
+    let mut opt = AdamW::new(
+        vm.all_vars(),
+        ParamsAdamW {
+            lr: 1e-3,
+            ..Default::default()
+        },
+    )
+    .expect("opt");
+    let refs: Vec<&DecisionSample> = samples.iter().collect();
+    let b = collate(&refs, 12, VIEW_DIM, TEXT_DIM).expect("collate");
+    let labels: Vec<u32> = samples.iter().map(|s| s.label.expect("l")).collect();
+    let labels = Tensor::from_vec(labels, 64, &Device::Cpu).expect("t");
+    let loss_of = |train: bool| {
+        let out = m.forward(&b, &d, train).expect("forward");
+        clash_rsmp::model::cross_entropy(&out.fused, &labels).expect("ce")
+    };
+    let first = loss_of(false).to_scalar::<f32>().expect("s");
+    for _ in 0..150 {
+        opt.backward_step(&loss_of(true)).expect("step");
+    }
+    let last = loss_of(false).to_scalar::<f32>().expect("s");
+    assert!(first > 1.2 && last < 0.3 * first, "loss {first} → {last}");
+}
+
+/// candle-nn's fused layer-norm and softmax kernels have no backward pass; the model uses
+/// differentiable versions, so every parameter must receive a gradient.
+#[test]
+fn every_parameter_receives_a_gradient() {
+    let cfg = small_config();
+    let (vm, m) = model(&cfg);
+    let d = dicts(&cfg, 5);
+    let samples: Vec<DecisionSample> = (0..8).map(|k| sample(100 + k, 2, 4, 5)).collect();
+    let refs: Vec<&DecisionSample> = samples.iter().collect();
+    let b = collate(&refs, 12, VIEW_DIM, TEXT_DIM).expect("collate");
+    let labels = Tensor::from_vec(vec![0u32, 3, 4, 5, 6, 3, 0, 4], 8, &Device::Cpu).expect("t");
+    let out = m.forward(&b, &d, false).expect("forward");
+    let loss = clash_rsmp::model::cross_entropy(&out.fused, &labels).expect("ce");
+    let grads = loss.backward().expect("backward");
+    let data = vm.data().lock().expect("lock");
+    let mut without: Vec<&String> = data
+        .iter()
+        .filter(|(_, v)| {
+            grads
+                .get(v.as_tensor())
+                .and_then(|g| g.abs().ok()?.sum_all().ok()?.to_scalar::<f32>().ok())
+                .is_none_or(|n| n == 0.0)
+        })
+        .map(|(k, _)| k)
+        .collect();
+    without.sort();
+    assert!(without.is_empty(), "no gradient reaches {without:?}");
+}

@@ -1,0 +1,154 @@
+//! `clash calibrate`: calibration records of RSMP for the uncertainty-aware collaboration.
+//!
+//! RSMP runs on a calibration split (the paper: 50 % of train) while the teacher acts, and
+//! each decision step's candidate probabilities and the index of the teacher's (true) action
+//! are written as one JSON line (`clash_agent::rsmp::CalibrationRecord`).
+
+use super::train_rsmp::make_rsmp_agent;
+use crate::dataset::ensure_builtin;
+use crate::progress::bar;
+use anyhow::{Context, Result};
+use clash_agent::rsmp::{CalibrationRecord, Collected, RsmpMode};
+use clash_agent::Agent;
+use clash_core::{ActionConfig, Environment, SensorConfig};
+use clash_data::Dataset;
+use clash_world::{SceneLibrary, WorldEnv};
+use rand::SeedableRng;
+use rayon::prelude::*;
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Dataset directory; the built-in default when left out.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Split the calibration episodes come from.
+    #[arg(long, default_value = "train")]
+    split: String,
+    /// Share of the split used (a seeded random subset; the paper uses 50 % of train).
+    #[arg(long, default_value_t = 0.5)]
+    fraction: f64,
+    /// At most this many calibration episodes.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// RSMP checkpoint (default: the shipped models/rsmp-tiny).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// JSONL file to write.
+    #[arg(long, default_value = "runs/calibration/records.jsonl")]
+    records: PathBuf,
+    /// The teacher stops within this geodesic distance of the goal.
+    #[arg(long, default_value_t = 3.0)]
+    success_distance: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+/// The calibration episodes: a seeded random `fraction` of the split.
+pub fn calibration_episodes(
+    episodes: &[clash_core::Episode],
+    fraction: f64,
+    seed: u64,
+) -> Vec<clash_core::Episode> {
+    let mut idx: Vec<usize> = (0..episodes.len()).collect();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xCA11_B4A7);
+    rand::seq::SliceRandom::shuffle(idx.as_mut_slice(), &mut rng);
+    let n = ((episodes.len() as f64) * fraction.clamp(0.0, 1.0)).round() as usize;
+    let mut pick: Vec<usize> = idx.into_iter().take(n).collect();
+    pick.sort();
+    pick.into_iter().map(|i| episodes[i].clone()).collect()
+}
+
+/// Run RSMP with the teacher acting and return the records, ordered by episode and step.
+pub fn collect_records(
+    planner: &Arc<clash_rsmp::Planner>,
+    lib: &Arc<SceneLibrary>,
+    episodes: &[clash_core::Episode],
+    success_distance: f64,
+) -> Result<Vec<CalibrationRecord>> {
+    let sink = Arc::new(Mutex::new(Collected::default()));
+    let pb = bar(episodes.len(), "calibration");
+    episodes.par_iter().try_for_each(|ep| -> Result<()> {
+        let mut env = WorldEnv::new(
+            lib.clone(),
+            SensorConfig::default(),
+            ActionConfig::default(),
+        );
+        let mut agent = make_rsmp_agent(
+            planner,
+            RsmpMode::Calibrate,
+            success_distance,
+            Some(sink.clone()),
+        )?;
+        env.reset(ep)?;
+        agent
+            .run_episode(&mut env, ep, ep.episode_id)
+            .with_context(|| format!("episode {}", ep.episode_id))?;
+        pb.inc(1);
+        Ok(())
+    })?;
+    pb.finish_and_clear();
+    let mut c = sink
+        .lock()
+        .map_err(|_| anyhow::anyhow!("record sink poisoned"))?;
+    let mut records = std::mem::take(&mut c.records);
+    records.sort_by_key(|r| (r.episode_id, r.step));
+    Ok(records)
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let data = match &a.data {
+        Some(d) => d.clone(),
+        None => ensure_builtin()?,
+    };
+    let ds = Dataset::new(&data);
+    let split = ds.split(&a.split)?;
+    let mut episodes = calibration_episodes(&split.episodes, a.fraction, a.seed);
+    if let Some(n) = a.limit {
+        episodes.truncate(n);
+    }
+    let dir = a
+        .checkpoint
+        .clone()
+        .unwrap_or_else(clash_agent::default_rsmp_checkpoint);
+    let planner = clash_agent::load_planner(&dir)?;
+    let lib = Arc::new(SceneLibrary::new(data.join("scenes"), Default::default()));
+    let t0 = std::time::Instant::now();
+    let records = collect_records(&planner, &lib, &episodes, a.success_distance)?;
+    if let Some(parent) = a.records.parent() {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+    }
+    let mut f = std::io::BufWriter::new(
+        std::fs::File::create(&a.records)
+            .with_context(|| format!("writing {}", a.records.display()))?,
+    );
+    for r in &records {
+        writeln!(f, "{}", serde_json::to_string(r)?)?;
+    }
+    f.flush()?;
+    let top1 = records
+        .iter()
+        .filter(|r| {
+            let best = r
+                .probs
+                .iter()
+                .enumerate()
+                .max_by(|x, y| x.1.total_cmp(y.1))
+                .map(|x| x.0);
+            best == Some(r.true_index)
+        })
+        .count();
+    println!(
+        "{} decision steps from {} episodes of {} ({:.0} s): RSMP's top choice is the teacher's in {:.1} %; records in {}",
+        records.len(),
+        episodes.len(),
+        a.split,
+        t0.elapsed().as_secs_f64(),
+        100.0 * top1 as f64 / records.len().max(1) as f64,
+        a.records.display()
+    );
+    Ok(())
+}
