@@ -56,6 +56,10 @@ pub trait HighLevelPolicy: Send {
     fn needs_panorama(&self) -> bool {
         false
     }
+    /// Counters of the episode so far (for the run's summary), e.g. large-model calls.
+    fn stats(&self) -> std::collections::BTreeMap<String, f64> {
+        Default::default()
+    }
     /// Features to store in the map before it is updated with this observation.
     fn map_features(
         &mut self,
@@ -231,6 +235,16 @@ impl HierarchicalAgent {
 impl crate::Agent for HierarchicalAgent {
     fn name(&self) -> String {
         self.label.clone()
+    }
+
+    fn stats(&self) -> std::collections::BTreeMap<String, f64> {
+        let mut s = self.policy.stats();
+        s.insert("decisions".into(), self.stats.decisions as f64);
+        s.insert(
+            "controller_failures".into(),
+            self.stats.controller_failures as f64,
+        );
+        s
     }
 
     fn run_episode(

@@ -7,6 +7,7 @@
 pub mod baselines;
 pub mod hierarchical;
 pub mod rsmp;
+pub mod ucm;
 
 use clash_core::{CoreError, Environment, Episode};
 use thiserror::Error;
@@ -31,6 +32,11 @@ pub enum AgentError {
 pub trait Agent: Send {
     /// The name used in tables and run files.
     fn name(&self) -> String;
+    /// Counters of the last episode (summed over a run in its summary): decision steps,
+    /// large-model calls, fallbacks, …
+    fn stats(&self) -> std::collections::BTreeMap<String, f64> {
+        Default::default()
+    }
     /// Act until the episode ends. `seed` makes any randomness reproducible per episode.
     fn run_episode(
         &mut self,
@@ -56,10 +62,64 @@ pub fn is_episode_over(e: &CoreError) -> bool {
 }
 
 /// The agents `clash eval --agent` knows in this build.
-pub const KNOWN_AGENTS: &[&str] = &["random", "handcrafted", "oracle", "oracle-hier", "rsmp"];
+pub const KNOWN_AGENTS: &[&str] = &[
+    "random",
+    "handcrafted",
+    "oracle",
+    "oracle-hier",
+    "rsmp",
+    "clash",
+];
+
+/// How `clash` reaches its large reasoner and when it asks.
+#[derive(Debug, Clone)]
+pub struct RlmrSpec {
+    /// `simulated` (the built-in world's privileged stand-in), or the base URL of an
+    /// OpenAI-compatible server (`http://host:8000/v1`).
+    pub endpoint: String,
+    pub client: clash_rlmr::client::ClientConfig,
+    /// Probability that the simulated reasoner picks the geodesically best candidate.
+    pub p_correct: f64,
+    pub confidence: f64,
+    pub strategy: ucm::Strategy,
+    /// Where per-step traces go (JSONL lines are appended by the caller).
+    pub trace: Option<std::sync::Arc<std::sync::Mutex<Vec<ucm::TraceStep>>>>,
+}
+
+impl Default for RlmrSpec {
+    fn default() -> Self {
+        Self {
+            endpoint: "simulated".into(),
+            client: Default::default(),
+            p_correct: 0.8,
+            confidence: 0.8,
+            strategy: ucm::Strategy::Conformal { tau: 0.5 },
+            trace: None,
+        }
+    }
+}
+
+impl RlmrSpec {
+    pub fn reasoner(&self, success_distance_m: f64) -> std::sync::Arc<dyn clash_rlmr::Reasoner> {
+        if self.endpoint == "simulated" {
+            std::sync::Arc::new(clash_rlmr::SimulatedReasoner {
+                p_correct: self.p_correct,
+                confidence: self.confidence,
+                success_distance_m,
+            })
+        } else {
+            let mut c = self.client.clone();
+            c.base_url = self.endpoint.clone();
+            std::sync::Arc::new(clash_rlmr::VlmReasoner {
+                client: clash_rlmr::client::ChatClient::new(c),
+                templates: Default::default(),
+            })
+        }
+    }
+}
 
 /// Which agent and which parts: `--agent`, `--waypoints`, `--controller`.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct AgentSpec {
     pub name: String,
     /// `lidar` or `learned`.
@@ -68,8 +128,10 @@ pub struct AgentSpec {
     pub controller: String,
     /// Checkpoint folder of the learned waypoint predictor (default: [`default_cwp_checkpoint`]).
     pub waypoint_checkpoint: Option<std::path::PathBuf>,
-    /// RSMP planner checkpoint (`rsmp`); the shipped one when `None`.
+    /// RSMP planner checkpoint (`rsmp`, `clash`); the shipped one when `None`.
     pub checkpoint: Option<std::path::PathBuf>,
+    /// The large reasoner and the collaboration strategy of `clash`.
+    pub rlmr: RlmrSpec,
     /// The evaluation's success distance: the oracle high-level policy stops within it.
     pub success_distance_m: f64,
 }
@@ -135,16 +197,18 @@ impl AgentSpec {
             controller: "map".into(),
             waypoint_checkpoint: None,
             checkpoint: None,
+            rlmr: RlmrSpec::default(),
             success_distance_m: 3.0,
         }
     }
     /// Whether the agent uses the hierarchical parts (and so the part flags matter).
     pub fn is_hierarchical(&self) -> bool {
-        self.name == "oracle-hier"
+        matches!(self.name.as_str(), "oracle-hier" | "rsmp" | "clash")
     }
-    /// Whether any part reads RGB (none does yet: the learned waypoint predictor reads depth).
+    /// Whether any part reads RGB: the RSMP planner's view CNN does (the learned waypoint
+    /// predictor reads depth only).
     pub fn needs_rgb(&self) -> bool {
-        false
+        matches!(self.name.as_str(), "rsmp" | "clash")
     }
 }
 
@@ -236,6 +300,32 @@ pub fn make_agent(spec: &AgentSpec) -> Result<Box<dyn Agent>, AgentError> {
             let label = format!(
                 "{}[{},{}]",
                 policy_label(&dir),
+                spec.waypoints,
+                spec.controller
+            );
+            Box::new(hierarchical::HierarchicalAgent::new(
+                label,
+                make_predictor(&spec.waypoints, spec.waypoint_checkpoint.as_deref())?,
+                Box::new(policy),
+                controller,
+            ))
+        }
+        "clash" => {
+            let controller = make_controller_named(&spec.controller)?;
+            let dir = spec
+                .checkpoint
+                .clone()
+                .unwrap_or_else(default_rsmp_checkpoint);
+            let planner = load_planner(&dir)?;
+            let rsmp =
+                rsmp::RsmpPolicy::new(planner, rsmp::RsmpMode::Greedy, spec.success_distance_m);
+            let reasoner = spec.rlmr.reasoner(spec.success_distance_m);
+            let mut policy = ucm::UcmPolicy::new(rsmp, reasoner, spec.rlmr.strategy.clone());
+            policy.trace = spec.rlmr.trace.clone();
+            let label = format!(
+                "clash[{} + {},{},{}]",
+                spec.rlmr.strategy.label(),
+                policy.reasoner.name(),
                 spec.waypoints,
                 spec.controller
             );

@@ -46,6 +46,15 @@ pub struct Collected {
     pub records: Vec<CalibrationRecord>,
 }
 
+/// One step scored by RSMP.
+pub struct Scored {
+    pub sample: DecisionSample,
+    /// Over all slots of `sample.slot_ids` (visited nodes 0).
+    pub probs: Vec<f32>,
+    /// Slot indices of stop and the ghosts.
+    pub selectable: Vec<usize>,
+}
+
 pub struct RsmpPolicy {
     pub planner: Arc<Planner>,
     pub mode: RsmpMode,
@@ -81,7 +90,56 @@ impl RsmpPolicy {
         }
     }
 
-    fn teacher(
+    /// RSMP's sample and slot probabilities for this step (zeros when `run_net` is false);
+    /// `dropout` keeps dropout on (MC-dropout uncertainty).
+    pub fn score(
+        &mut self,
+        input: &DecisionInput,
+        run_net: bool,
+        dropout: bool,
+    ) -> Result<Scored, AgentError> {
+        let text = match &self.text {
+            Some(t) => t.clone(),
+            None => {
+                let t = self
+                    .planner
+                    .encode_text(&input.episode.instruction.instruction_text)
+                    .map_err(|e| AgentError::Component(format!("rsmp instruction: {e}")))?;
+                self.text = Some(t.clone());
+                t
+            }
+        };
+        let cfg = &self.planner.config.rsmp;
+        let sample = build_sample(
+            text,
+            self.views.clone(),
+            (cfg.views, cfg.view_dim),
+            input.map,
+            input.current,
+            &input.pose,
+            input.waypoints,
+        )
+        .map_err(|e| AgentError::Component(format!("rsmp: {e}")))?;
+        let probs = if run_net {
+            self.planner
+                .probabilities_with(&sample, dropout)
+                .map_err(|e| AgentError::Component(format!("rsmp forward: {e}")))?
+        } else {
+            vec![0.0; sample.slot_ids.len()]
+        };
+        // Selectable slots: stop and ghosts (visited nodes are masked to probability 0).
+        let selectable: Vec<usize> = (0..sample.slot_ids.len())
+            .filter(|&i| i == 0 || input.map.ghosts.contains_key(&sample.slot_ids[i]))
+            .collect();
+        Ok(Scored {
+            sample,
+            probs,
+            selectable,
+        })
+    }
+
+    /// The teacher's slot and the agent's geodesic distance to the goal.
+    pub fn teacher(
         &self,
         env: &mut dyn Environment,
         input: &DecisionInput,
@@ -112,7 +170,7 @@ impl RsmpPolicy {
     }
 }
 
-fn argmax(p: &[f32]) -> usize {
+pub(crate) fn argmax(p: &[f32]) -> usize {
     p.iter()
         .enumerate()
         .fold(
@@ -187,37 +245,13 @@ impl HighLevelPolicy for RsmpPolicy {
         env: &mut dyn Environment,
         input: &DecisionInput,
     ) -> Result<Decision, AgentError> {
-        let text = match &self.text {
-            Some(t) => t.clone(),
-            None => {
-                let t = self
-                    .planner
-                    .encode_text(&input.episode.instruction.instruction_text)
-                    .map_err(|e| AgentError::Component(format!("rsmp instruction: {e}")))?;
-                self.text = Some(t.clone());
-                t
-            }
-        };
-        let cfg = &self.planner.config.rsmp;
-        let mut sample = build_sample(
-            text,
-            self.views.clone(),
-            (cfg.views, cfg.view_dim),
-            input.map,
-            input.current,
-            &input.pose,
-            input.waypoints,
-        )
-        .map_err(|e| AgentError::Component(format!("rsmp: {e}")))?;
         let need_net =
             !matches!(self.mode, RsmpMode::Dagger { teacher_prob } if teacher_prob >= 1.0);
-        let probs = if need_net {
-            self.planner
-                .probabilities(&sample)
-                .map_err(|e| AgentError::Component(format!("rsmp forward: {e}")))?
-        } else {
-            vec![0.0; sample.slot_ids.len()]
-        };
+        let Scored {
+            mut sample,
+            probs,
+            selectable,
+        } = self.score(input, need_net, false)?;
         let (teacher, here_m) = match self.mode {
             RsmpMode::Greedy => (None, None),
             _ => {
@@ -236,10 +270,6 @@ impl HighLevelPolicy for RsmpPolicy {
             (RsmpMode::Calibrate, Some(t)) => t as usize,
             _ => argmax(&probs),
         };
-        // Selectable slots: stop and ghosts (visited nodes are masked to probability 0).
-        let selectable: Vec<usize> = (0..sample.slot_ids.len())
-            .filter(|&i| i == 0 || input.map.ghosts.contains_key(&sample.slot_ids[i]))
-            .collect();
         if let (Some(sink), Some(t)) = (&self.sink, teacher) {
             let mut s = sink
                 .lock()

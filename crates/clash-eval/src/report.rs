@@ -25,6 +25,12 @@ pub struct Summary {
     pub means: BTreeMap<String, Option<f64>>,
     /// SR, OSR and SPL at success distances 1.0, 1.5, …, 3.0 m.
     pub sweep: Vec<SweepRow>,
+    /// Share of decision steps that asked the large model (agents that have one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rlmr_call_rate: Option<f64>,
+    /// The agent's counters summed over the episodes (decisions, rlmr_calls, fallbacks, …).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub agent_totals: BTreeMap<String, f64>,
 }
 
 /// Success distances of the sweep.
@@ -87,6 +93,20 @@ impl Summary {
                 }
             })
             .collect();
+        let mut agent_totals: BTreeMap<String, f64> = BTreeMap::new();
+        for r in &recs {
+            for (k, v) in &r.agent_stats {
+                *agent_totals.entry(k.clone()).or_default() += v;
+            }
+        }
+        let rlmr_call_rate = agent_totals.get("rlmr_calls").map(|calls| {
+            let d = agent_totals.get("decisions").copied().unwrap_or(0.0);
+            if d > 0.0 {
+                calls / d
+            } else {
+                0.0
+            }
+        });
         Self {
             split: split.into(),
             agent: agent.into(),
@@ -94,6 +114,8 @@ impl Summary {
             success_distance,
             means,
             sweep,
+            rlmr_call_rate,
+            agent_totals,
         }
     }
 

@@ -44,6 +44,9 @@ pub struct EpisodeRecord {
     pub trajectory: Vec<TrajectoryPoint>,
     /// Wall time of the episode (not part of the summary: it varies between runs).
     pub wall_time_s: f64,
+    /// The agent's counters of the episode (decisions, large-model calls, fallbacks, …).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub agent_stats: BTreeMap<String, f64>,
 }
 
 /// What was asked for; stored as `run.json` so a resumed run can check it is the same run.
@@ -209,6 +212,7 @@ pub fn run_episode(
         stopped: trace.stopped,
         trajectory,
         wall_time_s: t0.elapsed().as_secs_f64(),
+        agent_stats: agent.stats(),
     })
 }
 

@@ -167,8 +167,18 @@ impl Planner {
 
     /// Slot probabilities of one decision step (softmax of the fused logits).
     pub fn probabilities(&self, sample: &DecisionSample) -> Result<Vec<f32>, RsmpError> {
+        self.probabilities_with(sample, false)
+    }
+
+    /// As [`Planner::probabilities`]; `dropout` keeps the training-time dropout on (one
+    /// Monte-Carlo sample for MC-dropout uncertainty).
+    pub fn probabilities_with(
+        &self,
+        sample: &DecisionSample,
+        dropout: bool,
+    ) -> Result<Vec<f32>, RsmpError> {
         let batch = self.batch(&[sample])?;
-        let out = self.rsmp.forward(&batch, &self.dicts, false)?;
+        let out = self.rsmp.forward(&batch, &self.dicts, dropout)?;
         let p = candle_nn::ops::softmax_last_dim(&out.fused)?;
         let p = p.squeeze(0)?.to_vec1::<f32>()?;
         Ok(p[..sample.slot_ids.len()].to_vec())

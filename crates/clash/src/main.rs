@@ -27,7 +27,7 @@ enum Command {
         command: cmd::data::Command,
     },
     /// Run an agent on a split and measure it.
-    Eval(cmd::eval::Args),
+    Eval(Box<cmd::eval::Args>),
     /// Join the results of several runs (shards) into one.
     Merge(cmd::eval::MergeArgs),
     /// Write pictures of a scene: panorama, views, depth, LiDAR, top-down map.
@@ -63,7 +63,7 @@ fn main() {
     let result = match cli.command {
         Command::Gen(a) => cmd::gen::run(a),
         Command::Data { command } => cmd::data::run(command),
-        Command::Eval(a) => cmd::eval::run(a),
+        Command::Eval(a) => cmd::eval::run(*a),
         Command::Merge(a) => cmd::eval::merge(a),
         Command::Render(a) => cmd::render::run(a),
         Command::Bench { command } => cmd::bench::run(command),

@@ -705,3 +705,135 @@ fn calibrate_writes_records_with_the_true_action() {
         "{last:?}"
     );
 }
+
+/// A scripted OpenAI-compatible server on localhost: each request gets the next behaviour of
+/// `script`, cyclically (`500`, `garbage`, `outside`, `slow`, `valid`). Returns the base URL.
+fn scripted_server(script: Vec<&'static str>) -> String {
+    use std::io::{BufRead, BufReader, Read, Write};
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    let addr = listener.local_addr().expect("addr");
+    std::thread::spawn(move || {
+        let mut k = 0usize;
+        for stream in listener.incoming() {
+            let Ok(mut stream) = stream else { continue };
+            let mut reader = BufReader::new(stream.try_clone().expect("clone"));
+            let mut len = 0usize;
+            loop {
+                let mut line = String::new();
+                if reader.read_line(&mut line).unwrap_or(0) == 0 {
+                    break;
+                }
+                let l = line.to_ascii_lowercase();
+                if let Some(v) = l.strip_prefix("content-length:") {
+                    len = v.trim().parse().unwrap_or(0);
+                }
+                if line == "\r\n" {
+                    break;
+                }
+            }
+            let mut body = vec![0u8; len];
+            let _ = reader.read_exact(&mut body);
+            let body = String::from_utf8_lossy(&body).to_string();
+            // The first candidate id listed in the prompt, for a valid answer.
+            let valid_id = body
+                .split("\\n- ")
+                .nth(1)
+                .and_then(|s| s.split(':').next())
+                .unwrap_or("stop")
+                .to_string();
+            let what = script[k % script.len()];
+            k += 1;
+            let (status, content) = match what {
+                "500" => ("500 Internal Server Error", "oops".to_string()),
+                "garbage" => ("200 OK", chat("I would rather not say.")),
+                "outside" => (
+                    "200 OK",
+                    chat("{\"decision\": \"g999\", \"confidence\": 0.9}"),
+                ),
+                "slow" => {
+                    std::thread::sleep(std::time::Duration::from_millis(1500));
+                    (
+                        "200 OK",
+                        chat("{\"decision\": \"stop\", \"confidence\": 0.9}"),
+                    )
+                }
+                _ => (
+                    "200 OK",
+                    chat(&format!(
+                        "Reasoning... {{\"decision\": \"{valid_id}\", \"confidence\": 0.95}}"
+                    )),
+                ),
+            };
+            let resp = format!(
+                "HTTP/1.1 {status}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{content}",
+                content.len()
+            );
+            let _ = stream.write_all(resp.as_bytes());
+        }
+    });
+    format!("http://{addr}/v1")
+}
+
+fn chat(text: &str) -> String {
+    serde_json::json!({"choices": [{"message": {"role": "assistant", "content": text}}]})
+        .to_string()
+}
+
+/// CLASH with a misbehaving server: every episode finishes, each kind of failure falls back
+/// to RSMP and is counted, valid answers are used.
+#[test]
+fn clash_agent_survives_a_faulty_server_and_counts_fallbacks() {
+    let f = fixture();
+    let url = scripted_server(vec!["500", "garbage", "outside", "slow", "valid"]);
+    let out = f.root.join("run-clash-faulty");
+    let o = eval(
+        &[
+            "--split",
+            "val_unseen",
+            "--agent",
+            "clash",
+            "--limit",
+            "4",
+            "--threads",
+            "1",
+            "--rlmr",
+            &url,
+            "--rlmr-timeout",
+            "0.5",
+            "--rlmr-retries",
+            "0",
+            "--tau",
+            "0.95",
+            "--rlmr-no-images",
+        ],
+        &out,
+    );
+    let stdout = ok(o);
+    assert!(stdout.contains("large model asked at"), "{stdout}");
+    let s = read_json(&out.join("summary.json"));
+    assert_eq!(s["episodes"], 4);
+    let t = &s["agent_totals"];
+    let calls = t["rlmr_calls"].as_f64().expect("calls");
+    assert!(calls >= 5.0, "{s}");
+    for k in [
+        "fallback_http_5xx",
+        "fallback_no_decision",
+        "fallback_out_of_set",
+        "fallback_timeout",
+    ] {
+        assert!(t[k].as_f64().unwrap_or(0.0) >= 1.0, "{k} not counted: {t}");
+    }
+    assert!(t["rlmr_answers"].as_f64().unwrap_or(0.0) >= 1.0, "{t}");
+    let rate = s["rlmr_call_rate"].as_f64().expect("rate");
+    assert!((rate - calls / t["decisions"].as_f64().expect("d")).abs() < 1e-9);
+    // The trace has one line per decision step, with the fallback reasons.
+    let trace = std::fs::read_to_string(out.join("trace.jsonl")).expect("trace");
+    let rows: Vec<Value> = trace
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json"))
+        .collect();
+    assert_eq!(rows.len() as f64, t["decisions"].as_f64().expect("d"));
+    assert!(rows.iter().any(|r| r["fallback"]
+        .as_str()
+        .is_some_and(|x| x.contains("HTTP 500"))));
+}

@@ -44,6 +44,19 @@ pub struct Args {
     success_distance: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Miscoverage rate ε: compute the split conformal threshold τ from the records and check
+    /// its coverage and set size on held-out steps.
+    #[arg(long)]
+    epsilon: Option<f64>,
+    /// Write τ, the held-out coverage and set size (and the calibration scores) as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Split whose decision steps are held out to check the coverage.
+    #[arg(long, default_value = "val_seen")]
+    heldout_split: String,
+    /// At most this many held-out episodes.
+    #[arg(long)]
+    heldout_limit: Option<usize>,
 }
 
 /// The calibration episodes: a seeded random `fraction` of the split.
@@ -141,14 +154,76 @@ pub fn run(a: Args) -> Result<()> {
             best == Some(r.true_index)
         })
         .count();
+    let top1_rate = top1 as f64 / records.len().max(1) as f64;
     println!(
         "{} decision steps from {} episodes of {} ({:.0} s): RSMP's top choice is the teacher's in {:.1} %; records in {}",
         records.len(),
         episodes.len(),
         a.split,
         t0.elapsed().as_secs_f64(),
-        100.0 * top1 as f64 / records.len().max(1) as f64,
+        100.0 * top1_rate,
         a.records.display()
     );
+    if a.epsilon.is_none() && a.json.is_none() {
+        return Ok(());
+    }
+    let epsilon = a.epsilon.unwrap_or(0.1);
+    let mut scores: Vec<f64> = records
+        .iter()
+        .map(|r| 1.0 - r.probs.get(r.true_index).copied().unwrap_or(0.0))
+        .map(|s| s.clamp(0.0, 1.0))
+        .collect();
+    scores.sort_by(f64::total_cmp);
+    let cal = clash_ucm::calibrate(&scores, epsilon)?;
+    let held_split = ds.split(&a.heldout_split)?;
+    let mut held_eps = held_split.episodes;
+    if let Some(n) = a.heldout_limit {
+        held_eps.truncate(n);
+    }
+    let held = collect_records(&planner, &lib, &held_eps, a.success_distance)?;
+    let (coverage, mean_size, n_held) = clash_ucm::evaluate(
+        held.iter().map(|r| (r.probs.as_slice(), r.true_index)),
+        cal.tau,
+    );
+    let singleton = held
+        .iter()
+        .filter(|r| clash_ucm::prediction_set(&r.probs, cal.tau).len() == 1)
+        .count() as f64
+        / held.len().max(1) as f64;
+    println!(
+        "ε = {epsilon}: τ = {:.4} (rank {} of {} calibration steps); held-out {} ({} steps): coverage {:.3} (target ≥ {:.3}), mean set size {:.2}, singleton sets {:.1} %",
+        cal.tau,
+        cal.rank,
+        cal.n,
+        a.heldout_split,
+        n_held,
+        coverage,
+        1.0 - epsilon,
+        mean_size,
+        100.0 * singleton
+    );
+    if let Some(path) = &a.json {
+        if let Some(parent) = path.parent() {
+            std::fs::create_dir_all(parent).ok();
+        }
+        let v = serde_json::json!({
+            "epsilon": epsilon,
+            "tau": cal.tau,
+            "rank": cal.rank,
+            "n_calibration": cal.n,
+            "calibration_split": a.split,
+            "calibration_fraction": a.fraction,
+            "heldout_split": a.heldout_split,
+            "heldout_steps": n_held,
+            "heldout_coverage": coverage,
+            "mean_set_size": mean_size,
+            "singleton_rate": singleton,
+            "rsmp_top1_rate": top1_rate,
+            "checkpoint": dir.display().to_string(),
+            "scores": scores,
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&v)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     Ok(())
 }

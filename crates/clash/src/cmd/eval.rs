@@ -56,6 +56,8 @@ pub struct Args {
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    #[command(flatten)]
+    rlmr: super::rlmr_args::RlmrArgs,
 }
 
 pub fn run(a: Args) -> Result<()> {
@@ -71,8 +73,19 @@ pub fn run(a: Args) -> Result<()> {
         controller: a.controller.clone(),
         waypoint_checkpoint: a.waypoint_checkpoint.clone(),
         checkpoint: a.checkpoint.clone(),
+        rlmr: Default::default(),
         success_distance_m: a.success_distance,
     };
+    let mut agent_spec = agent_spec;
+    let trace = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    if a.agent == "clash" {
+        let ckpt = a
+            .checkpoint
+            .clone()
+            .unwrap_or_else(clash_agent::default_rsmp_checkpoint);
+        agent_spec.rlmr = a.rlmr.spec(&ckpt)?;
+        agent_spec.rlmr.trace = Some(trace.clone());
+    }
     make_agent(&agent_spec)?;
     let data_dir = match &a.data {
         Some(d) => d.clone(),
@@ -153,6 +166,18 @@ pub fn run(a: Args) -> Result<()> {
             if a.no_sliding {
                 o.insert("sliding".to_string(), "off".to_string());
             }
+            if a.agent == "clash" {
+                o.insert("rlmr".to_string(), agent_spec.rlmr.endpoint.clone());
+                o.insert("strategy".to_string(), agent_spec.rlmr.strategy.label());
+                if agent_spec.rlmr.endpoint == "simulated" {
+                    o.insert("rlmr_p".to_string(), agent_spec.rlmr.p_correct.to_string());
+                } else {
+                    o.insert(
+                        "rlmr_model".to_string(),
+                        agent_spec.rlmr.client.model.clone(),
+                    );
+                }
+            }
             o
         },
     };
@@ -170,6 +195,23 @@ pub fn run(a: Args) -> Result<()> {
         pb.set_position(done as u64)
     })?;
     pb.finish_and_clear();
+    if a.agent == "clash" {
+        super::rlmr_args::append_trace(&a.out.join("trace.jsonl"), &trace)?;
+        if let Some(r) = outcome.summary.rlmr_call_rate {
+            let t = &outcome.summary.agent_totals;
+            println!(
+                "large model asked at {:.1} % of decision steps; fallbacks to RSMP: {} ({}); per-step trace in {}",
+                100.0 * r,
+                t.get("fallbacks").copied().unwrap_or(0.0),
+                t.iter()
+                    .filter(|(k, _)| k.starts_with("fallback_"))
+                    .map(|(k, v)| format!("{} {v}", &k["fallback_".len()..]))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                a.out.join("trace.jsonl").display()
+            );
+        }
+    }
     println!("{}", markdown_table(&[&outcome.summary]));
     println!("{}", sweep_table(&outcome.summary));
     println!(

@@ -5,5 +5,6 @@ pub mod data;
 pub mod eval;
 pub mod gen;
 pub mod render;
+pub mod rlmr_args;
 pub mod train;
 pub mod train_rsmp;

@@ -1,0 +1,451 @@
+//! CLASH's high-level policy: RSMP proposes, the uncertainty-aware collaboration mechanism
+//! decides when to ask RLMR and how to fuse its answer (paper Algorithm 1), with the other
+//! collaboration strategies of the paper's comparison table.
+
+use crate::hierarchical::{Choice, Decision, DecisionInput, HighLevelPolicy, MapFeatures};
+use crate::rsmp::{argmax, RsmpMode, RsmpPolicy, Scored};
+use crate::AgentError;
+use clash_core::{Environment, Episode, Observation};
+use clash_rlmr::prompt::{CandidateInfo, HistoryStep, PromptInput};
+use clash_rlmr::pvp::{draw_pvp, stitch, Marker, PvpConfig};
+use clash_rlmr::{Query, Reasoner};
+use clash_waypoints::Waypoint;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+
+/// When to ask the large model, and on which candidates.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Strategy {
+    /// RSMP alone (never asks).
+    RsmpOnly,
+    /// RLMR decides every step among all candidates; RSMP only on fallbacks.
+    RlmrDirect,
+    /// RLMR is asked every step with RSMP's top two as the set; UCM's fusion arbitrates.
+    Arbiter,
+    /// Ask when the normalised entropy of RSMP's distribution exceeds `threshold`; the set is
+    /// the candidates holding the top `mass` of probability.
+    Entropy { threshold: f64, mass: f64 },
+    /// Ask when fewer than `agreement` of `samples` dropout passes agree with the argmax; the
+    /// set is every candidate some pass chose.
+    McDropout { samples: usize, agreement: f64 },
+    /// Split conformal prediction (paper UCM): the set `{y : 1 − p(y) ≤ τ}`; ask when it has
+    /// more than one member. An empty set means no candidate is plausible enough: all are
+    /// asked about (counted as `empty_sets`).
+    Conformal { tau: f64 },
+}
+
+impl Strategy {
+    pub fn label(&self) -> String {
+        match self {
+            Strategy::RsmpOnly => "rsmp only".into(),
+            Strategy::RlmrDirect => "RLMR decides".into(),
+            Strategy::Arbiter => "arbiter (top-2 to RLMR, fused)".into(),
+            Strategy::Entropy { threshold, .. } => format!("UCM entropy > {threshold}"),
+            Strategy::McDropout { samples, agreement } => {
+                format!("UCM MC dropout ({samples} passes, agreement < {agreement})")
+            }
+            Strategy::Conformal { tau } => format!("UCM conformal τ = {tau:.3}"),
+        }
+    }
+}
+
+/// Counters of one episode (also summed over a run).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct UcmStats {
+    pub decisions: usize,
+    pub rlmr_calls: usize,
+    pub empty_sets: usize,
+    /// Answers used, and RLMR overriding RSMP's argmax after fusion.
+    pub rlmr_answers: usize,
+    pub rlmr_overrides: usize,
+    /// Fallbacks to RSMP's choice by reason (`timeout`, `http_5xx`, `out_of_set`, …).
+    pub fallbacks: BTreeMap<String, usize>,
+}
+
+/// One decision step of the trace (JSONL).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TraceStep {
+    pub episode_id: u64,
+    pub step: usize,
+    pub candidates: Vec<String>,
+    pub rsmp_probs: Vec<f64>,
+    pub set: Vec<String>,
+    pub asked: bool,
+    pub prompt_hash: Option<String>,
+    pub rlmr_decision: Option<String>,
+    pub rlmr_confidence: Option<f64>,
+    pub rlmr_text: Option<String>,
+    pub fallback: Option<String>,
+    pub alpha: f64,
+    pub fused_probs: Vec<f64>,
+    pub choice: String,
+}
+
+pub struct UcmPolicy {
+    pub rsmp: RsmpPolicy,
+    pub reasoner: Arc<dyn Reasoner>,
+    pub strategy: Strategy,
+    pub pvp: PvpConfig,
+    pub hfov_deg: f64,
+    pub stats: UcmStats,
+    pub trace: Option<Arc<Mutex<Vec<TraceStep>>>>,
+    history: Vec<HistoryStep>,
+    episode_id: u64,
+}
+
+impl UcmPolicy {
+    pub fn new(rsmp: RsmpPolicy, reasoner: Arc<dyn Reasoner>, strategy: Strategy) -> Self {
+        Self {
+            rsmp,
+            reasoner,
+            strategy,
+            pvp: PvpConfig::default(),
+            hfov_deg: 90.0,
+            stats: UcmStats::default(),
+            trace: None,
+            history: Vec::new(),
+            episode_id: 0,
+        }
+    }
+
+    /// The members of the set to ask about (indices into the selectable list), or `None` to
+    /// act on RSMP alone.
+    fn choose_set(
+        &mut self,
+        input: &DecisionInput,
+        p: &[f64],
+    ) -> Result<Option<Vec<usize>>, AgentError> {
+        let k = p.len();
+        let all: Vec<usize> = (0..k).collect();
+        Ok(match &self.strategy {
+            Strategy::RsmpOnly => None,
+            Strategy::RlmrDirect => Some(all),
+            Strategy::Arbiter => {
+                let mut idx = all.clone();
+                idx.sort_by(|a, b| p[*b].total_cmp(&p[*a]));
+                idx.truncate(2);
+                idx.sort();
+                (idx.len() > 1).then_some(idx)
+            }
+            Strategy::Entropy { threshold, mass } => {
+                let h: f64 = p.iter().filter(|&&x| x > 0.0).map(|&x| -x * x.ln()).sum();
+                let hn = if k > 1 { h / (k as f64).ln() } else { 0.0 };
+                if hn > *threshold {
+                    let mut idx = all.clone();
+                    idx.sort_by(|a, b| p[*b].total_cmp(&p[*a]));
+                    let mut acc = 0.0;
+                    let mut set = Vec::new();
+                    for i in idx {
+                        set.push(i);
+                        acc += p[i];
+                        if acc >= *mass {
+                            break;
+                        }
+                    }
+                    set.sort();
+                    (set.len() > 1).then_some(set)
+                } else {
+                    None
+                }
+            }
+            Strategy::McDropout { samples, agreement } => {
+                let best = argmax_f64(p);
+                let mut votes = vec![0usize; k];
+                let n = (*samples).max(1);
+                for _ in 0..n {
+                    let Scored {
+                        probs, selectable, ..
+                    } = self.rsmp.score(input, true, true)?;
+                    let q: Vec<f32> = selectable.iter().map(|&i| probs[i]).collect();
+                    votes[argmax(&q)] += 1;
+                }
+                let agree = votes[best] as f64 / n as f64;
+                let set: Vec<usize> = (0..k).filter(|&i| votes[i] > 0 || i == best).collect();
+                (agree < *agreement && set.len() > 1).then_some(set)
+            }
+            Strategy::Conformal { tau } => {
+                let set = clash_ucm::prediction_set(p, *tau);
+                match set.len() {
+                    0 => {
+                        self.stats.empty_sets += 1;
+                        Some(all)
+                    }
+                    1 => None,
+                    _ => Some(set),
+                }
+            }
+        })
+    }
+}
+
+fn argmax_f64(p: &[f64]) -> usize {
+    clash_ucm::argmax(p)
+}
+
+impl HighLevelPolicy for UcmPolicy {
+    fn name(&self) -> String {
+        format!(
+            "clash[{} + {}]",
+            self.strategy.label(),
+            self.reasoner.name()
+        )
+    }
+
+    fn reset(&mut self, episode: &Episode) {
+        self.rsmp.reset(episode);
+        self.history.clear();
+        self.episode_id = episode.episode_id;
+        self.stats = UcmStats::default();
+    }
+
+    fn needs_panorama(&self) -> bool {
+        true
+    }
+
+    fn stats(&self) -> BTreeMap<String, f64> {
+        let s = &self.stats;
+        let mut m = BTreeMap::new();
+        m.insert("rlmr_calls".into(), s.rlmr_calls as f64);
+        m.insert("rlmr_answers".into(), s.rlmr_answers as f64);
+        m.insert("rlmr_overrides".into(), s.rlmr_overrides as f64);
+        m.insert("empty_sets".into(), s.empty_sets as f64);
+        let total: usize = s.fallbacks.values().sum();
+        m.insert("fallbacks".into(), total as f64);
+        for (k, v) in &s.fallbacks {
+            m.insert(format!("fallback_{k}"), *v as f64);
+        }
+        m
+    }
+
+    fn map_features(
+        &mut self,
+        observation: &Observation,
+        waypoints: &[Waypoint],
+    ) -> Result<MapFeatures, AgentError> {
+        self.rsmp.map_features(observation, waypoints)
+    }
+
+    fn decide(
+        &mut self,
+        env: &mut dyn Environment,
+        input: &DecisionInput,
+    ) -> Result<Decision, AgentError> {
+        debug_assert_eq!(self.rsmp.mode, RsmpMode::Greedy);
+        let Scored {
+            sample,
+            probs,
+            selectable,
+        } = self.rsmp.score(input, true, false)?;
+        let ids: Vec<String> = selectable
+            .iter()
+            .map(|&i| sample.slot_ids[i].clone())
+            .collect();
+        let p: Vec<f64> = selectable.iter().map(|&i| probs[i] as f64).collect();
+        self.stats.decisions += 1;
+        let rsmp_best = argmax_f64(&p);
+        let set = self.choose_set(input, &p)?;
+        let mut trace = TraceStep {
+            episode_id: self.episode_id,
+            step: input.step,
+            candidates: ids.clone(),
+            rsmp_probs: p.clone(),
+            set: set
+                .as_ref()
+                .map(|s| s.iter().map(|&i| ids[i].clone()).collect())
+                .unwrap_or_else(|| vec![ids[rsmp_best].clone()]),
+            asked: set.is_some(),
+            prompt_hash: None,
+            rlmr_decision: None,
+            rlmr_confidence: None,
+            rlmr_text: None,
+            fallback: None,
+            alpha: 0.0,
+            fused_probs: p.clone(),
+            choice: ids[rsmp_best].clone(),
+        };
+        let mut chosen = rsmp_best;
+        if let Some(set) = set {
+            self.stats.rlmr_calls += 1;
+            let set_ids: Vec<String> = set.iter().map(|&i| ids[i].clone()).collect();
+            let query = self.query(env, input, &set_ids, &ids, &p, rsmp_best)?;
+            let reply = self.reasoner.reason(&query);
+            trace.prompt_hash = Some(reply.prompt_hash.clone());
+            match reply.outcome {
+                Ok(ans) => {
+                    self.stats.rlmr_answers += 1;
+                    let k = ids
+                        .iter()
+                        .position(|x| *x == ans.decision)
+                        .unwrap_or(rsmp_best);
+                    trace.rlmr_decision = Some(ans.decision.clone());
+                    trace.rlmr_confidence = Some(ans.confidence);
+                    trace.rlmr_text = Some(ans.raw.clone());
+                    if self.strategy == Strategy::RlmrDirect {
+                        chosen = k;
+                        trace.alpha = 1.0;
+                    } else {
+                        let a = clash_ucm::alpha(set.len());
+                        let fused = clash_ucm::fuse(&p, k, ans.confidence, a);
+                        chosen = argmax_f64(&fused);
+                        trace.alpha = a;
+                        trace.fused_probs = fused;
+                    }
+                    if chosen != rsmp_best {
+                        self.stats.rlmr_overrides += 1;
+                    }
+                }
+                Err(f) => {
+                    tracing::info!(
+                        "episode {} step {}: RLMR fallback to RSMP ({f})",
+                        self.episode_id,
+                        input.step
+                    );
+                    *self
+                        .stats
+                        .fallbacks
+                        .entry(f.kind().to_string())
+                        .or_default() += 1;
+                    trace.fallback = Some(f.to_string());
+                }
+            }
+        }
+        trace.choice = ids[chosen].clone();
+        if let Some(t) = &self.trace {
+            t.lock()
+                .map_err(|_| AgentError::Component("trace sink poisoned".into()))?
+                .push(trace);
+        }
+        let choice_id = ids[chosen].clone();
+        if let Some(g) = input.map.ghosts.get(&choice_id) {
+            let d = g.position - input.pose.position;
+            self.history.push(HistoryStep {
+                step: input.step,
+                chosen: choice_id.clone(),
+                heading_rad: clash_core::wrap_angle_rad(
+                    clash_core::geometry::heading_from_direction(d) - input.pose.heading_rad,
+                ),
+                distance_m: (d.x * d.x + d.z * d.z).sqrt(),
+            });
+        }
+        Ok(Decision {
+            choice: if chosen == 0 {
+                Choice::Stop
+            } else {
+                Choice::Ghost(choice_id)
+            },
+            stop_score: p[0],
+            probs: ids.into_iter().zip(p).collect(),
+        })
+    }
+}
+
+impl UcmPolicy {
+    fn query(
+        &self,
+        env: &mut dyn Environment,
+        input: &DecisionInput,
+        set_ids: &[String],
+        ids: &[String],
+        p: &[f64],
+        rsmp_best: usize,
+    ) -> Result<Query, AgentError> {
+        let pose = input.pose;
+        let visible: std::collections::BTreeSet<&str> = input
+            .map
+            .last_assignment
+            .iter()
+            .filter_map(|a| match a {
+                clash_map::Assigned::Ghost(g) => Some(g.as_str()),
+                clash_map::Assigned::Node(_) => None,
+            })
+            .collect();
+        let mut candidates = Vec::new();
+        let mut markers = Vec::new();
+        for id in set_ids.iter().filter(|s| *s != "stop") {
+            let Some(g) = input.map.ghosts.get(id) else {
+                continue;
+            };
+            let d = g.position - pose.position;
+            let heading = clash_core::wrap_angle_rad(
+                clash_core::geometry::heading_from_direction(d) - pose.heading_rad,
+            );
+            let dist = (d.x * d.x + d.z * d.z).sqrt();
+            let path = input
+                .map
+                .ghost_front(input.current, id)
+                .map(|(_, t)| t)
+                .unwrap_or(dist);
+            let vis = visible.contains(id.as_str());
+            candidates.push(CandidateInfo {
+                id: id.clone(),
+                heading_rad: heading,
+                distance_m: dist,
+                path_m: path,
+                visible: vis,
+            });
+            if vis {
+                markers.push(Marker {
+                    id: id.clone(),
+                    heading_rad: heading,
+                    distance_m: dist,
+                });
+            }
+        }
+        let png = if self.reasoner.wants_image() {
+            let pano = stitch(
+                &input.observation.panorama,
+                self.hfov_deg,
+                self.pvp.width_px,
+            )
+            .map_err(|e| AgentError::Component(format!("panoramic visual prompt: {e}")))?;
+            let img = draw_pvp(&pano, &markers, &self.pvp);
+            Some(
+                clash_rlmr::pvp::encode_png(&img)
+                    .map_err(|e| AgentError::Component(format!("panoramic visual prompt: {e}")))?,
+            )
+        } else {
+            None
+        };
+        let oracle = if self.reasoner.privileged() {
+            let goal = input
+                .episode
+                .goal_position()
+                .ok_or_else(|| AgentError::NeedsGoal {
+                    agent: self.reasoner.name(),
+                    episode_id: input.episode.episode_id,
+                })?;
+            let mut d = Vec::new();
+            for id in set_ids {
+                let pos = if id == "stop" {
+                    pose.position
+                } else {
+                    input
+                        .map
+                        .ghosts
+                        .get(id)
+                        .map(|g| g.position)
+                        .unwrap_or(pose.position)
+                };
+                d.push(env.geodesic_distance(pos, goal)?);
+            }
+            Some(d)
+        } else {
+            None
+        };
+        Ok(Query {
+            prompt: PromptInput {
+                instruction: input.episode.instruction.instruction_text.clone(),
+                history: self.history.clone(),
+                candidates,
+                stop_allowed: set_ids.iter().any(|s| s == "stop"),
+                suggestion: ids[rsmp_best].clone(),
+                suggestion_prob: p[rsmp_best],
+            },
+            png,
+            candidates: set_ids.to_vec(),
+            oracle_distances_m: oracle,
+            seed: (self.episode_id << 8) ^ input.step as u64,
+        })
+    }
+}

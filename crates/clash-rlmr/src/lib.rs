@@ -1,0 +1,226 @@
+//! RLMR, the reflective large-model reasoner of CLASH (paper Sec. RLMR).
+//!
+//! - [`pvp`]: the panoramic visual prompt (stitched panorama, candidate markers with ids,
+//!   rear mask, front outline, heading arrow; bundled DejaVu font);
+//! - [`prompt`]: the structured prompt from template files, with the five-step
+//!   chain-of-thought and the JSON answer format;
+//! - [`client`]: an OpenAI-compatible chat client with retries, an in-flight bound, streaming
+//!   and a content-hash response cache;
+//! - [`parse`]: robust reading of the answer;
+//! - [`Reasoner`]: the interface the collaboration mechanism calls — [`VlmReasoner`] over
+//!   the client, or [`SimulatedReasoner`] for the built-in world (it reads the geodesic
+//!   distances the simulator knows, so it is privileged and says so in its name).
+
+pub mod client;
+pub mod parse;
+pub mod prompt;
+pub mod pvp;
+
+use client::{ChatClient, ChatRequest, RequestFailure};
+use parse::{parse_answer, Answer, ParseFailure};
+use prompt::{PromptInput, Templates};
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum RlmrError {
+    #[error("prompt templates: {0}")]
+    Templates(String),
+    #[error("image: {0}")]
+    Image(String),
+}
+
+/// One question to the reasoner: the prompt, the image, the ids it may answer with.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Query {
+    pub prompt: PromptInput,
+    pub png: Option<Vec<u8>>,
+    /// Allowed ids (the prediction set, `stop` included when it is in the set).
+    pub candidates: Vec<String>,
+    /// Geodesic distance to the goal of each candidate (same order) and of the current
+    /// position (for `stop`); filled only for privileged, simulated reasoners.
+    pub oracle_distances_m: Option<Vec<f64>>,
+    /// Seed for simulated randomness (the step's identity).
+    pub seed: u64,
+}
+
+/// Why the reasoner's answer was not used (each one is counted as a fallback).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Fallback {
+    Request(RequestFailure),
+    Parse(ParseFailure),
+}
+
+impl std::fmt::Display for Fallback {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Fallback::Request(r) => write!(f, "request failed: {r}"),
+            Fallback::Parse(p) => write!(f, "answer unusable: {p}"),
+        }
+    }
+}
+
+impl Fallback {
+    /// A short counter name: `timeout`, `http_5xx`, `http_4xx`, `transport`, `bad_body`,
+    /// `cache_miss`, `no_decision`, `out_of_set`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Fallback::Request(RequestFailure::Timeout) => "timeout",
+            Fallback::Request(RequestFailure::Http(c)) if *c >= 500 => "http_5xx",
+            Fallback::Request(RequestFailure::Http(_)) => "http_4xx",
+            Fallback::Request(RequestFailure::Transport(_)) => "transport",
+            Fallback::Request(RequestFailure::BadBody(_)) => "bad_body",
+            Fallback::Request(RequestFailure::CacheMiss) => "cache_miss",
+            Fallback::Parse(ParseFailure::NoDecision) => "no_decision",
+            Fallback::Parse(ParseFailure::OutOfSet(_)) => "out_of_set",
+        }
+    }
+}
+
+/// What the reasoner said, with what a trace needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Reply {
+    pub outcome: Result<Answer, Fallback>,
+    pub prompt_hash: String,
+    pub cached: bool,
+}
+
+pub trait Reasoner: Send + Sync {
+    /// Row label in tables; simulated reasoners say so.
+    fn name(&self) -> String;
+    /// Whether it needs `Query::oracle_distances_m` (privileged).
+    fn privileged(&self) -> bool {
+        false
+    }
+    /// Whether it reads the image (skip drawing it otherwise).
+    fn wants_image(&self) -> bool {
+        false
+    }
+    fn reason(&self, q: &Query) -> Reply;
+}
+
+/// A vision-language model behind an OpenAI-compatible server.
+pub struct VlmReasoner {
+    pub client: ChatClient,
+    pub templates: Templates,
+}
+
+impl Reasoner for VlmReasoner {
+    fn name(&self) -> String {
+        format!("vlm:{}", self.client.config.model)
+    }
+    fn wants_image(&self) -> bool {
+        self.client.config.images
+    }
+    fn reason(&self, q: &Query) -> Reply {
+        let (system, user) = prompt::render(&self.templates, &q.prompt);
+        let req = ChatRequest {
+            system,
+            user,
+            png: q.png.clone(),
+        };
+        match self.client.chat(&req) {
+            Ok(resp) => Reply {
+                outcome: parse_answer(&resp.text, &q.candidates).map_err(Fallback::Parse),
+                prompt_hash: resp.request_hash,
+                cached: resp.cached,
+            },
+            Err(e) => Reply {
+                outcome: Err(Fallback::Request(e)),
+                prompt_hash: ChatClient::hash(&self.client.body(&req)),
+                cached: false,
+            },
+        }
+    }
+}
+
+/// A stand-in for a VLM on the built-in world only: with probability `p_correct` it picks
+/// the candidate geodesically closest to the goal (`stop` when the agent is within the
+/// success distance and `stop` is in the set), else a uniformly random other member of the
+/// set. It reads the simulator's distances, so it is privileged: its name says `simulated`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimulatedReasoner {
+    pub p_correct: f64,
+    pub confidence: f64,
+    pub success_distance_m: f64,
+}
+
+impl Default for SimulatedReasoner {
+    fn default() -> Self {
+        Self {
+            p_correct: 0.8,
+            confidence: 0.8,
+            success_distance_m: 3.0,
+        }
+    }
+}
+
+impl Reasoner for SimulatedReasoner {
+    fn name(&self) -> String {
+        format!("simulated-oracle(p={})", self.p_correct)
+    }
+    fn privileged(&self) -> bool {
+        true
+    }
+    fn reason(&self, q: &Query) -> Reply {
+        let hash = format!("simulated-{:016x}", q.seed);
+        let Some(d) = &q.oracle_distances_m else {
+            return Reply {
+                outcome: Err(Fallback::Parse(ParseFailure::NoDecision)),
+                prompt_hash: hash,
+                cached: false,
+            };
+        };
+        let best = q
+            .candidates
+            .iter()
+            .zip(d)
+            .enumerate()
+            .map(|(i, (id, &dist))| {
+                // Stop is right when within the success distance; rank it first then.
+                let key = if id == "stop" {
+                    if dist <= self.success_distance_m {
+                        -1.0
+                    } else {
+                        f64::INFINITY
+                    }
+                } else {
+                    dist
+                };
+                (i, key)
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|x| x.0)
+            .unwrap_or(0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(q.seed);
+        let pick = if q.candidates.len() < 2 || rng.gen::<f64>() < self.p_correct {
+            best
+        } else {
+            let k = rng.gen_range(0..q.candidates.len() - 1);
+            if k >= best {
+                k + 1
+            } else {
+                k
+            }
+        };
+        let decision = q
+            .candidates
+            .get(pick)
+            .cloned()
+            .unwrap_or_else(|| "stop".into());
+        Reply {
+            outcome: Ok(Answer {
+                raw: format!(
+                    "{{\"decision\": \"{decision}\", \"confidence\": {}, \"reason\": \"simulated: geodesic oracle with p = {}\"}}",
+                    self.confidence, self.p_correct
+                ),
+                decision,
+                confidence: self.confidence,
+                reason: "simulated".into(),
+            }),
+            prompt_hash: hash,
+            cached: false,
+        }
+    }
+}

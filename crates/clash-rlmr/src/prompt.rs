@@ -1,0 +1,244 @@
+//! The structured vision-language prompt (paper Sec. "Structural vision-language prompt" and
+//! "Causal chain-of-thought"): system, instruction, history, candidates, the small model's
+//! suggestion, and the five reasoning steps ending in a JSON answer. The wording lives in
+//! template files (`assets/prompts/system.txt`, `user.txt`, or a folder given at run time);
+//! this module only fills the `{instruction}`, `{history}`, `{candidates}` and
+//! `{suggestion}` slots.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+pub const SYSTEM_TEMPLATE: &str = include_str!("../assets/prompts/system.txt");
+pub const USER_TEMPLATE: &str = include_str!("../assets/prompts/user.txt");
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Templates {
+    pub system: String,
+    pub user: String,
+}
+
+impl Default for Templates {
+    fn default() -> Self {
+        Self {
+            system: SYSTEM_TEMPLATE.to_string(),
+            user: USER_TEMPLATE.to_string(),
+        }
+    }
+}
+
+impl Templates {
+    /// `system.txt` and `user.txt` from `dir`; the user template must keep every slot.
+    pub fn load(dir: &Path) -> Result<Self, String> {
+        let read = |name: &str| {
+            let p = dir.join(name);
+            std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))
+        };
+        let t = Self {
+            system: read("system.txt")?,
+            user: read("user.txt")?,
+        };
+        for slot in ["{instruction}", "{history}", "{candidates}", "{suggestion}"] {
+            if !t.user.contains(slot) {
+                return Err(format!("{}: user.txt lacks the {slot} slot", dir.display()));
+            }
+        }
+        Ok(t)
+    }
+}
+
+/// A direction in words for a relative heading (CCW positive).
+pub fn direction_words(heading_rad: f64) -> &'static str {
+    let d = clash_core::wrap_angle_rad(heading_rad).to_degrees();
+    // Eight 45° sectors, left positive.
+    const SECTORS: [(f64, &str); 7] = [
+        (22.5, "ahead"),
+        (67.5, "ahead to the left"),
+        (112.5, "to the left"),
+        (157.5, "behind to the left"),
+        (-22.5, "ahead to the right"),
+        (-67.5, "to the right"),
+        (-112.5, "behind to the right"),
+    ];
+    if d.abs() <= SECTORS[0].0 {
+        return SECTORS[0].1;
+    }
+    if d > 0.0 {
+        SECTORS[1..4]
+            .iter()
+            .find(|(hi, _)| d <= *hi)
+            .map_or("behind", |s| s.1)
+    } else {
+        let right = [
+            (-67.5, SECTORS[4].1),
+            (-112.5, SECTORS[5].1),
+            (-157.5, SECTORS[6].1),
+        ];
+        right
+            .iter()
+            .find(|(lo, _)| d >= *lo)
+            .map_or("behind", |s| s.1)
+    }
+}
+
+/// One past decision step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HistoryStep {
+    pub step: usize,
+    pub chosen: String,
+    /// Where the chosen node lay, relative to the agent then.
+    pub heading_rad: f64,
+    pub distance_m: f64,
+}
+
+/// One candidate as the prompt describes it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CandidateInfo {
+    pub id: String,
+    pub heading_rad: f64,
+    pub distance_m: f64,
+    /// Path length through the map from here.
+    pub path_m: f64,
+    /// Visible in the current panorama (drawn on the image).
+    pub visible: bool,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PromptInput {
+    pub instruction: String,
+    pub history: Vec<HistoryStep>,
+    /// `stop` is described separately; these are the nodes of the prediction set.
+    pub candidates: Vec<CandidateInfo>,
+    pub stop_allowed: bool,
+    pub suggestion: String,
+    pub suggestion_prob: f64,
+}
+
+fn fill(t: &str, slots: &[(&str, String)]) -> String {
+    let mut s = t.to_string();
+    for (k, v) in slots {
+        s = s.replace(k, v);
+    }
+    s
+}
+
+/// The system and user texts.
+pub fn render(t: &Templates, p: &PromptInput) -> (String, String) {
+    let history = if p.history.is_empty() {
+        "No steps yet: this is the start.".to_string()
+    } else {
+        p.history
+            .iter()
+            .map(|h| {
+                format!(
+                    "- step {}: went to {} ({}, {:.1} m away)",
+                    h.step,
+                    h.chosen,
+                    direction_words(h.heading_rad),
+                    h.distance_m
+                )
+            })
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    let mut cands: Vec<String> = p
+        .candidates
+        .iter()
+        .map(|c| {
+            format!(
+                "- {}: {}, {:.1} m away ({:.1} m along the map){}",
+                c.id,
+                direction_words(c.heading_rad),
+                c.distance_m,
+                c.path_m,
+                if c.visible {
+                    ", marked in the image"
+                } else {
+                    ", seen earlier, not in this image"
+                }
+            )
+        })
+        .collect();
+    if p.stop_allowed {
+        cands.push("- stop: the goal is here, end the episode".into());
+    }
+    let suggestion = format!("{} (probability {:.2})", p.suggestion, p.suggestion_prob);
+    let user = fill(
+        &t.user,
+        &[
+            ("{instruction}", p.instruction.clone()),
+            ("{history}", history),
+            ("{candidates}", cands.join("\n")),
+            ("{suggestion}", suggestion),
+        ],
+    );
+    (t.system.clone(), user)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn prompt_has_the_five_parts_and_fills_every_slot() {
+        let p = PromptInput {
+            instruction: "Walk past the red sofa and stop in the kitchen.".into(),
+            history: vec![HistoryStep {
+                step: 0,
+                chosen: "g2".into(),
+                heading_rad: 1.2,
+                distance_m: 2.4,
+            }],
+            candidates: vec![
+                CandidateInfo {
+                    id: "g8".into(),
+                    heading_rad: -1.5,
+                    distance_m: 1.8,
+                    path_m: 1.8,
+                    visible: true,
+                },
+                CandidateInfo {
+                    id: "g10".into(),
+                    heading_rad: 0.1,
+                    distance_m: 2.2,
+                    path_m: 4.0,
+                    visible: false,
+                },
+            ],
+            stop_allowed: true,
+            suggestion: "g10".into(),
+            suggestion_prob: 0.56,
+        };
+        let (system, user) = render(&Templates::default(), &p);
+        assert!(system.contains("reasoner"));
+        for want in [
+            "red sofa",
+            "step 0: went to g2 (to the left, 2.4 m away)",
+            "- g8: to the right, 1.8 m away",
+            "- g10: ahead, 2.2 m away (4.0 m along the map), seen earlier",
+            "- stop:",
+            "g10 (probability 0.56)",
+            "Trajectory status",
+            "Action planning",
+            "Visual grounding",
+            "Suggestion evaluation",
+            "Final decision",
+            "\"decision\"",
+        ] {
+            assert!(user.contains(want), "missing {want:?} in\n{user}");
+        }
+        assert!(!user.contains('{') || user.contains("{\"decision\""));
+    }
+
+    #[test]
+    fn templates_from_a_folder_must_keep_the_slots() {
+        let d = tempfile::tempdir().expect("tmp");
+        std::fs::write(d.path().join("system.txt"), "sys").expect("w");
+        std::fs::write(
+            d.path().join("user.txt"),
+            "{instruction} {history} {candidates}",
+        )
+        .expect("w");
+        let e = Templates::load(d.path()).expect_err("must fail");
+        assert!(e.contains("{suggestion}"), "{e}");
+    }
+}

@@ -1,0 +1,167 @@
+//! Command-line options of the large reasoner and the collaboration strategy (`--agent clash`).
+
+use anyhow::{bail, Context, Result};
+use clash_agent::ucm::{Strategy, TraceStep};
+use clash_agent::RlmrSpec;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+#[derive(clap::Args, Clone, Debug)]
+pub struct RlmrArgs {
+    /// `simulated` (privileged stand-in for the built-in world: the geodesically best member
+    /// of the set with probability --rlmr-p), or an OpenAI-compatible base URL
+    /// (`http://localhost:8000/v1`).
+    #[arg(long, default_value = "simulated")]
+    pub rlmr: String,
+    #[arg(long, default_value = "Qwen2-VL-72B-Instruct")]
+    pub rlmr_model: String,
+    /// Probability that the simulated reasoner picks the best candidate.
+    #[arg(long, default_value_t = 0.8)]
+    pub rlmr_p: f64,
+    /// Confidence the simulated reasoner reports.
+    #[arg(long, default_value_t = 0.8)]
+    pub rlmr_confidence: f64,
+    /// conformal (UCM), entropy, mc-dropout, rlmr (RLMR decides), arbiter, rsmp-only.
+    #[arg(long, default_value = "conformal")]
+    pub strategy: String,
+    /// Conformal threshold; default: from --epsilon and the checkpoint's calibration.json.
+    #[arg(long)]
+    pub tau: Option<f64>,
+    /// Miscoverage rate for the conformal threshold.
+    #[arg(long, default_value_t = 0.1)]
+    pub epsilon: f64,
+    /// Calibration file (`clash calibrate --json`); default CHECKPOINT/calibration.json.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
+    /// Normalised-entropy threshold of `--strategy entropy`.
+    #[arg(long, default_value_t = 0.5)]
+    pub entropy_threshold: f64,
+    /// Dropout passes and agreement threshold of `--strategy mc-dropout`.
+    #[arg(long, default_value_t = 8)]
+    pub mc_samples: usize,
+    #[arg(long, default_value_t = 0.75)]
+    pub mc_agreement: f64,
+    /// Send no image (text-only models).
+    #[arg(long)]
+    pub rlmr_no_images: bool,
+    #[arg(long, default_value_t = 120.0)]
+    pub rlmr_timeout: f64,
+    #[arg(long, default_value_t = 3)]
+    pub rlmr_retries: usize,
+    #[arg(long, default_value_t = 1024)]
+    pub rlmr_max_tokens: usize,
+    #[arg(long)]
+    pub rlmr_stream: bool,
+    /// Response cache folder (answers by request hash); replays need no server.
+    #[arg(long)]
+    pub rlmr_cache: Option<PathBuf>,
+    /// Answer only from the cache (a miss falls back to RSMP and is counted).
+    #[arg(long)]
+    pub rlmr_cache_only: bool,
+}
+
+/// τ for `epsilon` from a calibration file (`scores`: the calibration nonconformity scores).
+pub fn tau_from_file(path: &Path, epsilon: f64) -> Result<f64> {
+    let text = std::fs::read_to_string(path).with_context(|| {
+        format!(
+            "reading the calibration {} (make one with `clash calibrate --epsilon {epsilon} --json FILE`, or pass --tau)",
+            path.display()
+        )
+    })?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let scores: Vec<f64> = v
+        .get("scores")
+        .and_then(|s| s.as_array())
+        .with_context(|| format!("{}: no `scores` array", path.display()))?
+        .iter()
+        .map(|x| x.as_f64())
+        .collect::<Option<_>>()
+        .with_context(|| format!("{}: `scores` must be numbers", path.display()))?;
+    Ok(clash_ucm::calibrate(&scores, epsilon)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
+        .tau)
+}
+
+impl RlmrArgs {
+    pub fn spec(&self, checkpoint: &Path) -> Result<RlmrSpec> {
+        let tau = || -> Result<f64> {
+            match self.tau {
+                Some(t) => Ok(t),
+                None => tau_from_file(
+                    &self
+                        .calibration
+                        .clone()
+                        .unwrap_or_else(|| checkpoint.join("calibration.json")),
+                    self.epsilon,
+                ),
+            }
+        };
+        let strategy = match self.strategy.as_str() {
+            "conformal" => Strategy::Conformal { tau: tau()? },
+            "entropy" => Strategy::Entropy {
+                threshold: self.entropy_threshold,
+                mass: 0.9,
+            },
+            "mc-dropout" => Strategy::McDropout {
+                samples: self.mc_samples,
+                agreement: self.mc_agreement,
+            },
+            "rlmr" => Strategy::RlmrDirect,
+            "arbiter" => Strategy::Arbiter,
+            "rsmp-only" => Strategy::RsmpOnly,
+            other => bail!(
+                "unknown --strategy `{other}` (known: conformal, entropy, mc-dropout, rlmr, arbiter, rsmp-only)"
+            ),
+        };
+        if self.rlmr != "simulated" && !self.rlmr.starts_with("http") {
+            bail!(
+                "--rlmr must be `simulated` or an http(s) base URL, got `{}`",
+                self.rlmr
+            );
+        }
+        let client = clash_rlmr::client::ClientConfig {
+            base_url: self.rlmr.clone(),
+            model: self.rlmr_model.clone(),
+            timeout_s: self.rlmr_timeout,
+            retries: self.rlmr_retries,
+            max_tokens: self.rlmr_max_tokens,
+            images: !self.rlmr_no_images,
+            stream: self.rlmr_stream,
+            cache_dir: self.rlmr_cache.clone(),
+            cache_only: self.rlmr_cache_only,
+            ..Default::default()
+        };
+        Ok(RlmrSpec {
+            endpoint: self.rlmr.clone(),
+            client,
+            p_correct: self.rlmr_p,
+            confidence: self.rlmr_confidence,
+            strategy,
+            trace: None,
+        })
+    }
+}
+
+/// Append the collected trace steps (sorted by episode and step) to `path`.
+pub fn append_trace(path: &Path, trace: &Arc<Mutex<Vec<TraceStep>>>) -> Result<()> {
+    let mut steps = std::mem::take(
+        &mut *trace
+            .lock()
+            .map_err(|_| anyhow::anyhow!("trace sink poisoned"))?,
+    );
+    steps.sort_by_key(|s| (s.episode_id, s.step));
+    let mut f = std::io::BufWriter::new(
+        std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .with_context(|| format!("writing {}", path.display()))?,
+    );
+    for s in &steps {
+        writeln!(f, "{}", serde_json::to_string(s)?)?;
+    }
+    f.flush()?;
+    Ok(())
+}
