@@ -734,8 +734,11 @@ fn scripted_server(script: Vec<&'static str>) -> String {
             let mut body = vec![0u8; len];
             let _ = reader.read_exact(&mut body);
             let body = String::from_utf8_lossy(&body).to_string();
-            // The first candidate id listed in the prompt, for a valid answer.
+            // The first candidate id listed in the prompt's candidates, for a valid answer.
             let valid_id = body
+                .split("## Candidates")
+                .nth(1)
+                .unwrap_or("")
                 .split("\\n- ")
                 .nth(1)
                 .and_then(|s| s.split(':').next())
