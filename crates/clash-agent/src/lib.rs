@@ -136,31 +136,29 @@ pub struct AgentSpec {
     pub success_distance_m: f64,
 }
 
-/// The shipped learned waypoint predictor: `$CLASH_MODELS_DIR/cwp-tiny`, else the
-/// `models/cwp-tiny` folder of the source tree this binary was built from, else
-/// `./models/cwp-tiny`.
-pub fn default_cwp_checkpoint() -> std::path::PathBuf {
+/// A shipped model folder: `$CLASH_MODELS_DIR/<name>`, else the `models/<name>` folder of
+/// the source tree this binary was built from, else `./models/<name>`.
+pub fn shipped_model_dir(name: &str) -> std::path::PathBuf {
     if let Some(d) = std::env::var_os("CLASH_MODELS_DIR") {
-        return std::path::PathBuf::from(d).join("cwp-tiny");
+        return std::path::PathBuf::from(d).join(name);
     }
-    let built = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/cwp-tiny");
+    let built = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../models")
+        .join(name);
     if built.is_dir() {
         return built;
     }
-    std::path::PathBuf::from("models/cwp-tiny")
+    std::path::PathBuf::from("models").join(name)
 }
 
-/// The shipped RSMP planner: `$CLASH_MODELS_DIR/rsmp-tiny`, else the repository's
-/// `models/rsmp-tiny`.
+/// The shipped learned waypoint predictor (`cwp-tiny`, see [`shipped_model_dir`]).
+pub fn default_cwp_checkpoint() -> std::path::PathBuf {
+    shipped_model_dir("cwp-tiny")
+}
+
+/// The shipped RSMP planner (`rsmp-tiny`, see [`shipped_model_dir`]).
 pub fn default_rsmp_checkpoint() -> std::path::PathBuf {
-    if let Some(d) = std::env::var_os("CLASH_MODELS_DIR") {
-        return std::path::PathBuf::from(d).join("rsmp-tiny");
-    }
-    let built = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/rsmp-tiny");
-    if built.is_dir() {
-        return built;
-    }
-    std::path::PathBuf::from("models/rsmp-tiny")
+    shipped_model_dir("rsmp-tiny")
 }
 
 /// Planners loaded once per process and shared by every agent (evaluation builds one agent

@@ -26,6 +26,28 @@ impl World {
             renderer,
         }
     }
+
+    /// A uniformly random pose in the scene's footprint whose position has more than
+    /// `min_clearance_m` of free space (rejection sampling), with a random heading.
+    pub fn random_free_pose(
+        &self,
+        rng: &mut impl rand::Rng,
+        min_clearance_m: f64,
+    ) -> clash_core::Pose {
+        let fp = self.scene.footprint;
+        loop {
+            let p = glam::DVec2::new(
+                rng.gen_range(fp.min[0]..fp.max[0]),
+                rng.gen_range(fp.min[1]..fp.max[1]),
+            );
+            if self.nav.clearance(p) > min_clearance_m {
+                return clash_core::Pose::new(
+                    clash_core::Vec3::new(p.x, 0.0, p.y),
+                    rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI),
+                );
+            }
+        }
+    }
 }
 
 /// The scene id R2R-CE-style episodes carry for a built-in scene.

@@ -4,7 +4,7 @@
 use crate::dataset::ensure_builtin;
 use crate::progress::bar;
 use anyhow::{bail, Context, Result};
-use clash_core::{ActionConfig, Environment, Pose, SensorConfig, Vec3};
+use clash_core::{ActionConfig, Environment, SensorConfig};
 use clash_cwp::predictor::{save_checkpoint, CheckpointConfig};
 use clash_cwp::targets::{target_heatmap, target_waypoints, CoverageAcc};
 use clash_cwp::train::{evaluate_loss, train, Sample, TrainConfig};
@@ -13,7 +13,7 @@ use clash_waypoints::heatmap::NmsConfig;
 use clash_waypoints::lidar::LidarWaypointPredictor;
 use clash_waypoints::Waypoint;
 use clash_world::{SceneLibrary, WorldEnv};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rayon::prelude::*;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -96,25 +96,13 @@ fn make_samples(
             );
             let name = &scenes[k % scenes.len()];
             let world = lib.get(name)?;
-            let fp = world.scene.footprint;
             let sensors = SensorConfig {
                 rgb: false,
                 depth_size_px: depth_px,
                 ..Default::default()
             };
             let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
-            let pose = loop {
-                let p = glam::DVec2::new(
-                    rng.gen_range(fp.min[0]..fp.max[0]),
-                    rng.gen_range(fp.min[1]..fp.max[1]),
-                );
-                if world.nav.clearance(p) > 0.05 {
-                    break Pose::new(
-                        Vec3::new(p.x, 0.0, p.y),
-                        rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI),
-                    );
-                }
-            };
+            let pose = world.random_free_pose(&mut rng, 0.05);
             env.place(name, pose)?;
             let obs = env.observe_parts(true, false)?;
             let targets = target_waypoints(&mut env, &lidar, 3.0)?;

@@ -21,7 +21,7 @@ use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
 use clash_agent::hierarchical::HierarchicalAgent;
 use clash_agent::rsmp::{Collected, RsmpMode, RsmpPolicy};
 use clash_agent::Agent;
-use clash_core::{ActionConfig, Environment, Episode, Pose, SensorConfig, Vec3};
+use clash_core::{ActionConfig, Environment, Episode, SensorConfig};
 use clash_data::Dataset;
 use clash_rsmp::checkpoint::{
     load_module, save_dictionaries, write_config, PlannerConfig, PlannerFiles, FORMAT_VERSION,
@@ -465,19 +465,7 @@ fn train_cnn(
                 );
                 let name = &names[k % names.len()];
                 let world = lib.get(name)?;
-                let fp = world.scene.footprint;
-                let pose = loop {
-                    let p = glam::DVec2::new(
-                        rng.gen_range(fp.min[0]..fp.max[0]),
-                        rng.gen_range(fp.min[1]..fp.max[1]),
-                    );
-                    if world.nav.clearance(p) > 0.05 {
-                        break Pose::new(
-                            Vec3::new(p.x, 0.0, p.y),
-                            rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI),
-                        );
-                    }
-                };
+                let pose = world.random_free_pose(&mut rng, 0.05);
                 let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
                 env.place(name, pose)?;
                 let pano = env.render_panorama()?;
