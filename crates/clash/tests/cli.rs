@@ -713,65 +713,66 @@ fn scripted_server(script: Vec<&'static str>) -> String {
     let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
     let addr = listener.local_addr().expect("addr");
     std::thread::spawn(move || {
-        let mut k = 0usize;
-        for stream in listener.incoming() {
+        // One thread per connection: a slow answer must not hold up the next request.
+        for (k, stream) in listener.incoming().enumerate() {
             let Ok(mut stream) = stream else { continue };
-            let mut reader = BufReader::new(stream.try_clone().expect("clone"));
-            let mut len = 0usize;
-            loop {
-                let mut line = String::new();
-                if reader.read_line(&mut line).unwrap_or(0) == 0 {
-                    break;
-                }
-                let l = line.to_ascii_lowercase();
-                if let Some(v) = l.strip_prefix("content-length:") {
-                    len = v.trim().parse().unwrap_or(0);
-                }
-                if line == "\r\n" {
-                    break;
-                }
-            }
-            let mut body = vec![0u8; len];
-            let _ = reader.read_exact(&mut body);
-            let body = String::from_utf8_lossy(&body).to_string();
-            // The first candidate id listed in the prompt's candidates, for a valid answer.
-            let valid_id = body
-                .split("## Candidates")
-                .nth(1)
-                .unwrap_or("")
-                .split("\\n- ")
-                .nth(1)
-                .and_then(|s| s.split(':').next())
-                .unwrap_or("stop")
-                .to_string();
             let what = script[k % script.len()];
-            k += 1;
-            let (status, content) = match what {
-                "500" => ("500 Internal Server Error", "oops".to_string()),
-                "garbage" => ("200 OK", chat("I would rather not say.")),
-                "outside" => (
-                    "200 OK",
-                    chat("{\"decision\": \"g999\", \"confidence\": 0.9}"),
-                ),
-                "slow" => {
-                    std::thread::sleep(std::time::Duration::from_millis(1500));
-                    (
-                        "200 OK",
-                        chat("{\"decision\": \"stop\", \"confidence\": 0.9}"),
-                    )
+            std::thread::spawn(move || {
+                let mut reader = BufReader::new(stream.try_clone().expect("clone"));
+                let mut len = 0usize;
+                loop {
+                    let mut line = String::new();
+                    if reader.read_line(&mut line).unwrap_or(0) == 0 {
+                        break;
+                    }
+                    let l = line.to_ascii_lowercase();
+                    if let Some(v) = l.strip_prefix("content-length:") {
+                        len = v.trim().parse().unwrap_or(0);
+                    }
+                    if line == "\r\n" {
+                        break;
+                    }
                 }
-                _ => (
-                    "200 OK",
-                    chat(&format!(
-                        "Reasoning... {{\"decision\": \"{valid_id}\", \"confidence\": 0.95}}"
-                    )),
-                ),
-            };
-            let resp = format!(
+                let mut body = vec![0u8; len];
+                let _ = reader.read_exact(&mut body);
+                let body = String::from_utf8_lossy(&body).to_string();
+                // The first candidate id listed in the prompt's candidates, for a valid answer.
+                let valid_id = body
+                    .split("## Candidates")
+                    .nth(1)
+                    .unwrap_or("")
+                    .split("\\n- ")
+                    .nth(1)
+                    .and_then(|s| s.split(':').next())
+                    .unwrap_or("stop")
+                    .to_string();
+                let (status, content) = match what {
+                    "500" => ("500 Internal Server Error", "oops".to_string()),
+                    "garbage" => ("200 OK", chat("I would rather not say.")),
+                    "outside" => (
+                        "200 OK",
+                        chat("{\"decision\": \"g999\", \"confidence\": 0.9}"),
+                    ),
+                    "slow" => {
+                        std::thread::sleep(std::time::Duration::from_millis(3000));
+                        (
+                            "200 OK",
+                            chat("{\"decision\": \"stop\", \"confidence\": 0.9}"),
+                        )
+                    }
+                    _ => (
+                        "200 OK",
+                        chat(&format!(
+                            "Reasoning... {{\"decision\": \"{valid_id}\", \"confidence\": 0.95}}"
+                        )),
+                    ),
+                };
+                let resp = format!(
                 "HTTP/1.1 {status}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{content}",
                 content.len()
             );
-            let _ = stream.write_all(resp.as_bytes());
+                let _ = stream.write_all(resp.as_bytes());
+            });
         }
     });
     format!("http://{addr}/v1")
@@ -802,7 +803,7 @@ fn clash_agent_survives_a_faulty_server_and_counts_fallbacks() {
             "--rlmr",
             &url,
             "--rlmr-timeout",
-            "0.5",
+            "1.0",
             "--rlmr-retries",
             "0",
             "--tau",
