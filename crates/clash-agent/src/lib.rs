@@ -263,76 +263,63 @@ fn policy_label(dir: &std::path::Path) -> String {
     }
 }
 
+/// The RSMP policy (greedy) of `spec.checkpoint` or the shipped planner, and its folder.
+fn greedy_rsmp(spec: &AgentSpec) -> Result<(rsmp::RsmpPolicy, std::path::PathBuf), AgentError> {
+    let dir = spec
+        .checkpoint
+        .clone()
+        .unwrap_or_else(default_rsmp_checkpoint);
+    let planner = load_planner(&dir)?;
+    Ok((
+        rsmp::RsmpPolicy::new(planner, rsmp::RsmpMode::Greedy, spec.success_distance_m),
+        dir,
+    ))
+}
+
+/// A hierarchical agent with `spec`'s waypoints and controller around `policy`, labelled
+/// `name[waypoints,controller]`.
+fn hierarchical_agent(
+    spec: &AgentSpec,
+    name: String,
+    policy: Box<dyn hierarchical::HighLevelPolicy>,
+) -> Result<Box<dyn Agent>, AgentError> {
+    let controller = make_controller_named(&spec.controller)?;
+    let label = format!("{name}[{},{}]", spec.waypoints, spec.controller);
+    Ok(Box::new(hierarchical::HierarchicalAgent::new(
+        label,
+        make_predictor(&spec.waypoints, spec.waypoint_checkpoint.as_deref())?,
+        policy,
+        controller,
+    )))
+}
+
 pub fn make_agent(spec: &AgentSpec) -> Result<Box<dyn Agent>, AgentError> {
     Ok(match spec.name.as_str() {
         "random" => Box::new(RandomAgent::default()),
         "handcrafted" => Box::new(HandcraftedAgent),
         "oracle" => Box::new(OracleAgent::default()),
-        "oracle-hier" => {
-            let controller = clash_control::make_controller(&spec.controller).ok_or_else(|| {
-                AgentError::Option(format!(
-                    "unknown --controller `{}` (known: {})",
-                    spec.controller,
-                    clash_control::CONTROLLERS.join(", ")
-                ))
-            })?;
-            let label = format!("oracle-hier[{},{}]", spec.waypoints, spec.controller);
-            Box::new(hierarchical::HierarchicalAgent::new(
-                label,
-                make_predictor(&spec.waypoints, spec.waypoint_checkpoint.as_deref())?,
-                Box::new(hierarchical::OracleHighLevel {
-                    success_distance_m: spec.success_distance_m,
-                }),
-                controller,
-            ))
-        }
+        "oracle-hier" => hierarchical_agent(
+            spec,
+            "oracle-hier".into(),
+            Box::new(hierarchical::OracleHighLevel {
+                success_distance_m: spec.success_distance_m,
+            }),
+        )?,
         "rsmp" => {
-            let controller = make_controller_named(&spec.controller)?;
-            let dir = spec
-                .checkpoint
-                .clone()
-                .unwrap_or_else(default_rsmp_checkpoint);
-            let planner = load_planner(&dir)?;
-            let policy =
-                rsmp::RsmpPolicy::new(planner, rsmp::RsmpMode::Greedy, spec.success_distance_m);
-            let label = format!(
-                "{}[{},{}]",
-                policy_label(&dir),
-                spec.waypoints,
-                spec.controller
-            );
-            Box::new(hierarchical::HierarchicalAgent::new(
-                label,
-                make_predictor(&spec.waypoints, spec.waypoint_checkpoint.as_deref())?,
-                Box::new(policy),
-                controller,
-            ))
+            let (policy, dir) = greedy_rsmp(spec)?;
+            hierarchical_agent(spec, policy_label(&dir), Box::new(policy))?
         }
         "clash" => {
-            let controller = make_controller_named(&spec.controller)?;
-            let dir = spec
-                .checkpoint
-                .clone()
-                .unwrap_or_else(default_rsmp_checkpoint);
-            let planner = load_planner(&dir)?;
-            let rsmp =
-                rsmp::RsmpPolicy::new(planner, rsmp::RsmpMode::Greedy, spec.success_distance_m);
+            let (rsmp, _) = greedy_rsmp(spec)?;
             let reasoner = spec.rlmr.reasoner(spec.success_distance_m);
             let mut policy = ucm::UcmPolicy::new(rsmp, reasoner, spec.rlmr.strategy.clone());
             policy.trace = spec.rlmr.trace.clone();
-            let label = format!(
-                "clash[{} + {},{},{}]",
+            let name = format!(
+                "clash[{} + {}]",
                 spec.rlmr.strategy.label(),
-                policy.reasoner.name(),
-                spec.waypoints,
-                spec.controller
+                policy.reasoner.name()
             );
-            Box::new(hierarchical::HierarchicalAgent::new(
-                label,
-                make_predictor(&spec.waypoints, spec.waypoint_checkpoint.as_deref())?,
-                Box::new(policy),
-                controller,
-            ))
+            hierarchical_agent(spec, name, Box::new(policy))?
         }
         other => return Err(AgentError::Unknown(other.to_string())),
     })

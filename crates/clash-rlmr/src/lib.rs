@@ -21,15 +21,6 @@ use parse::{parse_answer, Answer, ParseFailure};
 use prompt::{PromptInput, Templates};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
-
-#[derive(Debug, Error)]
-pub enum RlmrError {
-    #[error("prompt templates: {0}")]
-    Templates(String),
-    #[error("image: {0}")]
-    Image(String),
-}
 
 /// One question to the reasoner: the prompt, the image, the ids it may answer with.
 #[derive(Debug, Clone, PartialEq)]

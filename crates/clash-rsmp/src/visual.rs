@@ -6,7 +6,7 @@
 //! precomputed feature files take its place through the same `view_dim`-wide features.
 
 use crate::RsmpError;
-use candle_core::{DType, Device, Module, Result, Tensor};
+use candle_core::{Device, Module, Result, Tensor};
 use candle_nn::{conv2d, linear, Conv2d, Conv2dConfig, Linear, VarBuilder};
 use clash_core::{Panorama, Pose, RgbImage};
 use clash_world::scene::{Category, RoomType, Scene};
@@ -215,8 +215,4 @@ pub fn bce_with_logits(logits: &Tensor, targets: &Tensor) -> Result<Tensor> {
     let xt = (logits * targets)?;
     let soft = ((logits.abs()?.neg()?.exp()? + 1.0)?).log()?;
     ((relu - xt)? + soft)?.mean_all()
-}
-
-pub fn dtype() -> DType {
-    DType::F32
 }

@@ -4,20 +4,17 @@
 //! each decision step's candidate probabilities and the index of the teacher's (true) action
 //! are written as one JSON line (`clash_agent::rsmp::CalibrationRecord`).
 
-use super::train_rsmp::make_rsmp_agent;
+use super::train_rsmp::rollouts;
 use crate::dataset::ensure_builtin;
-use crate::progress::bar;
 use anyhow::{Context, Result};
-use clash_agent::rsmp::{CalibrationRecord, Collected, RsmpMode};
-use clash_agent::Agent;
-use clash_core::{ActionConfig, Environment, SensorConfig};
+use clash_agent::rsmp::{CalibrationRecord, RsmpMode};
+use clash_core::SensorConfig;
 use clash_data::Dataset;
-use clash_world::{SceneLibrary, WorldEnv};
+use clash_world::SceneLibrary;
 use rand::SeedableRng;
-use rayon::prelude::*;
 use std::io::Write;
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -81,32 +78,16 @@ pub fn collect_records(
     episodes: &[clash_core::Episode],
     success_distance: f64,
 ) -> Result<Vec<CalibrationRecord>> {
-    let sink = Arc::new(Mutex::new(Collected::default()));
-    let pb = bar(episodes.len(), "calibration");
-    episodes.par_iter().try_for_each(|ep| -> Result<()> {
-        let mut env = WorldEnv::new(
-            lib.clone(),
-            SensorConfig::default(),
-            ActionConfig::default(),
-        );
-        let mut agent = make_rsmp_agent(
-            planner,
-            RsmpMode::Calibrate,
-            success_distance,
-            Some(sink.clone()),
-        )?;
-        env.reset(ep)?;
-        agent
-            .run_episode(&mut env, ep, ep.episode_id)
-            .with_context(|| format!("episode {}", ep.episode_id))?;
-        pb.inc(1);
-        Ok(())
-    })?;
-    pb.finish_and_clear();
-    let mut c = sink
-        .lock()
-        .map_err(|_| anyhow::anyhow!("record sink poisoned"))?;
-    let mut records = std::mem::take(&mut c.records);
+    let mut records = rollouts(
+        planner,
+        lib,
+        SensorConfig::default(),
+        episodes,
+        RsmpMode::Calibrate,
+        success_distance,
+        "calibration",
+    )?
+    .records;
     records.sort_by_key(|r| (r.episode_id, r.step));
     Ok(records)
 }

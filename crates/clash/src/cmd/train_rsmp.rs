@@ -253,7 +253,8 @@ pub fn run(a: RsmpArgs) -> Result<()> {
             RsmpMode::Dagger { teacher_prob },
             a.success_distance,
             &format!("round {round}"),
-        )?;
+        )?
+        .samples;
         println!(
             "round {round}: {} decision steps from {} episodes (teacher p = {teacher_prob}) in {:.0} s",
             collected.len(),
@@ -366,8 +367,9 @@ fn save(out: &Path, varmap: &VarMap, cfg: &PlannerConfig, state: &TrainState) ->
 }
 
 /// Roll out the hierarchical agent with RSMP (lidar waypoints, map controller, the eval
-/// defaults) on `episodes` in parallel; returns the labelled decision steps.
-fn rollouts(
+/// defaults) on `episodes` in parallel; returns what the policy collected: labelled decision
+/// steps in DAgger mode, calibration records in calibration mode.
+pub(crate) fn rollouts(
     planner: &Arc<Planner>,
     lib: &Arc<SceneLibrary>,
     sensors: SensorConfig,
@@ -375,14 +377,16 @@ fn rollouts(
     mode: RsmpMode,
     success_distance: f64,
     what: &str,
-) -> Result<Vec<DecisionSample>> {
+) -> Result<Collected> {
     let sink = Arc::new(Mutex::new(Collected::default()));
     let pb = bar(episodes.len(), what);
     episodes.par_iter().try_for_each(|ep| -> Result<()> {
         let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
         let mut agent = make_rsmp_agent(planner, mode, success_distance, Some(sink.clone()))?;
         env.reset(ep)?;
-        agent.run_episode(&mut env, ep, ep.episode_id)?;
+        agent
+            .run_episode(&mut env, ep, ep.episode_id)
+            .with_context(|| format!("episode {}", ep.episode_id))?;
         pb.inc(1);
         Ok(())
     })?;
@@ -390,7 +394,7 @@ fn rollouts(
     let mut c = sink
         .lock()
         .map_err(|_| anyhow::anyhow!("sample sink poisoned"))?;
-    Ok(std::mem::take(&mut c.samples))
+    Ok(std::mem::take(&mut *c))
 }
 
 pub(crate) fn make_rsmp_agent(
@@ -400,7 +404,8 @@ pub(crate) fn make_rsmp_agent(
     sink: Option<Arc<Mutex<Collected>>>,
 ) -> Result<HierarchicalAgent> {
     let mut policy = RsmpPolicy::new(planner.clone(), mode, success_distance);
-    policy.keep_samples = sink.is_some();
+    // Training keeps whole decision steps; calibration only its small records.
+    policy.keep_samples = sink.is_some() && matches!(mode, RsmpMode::Dagger { .. });
     policy.sink = sink;
     let controller = clash_control::make_controller("map")
         .ok_or_else(|| anyhow::anyhow!("no map controller"))?;
