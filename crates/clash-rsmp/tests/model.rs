@@ -383,7 +383,19 @@ fn every_parameter_receives_a_gradient() {
     let cfg = small_config();
     let (vm, m) = model(&cfg);
     let d = dicts(&cfg, 5);
-    let samples: Vec<DecisionSample> = (0..8).map(|k| sample(100 + k, 2, 4, 5)).collect();
+    // In half the samples g0 is not a candidate of this step and there is no way back, so g0's
+    // local logit is 0: otherwise the local head's output bias shifts every selectable logit
+    // alike and its gradient is exactly zero (softmax is shift-invariant).
+    let samples: Vec<DecisionSample> = (0..8)
+        .map(|k| {
+            let mut s = sample(100 + k, 2, 4, 5);
+            if k % 2 == 1 {
+                s.cands.remove(0);
+                s.cands.pop();
+            }
+            s
+        })
+        .collect();
     let refs: Vec<&DecisionSample> = samples.iter().collect();
     let b = collate(&refs, 12, VIEW_DIM, TEXT_DIM).expect("collate");
     let labels = Tensor::from_vec(vec![0u32, 3, 4, 5, 6, 3, 0, 4], 8, &Device::Cpu).expect("t");
