@@ -403,14 +403,25 @@ fn every_parameter_receives_a_gradient() {
     let loss = clash_rsmp::model::cross_entropy(&out.fused, &labels).expect("ce");
     let grads = loss.backward().expect("backward");
     let data = vm.data().lock().expect("lock");
+    let norm = |v: &candle_core::Var| {
+        grads
+            .get(v.as_tensor())
+            .and_then(|g| g.abs().ok()?.sum_all().ok()?.to_scalar::<f32>().ok())
+    };
+    // Biases that shift a whole softmax row alike get an exactly-zero gradient in exact
+    // arithmetic (softmax is shift-invariant), so rounding alone decides whether they read 0:
+    // the graph-distance bias (added to every attention logit of a row) and the global head's
+    // output bias (added to every global slot). They must stay near zero; every other
+    // parameter must receive a gradient.
+    const SHIFT_INVARIANT: [&str; 2] = ["graph_bias.bias", "global_head.b.bias"];
+    for name in SHIFT_INVARIANT {
+        let n = norm(&data[name]).unwrap_or(0.0);
+        assert!(n < 1e-4, "{name} should be shift-invariant, gradient {n}");
+    }
     let mut without: Vec<&String> = data
         .iter()
-        .filter(|(_, v)| {
-            grads
-                .get(v.as_tensor())
-                .and_then(|g| g.abs().ok()?.sum_all().ok()?.to_scalar::<f32>().ok())
-                .is_none_or(|n| n == 0.0)
-        })
+        .filter(|(k, _)| !SHIFT_INVARIANT.contains(&k.as_str()))
+        .filter(|(_, v)| norm(v).is_none_or(|n| n == 0.0))
         .map(|(k, _)| k)
         .collect();
     without.sort();
