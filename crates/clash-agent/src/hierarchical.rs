@@ -3,10 +3,16 @@
 //! (back over visited nodes to the ghost's front, then to the ghost). The episode ends when
 //! the policy says STOP, when no ghost is left, or after `max_decisions` steps; the agent then
 //! walks to the visited node with the highest stop score and calls STOP.
+//!
+//! Policies see what a robot has (the observation, the map, the pose); privileged policies
+//! (the oracle, RSMP's teacher, a simulated reasoner) also get the environment's
+//! [`GeodesicOracle`] when it has one, and fail with [`CoreError::NeedsOracle`] otherwise.
 
 use crate::{act, AgentError};
 use clash_control::Controller;
-use clash_core::{Action, Environment, Episode, Observation, Pose};
+use clash_core::{
+    Action, CoreError, Environment, Episode, GeodesicOracle, Observation, Pose,
+};
 use clash_map::{Candidate, MapConfig, TopoMap};
 use clash_waypoints::{Waypoint, WaypointPredictor};
 use rand::SeedableRng;
@@ -49,7 +55,20 @@ pub struct Decision {
     pub probs: Vec<(String, f64)>,
 }
 
-/// Chooses among {stop} ∪ ghosts. RSMP and UCM implement it later.
+/// `oracle`, or [`CoreError::NeedsOracle`] naming `what` needs it.
+pub fn need_oracle<'a>(
+    oracle: Option<&'a mut dyn GeodesicOracle>,
+    what: &str,
+) -> Result<&'a mut dyn GeodesicOracle, AgentError> {
+    oracle.ok_or_else(|| {
+        CoreError::NeedsOracle {
+            what: what.to_string(),
+        }
+        .into()
+    })
+}
+
+/// Chooses among {stop} ∪ ghosts: the oracle, RSMP and UCM implement it.
 pub trait HighLevelPolicy: Send {
     fn name(&self) -> String;
     fn reset(&mut self, _episode: &Episode) {}
@@ -68,10 +87,12 @@ pub trait HighLevelPolicy: Send {
     ) -> Result<MapFeatures, AgentError> {
         Ok(MapFeatures::default())
     }
+    /// Choose at this decision step. `oracle` is the environment's privileged geodesics,
+    /// when it has them; a policy that acts from its inputs alone ignores it.
     fn decide(
         &mut self,
-        env: &mut dyn Environment,
         input: &DecisionInput,
+        oracle: Option<&mut dyn GeodesicOracle>,
     ) -> Result<Decision, AgentError>;
 }
 
@@ -96,9 +117,10 @@ impl HighLevelPolicy for OracleHighLevel {
     }
     fn decide(
         &mut self,
-        env: &mut dyn Environment,
         input: &DecisionInput,
+        oracle: Option<&mut dyn GeodesicOracle>,
     ) -> Result<Decision, AgentError> {
+        let env = need_oracle(oracle, "the oracle high-level policy (oracle-hier)")?;
         let goal = input
             .episode
             .goal_position()
@@ -263,7 +285,7 @@ impl crate::Agent for HierarchicalAgent {
         for step in 0..self.config.max_decisions {
             let obs = env.observe_parts(want_pano, want_lidar)?;
             let waypoints = self.predictor.predict(&obs).map_err(|e| {
-                AgentError::Component(format!("waypoint predictor {}: {e}", self.predictor.name()))
+                AgentError::component(format!("waypoint predictor {}", self.predictor.name()), e)
             })?;
             self.stats.waypoints_predicted += waypoints.len();
             let mut features = self.policy.map_features(&obs, &waypoints)?;
@@ -284,7 +306,6 @@ impl crate::Agent for HierarchicalAgent {
                 break;
             }
             let decision = self.policy.decide(
-                env,
                 &DecisionInput {
                     episode,
                     map: &map,
@@ -294,6 +315,7 @@ impl crate::Agent for HierarchicalAgent {
                     waypoints: &waypoints,
                     step,
                 },
+                env.oracle(),
             )?;
             self.stats.decisions += 1;
             map.set_stop_score(&cur, decision.stop_score);

@@ -1,12 +1,15 @@
 //! RSMP as the hierarchical agent's high-level policy, with the teacher used for imitation
 //! learning (DAgger) and for calibration records.
 //!
-//! Teacher (the and ETPNav's expert): stop when the agent is within the success
-//! distance of the goal (geodesic), else the ghost geodesically closest to the goal.
+//! Teacher (ETPNav's expert): stop when the agent is within the success distance of the goal
+//! (geodesic), else the ghost geodesically closest to the goal. It reads the environment's
+//! geodesic oracle, so DAgger and calibration need a simulator; greedy RSMP does not.
 
-use crate::hierarchical::{Choice, Decision, DecisionInput, HighLevelPolicy, MapFeatures};
+use crate::hierarchical::{
+    need_oracle, Choice, Decision, DecisionInput, HighLevelPolicy, MapFeatures,
+};
 use crate::AgentError;
-use clash_core::{Environment, Episode, Observation};
+use clash_core::{Episode, GeodesicOracle, Observation};
 use clash_rsmp::sample::{build_sample, heading_weights, mean_views, mix_views};
 use clash_rsmp::{DecisionSample, Planner, TextStates};
 use clash_waypoints::Waypoint;
@@ -104,7 +107,7 @@ impl RsmpPolicy {
                 let t = self
                     .planner
                     .encode_text(&input.episode.instruction.instruction_text)
-                    .map_err(|e| AgentError::Component(format!("rsmp instruction: {e}")))?;
+                    .map_err(|e| AgentError::component("rsmp instruction", e))?;
                 self.text = Some(t.clone());
                 t
             }
@@ -119,11 +122,11 @@ impl RsmpPolicy {
             &input.pose,
             input.waypoints,
         )
-        .map_err(|e| AgentError::Component(format!("rsmp: {e}")))?;
+        .map_err(|e| AgentError::component("rsmp", e))?;
         let probs = if run_net {
             self.planner
                 .probabilities_with(&sample, dropout)
-                .map_err(|e| AgentError::Component(format!("rsmp forward: {e}")))?
+                .map_err(|e| AgentError::component("rsmp forward", e))?
         } else {
             vec![0.0; sample.slot_ids.len()]
         };
@@ -141,7 +144,7 @@ impl RsmpPolicy {
     /// The teacher's slot and the agent's geodesic distance to the goal.
     pub fn teacher(
         &self,
-        env: &mut dyn Environment,
+        env: &mut dyn GeodesicOracle,
         input: &DecisionInput,
         sample: &DecisionSample,
     ) -> Result<(u32, f64), AgentError> {
@@ -209,21 +212,22 @@ impl HighLevelPolicy for RsmpPolicy {
     ) -> Result<MapFeatures, AgentError> {
         let pano = &observation.panorama;
         if pano.views.is_empty() {
-            return Err(AgentError::Component(
-                "rsmp needs the RGB-D panorama".into(),
-            ));
+            return Err(AgentError::input("rsmp", "it needs the RGB-D panorama"));
         }
         let cfg = &self.planner.config.rsmp;
         self.views = self
             .planner
             .view_features(pano)
-            .map_err(|e| AgentError::Component(format!("rsmp view features: {e}")))?;
+            .map_err(|e| AgentError::component("rsmp view features", e))?;
         if self.views.len() != cfg.views * cfg.view_dim {
-            return Err(AgentError::Component(format!(
-                "rsmp: panorama gave {} view features, the model reads {} views",
-                self.views.len() / cfg.view_dim.max(1),
-                cfg.views
-            )));
+            return Err(AgentError::input(
+                "rsmp",
+                format!(
+                    "panorama gave {} view features, the model reads {} views",
+                    self.views.len() / cfg.view_dim.max(1),
+                    cfg.views
+                ),
+            ));
         }
         Ok(MapFeatures {
             node: mean_views(&self.views, cfg.views, cfg.view_dim),
@@ -242,8 +246,8 @@ impl HighLevelPolicy for RsmpPolicy {
 
     fn decide(
         &mut self,
-        env: &mut dyn Environment,
         input: &DecisionInput,
+        oracle: Option<&mut dyn GeodesicOracle>,
     ) -> Result<Decision, AgentError> {
         let need_net =
             !matches!(self.mode, RsmpMode::Dagger { teacher_prob } if teacher_prob >= 1.0);
@@ -255,6 +259,7 @@ impl HighLevelPolicy for RsmpPolicy {
         let (teacher, here_m) = match self.mode {
             RsmpMode::Greedy => (None, None),
             _ => {
+                let env = need_oracle(oracle, "the RSMP teacher (DAgger and calibration)")?;
                 let (t, here) = self.teacher(env, input, &sample)?;
                 (Some(t), Some(here))
             }
@@ -273,7 +278,7 @@ impl HighLevelPolicy for RsmpPolicy {
         if let (Some(sink), Some(t)) = (&self.sink, teacher) {
             let mut s = sink
                 .lock()
-                .map_err(|_| AgentError::Component("rsmp sample sink poisoned".into()))?;
+                .map_err(|_| AgentError::poisoned("the rsmp sample sink"))?;
             if self.mode == RsmpMode::Calibrate {
                 let true_index = selectable
                     .iter()

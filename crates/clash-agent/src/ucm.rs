@@ -1,58 +1,25 @@
 //! CLASH's high-level policy: RSMP proposes, the uncertainty-aware collaboration mechanism
 //! decides when to ask RLMR and how to fuse its answer (paper Algorithm 1), with the other
-//! collaboration strategies of the paper's comparison table.
+//! collaboration strategies of the paper's comparison table. The set-selection rules and the
+//! fusion are the pure functions of `clash-ucm`; this is the glue that asks and records.
 
-use crate::hierarchical::{Choice, Decision, DecisionInput, HighLevelPolicy, MapFeatures};
+use crate::hierarchical::{
+    need_oracle, Choice, Decision, DecisionInput, HighLevelPolicy, MapFeatures,
+};
 use crate::rsmp::{argmax, RsmpMode, RsmpPolicy, Scored};
 use crate::AgentError;
-use clash_core::{Environment, Episode, Observation};
-use clash_rlmr::prompt::Templates;
+use clash_core::{Episode, GeodesicOracle, Observation};
 use clash_rlmr::prompt::{CandidateInfo, HistoryStep, PromptInput};
 use clash_rlmr::pvp::{draw_pvp, stitch, Marker, PvpConfig};
+use clash_rlmr::record::{CallContext, CallKind, CallRecorder};
 use clash_rlmr::{Fallback, Query, Reasoner, Reply};
+use clash_ucm::ConformalChoice;
 use clash_waypoints::Waypoint;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::io::Write;
-use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-/// When to ask the large model, and on which candidates.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub enum Strategy {
-    /// RSMP alone (never asks).
-    RsmpOnly,
-    /// RLMR decides every step among all candidates; RSMP only on fallbacks.
-    RlmrDirect,
-    /// RLMR decides every step among all candidates; when it disagrees with RSMP's argmax a
-    /// second call (the paper's "additional VLM") picks between the two choices.
-    Arbiter,
-    /// Ask when the normalised entropy of RSMP's distribution exceeds `threshold`; the set is
-    /// the candidates holding the top `mass` of probability.
-    Entropy { threshold: f64, mass: f64 },
-    /// Ask when fewer than `agreement` of `samples` dropout passes agree with the argmax; the
-    /// set is every candidate some pass chose.
-    McDropout { samples: usize, agreement: f64 },
-    /// Split conformal prediction (paper UCM): the set `{y : 1 − p(y) ≤ τ}`; ask when it has
-    /// more than one member. An empty set means no candidate is plausible enough: all are
-    /// asked about (counted as `empty_sets`).
-    Conformal { tau: f64 },
-}
-
-impl Strategy {
-    pub fn label(&self) -> String {
-        match self {
-            Strategy::RsmpOnly => "rsmp only".into(),
-            Strategy::RlmrDirect => "RLMR decides".into(),
-            Strategy::Arbiter => "additional VLM arbitrates".into(),
-            Strategy::Entropy { threshold, .. } => format!("UCM entropy > {threshold}"),
-            Strategy::McDropout { samples, agreement } => {
-                format!("UCM MC dropout ({samples} passes, agreement < {agreement})")
-            }
-            Strategy::Conformal { tau } => format!("UCM conformal τ = {tau:.3}"),
-        }
-    }
-}
+pub use clash_ucm::Strategy;
 
 /// Counters of one episode (also summed over a run).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -92,37 +59,89 @@ pub struct TraceStep {
     pub choice: String,
 }
 
+/// CLASH's high-level policy; build it with [`UcmPolicy::builder`].
 pub struct UcmPolicy {
-    pub rsmp: RsmpPolicy,
-    pub reasoner: Arc<dyn Reasoner>,
-    pub strategy: Strategy,
-    pub pvp: PvpConfig,
-    pub hfov_deg: f64,
-    pub stats: UcmStats,
-    pub trace: Option<Arc<Mutex<Vec<TraceStep>>>>,
+    rsmp: RsmpPolicy,
+    reasoner: Arc<dyn Reasoner>,
+    strategy: Strategy,
+    pvp: PvpConfig,
+    hfov_deg: f64,
+    stats: UcmStats,
+    trace: Option<Arc<Mutex<Vec<TraceStep>>>>,
     /// Every call to the large model with its prompt, image and answer (`--rlmr-record`).
-    pub recorder: Option<Arc<CallRecorder>>,
+    recorder: Option<Arc<CallRecorder>>,
     /// The evaluation's success distance (labels `stop` as right in recorded calls).
-    pub success_distance_m: f64,
+    success_distance_m: f64,
     history: Vec<HistoryStep>,
     episode_id: u64,
 }
 
+/// Builds a [`UcmPolicy`]: conformal with τ = 0.5, the default panoramic prompt, a 90° view
+/// field, no trace, no recorder and a 3 m success distance unless set.
+pub struct UcmPolicyBuilder {
+    policy: UcmPolicy,
+}
+
+impl UcmPolicyBuilder {
+    pub fn strategy(mut self, strategy: Strategy) -> Self {
+        self.policy.strategy = strategy;
+        self
+    }
+    /// Where each decision step's [`TraceStep`] goes.
+    pub fn trace(mut self, trace: Option<Arc<Mutex<Vec<TraceStep>>>>) -> Self {
+        self.policy.trace = trace;
+        self
+    }
+    /// Records every call with its prompt, image and answer.
+    pub fn recorder(mut self, recorder: Option<Arc<CallRecorder>>) -> Self {
+        self.policy.recorder = recorder;
+        self
+    }
+    pub fn success_distance_m(mut self, d: f64) -> Self {
+        self.policy.success_distance_m = d;
+        self
+    }
+    pub fn pvp(mut self, pvp: PvpConfig) -> Self {
+        self.policy.pvp = pvp;
+        self
+    }
+    /// Horizontal field of view of each panorama view (for stitching the visual prompt).
+    pub fn hfov_deg(mut self, hfov_deg: f64) -> Self {
+        self.policy.hfov_deg = hfov_deg;
+        self
+    }
+    pub fn build(self) -> UcmPolicy {
+        self.policy
+    }
+}
+
 impl UcmPolicy {
-    pub fn new(rsmp: RsmpPolicy, reasoner: Arc<dyn Reasoner>, strategy: Strategy) -> Self {
-        Self {
-            rsmp,
-            reasoner,
-            strategy,
-            pvp: PvpConfig::default(),
-            hfov_deg: 90.0,
-            stats: UcmStats::default(),
-            trace: None,
-            recorder: None,
-            success_distance_m: 3.0,
-            history: Vec::new(),
-            episode_id: 0,
+    /// A builder around a greedy RSMP policy and a reasoner.
+    pub fn builder(rsmp: RsmpPolicy, reasoner: Arc<dyn Reasoner>) -> UcmPolicyBuilder {
+        UcmPolicyBuilder {
+            policy: Self {
+                rsmp,
+                reasoner,
+                strategy: Strategy::Conformal { tau: 0.5 },
+                pvp: PvpConfig::default(),
+                hfov_deg: 90.0,
+                stats: UcmStats::default(),
+                trace: None,
+                recorder: None,
+                success_distance_m: 3.0,
+                history: Vec::new(),
+                episode_id: 0,
+            },
         }
+    }
+
+    /// The counters of the episode so far.
+    pub fn ucm_stats(&self) -> &UcmStats {
+        &self.stats
+    }
+
+    pub fn strategy(&self) -> &Strategy {
+        &self.strategy
     }
 
     /// The members of the set to ask about (indices into the selectable list), or `None` to
@@ -137,53 +156,26 @@ impl UcmPolicy {
         Ok(match &self.strategy {
             Strategy::RsmpOnly => None,
             Strategy::RlmrDirect | Strategy::Arbiter => Some(all),
-            Strategy::Entropy { threshold, mass } => {
-                let h: f64 = p.iter().filter(|&&x| x > 0.0).map(|&x| -x * x.ln()).sum();
-                let hn = if k > 1 { h / (k as f64).ln() } else { 0.0 };
-                if hn > *threshold {
-                    let mut idx = all.clone();
-                    idx.sort_by(|a, b| p[*b].total_cmp(&p[*a]));
-                    let mut acc = 0.0;
-                    let mut set = Vec::new();
-                    for i in idx {
-                        set.push(i);
-                        acc += p[i];
-                        if acc >= *mass {
-                            break;
-                        }
-                    }
-                    set.sort();
-                    (set.len() > 1).then_some(set)
-                } else {
-                    None
-                }
-            }
+            Strategy::Entropy { threshold, mass } => clash_ucm::entropy_set(p, *threshold, *mass),
             Strategy::McDropout { samples, agreement } => {
-                let best = clash_ucm::argmax(p);
                 let mut votes = vec![0usize; k];
-                let n = (*samples).max(1);
-                for _ in 0..n {
+                for _ in 0..(*samples).max(1) {
                     let Scored {
                         probs, selectable, ..
                     } = self.rsmp.score(input, true, true)?;
                     let q: Vec<f32> = selectable.iter().map(|&i| probs[i]).collect();
                     votes[argmax(&q)] += 1;
                 }
-                let agree = votes[best] as f64 / n as f64;
-                let set: Vec<usize> = (0..k).filter(|&i| votes[i] > 0 || i == best).collect();
-                (agree < *agreement && set.len() > 1).then_some(set)
+                clash_ucm::mc_dropout_set(p, &votes, *agreement)
             }
-            Strategy::Conformal { tau } => {
-                let set = clash_ucm::prediction_set(p, *tau);
-                match set.len() {
-                    0 => {
-                        self.stats.empty_sets += 1;
-                        Some(all)
-                    }
-                    1 => None,
-                    _ => Some(set),
+            Strategy::Conformal { tau } => match clash_ucm::conformal_set(p, *tau) {
+                ConformalChoice::AskAllEmpty => {
+                    self.stats.empty_sets += 1;
+                    Some(all)
                 }
-            }
+                ConformalChoice::Act => None,
+                ConformalChoice::Ask(set) => Some(set),
+            },
         })
     }
 }
@@ -234,8 +226,8 @@ impl HighLevelPolicy for UcmPolicy {
 
     fn decide(
         &mut self,
-        env: &mut dyn Environment,
         input: &DecisionInput,
+        mut oracle: Option<&mut dyn GeodesicOracle>,
     ) -> Result<Decision, AgentError> {
         debug_assert_eq!(self.rsmp.mode, RsmpMode::Greedy);
         let Scored {
@@ -275,7 +267,15 @@ impl HighLevelPolicy for UcmPolicy {
         if let Some(set) = set {
             self.stats.rlmr_calls += 1;
             let set_ids: Vec<String> = set.iter().map(|&i| ids[i].clone()).collect();
-            let reply = self.ask(env, input, &set_ids, &ids, &p, rsmp_best, CallKind::Decide)?;
+            let reply = self.ask(
+                reborrow(&mut oracle),
+                input,
+                &set_ids,
+                &ids,
+                &p,
+                rsmp_best,
+                CallKind::Decide,
+            )?;
             trace.prompt_hash = Some(reply.prompt_hash.clone());
             trace.rlmr_text = reply.text.clone();
             match reply.outcome {
@@ -298,7 +298,7 @@ impl HighLevelPolicy for UcmPolicy {
                             let pair_ids =
                                 vec![ids[rsmp_best.min(k)].clone(), ids[rsmp_best.max(k)].clone()];
                             let r2 = self.ask(
-                                env,
+                                reborrow(&mut oracle),
                                 input,
                                 &pair_ids,
                                 &ids,
@@ -348,7 +348,7 @@ impl HighLevelPolicy for UcmPolicy {
         let final_p = trace.fused_probs.clone();
         if let Some(t) = &self.trace {
             t.lock()
-                .map_err(|_| AgentError::Component("trace sink poisoned".into()))?
+                .map_err(|_| AgentError::poisoned("the UCM trace sink"))?
                 .push(trace);
         }
         let choice_id = ids[chosen].clone();
@@ -394,7 +394,7 @@ impl UcmPolicy {
     #[allow(clippy::too_many_arguments)]
     fn ask(
         &mut self,
-        env: &mut dyn Environment,
+        oracle: Option<&mut dyn GeodesicOracle>,
         input: &DecisionInput,
         set_ids: &[String],
         ids: &[String],
@@ -403,7 +403,8 @@ impl UcmPolicy {
         kind: CallKind,
     ) -> Result<Reply, AgentError> {
         self.stats.rlmr_requests += 1;
-        let (query, png, distances) = self.query(env, input, set_ids, ids, p, rsmp_best, kind)?;
+        let (query, png, distances) =
+            self.query(oracle, input, set_ids, ids, p, rsmp_best, kind)?;
         let reply = self.reasoner.reason(&query);
         if let Some(rec) = &self.recorder {
             let oracle = distances.map(|d| {
@@ -421,7 +422,8 @@ impl UcmPolicy {
                 &query.prompt,
                 png.as_deref(),
                 &reply,
-            )?;
+            )
+            .map_err(|e| AgentError::component("RLMR call recorder", e))?;
         }
         Ok(reply)
     }
@@ -432,7 +434,7 @@ impl UcmPolicy {
     #[allow(clippy::too_many_arguments, clippy::type_complexity)]
     fn query(
         &self,
-        env: &mut dyn Environment,
+        oracle: Option<&mut dyn GeodesicOracle>,
         input: &DecisionInput,
         set_ids: &[String],
         ids: &[String],
@@ -488,17 +490,22 @@ impl UcmPolicy {
                 self.hfov_deg,
                 self.pvp.width_px,
             )
-            .map_err(|e| AgentError::Component(format!("panoramic visual prompt: {e}")))?;
+            .map_err(|e| AgentError::component("panoramic visual prompt", e))?;
             let img = draw_pvp(&pano, &markers, &self.pvp);
             Some(
                 clash_rlmr::pvp::encode_png(&img)
-                    .map_err(|e| AgentError::Component(format!("panoramic visual prompt: {e}")))?,
+                    .map_err(|e| AgentError::component("panoramic visual prompt", e))?,
             )
         } else {
             None
         };
-        let wants_labels = self.recorder.is_some() && input.episode.goal_position().is_some();
+        // Recorded calls are labelled when the environment can tell the right answer; a
+        // privileged reasoner cannot answer without it.
+        let wants_labels = self.recorder.is_some()
+            && input.episode.goal_position().is_some()
+            && oracle.is_some();
         let oracle = if self.reasoner.privileged() || wants_labels {
+            let env = need_oracle(oracle, &format!("the reasoner {}", self.reasoner.name()))?;
             let goal = input
                 .episode
                 .goal_position()
@@ -546,138 +553,13 @@ impl UcmPolicy {
     }
 }
 
-/// Which call of a decision step: the main question, or the arbiter's second one.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum CallKind {
-    Decide,
-    Arbiter,
-}
 
-/// One call to the large model, as a line of `RUN/rlmr_calls.jsonl` (what `clash export sft`
-/// reads).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct CallRecord {
-    pub episode_id: u64,
-    pub step: usize,
-    pub kind: CallKind,
-    pub reasoner: String,
-    pub prompt_hash: String,
-    pub system: String,
-    pub user: String,
-    /// The panoramic visual prompt, relative to the run folder.
-    pub image: Option<String>,
-    pub candidates: Vec<String>,
-    /// The member of the set geodesically closest to the goal (`stop` within the success
-    /// distance); known when the episode has its goal. Used only to label answers.
-    pub oracle_best: Option<String>,
-    /// The model's text (also when it was unusable); `None` when no answer came.
-    pub answer: Option<String>,
-    pub decision: Option<String>,
-    pub confidence: Option<f64>,
-    pub fallback: Option<String>,
-}
-
-/// What a call was about (everything of a [`CallRecord`] but the prompt and the answer).
-#[derive(Debug, Clone)]
-pub struct CallContext {
-    pub episode_id: u64,
-    pub step: usize,
-    pub kind: CallKind,
-    pub reasoner: String,
-    pub candidates: Vec<String>,
-    pub oracle_best: Option<String>,
-}
-
-/// Writes every call to `DIR/rlmr_calls.jsonl` and its image to `DIR/rlmr_images/`, line by
-/// line as calls happen (so an interrupted run keeps what it asked).
-#[derive(Debug)]
-pub struct CallRecorder {
-    dir: PathBuf,
-    templates: Templates,
-    file: Mutex<std::fs::File>,
-}
-
-impl CallRecorder {
-    pub const CALLS_FILE: &'static str = "rlmr_calls.jsonl";
-    pub const IMAGE_DIR: &'static str = "rlmr_images";
-
-    pub fn new(dir: &Path, templates: Templates) -> Result<Self, AgentError> {
-        let io = |p: &Path, e: std::io::Error| {
-            AgentError::Component(format!("recording RLMR calls in {}: {e}", p.display()))
-        };
-        let images = dir.join(Self::IMAGE_DIR);
-        std::fs::create_dir_all(&images).map_err(|e| io(&images, e))?;
-        let path = dir.join(Self::CALLS_FILE);
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&path)
-            .map_err(|e| io(&path, e))?;
-        Ok(Self {
-            dir: dir.to_path_buf(),
-            templates,
-            file: Mutex::new(file),
-        })
-    }
-
-    pub fn record(
-        &self,
-        ctx: CallContext,
-        prompt: &PromptInput,
-        png: Option<&[u8]>,
-        reply: &Reply,
-    ) -> Result<(), AgentError> {
-        let (system, user) = clash_rlmr::prompt::render(&self.templates, prompt);
-        let image = match png {
-            Some(bytes) => {
-                let kind = match ctx.kind {
-                    CallKind::Decide => "decide",
-                    CallKind::Arbiter => "arbiter",
-                };
-                let rel = format!(
-                    "{}/{}-{}-{kind}.png",
-                    Self::IMAGE_DIR,
-                    ctx.episode_id,
-                    ctx.step
-                );
-                let path = self.dir.join(&rel);
-                std::fs::write(&path, bytes).map_err(|e| {
-                    AgentError::Component(format!("writing {}: {e}", path.display()))
-                })?;
-                Some(rel)
-            }
-            None => None,
-        };
-        let (decision, confidence, fallback) = match &reply.outcome {
-            Ok(a) => (Some(a.decision.clone()), Some(a.confidence), None),
-            Err(f) => (None, None, Some(f.to_string())),
-        };
-        let answer = reply.text.clone();
-        let rec = CallRecord {
-            episode_id: ctx.episode_id,
-            step: ctx.step,
-            kind: ctx.kind,
-            reasoner: ctx.reasoner,
-            prompt_hash: reply.prompt_hash.clone(),
-            system,
-            user,
-            image,
-            candidates: ctx.candidates,
-            oracle_best: ctx.oracle_best,
-            answer,
-            decision,
-            confidence,
-            fallback,
-        };
-        let mut line = serde_json::to_string(&rec)
-            .map_err(|e| AgentError::Component(format!("RLMR call record: {e}")))?;
-        line.push('\n');
-        let path = self.dir.join(Self::CALLS_FILE);
-        self.file
-            .lock()
-            .map_err(|_| AgentError::Component("RLMR call recorder poisoned".into()))?
-            .write_all(line.as_bytes())
-            .map_err(|e| AgentError::Component(format!("writing {}: {e}", path.display())))
+/// A shorter-lived copy of an optional oracle, to pass it to more than one call.
+fn reborrow<'a>(
+    oracle: &'a mut Option<&mut dyn GeodesicOracle>,
+) -> Option<&'a mut dyn GeodesicOracle> {
+    match oracle {
+        Some(o) => Some(&mut **o),
+        None => None,
     }
 }

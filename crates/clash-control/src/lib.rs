@@ -6,7 +6,7 @@
 //! - [`map::MapController`]: an occupancy grid built online from LiDAR, A* with inflation and
 //!   path following, replanning on collision: the stand-in for SLAM + `move_base`.
 //!
-//! A learned point-goal policy (DD-PPO) implements the same [`Controller`] trait later.
+//! A new controller implements [`Controller`] and gets a [`ControllerKind`] variant.
 
 pub mod map;
 pub mod straight;
@@ -15,6 +15,7 @@ pub mod tryout;
 use clash_core::geometry::{heading_from_direction, wrap_angle_rad};
 use clash_core::{Action, CoreError, Environment, Vec3};
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
 /// What one `go_to` did.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -114,15 +115,40 @@ pub(crate) fn horizontal_distance(a: Vec3, b: Vec3) -> f64 {
     ((a.x - b.x).powi(2) + (a.z - b.z).powi(2)).sqrt()
 }
 
-/// Make a controller by its command-line name.
-pub fn make_controller(name: &str) -> Option<Box<dyn Controller>> {
-    Some(match name {
-        "tryout" => Box::new(tryout::Tryout),
-        "slide" => Box::new(straight::SlideStraight),
-        "map" => Box::new(map::MapController::default()),
-        _ => return None,
-    })
+/// The controllers by name (`--controller`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerKind {
+    /// ETPNav's rotate-then-forward with the Tryout heuristic.
+    Tryout,
+    /// Rotate, then forward, sliding along obstacles.
+    Slide,
+    /// Occupancy grid from LiDAR + A* (the stand-in for SLAM + move_base).
+    Map,
 }
 
-/// Names `make_controller` knows.
-pub const CONTROLLERS: &[&str] = &["tryout", "slide", "map"];
+impl ControllerKind {
+    /// The command-line name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ControllerKind::Tryout => "tryout",
+            ControllerKind::Slide => "slide",
+            ControllerKind::Map => "map",
+        }
+    }
+    /// A fresh controller of this kind with its default settings.
+    pub fn build(self) -> Box<dyn Controller> {
+        match self {
+            ControllerKind::Tryout => Box::new(tryout::Tryout),
+            ControllerKind::Slide => Box::new(straight::SlideStraight),
+            ControllerKind::Map => Box::new(map::MapController::default()),
+        }
+    }
+}
+
+impl std::fmt::Display for ControllerKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}

@@ -17,7 +17,8 @@ fn room(obstacles: &[Rect]) -> Scene {
     Scene::box_room("room", 6.0, 6.0, obstacles)
 }
 
-/// Records the actions taken.
+/// Records the actions taken. It offers no geodesic oracle, as a robot would not: the
+/// controllers must walk on their sensors alone.
 struct Rec {
     env: WorldEnv,
     actions: Vec<Action>,
@@ -39,15 +40,6 @@ impl Environment for Rec {
     }
     fn observe_parts(&mut self, p: bool, l: bool) -> Result<Observation, CoreError> {
         self.env.observe_parts(p, l)
-    }
-    fn geodesic_distance(&mut self, a: Vec3, b: Vec3) -> Result<f64, CoreError> {
-        self.env.geodesic_distance(a, b)
-    }
-    fn shortest_path(&mut self, a: Vec3, b: Vec3) -> Result<Vec<Vec3>, CoreError> {
-        self.env.shortest_path(a, b)
-    }
-    fn is_navigable(&self, p: Vec3) -> bool {
-        self.env.is_navigable(p)
     }
     fn action_config(&self) -> ActionConfig {
         self.env.action_config()

@@ -1,4 +1,4 @@
-//! The seam between agents and worlds.
+//! The seam between agents and worlds, and the privileged queries some worlds can answer.
 
 use crate::{Action, ActionConfig, CoreError, Episode, Observation, Pose, Vec3};
 
@@ -13,6 +13,11 @@ pub struct StepOutcome {
 
 /// An environment the agent acts in: the built-in world, a Habitat bridge or a robot bridge.
 /// Everything above this trait works the same with any of them.
+///
+/// Sensors and actions only: what only a simulator knows (geodesic distances, shortest paths,
+/// the navigable area) sits behind [`GeodesicOracle`], offered through [`Environment::oracle`]
+/// by environments that have one (habitat-lab keeps its `ShortestPathFollower` and the
+/// `DistanceToGoal` measure on the simulator, not on the agent's sensors, for the same reason).
 ///
 /// Environments do not end episodes themselves: the episode runner counts actions and stops
 /// on STOP or at the step limit, so the rule is the same for every backend.
@@ -37,6 +42,18 @@ pub trait Environment {
         }
         Ok(o)
     }
+    /// Sizes of the low-level actions.
+    fn action_config(&self) -> ActionConfig;
+    /// The privileged queries of a simulator, when this environment has them (a robot has
+    /// none). Teachers, oracle agents, the simulated reasoner and the measures use it; an
+    /// agent that acts from its sensors alone never needs it.
+    fn oracle(&mut self) -> Option<&mut dyn GeodesicOracle> {
+        None
+    }
+}
+
+/// Privileged knowledge of a simulated world: geodesics over its navigation mesh.
+pub trait GeodesicOracle {
     /// Shortest navigable distance (metres) between two points; `f64::INFINITY` when no path
     /// exists.
     fn geodesic_distance(&mut self, from: Vec3, to: Vec3) -> Result<f64, CoreError>;
@@ -45,6 +62,14 @@ pub trait Environment {
     fn shortest_path(&mut self, from: Vec3, to: Vec3) -> Result<Vec<Vec3>, CoreError>;
     /// Whether the agent's base can stand at `point`.
     fn is_navigable(&self, point: Vec3) -> bool;
-    /// Sizes of the low-level actions.
-    fn action_config(&self) -> ActionConfig;
+}
+
+/// The oracle of `env`, or [`CoreError::NeedsOracle`] naming `what` needs it.
+pub fn require_oracle<'a>(
+    env: &'a mut dyn Environment,
+    what: &str,
+) -> Result<&'a mut dyn GeodesicOracle, CoreError> {
+    env.oracle().ok_or_else(|| CoreError::NeedsOracle {
+        what: what.to_string(),
+    })
 }

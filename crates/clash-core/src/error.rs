@@ -15,7 +15,14 @@ pub enum CoreError {
     /// A sensor reading that cannot be used (NaN, wrong size, ...).
     #[error("sensor {sensor}: {reason}")]
     Sensor { sensor: String, reason: String },
+    /// Something asked for privileged simulator knowledge (geodesic distances, shortest
+    /// paths) on an environment that has none, such as a robot.
+    #[error("{what} needs privileged geodesic queries (a GeodesicOracle), and this environment has none (a robot, or a bridge without the simulator's navigation mesh)")]
+    NeedsOracle { what: String },
     /// Anything the backend (world, bridge, robot) reports.
     #[error("environment backend: {0}")]
-    Backend(String),
+    Backend(#[source] Box<dyn std::error::Error + Send + Sync>),
+    /// Only the episode runner resets environments; an agent tried to.
+    #[error("the episode runner resets environments; agents may not")]
+    ResetByAgent,
 }

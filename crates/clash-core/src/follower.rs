@@ -2,9 +2,12 @@
 //!
 //! It plays the role of habitat-lab's `ShortestPathFollower`: aim at the next corner of the
 //! geodesic path, turn while the heading error exceeds half a turn step, else move forward.
-//! The oracle agent and the ground-truth path generator both use it.
+//! The oracle agent and the ground-truth path generator both use it. It reads the
+//! environment's [`GeodesicOracle`] (privileged), so it fails with
+//! [`CoreError::NeedsOracle`] on an environment without one.
 
 use crate::geometry::{heading_from_direction, wrap_angle_rad};
+use crate::env::require_oracle;
 use crate::{Action, CoreError, Environment, Vec3};
 
 /// Follows geodesic paths with MOVE_FORWARD / TURN_LEFT / TURN_RIGHT.
@@ -32,7 +35,9 @@ impl GeodesicFollower {
         target: Vec3,
     ) -> Result<Option<Action>, CoreError> {
         let pose = env.pose();
-        let path = env.shortest_path(pose.position, target)?;
+        let half_turn = env.action_config().turn_angle_rad() / 2.0;
+        let path = require_oracle(env, "the shortest-path follower")?
+            .shortest_path(pose.position, target)?;
         if path.is_empty() {
             return Ok(None);
         }
@@ -52,7 +57,6 @@ impl GeodesicFollower {
             .unwrap_or(target);
         let desired = heading_from_direction(horizontal(aim - pose.position));
         let error = wrap_angle_rad(desired - pose.heading_rad);
-        let half_turn = env.action_config().turn_angle_rad() / 2.0;
         // A small tolerance keeps an exact half-turn error from flipping between turns.
         Ok(Some(if error > half_turn + 1e-9 {
             Action::TurnLeft

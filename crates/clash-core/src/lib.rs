@@ -8,9 +8,12 @@
 //! - rotations are quaternions `[x, y, z, w]` about the y axis, as R2R-CE stores them.
 //!
 //! Nothing here knows which environment (built-in world, Habitat bridge, robot) is behind the
-//! [`Environment`] trait.
+//! [`Environment`] trait, nor which agent drives it through [`Agent`] (as habitat-lab keeps
+//! `Agent` in `habitat/core/agent.py`, beside `Env`). Privileged simulator queries sit behind
+//! [`GeodesicOracle`], apart from sensors and actions.
 
 pub mod action;
+pub mod agent;
 pub mod env;
 pub mod episode;
 pub mod error;
@@ -19,7 +22,8 @@ pub mod geometry;
 pub mod observation;
 
 pub use action::{Action, ActionConfig};
-pub use env::{Environment, StepOutcome};
+pub use agent::{act, is_episode_over, Agent, AgentError, BoxError};
+pub use env::{require_oracle, Environment, GeodesicOracle, StepOutcome};
 pub use episode::{Episode, EpisodeInfo, Goal, GroundTruthPath, Instruction};
 pub use error::CoreError;
 pub use follower::GeodesicFollower;

@@ -9,7 +9,7 @@
 //! "open, separated, reachable" points, from ground truth.
 
 use crate::CwpError;
-use clash_core::{Environment, Vec3};
+use clash_core::{require_oracle, Environment, Vec3};
 use clash_waypoints::heatmap::{ANGLES, DISTANCES};
 use clash_waypoints::lidar::LidarWaypointPredictor;
 use clash_waypoints::Waypoint;
@@ -25,15 +25,17 @@ pub fn target_waypoints(
         CwpError::Observation("the environment has no LiDAR to derive targets from".into())
     })?;
     let pred = lidar.predict(&scan, &obs.pose)?;
+    // Which points are navigable is the simulator's privileged knowledge.
+    let oracle = require_oracle(env, "the learned waypoint predictor's training targets")?;
     let mut out = Vec::new();
     for w in pred.waypoints {
-        if w.distance_m > max_distance_m || !env.is_navigable(w.position) {
+        if w.distance_m > max_distance_m || !oracle.is_navigable(w.position) {
             continue;
         }
         // Reachable in a straight line: every point of the segment, 5 cm apart, navigable.
         let from = obs.pose.position;
         let n = (horizontal(w.position - from) / 0.05).ceil().max(1.0) as usize;
-        if (0..=n).all(|k| env.is_navigable(from + (w.position - from) * (k as f64 / n as f64))) {
+        if (0..=n).all(|k| oracle.is_navigable(from + (w.position - from) * (k as f64 / n as f64))) {
             out.push(w);
         }
     }

@@ -19,7 +19,7 @@ pub enum EvalError {
     #[error("episode {episode_id}: {source}")]
     Episode {
         episode_id: u64,
-        source: clash_agent::AgentError,
+        source: clash_core::AgentError,
     },
     #[error("bad --shard `{0}`: expected i/n with 0 ≤ i < n")]
     BadShard(String),

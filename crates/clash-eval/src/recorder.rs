@@ -3,7 +3,8 @@
 
 use crate::measures::EpisodeTrace;
 use clash_core::{
-    Action, ActionConfig, CoreError, Environment, Episode, Observation, Pose, StepOutcome, Vec3,
+    require_oracle, Action, ActionConfig, CoreError, Environment, Episode, GeodesicOracle,
+    Observation, Pose, StepOutcome, Vec3,
 };
 
 /// Wraps an environment for one episode.
@@ -48,7 +49,9 @@ impl<'a> Recorder<'a> {
         self.trace.positions.push(p);
         self.trace.headings.push(pose.heading_rad);
         if let Some(goal) = self.goal {
-            let d = self.inner.geodesic_distance(pose.position, goal)?;
+            // The distance measures (NE, SR, SPL, OSR) are geodesic: privileged.
+            let d = require_oracle(self.inner, "the distance-to-goal measures")?
+                .geodesic_distance(pose.position, goal)?;
             self.trace.distances.push(d);
         }
         Ok(())
@@ -65,9 +68,7 @@ impl<'a> Recorder<'a> {
 
 impl Environment for Recorder<'_> {
     fn reset(&mut self, _episode: &Episode) -> Result<(), CoreError> {
-        Err(CoreError::Backend(
-            "the episode runner resets environments; agents may not".into(),
-        ))
+        Err(CoreError::ResetByAgent)
     }
 
     fn step(&mut self, action: Action) -> Result<StepOutcome, CoreError> {
@@ -98,16 +99,10 @@ impl Environment for Recorder<'_> {
     fn observe_parts(&mut self, panorama: bool, lidar: bool) -> Result<Observation, CoreError> {
         self.inner.observe_parts(panorama, lidar)
     }
-    fn geodesic_distance(&mut self, from: Vec3, to: Vec3) -> Result<f64, CoreError> {
-        self.inner.geodesic_distance(from, to)
-    }
-    fn shortest_path(&mut self, from: Vec3, to: Vec3) -> Result<Vec<Vec3>, CoreError> {
-        self.inner.shortest_path(from, to)
-    }
-    fn is_navigable(&self, point: Vec3) -> bool {
-        self.inner.is_navigable(point)
-    }
     fn action_config(&self) -> ActionConfig {
         self.inner.action_config()
+    }
+    fn oracle(&mut self) -> Option<&mut dyn GeodesicOracle> {
+        self.inner.oracle()
     }
 }

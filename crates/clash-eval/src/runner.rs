@@ -9,8 +9,8 @@ use crate::error::EvalError;
 use crate::measures::{registry, MeasureInput};
 use crate::recorder::Recorder;
 use crate::report::Summary;
-use clash_agent::{Agent, AgentError};
-use clash_core::{Environment, Episode, GroundTruthPath};
+use clash_core::{Agent, AgentError};
+use clash_core::{CoreError, Environment, Episode, GroundTruthPath};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
@@ -230,7 +230,7 @@ pub struct EvalOutcome {
 /// `summary.json`, `predictions.json`, `timing.json`.
 pub fn run_eval(
     spec: &EvalSpec,
-    make_env: &(dyn Fn() -> Result<Box<dyn Environment>, String> + Sync),
+    make_env: &(dyn Fn() -> Result<Box<dyn Environment>, CoreError> + Sync),
     make_agent: &(dyn Fn() -> Result<Box<dyn Agent>, AgentError> + Sync),
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<EvalOutcome, EvalError> {

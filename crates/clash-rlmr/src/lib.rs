@@ -7,6 +7,7 @@
 //! - [`client`]: an OpenAI-compatible chat client with retries, an in-flight bound, streaming
 //!   and a content-hash response cache;
 //! - [`parse`]: robust reading of the answer;
+//! - [`record`]: every call with its prompt, image and answer, for the fine-tuning export;
 //! - [`Reasoner`]: the interface the collaboration mechanism calls — [`VlmReasoner`] over
 //!   the client, or [`SimulatedReasoner`] for the built-in world (it reads the geodesic
 //!   distances the simulator knows, so it is privileged and says so in its name).
@@ -15,6 +16,7 @@ pub mod client;
 pub mod parse;
 pub mod prompt;
 pub mod pvp;
+pub mod record;
 
 use client::{ChatClient, ChatRequest, RequestFailure};
 use parse::{parse_answer, Answer, ParseFailure};

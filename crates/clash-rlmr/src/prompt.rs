@@ -26,12 +26,28 @@ impl Default for Templates {
     }
 }
 
+/// Why a template folder cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum TemplateError {
+    #[error("{path}: {source}")]
+    Io {
+        path: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{dir}: user.txt lacks the {slot} slot")]
+    MissingSlot {
+        dir: std::path::PathBuf,
+        slot: &'static str,
+    },
+}
+
 impl Templates {
     /// `system.txt` and `user.txt` from `dir`; the user template must keep every slot.
-    pub fn load(dir: &Path) -> Result<Self, String> {
+    pub fn load(dir: &Path) -> Result<Self, TemplateError> {
         let read = |name: &str| {
             let p = dir.join(name);
-            std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))
+            std::fs::read_to_string(&p).map_err(|e| TemplateError::Io { path: p, source: e })
         };
         let t = Self {
             system: read("system.txt")?,
@@ -39,7 +55,10 @@ impl Templates {
         };
         for slot in ["{instruction}", "{history}", "{candidates}", "{suggestion}"] {
             if !t.user.contains(slot) {
-                return Err(format!("{}: user.txt lacks the {slot} slot", dir.display()));
+                return Err(TemplateError::MissingSlot {
+                    dir: dir.to_path_buf(),
+                    slot,
+                });
             }
         }
         Ok(t)
@@ -239,6 +258,6 @@ mod tests {
         )
         .expect("w");
         let e = Templates::load(d.path()).expect_err("must fail");
-        assert!(e.contains("{suggestion}"), "{e}");
+        assert!(e.to_string().contains("{suggestion}"), "{e}");
     }
 }

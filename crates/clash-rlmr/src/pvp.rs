@@ -62,18 +62,33 @@ pub fn marker_pixel(
     (x.min(w as f64 - 1.0), y.clamp(0.0, h as f64 - 1.0))
 }
 
+/// Why a panorama cannot be stitched.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum StitchError {
+    #[error("panorama has no views")]
+    NoViews,
+    #[error("view {view} has no RGB image")]
+    NoRgb { view: usize },
+    #[error("view {view} is {}×{}, view 0 is {}×{}", .size[0], .size[1], .first[0], .first[1])]
+    Mismatch {
+        view: usize,
+        size: [usize; 2],
+        first: [usize; 2],
+    },
+}
+
 /// Stitch the views into an equirectangular image centred on the agent's heading. Each
 /// column looks at heading offset `φ = π − 2π(x + ½)/W`; it samples the view whose centre is
 /// nearest, through that view's pinhole, over the views' vertical field of view.
-pub fn stitch(pano: &Panorama, hfov_deg: f64, width: usize) -> Result<RgbImage, String> {
+pub fn stitch(pano: &Panorama, hfov_deg: f64, width: usize) -> Result<RgbImage, StitchError> {
     let n = pano.views.len();
     if n == 0 {
-        return Err("panorama has no views".into());
+        return Err(StitchError::NoViews);
     }
     let first = pano.views[0]
         .rgb
         .as_ref()
-        .ok_or("view 0 has no RGB image")?;
+        .ok_or(StitchError::NoRgb { view: 0 })?;
     let (vw, vh) = (first.width, first.height);
     let tan_h = (hfov_deg.to_radians() / 2.0).tan();
     let tan_v = tan_h * vh as f64 / vw as f64;
@@ -85,12 +100,13 @@ pub fn stitch(pano: &Panorama, hfov_deg: f64, width: usize) -> Result<RgbImage, 
         let rgb = v
             .rgb
             .as_ref()
-            .ok_or_else(|| format!("view {k} has no RGB image"))?;
+            .ok_or(StitchError::NoRgb { view: k })?;
         if rgb.width != vw || rgb.height != vh {
-            return Err(format!(
-                "view {k} is {}×{}, view 0 is {vw}×{vh}",
-                rgb.width, rgb.height
-            ));
+            return Err(StitchError::Mismatch {
+                view: k,
+                size: [rgb.width, rgb.height],
+                first: [vw, vh],
+            });
         }
     }
     for x in 0..width {
@@ -98,7 +114,10 @@ pub fn stitch(pano: &Panorama, hfov_deg: f64, width: usize) -> Result<RgbImage, 
         // View i looks at relative heading −i·step.
         let i = ((-phi / step).round().rem_euclid(n as f64) as usize) % n;
         let rel = clash_core::wrap_angle_rad(phi + i as f64 * step);
-        let img = pano.views[i].rgb.as_ref().ok_or("missing RGB")?;
+        let img = pano.views[i]
+            .rgb
+            .as_ref()
+            .ok_or(StitchError::NoRgb { view: i })?;
         let u = (0.5 - rel.tan() / (2.0 * tan_h)) * vw as f64;
         let cu = (u.max(0.0) as usize).min(vw - 1);
         for y in 0..out.height {
@@ -234,11 +253,28 @@ pub fn draw_pvp(pano_equirect: &RgbImage, markers: &[Marker], cfg: &PvpConfig) -
 }
 
 /// PNG bytes of an image (what the chat request carries as a data URL).
-pub fn encode_png(img: &RgbImage) -> Result<Vec<u8>, String> {
+pub fn encode_png(img: &RgbImage) -> Result<Vec<u8>, EncodeError> {
     let buf = image::RgbImage::from_raw(img.width as u32, img.height as u32, img.data.clone())
-        .ok_or("image buffer does not match its size")?;
+        .ok_or(EncodeError::Size {
+            width: img.width,
+            height: img.height,
+            bytes: img.data.len(),
+        })?;
     let mut out = std::io::Cursor::new(Vec::new());
     buf.write_to(&mut out, image::ImageFormat::Png)
-        .map_err(|e| e.to_string())?;
+        .map_err(EncodeError::Png)?;
     Ok(out.into_inner())
+}
+
+/// Why an image cannot be encoded.
+#[derive(Debug, thiserror::Error)]
+pub enum EncodeError {
+    #[error("image buffer of {bytes} bytes does not match its size {width}×{height}")]
+    Size {
+        width: usize,
+        height: usize,
+        bytes: usize,
+    },
+    #[error("PNG encoding: {0}")]
+    Png(#[source] image::ImageError),
 }

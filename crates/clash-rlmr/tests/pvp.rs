@@ -53,11 +53,11 @@ fn stitching_rejects_missing_and_mismatched_views() {
     let mut pano = coloured_panorama(12, 32);
     pano.views[3].rgb = None;
     let e = stitch(&pano, 90.0, 400).expect_err("must be rejected");
-    assert!(e.contains("view 3"), "{e}");
+    assert!(e.to_string().contains("view 3"), "{e}");
     let mut pano = coloured_panorama(12, 32);
     pano.views[5].rgb = Some(RgbImage::new(16, 16));
     let e = stitch(&pano, 90.0, 400).expect_err("must be rejected");
-    assert!(e.contains("view 5"), "{e}");
+    assert!(e.to_string().contains("view 5"), "{e}");
     assert!(stitch(&Panorama { views: vec![] }, 90.0, 400).is_err());
 }
 

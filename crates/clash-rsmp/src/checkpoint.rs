@@ -75,7 +75,7 @@ pub fn load_dictionaries(path: &Path, cfg: &RsmpConfig) -> Result<Dictionaries, 
         view_frontdoor: take("view_frontdoor")?,
         node_frontdoor: take("node_frontdoor")?,
     };
-    d.check(cfg).map_err(|e| err(path, e))?;
+    d.check(cfg).map_err(|e| err(path, e.to_string()))?;
     Ok(d)
 }
 
@@ -96,7 +96,7 @@ pub fn read_config(dir: &Path) -> Result<PlannerConfig, RsmpError> {
             ),
         ));
     }
-    cfg.rsmp.validate().map_err(|e| err(&path, e))?;
+    cfg.rsmp.validate().map_err(|e| err(&path, e.to_string()))?;
     Ok(cfg)
 }
 

@@ -111,21 +111,26 @@ impl RsmpConfig {
         }
     }
 
-    pub fn validate(&self) -> std::result::Result<(), String> {
+    pub fn validate(&self) -> std::result::Result<(), crate::RsmpError> {
+        use crate::RsmpError::Config;
         if self.heads == 0 || !self.hidden.is_multiple_of(self.heads) {
-            return Err(format!(
+            return Err(Config(format!(
                 "hidden {} must be a multiple of heads {}",
                 self.hidden, self.heads
-            ));
+            )));
         }
         if !self.local_branch && !self.global_branch {
-            return Err("at least one of local_branch and global_branch must be on".into());
+            return Err(Config(
+                "at least one of local_branch and global_branch must be on".into(),
+            ));
         }
         if self.views == 0 || self.view_dim == 0 || self.text_dim == 0 {
-            return Err("views, view_dim and text_dim must be positive".into());
+            return Err(Config(
+                "views, view_dim and text_dim must be positive".into(),
+            ));
         }
         if self.causal.frontdoor && self.causal.frontdoor_clusters == 0 {
-            return Err("frontdoor_clusters must be positive".into());
+            return Err(Config("frontdoor_clusters must be positive".into()));
         }
         Ok(())
     }
@@ -180,7 +185,7 @@ impl Dictionaries {
     }
 
     /// Check widths against the config; the error names the dictionary.
-    pub fn check(&self, cfg: &RsmpConfig) -> std::result::Result<(), String> {
+    pub fn check(&self, cfg: &RsmpConfig) -> std::result::Result<(), crate::RsmpError> {
         let want = [
             ("text_backdoor", &self.text_backdoor, cfg.text_dim),
             ("visual_backdoor", &self.visual_backdoor, cfg.view_dim),
@@ -191,9 +196,9 @@ impl Dictionaries {
         for (name, t, dim) in want {
             let dims = t.dims();
             if dims.len() != 2 || dims[1] != dim || dims[0] == 0 {
-                return Err(format!(
+                return Err(crate::RsmpError::Config(format!(
                     "dictionary {name} has shape {dims:?}, expected [K, {dim}]"
-                ));
+                )));
             }
         }
         Ok(())
@@ -281,7 +286,7 @@ const NEG: f64 = -1e9;
 
 impl Rsmp {
     pub fn new(config: &RsmpConfig, vb: VarBuilder) -> Result<Self> {
-        config.validate().map_err(candle_core::Error::msg)?;
+        config.validate().map_err(candle_core::Error::wrap)?;
         let c = config;
         let (h, nh, inter, p) = (c.hidden, c.heads, c.intermediate, c.dropout);
         let layers = |n: usize, prefix: &str| -> Result<Vec<SelfLayer>> {

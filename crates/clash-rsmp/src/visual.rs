@@ -1,15 +1,14 @@
 //! The visual encoder of the built-in default (paper Sec. RSMP b, `F_V`): a small CNN over
 //! each view's RGB, area-averaged to 32×32, trained on the built-in world's renders with the
 //! labels the world gives for free — the room type seen at the view's centre and the object
-//! categories in view. Its 64-d output plus the view's depth pooled to 4×4 is the raw view
+//! categories in view (computed by `clash-train`, which knows the world; this crate does not). Its 64-d output plus the view's depth pooled to 4×4 is the raw view
 //! feature RSMP reads. For real data a CLIP-class encoder (user-supplied weights) or
 //! precomputed feature files take its place through the same `view_dim`-wide features.
 
 use crate::RsmpError;
 use candle_core::{Device, Module, Result, Tensor};
 use candle_nn::{conv2d, linear, Conv2d, Conv2dConfig, Linear, VarBuilder};
-use clash_core::{Panorama, Pose, RgbImage};
-use clash_world::scene::{Category, RoomType, Scene};
+use clash_core::{Panorama, RgbImage};
 use serde::{Deserialize, Serialize};
 
 /// Side of the CNN input.
@@ -26,18 +25,19 @@ pub struct VisualConfig {
     pub categories: usize,
 }
 
-impl Default for VisualConfig {
-    fn default() -> Self {
+impl VisualConfig {
+    /// The built-in default's sizes, with a category head of `categories` outputs (the
+    /// object categories of the world the CNN is trained on; the planner itself never reads
+    /// them, so it loads on any environment).
+    pub fn with_categories(categories: usize) -> Self {
         Self {
             feature_dim: 64,
             depth_grid: 4,
             depth_max_m: 10.0,
-            categories: Category::ALL.len(),
+            categories,
         }
     }
-}
 
-impl VisualConfig {
     /// Width of one view's raw feature (CNN output + pooled depth).
     pub fn view_dim(&self) -> usize {
         self.feature_dim + self.depth_grid * self.depth_grid
@@ -146,66 +146,6 @@ impl ViewCnn {
         }
         Ok(out)
     }
-}
-
-/// Free labels of one rendered view: the room class at the point the view's centre ray hits
-/// (pulled back 0.1 m so it stays on the near side of the wall), and the object categories
-/// whose centre lies within the horizontal field of view, closer than 6 m and not behind what
-/// the centre row's depth shows at that column.
-pub fn view_labels(
-    scene: &Scene,
-    pose: &Pose,
-    view_heading_rad: f64,
-    hfov_deg: f64,
-    depth: &clash_core::DepthImage,
-) -> (usize, Vec<f32>) {
-    let row = depth.height / 2;
-    let center = depth.at(depth.width / 2, row) as f64;
-    let dir = clash_core::geometry::forward_from_heading(view_heading_rad);
-    let reach = if center.is_finite() {
-        (center - 0.1).max(0.0)
-    } else {
-        0.0
-    };
-    let p = pose.position + dir * reach;
-    let room = scene
-        .room_at([p.x, p.z])
-        .map(|r| {
-            RoomType::ALL
-                .iter()
-                .position(|t| *t == r.room_type)
-                .unwrap_or(8)
-        })
-        .unwrap_or(8);
-    let mut cats = vec![0f32; Category::ALL.len()];
-    let half = (hfov_deg / 2.0).to_radians();
-    for o in &scene.objects {
-        let c = o.center();
-        let d = clash_core::Vec3::new(c[0] - pose.position.x, 0.0, c[1] - pose.position.z);
-        let dist = d.length();
-        if !(0.2..6.0).contains(&dist) {
-            continue;
-        }
-        let rel = clash_core::wrap_angle_rad(
-            clash_core::geometry::heading_from_direction(d) - view_heading_rad,
-        );
-        if rel.abs() >= half {
-            continue;
-        }
-        // Pinhole column of the object's centre (positive rel = left of centre).
-        let x = (0.5 - rel.tan() / (2.0 * half.tan())) * depth.width as f64;
-        let col = (x.max(0.0) as usize).min(depth.width - 1);
-        let seen = depth.at(col, row) as f64;
-        let forward = dist * rel.cos();
-        let fp = o.footprint();
-        let radius = 0.5 * fp.width().max(fp.depth());
-        if !seen.is_finite() || forward - radius <= seen + 0.3 {
-            if let Some(i) = Category::ALL.iter().position(|k| *k == o.category) {
-                cats[i] = 1.0;
-            }
-        }
-    }
-    (room, cats)
 }
 
 /// Binary cross-entropy with logits, mean over all entries.

@@ -8,9 +8,18 @@
 //! - [`prediction_set`]: `C(x) = {y : 1 − p(y) ≤ τ}`.
 //! - [`alpha`], [`fuse`]: `α = min(|C| / L_max, 0.9)`, `p = (1 − α)·p_RSMP + α·p_RLMR` with
 //!   `p_RLMR` the reasoner's confidence on its choice and 0 elsewhere; the action is the argmax.
+//! - [`strategy`]: the strategies of the paper's collaboration table ([`Strategy`]) and the
+//!   set-selection rule of each ([`conformal_set`], [`entropy_set`], [`mc_dropout_set`]).
+
+pub mod strategy;
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
+
+pub use strategy::{
+    conformal_set, entropy_set, mc_dropout_set, ConformalChoice, Strategy, StrategyKind,
+    UnknownStrategy,
+};
 
 #[derive(Debug, Error, PartialEq)]
 pub enum UcmError {

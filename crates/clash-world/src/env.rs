@@ -4,9 +4,10 @@ use crate::geodesic::DistanceField;
 use crate::world::{SceneLibrary, World};
 use clash_core::geometry::forward_from_heading;
 use clash_core::observation::{LidarScan, Panorama, View};
+use crate::WorldError;
 use clash_core::{
-    Action, ActionConfig, CoreError, Environment, Episode, Observation, Pose, SensorConfig,
-    StepOutcome, Vec3,
+    Action, ActionConfig, CoreError, Environment, Episode, GeodesicOracle, Observation, Pose,
+    SensorConfig, StepOutcome, Vec3,
 };
 use glam::DVec2;
 use rayon::prelude::*;
@@ -53,10 +54,11 @@ impl WorldEnv {
             .nav
             .is_navigable(DVec2::new(pose.position.x, pose.position.z))
         {
-            return Err(CoreError::Backend(format!(
-                "position [{:.3}, {:.3}, {:.3}] is not navigable in scene {scene_id}",
-                pose.position.x, pose.position.y, pose.position.z
-            )));
+            return Err(WorldError::NotNavigable {
+                scene: scene_id.to_string(),
+                position: pose.position.to_array(),
+            }
+            .into());
         }
         self.pose = pose;
         Ok(())
@@ -90,11 +92,9 @@ impl WorldEnv {
             return Ok(f);
         }
         let field = DistanceField::compute(&world.nav, DVec2::new(target.x, target.z)).ok_or_else(
-            || {
-                CoreError::Backend(format!(
-                    "target [{:.3}, {:.3}] has no navigable point within 1 m in scene {}",
-                    target.x, target.z, self.scene_name
-                ))
+            || WorldError::NoNavigableNear {
+                scene: self.scene_name.clone(),
+                target: [target.x, target.z],
             },
         )?;
         let field = Arc::new(field);
@@ -243,6 +243,17 @@ impl Environment for WorldEnv {
         })
     }
 
+    fn action_config(&self) -> ActionConfig {
+        self.actions
+    }
+
+    fn oracle(&mut self) -> Option<&mut dyn GeodesicOracle> {
+        Some(self)
+    }
+}
+
+/// The built-in world knows its navigation mesh: it answers the privileged queries.
+impl GeodesicOracle for WorldEnv {
     fn geodesic_distance(&mut self, from: Vec3, to: Vec3) -> Result<f64, CoreError> {
         let field = self.field(to)?;
         let world = self.world()?;
@@ -264,9 +275,5 @@ impl Environment for WorldEnv {
         self.world
             .as_ref()
             .is_some_and(|w| w.nav.is_navigable(DVec2::new(point.x, point.z)))
-    }
-
-    fn action_config(&self) -> ActionConfig {
-        self.actions
     }
 }

@@ -15,10 +15,14 @@ pub enum WorldError {
     UnknownScene { scene_id: String, dir: PathBuf },
     #[error("image {path}: {reason}")]
     Image { path: PathBuf, reason: String },
+    #[error("position [{:.3}, {:.3}, {:.3}] is not navigable in scene {scene}", .position[0], .position[1], .position[2])]
+    NotNavigable { scene: String, position: [f64; 3] },
+    #[error("target [{:.3}, {:.3}] has no navigable point within 1 m in scene {scene}", .target[0], .target[1])]
+    NoNavigableNear { scene: String, target: [f64; 2] },
 }
 
 impl From<WorldError> for clash_core::CoreError {
     fn from(e: WorldError) -> Self {
-        clash_core::CoreError::Backend(e.to_string())
+        clash_core::CoreError::Backend(Box::new(e))
     }
 }

@@ -363,7 +363,11 @@ impl Scene {
     }
 
     /// Check the invariants a scene file must satisfy; the error names the offending item.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), InvalidScene> {
+        self.check_invariants().map_err(InvalidScene)
+    }
+
+    fn check_invariants(&self) -> Result<(), String> {
         if self.format_version != SCENE_FORMAT_VERSION {
             return Err(format!(
                 "format_version is {}, this build reads {}",
@@ -415,3 +419,8 @@ impl Scene {
         Ok(())
     }
 }
+
+/// A scene that breaks an invariant; the message names the offending item.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct InvalidScene(pub String);

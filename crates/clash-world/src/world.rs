@@ -72,9 +72,9 @@ pub fn load_scene(path: &Path) -> Result<Scene, WorldError> {
         path: path.into(),
         reason: e.to_string(),
     })?;
-    scene.validate().map_err(|reason| WorldError::BadScene {
+    scene.validate().map_err(|e| WorldError::BadScene {
         path: path.into(),
-        reason,
+        reason: e.0,
     })?;
     Ok(scene)
 }

@@ -2,7 +2,7 @@
 
 mod common;
 
-use clash_core::{Action, ActionConfig, Environment, Pose, SensorConfig, Vec3};
+use clash_core::{Action, ActionConfig, Environment, GeodesicOracle, Pose, SensorConfig, Vec3};
 use clash_world::nav::NavConfig;
 use clash_world::{SceneLibrary, WorldEnv};
 use std::sync::Arc;

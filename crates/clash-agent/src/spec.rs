@@ -1,0 +1,345 @@
+//! Building agents from typed choices (`--agent`, `--waypoints`, `--controller`, the
+//! reasoner and the strategy), and finding the shipped models.
+
+use crate::hierarchical::{HierarchicalAgent, HighLevelPolicy, OracleHighLevel};
+use crate::{rsmp, ucm, Agent, AgentError, HandcraftedAgent, OracleAgent, RandomAgent};
+use clash_control::ControllerKind;
+use clash_ucm::Strategy;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+/// The agents `clash eval --agent` knows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "kebab-case")]
+pub enum AgentKind {
+    /// VLN-CE's RandomAgent action distribution.
+    Random,
+    /// VLN-CE's HandcraftedAgent.
+    Handcrafted,
+    /// Follows the geodesic path to the goal (privileged).
+    Oracle,
+    /// The hierarchical agent with a privileged high-level policy (the ghost geodesically
+    /// closest to the goal).
+    OracleHier,
+    /// The hierarchical agent with the small planner.
+    Rsmp,
+    /// RSMP + the large reasoner + the uncertainty-aware collaboration mechanism.
+    Clash,
+}
+
+impl AgentKind {
+    /// The command-line name (also the `agent` of run files).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            AgentKind::Random => "random",
+            AgentKind::Handcrafted => "handcrafted",
+            AgentKind::Oracle => "oracle",
+            AgentKind::OracleHier => "oracle-hier",
+            AgentKind::Rsmp => "rsmp",
+            AgentKind::Clash => "clash",
+        }
+    }
+    /// Whether the agent uses the hierarchical parts (and so the part flags matter).
+    pub fn is_hierarchical(self) -> bool {
+        matches!(
+            self,
+            AgentKind::OracleHier | AgentKind::Rsmp | AgentKind::Clash
+        )
+    }
+    /// Whether the agent runs the RSMP planner (and so a planner checkpoint matters).
+    pub fn uses_planner(self) -> bool {
+        matches!(self, AgentKind::Rsmp | AgentKind::Clash)
+    }
+}
+
+impl std::fmt::Display for AgentKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The waypoint predictors (`--waypoints`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "kebab-case")]
+pub enum WaypointKind {
+    /// Training-free LiDAR K-means (paper Algorithm 2).
+    Lidar,
+    /// The learned heatmap predictor (CWP).
+    Learned,
+}
+
+impl WaypointKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            WaypointKind::Lidar => "lidar",
+            WaypointKind::Learned => "learned",
+        }
+    }
+}
+
+impl std::fmt::Display for WaypointKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// How `clash` reaches its large reasoner and when it asks.
+#[derive(Debug, Clone)]
+pub struct RlmrSpec {
+    /// `simulated` (the built-in world's privileged stand-in), or the base URL of an
+    /// OpenAI-compatible server (`http://host:8000/v1`).
+    pub endpoint: String,
+    pub client: clash_rlmr::client::ClientConfig,
+    /// Probability that the simulated reasoner picks the geodesically best candidate.
+    pub p_correct: f64,
+    pub confidence: f64,
+    pub strategy: Strategy,
+    /// Where per-step traces go (JSONL lines are appended by the caller).
+    pub trace: Option<Arc<Mutex<Vec<ucm::TraceStep>>>>,
+    /// Prompt templates (the shipped ones unless `--rlmr-prompts DIR`).
+    pub templates: clash_rlmr::prompt::Templates,
+    /// Records every call with its prompt, image and answer (`--rlmr-record`).
+    pub recorder: Option<Arc<clash_rlmr::record::CallRecorder>>,
+}
+
+impl Default for RlmrSpec {
+    fn default() -> Self {
+        Self {
+            endpoint: "simulated".into(),
+            client: Default::default(),
+            p_correct: 0.8,
+            confidence: 0.8,
+            strategy: Strategy::Conformal { tau: 0.5 },
+            trace: None,
+            templates: Default::default(),
+            recorder: None,
+        }
+    }
+}
+
+impl RlmrSpec {
+    /// The reasoner this spec names.
+    pub fn reasoner(&self, success_distance_m: f64) -> Arc<dyn clash_rlmr::Reasoner> {
+        if self.endpoint == "simulated" {
+            Arc::new(clash_rlmr::SimulatedReasoner {
+                p_correct: self.p_correct,
+                confidence: self.confidence,
+                success_distance_m,
+            })
+        } else {
+            let mut c = self.client.clone();
+            c.base_url = self.endpoint.clone();
+            Arc::new(clash_rlmr::VlmReasoner {
+                client: clash_rlmr::client::ChatClient::new(c),
+                templates: self.templates.clone(),
+            })
+        }
+    }
+}
+
+/// Which agent and which parts: `--agent`, `--waypoints`, `--controller`.
+#[derive(Debug, Clone)]
+pub struct AgentSpec {
+    pub kind: AgentKind,
+    pub waypoints: WaypointKind,
+    pub controller: ControllerKind,
+    /// Checkpoint folder of the learned waypoint predictor (default: [`default_cwp_checkpoint`]).
+    pub waypoint_checkpoint: Option<PathBuf>,
+    /// RSMP planner checkpoint (`rsmp`, `clash`); the shipped one when `None`.
+    pub checkpoint: Option<PathBuf>,
+    /// The large reasoner and the collaboration strategy of `clash`.
+    pub rlmr: RlmrSpec,
+    /// The evaluation's success distance: the oracle high-level policy stops within it.
+    pub success_distance_m: f64,
+}
+
+impl AgentSpec {
+    /// `kind` with LiDAR waypoints, the map controller, the shipped models and 3 m.
+    pub fn new(kind: AgentKind) -> Self {
+        Self {
+            kind,
+            waypoints: WaypointKind::Lidar,
+            controller: ControllerKind::Map,
+            waypoint_checkpoint: None,
+            checkpoint: None,
+            rlmr: RlmrSpec::default(),
+            success_distance_m: 3.0,
+        }
+    }
+    /// Whether any part reads RGB: the RSMP planner's view CNN does (the learned waypoint
+    /// predictor reads depth only).
+    pub fn needs_rgb(&self) -> bool {
+        self.kind.uses_planner()
+    }
+    /// The planner checkpoint folder (the shipped one unless set).
+    pub fn planner_dir(&self) -> PathBuf {
+        self.checkpoint
+            .clone()
+            .unwrap_or_else(default_rsmp_checkpoint)
+    }
+}
+
+/// A shipped model folder: `$CLASH_MODELS_DIR/<name>`, else the `models/<name>` folder of
+/// the source tree this binary was built from, else `./models/<name>`.
+pub fn shipped_model_dir(name: &str) -> PathBuf {
+    if let Some(d) = std::env::var_os("CLASH_MODELS_DIR") {
+        return PathBuf::from(d).join(name);
+    }
+    let built = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../models")
+        .join(name);
+    if built.is_dir() {
+        return built;
+    }
+    PathBuf::from("models").join(name)
+}
+
+/// The shipped learned waypoint predictor (`cwp-tiny`, see [`shipped_model_dir`]).
+pub fn default_cwp_checkpoint() -> PathBuf {
+    shipped_model_dir("cwp-tiny")
+}
+
+/// The shipped RSMP planner (`rsmp-tiny`, see [`shipped_model_dir`]).
+pub fn default_rsmp_checkpoint() -> PathBuf {
+    shipped_model_dir("rsmp-tiny")
+}
+
+/// Planners loaded once per process and shared by every agent (evaluation builds one agent
+/// per worker).
+pub fn load_planner(dir: &Path) -> Result<Arc<clash_rsmp::Planner>, AgentError> {
+    use std::collections::HashMap;
+    use std::sync::OnceLock;
+    type Cache = Mutex<HashMap<PathBuf, Arc<clash_rsmp::Planner>>>;
+    static CACHE: OnceLock<Cache> = OnceLock::new();
+    let key = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf());
+    let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
+    let mut map = cache
+        .lock()
+        .map_err(|_| AgentError::poisoned("the planner cache"))?;
+    if let Some(p) = map.get(&key) {
+        return Ok(p.clone());
+    }
+    let p = Arc::new(
+        clash_rsmp::Planner::load(dir).map_err(|e| AgentError::Load {
+            what: "RSMP checkpoint".into(),
+            path: dir.to_path_buf(),
+            hint: "train one with `clash train rsmp`, or pass --checkpoint".into(),
+            source: Box::new(e),
+        })?,
+    );
+    map.insert(key, p.clone());
+    Ok(p)
+}
+
+/// Make a waypoint predictor.
+pub fn make_predictor(
+    kind: WaypointKind,
+    checkpoint: Option<&Path>,
+) -> Result<Box<dyn clash_waypoints::WaypointPredictor>, AgentError> {
+    match kind {
+        WaypointKind::Lidar => Ok(Box::new(
+            clash_waypoints::lidar::LidarWaypointPredictor::new(Default::default())
+                .map_err(|e| AgentError::component("LiDAR waypoint predictor", e))?,
+        )),
+        WaypointKind::Learned => {
+            let dir = checkpoint
+                .map(Path::to_path_buf)
+                .unwrap_or_else(default_cwp_checkpoint);
+            let p = clash_cwp::LearnedWaypointPredictor::load(&dir).map_err(|e| {
+                AgentError::Load {
+                    what: "learned waypoint predictor".into(),
+                    path: dir.clone(),
+                    hint: "train one with `clash train waypoints`, or pass --waypoint-checkpoint"
+                        .into(),
+                    source: Box::new(e),
+                }
+            })?;
+            Ok(Box::new(p))
+        }
+    }
+}
+
+/// `rsmp` for the shipped planner, `rsmp:<folder name>` for another.
+fn policy_label(dir: &Path) -> String {
+    let shipped = default_rsmp_checkpoint();
+    let same = dir
+        .canonicalize()
+        .ok()
+        .zip(shipped.canonicalize().ok())
+        .is_some_and(|(a, b)| a == b);
+    if same {
+        "rsmp".into()
+    } else {
+        format!(
+            "rsmp:{}",
+            dir.file_name()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        )
+    }
+}
+
+/// The RSMP policy (greedy) of `spec.checkpoint` or the shipped planner, and its folder.
+fn greedy_rsmp(spec: &AgentSpec) -> Result<(rsmp::RsmpPolicy, PathBuf), AgentError> {
+    let dir = spec.planner_dir();
+    let planner = load_planner(&dir)?;
+    Ok((
+        rsmp::RsmpPolicy::new(planner, rsmp::RsmpMode::Greedy, spec.success_distance_m),
+        dir,
+    ))
+}
+
+/// A hierarchical agent with `spec`'s waypoints and controller around `policy`, labelled
+/// `name[waypoints,controller]`.
+fn hierarchical_agent(
+    spec: &AgentSpec,
+    name: String,
+    policy: Box<dyn HighLevelPolicy>,
+) -> Result<Box<dyn Agent>, AgentError> {
+    let label = format!("{name}[{},{}]", spec.waypoints, spec.controller);
+    Ok(Box::new(HierarchicalAgent::new(
+        label,
+        make_predictor(spec.waypoints, spec.waypoint_checkpoint.as_deref())?,
+        policy,
+        spec.controller.build(),
+    )))
+}
+
+/// Make the agent `spec` describes (models are loaded once per process).
+pub fn make_agent(spec: &AgentSpec) -> Result<Box<dyn Agent>, AgentError> {
+    Ok(match spec.kind {
+        AgentKind::Random => Box::new(RandomAgent::default()),
+        AgentKind::Handcrafted => Box::new(HandcraftedAgent),
+        AgentKind::Oracle => Box::new(OracleAgent::default()),
+        AgentKind::OracleHier => hierarchical_agent(
+            spec,
+            "oracle-hier".into(),
+            Box::new(OracleHighLevel {
+                success_distance_m: spec.success_distance_m,
+            }),
+        )?,
+        AgentKind::Rsmp => {
+            let (policy, dir) = greedy_rsmp(spec)?;
+            hierarchical_agent(spec, policy_label(&dir), Box::new(policy))?
+        }
+        AgentKind::Clash => {
+            let (rsmp, _) = greedy_rsmp(spec)?;
+            let reasoner = spec.rlmr.reasoner(spec.success_distance_m);
+            let name = format!(
+                "clash[{} + {}]",
+                spec.rlmr.strategy.label(),
+                reasoner.name()
+            );
+            let policy = ucm::UcmPolicy::builder(rsmp, reasoner)
+                .strategy(spec.rlmr.strategy.clone())
+                .trace(spec.rlmr.trace.clone())
+                .recorder(spec.rlmr.recorder.clone())
+                .success_distance_m(spec.success_distance_m)
+                .build();
+            hierarchical_agent(spec, name, Box::new(policy))?
+        }
+    })
+}

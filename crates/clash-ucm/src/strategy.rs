@@ -1,0 +1,228 @@
+//! The collaboration strategies of the paper's "Collaboration Impact" table, and the pure
+//! set-selection rule of each: given RSMP's distribution over the selectable candidates
+//! (`stop` first, then the ghosts), which candidates to ask the large reasoner about, or
+//! `None` to act on RSMP alone. The policy glue that asks and fuses lives in `clash-agent`.
+
+use crate::{argmax, prediction_set};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::str::FromStr;
+
+/// When to ask the large model, and on which candidates.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Strategy {
+    /// RSMP alone (never asks): the table's row 1.
+    RsmpOnly,
+    /// RLMR decides every step among all candidates; RSMP only on fallbacks (row 2).
+    RlmrDirect,
+    /// RLMR decides every step among all candidates; when it disagrees with RSMP's argmax a
+    /// second call (the paper's "additional VLM") picks between the two choices (row 3).
+    Arbiter,
+    /// Ask when the normalised entropy of RSMP's distribution exceeds `threshold`; the set is
+    /// the candidates holding the top `mass` of probability ([`entropy_set`]).
+    Entropy { threshold: f64, mass: f64 },
+    /// Ask when fewer than `agreement` of `samples` dropout passes agree with the argmax; the
+    /// set is every candidate some pass chose ([`mc_dropout_set`]).
+    McDropout { samples: usize, agreement: f64 },
+    /// Split conformal prediction (paper UCM, Eq. 11–12): the set `{y : 1 − p(y) ≤ τ}`; ask
+    /// when it has more than one member ([`conformal_set`]).
+    Conformal { tau: f64 },
+}
+
+impl Strategy {
+    /// The row label in tables and run files.
+    pub fn label(&self) -> String {
+        match self {
+            Strategy::RsmpOnly => "rsmp only".into(),
+            Strategy::RlmrDirect => "RLMR decides".into(),
+            Strategy::Arbiter => "additional VLM arbitrates".into(),
+            Strategy::Entropy { threshold, .. } => format!("UCM entropy > {threshold}"),
+            Strategy::McDropout { samples, agreement } => {
+                format!("UCM MC dropout ({samples} passes, agreement < {agreement})")
+            }
+            Strategy::Conformal { tau } => format!("UCM conformal τ = {tau:.3}"),
+        }
+    }
+
+    /// Which kind of strategy this is (its command-line name).
+    pub fn kind(&self) -> StrategyKind {
+        match self {
+            Strategy::RsmpOnly => StrategyKind::RsmpOnly,
+            Strategy::RlmrDirect => StrategyKind::Rlmr,
+            Strategy::Arbiter => StrategyKind::Arbiter,
+            Strategy::Entropy { .. } => StrategyKind::Entropy,
+            Strategy::McDropout { .. } => StrategyKind::McDropout,
+            Strategy::Conformal { .. } => StrategyKind::Conformal,
+        }
+    }
+}
+
+/// The strategies by name, without their parameters (`--strategy`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "kebab-case")]
+pub enum StrategyKind {
+    /// UCM: split conformal prediction sets (the paper's method).
+    Conformal,
+    /// UCM with the normalised entropy of RSMP's distribution.
+    Entropy,
+    /// UCM with MC-dropout agreement.
+    McDropout,
+    /// RLMR decides every step.
+    Rlmr,
+    /// RLMR decides; an additional call arbitrates disagreements with RSMP.
+    Arbiter,
+    /// RSMP alone.
+    RsmpOnly,
+}
+
+impl StrategyKind {
+    pub const ALL: [StrategyKind; 6] = [
+        StrategyKind::Conformal,
+        StrategyKind::Entropy,
+        StrategyKind::McDropout,
+        StrategyKind::Rlmr,
+        StrategyKind::Arbiter,
+        StrategyKind::RsmpOnly,
+    ];
+    /// The command-line name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StrategyKind::Conformal => "conformal",
+            StrategyKind::Entropy => "entropy",
+            StrategyKind::McDropout => "mc-dropout",
+            StrategyKind::Rlmr => "rlmr",
+            StrategyKind::Arbiter => "arbiter",
+            StrategyKind::RsmpOnly => "rsmp-only",
+        }
+    }
+}
+
+impl fmt::Display for StrategyKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A strategy name that is not one of [`StrategyKind::ALL`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown strategy `{0}` (known: conformal, entropy, mc-dropout, rlmr, arbiter, rsmp-only)")]
+pub struct UnknownStrategy(pub String);
+
+impl FromStr for StrategyKind {
+    type Err = UnknownStrategy;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        StrategyKind::ALL
+            .into_iter()
+            .find(|k| k.as_str() == s)
+            .ok_or_else(|| UnknownStrategy(s.to_string()))
+    }
+}
+
+/// What the conformal rule says for one step.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ConformalChoice {
+    /// `|C| = 1`: act on RSMP's argmax.
+    Act,
+    /// `|C| > 1`: ask about the set (indices, in candidate order).
+    Ask(Vec<usize>),
+    /// `|C| = 0`: no candidate is plausible enough; ask about all of them.
+    AskAllEmpty,
+}
+
+/// Algorithm 1's rule: `C = {y : 1 − p(y) ≤ τ}` (Eq. 12); one member acts, several ask,
+/// none asks about every candidate.
+pub fn conformal_set(p: &[f64], tau: f64) -> ConformalChoice {
+    let set = prediction_set(p, tau);
+    match set.len() {
+        0 => ConformalChoice::AskAllEmpty,
+        1 => ConformalChoice::Act,
+        _ => ConformalChoice::Ask(set),
+    }
+}
+
+/// The entropy baseline: when `H(p) / ln k > threshold`, the smallest set of the most probable
+/// candidates whose mass reaches `mass` (in candidate order); `None` when RSMP is sure enough
+/// or that set has one member.
+pub fn entropy_set(p: &[f64], threshold: f64, mass: f64) -> Option<Vec<usize>> {
+    let k = p.len();
+    let h: f64 = p.iter().filter(|&&x| x > 0.0).map(|&x| -x * x.ln()).sum();
+    let hn = if k > 1 { h / (k as f64).ln() } else { 0.0 };
+    if hn <= threshold {
+        return None;
+    }
+    let mut idx: Vec<usize> = (0..k).collect();
+    idx.sort_by(|a, b| p[*b].total_cmp(&p[*a]));
+    let mut acc = 0.0;
+    let mut set = Vec::new();
+    for i in idx {
+        set.push(i);
+        acc += p[i];
+        if acc >= mass {
+            break;
+        }
+    }
+    set.sort();
+    (set.len() > 1).then_some(set)
+}
+
+/// The MC-dropout baseline: `votes[i]` dropout passes chose candidate `i`. When fewer than
+/// `agreement` of the passes agree with the argmax of `p`, the set is every candidate some
+/// pass chose (and the argmax); `None` otherwise or when that set has one member.
+pub fn mc_dropout_set(p: &[f64], votes: &[usize], agreement: f64) -> Option<Vec<usize>> {
+    let best = argmax(p);
+    let n: usize = votes.iter().sum::<usize>().max(1);
+    let agree = votes.get(best).copied().unwrap_or(0) as f64 / n as f64;
+    let set: Vec<usize> = (0..p.len())
+        .filter(|&i| votes.get(i).copied().unwrap_or(0) > 0 || i == best)
+        .collect();
+    (agree < agreement && set.len() > 1).then_some(set)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn conformal_rule_of_algorithm_1() {
+        // The paper's example: p(g10) = 0.56, p(g8) = 0.43, τ = 0.6 → ask about both.
+        assert_eq!(
+            conformal_set(&[0.01, 0.43, 0.56], 0.6),
+            ConformalChoice::Ask(vec![1, 2])
+        );
+        assert_eq!(conformal_set(&[0.02, 0.95, 0.03], 0.3), ConformalChoice::Act);
+        assert_eq!(
+            conformal_set(&[0.3, 0.35, 0.35], 0.5),
+            ConformalChoice::AskAllEmpty
+        );
+    }
+
+    #[test]
+    fn entropy_set_takes_the_top_mass() {
+        // Uniform over 4: normalised entropy 1 > 0.5; 0.9 of the mass needs all four.
+        assert_eq!(entropy_set(&[0.25; 4], 0.5, 0.9), Some(vec![0, 1, 2, 3]));
+        // Sure: entropy below the threshold.
+        assert_eq!(entropy_set(&[0.97, 0.01, 0.01, 0.01], 0.5, 0.9), None);
+        // 0.5 + 0.4 reaches 0.9 with two members, reported in candidate order.
+        assert_eq!(entropy_set(&[0.1, 0.4, 0.5], 0.5, 0.9), Some(vec![1, 2]));
+    }
+
+    #[test]
+    fn mc_dropout_set_asks_on_disagreement() {
+        let p = [0.1, 0.6, 0.3];
+        // 5 of 8 agree with the argmax (0.625 < 0.75): ask about {1, 2}.
+        assert_eq!(mc_dropout_set(&p, &[0, 5, 3], 0.75), Some(vec![1, 2]));
+        // 7 of 8 agree: act.
+        assert_eq!(mc_dropout_set(&p, &[0, 7, 1], 0.75), None);
+    }
+
+    #[test]
+    fn names_round_trip() {
+        for k in StrategyKind::ALL {
+            assert_eq!(k.as_str().parse::<StrategyKind>(), Ok(k));
+        }
+        assert!("nope".parse::<StrategyKind>().is_err());
+        assert_eq!(Strategy::Conformal { tau: 0.9655 }.label(), "UCM conformal τ = 0.966");
+        assert_eq!(Strategy::RlmrDirect.kind(), StrategyKind::Rlmr);
+    }
+}
