@@ -416,6 +416,7 @@ impl UcmPolicy {
                     step: input.step,
                     kind,
                     reasoner: self.reasoner.name(),
+                    privileged: self.reasoner.privileged(),
                     candidates: set_ids.to_vec(),
                     oracle_best: oracle,
                 },

@@ -41,6 +41,10 @@ pub struct CallRecord {
     pub step: usize,
     pub kind: CallKind,
     pub reasoner: String,
+    /// The reasoner reads the simulator (`Reasoner::privileged`); absent in records written
+    /// before this field existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub privileged: Option<bool>,
     pub prompt_hash: String,
     pub system: String,
     pub user: String,
@@ -64,6 +68,7 @@ pub struct CallContext {
     pub step: usize,
     pub kind: CallKind,
     pub reasoner: String,
+    pub privileged: bool,
     pub candidates: Vec<String>,
     pub oracle_best: Option<String>,
 }
@@ -75,6 +80,15 @@ pub struct CallRecorder {
     dir: PathBuf,
     templates: Templates,
     file: Mutex<std::fs::File>,
+}
+
+impl CallRecord {
+    /// Whether a privileged (simulated) reasoner answered. Records written before the
+    /// `privileged` field existed are judged by the simulated reasoner's name.
+    pub fn is_privileged(&self) -> bool {
+        self.privileged
+            .unwrap_or_else(|| self.reasoner.starts_with("simulated"))
+    }
 }
 
 impl CallRecorder {
@@ -140,6 +154,7 @@ impl CallRecorder {
             step: ctx.step,
             kind: ctx.kind,
             reasoner: ctx.reasoner,
+            privileged: Some(ctx.privileged),
             prompt_hash: reply.prompt_hash.clone(),
             system,
             user,

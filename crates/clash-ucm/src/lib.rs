@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 pub use strategy::{
-    conformal_set, entropy_set, mc_dropout_set, ConformalChoice, Strategy, StrategyKind,
+    conformal_set, entropy_set, mc_dropout_set, ConformalChoice, Strategy, StrategyKind, ENTROPY_MASS,
     UnknownStrategy,
 };
 

@@ -8,6 +8,9 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
 
+/// The probability mass the entropy baseline's set covers.
+pub const ENTROPY_MASS: f64 = 0.9;
+
 /// When to ask the large model, and on which candidates.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Strategy {

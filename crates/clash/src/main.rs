@@ -2,6 +2,7 @@
 
 mod cmd;
 mod dataset;
+mod job;
 mod progress;
 
 use clap::{Parser, Subcommand};

@@ -1,17 +1,13 @@
-//! `clash calibrate`: calibration records of RSMP for the uncertainty-aware collaboration.
-//!
-//! RSMP runs on a calibration split (the paper: 50 % of train) while the teacher acts, and
-//! each decision step's candidate probabilities and the index of the teacher's (true) action
-//! are written as one JSON line (`clash_agent::rsmp::CalibrationRecord`).
+//! `clash calibrate`: calibration records of RSMP for the uncertainty-aware collaboration
+//! ([`clash_train::calibrate`] documents them), one JSON line per decision step
+//! (`clash_agent::rsmp::CalibrationRecord`), and with `--epsilon` τ and its held-out coverage.
 
-use super::train_rsmp::rollouts;
 use crate::dataset::ensure_builtin;
+use crate::progress::Bars;
 use anyhow::{Context, Result};
-use clash_agent::rsmp::{CalibrationRecord, RsmpMode};
-use clash_core::SensorConfig;
 use clash_data::Dataset;
+use clash_train::calibrate::{calibration_episodes, collect_records, scores, threshold, top1_rate};
 use clash_world::SceneLibrary;
-use rand::SeedableRng;
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -56,42 +52,6 @@ pub struct Args {
     heldout_limit: Option<usize>,
 }
 
-/// The calibration episodes: a seeded random `fraction` of the split.
-pub fn calibration_episodes(
-    episodes: &[clash_core::Episode],
-    fraction: f64,
-    seed: u64,
-) -> Vec<clash_core::Episode> {
-    let mut idx: Vec<usize> = (0..episodes.len()).collect();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xCA11_B4A7);
-    rand::seq::SliceRandom::shuffle(idx.as_mut_slice(), &mut rng);
-    let n = ((episodes.len() as f64) * fraction.clamp(0.0, 1.0)).round() as usize;
-    let mut pick: Vec<usize> = idx.into_iter().take(n).collect();
-    pick.sort();
-    pick.into_iter().map(|i| episodes[i].clone()).collect()
-}
-
-/// Run RSMP with the teacher acting and return the records, ordered by episode and step.
-pub fn collect_records(
-    planner: &Arc<clash_rsmp::Planner>,
-    lib: &Arc<SceneLibrary>,
-    episodes: &[clash_core::Episode],
-    success_distance: f64,
-) -> Result<Vec<CalibrationRecord>> {
-    let mut records = rollouts(
-        planner,
-        lib,
-        SensorConfig::default(),
-        episodes,
-        RsmpMode::Calibrate,
-        success_distance,
-        "calibration",
-    )?
-    .records;
-    records.sort_by_key(|r| (r.episode_id, r.step));
-    Ok(records)
-}
-
 pub fn run(a: Args) -> Result<()> {
     let data = match &a.data {
         Some(d) => d.clone(),
@@ -110,7 +70,8 @@ pub fn run(a: Args) -> Result<()> {
     let planner = clash_agent::load_planner(&dir)?;
     let lib = Arc::new(SceneLibrary::new(data.join("scenes"), Default::default()));
     let t0 = std::time::Instant::now();
-    let records = collect_records(&planner, &lib, &episodes, a.success_distance)?;
+    let bars = Bars::default();
+    let records = collect_records(&planner, &lib, &episodes, a.success_distance, &bars)?;
     if let Some(parent) = a.records.parent() {
         std::fs::create_dir_all(parent)
             .with_context(|| format!("creating {}", parent.display()))?;
@@ -123,19 +84,7 @@ pub fn run(a: Args) -> Result<()> {
         writeln!(f, "{}", serde_json::to_string(r)?)?;
     }
     f.flush()?;
-    let top1 = records
-        .iter()
-        .filter(|r| {
-            let best = r
-                .probs
-                .iter()
-                .enumerate()
-                .max_by(|x, y| x.1.total_cmp(y.1))
-                .map(|x| x.0);
-            best == Some(r.true_index)
-        })
-        .count();
-    let top1_rate = top1 as f64 / records.len().max(1) as f64;
+    let top1_rate = top1_rate(&records);
     println!(
         "{} decision steps from {} episodes of {} ({:.0} s): RSMP's top choice is the teacher's in {:.1} %; records in {}",
         records.len(),
@@ -149,28 +98,21 @@ pub fn run(a: Args) -> Result<()> {
         return Ok(());
     }
     let epsilon = a.epsilon.unwrap_or(0.1);
-    let mut scores: Vec<f64> = records
-        .iter()
-        .map(|r| 1.0 - r.probs.get(r.true_index).copied().unwrap_or(0.0))
-        .map(|s| s.clamp(0.0, 1.0))
-        .collect();
-    scores.sort_by(f64::total_cmp);
-    let cal = clash_ucm::calibrate(&scores, epsilon)?;
+    let scores = scores(&records);
     let held_split = ds.split(&a.heldout_split)?;
     let mut held_eps = held_split.episodes;
     if let Some(n) = a.heldout_limit {
         held_eps.truncate(n);
     }
-    let held = collect_records(&planner, &lib, &held_eps, a.success_distance)?;
-    let (coverage, mean_size, n_held) = clash_ucm::evaluate(
-        held.iter().map(|r| (r.probs.as_slice(), r.true_index)),
-        cal.tau,
+    let held = collect_records(&planner, &lib, &held_eps, a.success_distance, &bars)?;
+    let t = threshold(&scores, epsilon, &held)?;
+    let (cal, n_held, coverage, mean_size, singleton) = (
+        t.calibration,
+        t.heldout_steps,
+        t.heldout_coverage,
+        t.mean_set_size,
+        t.singleton_rate,
     );
-    let singleton = held
-        .iter()
-        .filter(|r| clash_ucm::prediction_set(&r.probs, cal.tau).len() == 1)
-        .count() as f64
-        / held.len().max(1) as f64;
     println!(
         "ε = {epsilon}: τ = {:.4} (rank {} of {} calibration steps); held-out {} ({} steps): coverage {:.3} (target ≥ {:.3}), mean set size {:.2}, singleton sets {:.1} %",
         cal.tau,

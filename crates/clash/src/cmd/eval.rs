@@ -1,15 +1,13 @@
-use crate::dataset::ensure_builtin;
-use crate::progress::bar;
-use anyhow::{bail, Context, Result};
-use clash_agent::{make_agent, AgentSpec};
-use clash_core::{ActionConfig, Environment, SensorConfig};
-use clash_data::Dataset;
+//! `clash eval`: one agent on one split, measured; `clash merge`: shards joined.
+
+use crate::job::{evaluate, EvalJob};
+use anyhow::{Context, Result};
+use clash_agent::{AgentKind, AgentSpec, WaypointKind};
+use clash_control::ControllerKind;
 use clash_eval::report::sweep_table;
-use clash_eval::runner::{parse_shard, shard};
-use clash_eval::{markdown_table, merge_runs, run_eval, EvalSpec, RunManifest};
-use clash_world::{SceneLibrary, WorldEnv};
+use clash_eval::runner::parse_shard;
+use clash_eval::{markdown_table, merge_runs};
 use std::path::PathBuf;
-use std::sync::Arc;
 
 #[derive(clap::Args, Clone)]
 pub struct Args {
@@ -18,16 +16,16 @@ pub struct Args {
     pub(crate) data: Option<PathBuf>,
     #[arg(long)]
     pub(crate) split: String,
-    /// random, handcrafted, oracle, oracle-hier (hierarchical: waypoints → map → oracle
-    /// high-level policy → controller), or rsmp (the hierarchical agent with the small planner).
-    #[arg(long)]
-    pub(crate) agent: String,
-    /// Waypoint predictor of hierarchical agents: lidar or learned.
-    #[arg(long, default_value = "lidar")]
-    pub(crate) waypoints: String,
-    /// Low-level controller of hierarchical agents: tryout, slide or map.
-    #[arg(long, default_value = "map")]
-    pub(crate) controller: String,
+    /// The agent; the hierarchical ones (oracle-hier, rsmp, clash) run waypoints → map →
+    /// high-level policy → controller.
+    #[arg(long, value_enum)]
+    pub(crate) agent: AgentKind,
+    /// Waypoint predictor of hierarchical agents.
+    #[arg(long, value_enum, default_value_t = WaypointKind::Lidar)]
+    pub(crate) waypoints: WaypointKind,
+    /// Low-level controller of hierarchical agents.
+    #[arg(long, value_enum, default_value_t = ControllerKind::Map)]
+    pub(crate) controller: ControllerKind,
     /// Checkpoint folder of the learned waypoint predictor (default: the shipped models/cwp-tiny).
     #[arg(long)]
     pub(crate) waypoint_checkpoint: Option<PathBuf>,
@@ -62,8 +60,8 @@ pub struct Args {
 
 pub fn run(a: Args) -> Result<()> {
     set_threads(a.threads)?;
-    let outcome = evaluate(&a, true)?;
-    if a.agent == "clash" {
+    let outcome = evaluate(&a.job()?, true)?;
+    if a.agent == AgentKind::Clash {
         if let Some(r) = outcome.summary.rlmr_call_rate {
             let t = &outcome.summary.agent_totals;
             println!(
@@ -102,183 +100,34 @@ pub(crate) fn set_threads(threads: Option<usize>) -> Result<()> {
     Ok(())
 }
 
-/// What one evaluation did.
-pub(crate) struct Evaluated {
-    pub summary: clash_eval::Summary,
-    pub ran: usize,
-    pub already_done: usize,
-    pub wall_time_s: f64,
-    /// Episodes that failed, with their errors (not written; a rerun retries them).
-    pub failed: Vec<(u64, String)>,
-}
-
-impl Evaluated {
-    /// An error naming the failed episodes, if any (after the others are written).
-    pub fn check_failures(&self, out: &std::path::Path) -> Result<()> {
-        if self.failed.is_empty() {
-            return Ok(());
+impl Args {
+    /// The run these arguments describe.
+    pub(crate) fn job(&self) -> Result<EvalJob> {
+        let mut agent = AgentSpec::new(self.agent);
+        agent.waypoints = self.waypoints;
+        agent.controller = self.controller;
+        agent.waypoint_checkpoint = self.waypoint_checkpoint.clone();
+        agent.checkpoint = self.checkpoint.clone();
+        agent.success_distance_m = self.success_distance;
+        let mut reasoner_options = std::collections::BTreeMap::new();
+        if self.agent == AgentKind::Clash {
+            agent.rlmr = self.rlmr.spec(&agent.planner_dir())?;
+            self.rlmr.reasoner.options(&mut reasoner_options);
         }
-        for (id, e) in self.failed.iter().take(10) {
-            eprintln!("episode {id} failed: {e}");
-        }
-        bail!(
-            "{} episodes of {} failed (not written; rerun the same command to retry them)",
-            self.failed.len(),
-            out.display()
-        );
+        Ok(EvalJob {
+            data: self.data.clone(),
+            split: self.split.clone(),
+            agent,
+            reasoner_options,
+            record_calls: self.rlmr.reasoner.rlmr_record,
+            limit: self.limit,
+            shard: self.shard.as_deref().map(parse_shard).transpose()?,
+            out: self.out.clone(),
+            max_steps: self.max_steps,
+            seed: self.seed,
+            sliding: !self.no_sliding,
+        })
     }
-}
-
-/// Run (or resume) one evaluation into `a.out`; failed episodes are listed in the result
-/// (the others are written). With `progress`, a bar on stderr.
-pub(crate) fn evaluate(a: &Args, progress: bool) -> Result<Evaluated> {
-    let agent_spec = AgentSpec {
-        name: a.agent.clone(),
-        waypoints: a.waypoints.clone(),
-        controller: a.controller.clone(),
-        waypoint_checkpoint: a.waypoint_checkpoint.clone(),
-        checkpoint: a.checkpoint.clone(),
-        rlmr: Default::default(),
-        success_distance_m: a.success_distance,
-    };
-    let mut agent_spec = agent_spec;
-    let trace = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-    if a.agent == "clash" {
-        let ckpt = a
-            .checkpoint
-            .clone()
-            .unwrap_or_else(clash_agent::default_rsmp_checkpoint);
-        agent_spec.rlmr = a.rlmr.spec(&ckpt)?;
-        agent_spec.rlmr.trace = Some(trace.clone());
-        if a.rlmr.reasoner.rlmr_record {
-            std::fs::create_dir_all(&a.out)
-                .with_context(|| format!("creating {}", a.out.display()))?;
-            agent_spec.rlmr.recorder = Some(Arc::new(
-                clash_agent::ucm::CallRecorder::new(&a.out, agent_spec.rlmr.templates.clone())
-                    .map_err(|e| anyhow::anyhow!("{e}"))?,
-            ));
-        }
-    }
-    make_agent(&agent_spec)?;
-    let data_dir = match &a.data {
-        Some(d) => d.clone(),
-        None => ensure_builtin()?,
-    };
-    let ds = Dataset::new(&data_dir);
-    let split = ds.split(&a.split)?;
-    let gt = ds.gt(&a.split)?;
-    if let Some(e) = split.episodes.first() {
-        if !e.scene_id.starts_with("clash/") {
-            bail!(
-                "split {} refers to scenes like `{}`, which the built-in world cannot load: run it through a Habitat bridge with the Matterport scenes",
-                a.split,
-                e.scene_id
-            );
-        }
-    }
-    let mut episodes = split.episodes;
-    if let Some(n) = a.limit {
-        episodes.truncate(n);
-    }
-    let shard_spec = a.shard.as_deref().map(parse_shard).transpose()?;
-    let episodes = match shard_spec {
-        Some((i, n)) => shard(&episodes, i, n).to_vec(),
-        None => episodes,
-    };
-    let nav = clash_world::nav::NavConfig {
-        allow_sliding: !a.no_sliding,
-        ..Default::default()
-    };
-    let library = Arc::new(SceneLibrary::new(data_dir.join("scenes"), nav));
-    let actions = ActionConfig {
-        max_steps: a.max_steps,
-        ..Default::default()
-    };
-    // Sensors render only when asked (observe_parts); RGB is off unless a part reads it.
-    let sensors = SensorConfig {
-        rgb: agent_spec.needs_rgb(),
-        ..SensorConfig::default()
-    };
-    let manifest = RunManifest {
-        split: a.split.clone(),
-        agent: a.agent.clone(),
-        data: data_dir.display().to_string(),
-        limit: a.limit,
-        shard: shard_spec,
-        success_distance: a.success_distance,
-        max_steps: a.max_steps,
-        seed: a.seed,
-        options: {
-            let mut o = std::collections::BTreeMap::new();
-            if agent_spec.is_hierarchical() {
-                o.insert("waypoints".to_string(), a.waypoints.clone());
-                o.insert("controller".to_string(), a.controller.clone());
-                if a.waypoints == "learned" {
-                    let ckpt = a
-                        .waypoint_checkpoint
-                        .clone()
-                        .unwrap_or_else(clash_agent::default_cwp_checkpoint);
-                    o.insert(
-                        "waypoint_checkpoint".to_string(),
-                        ckpt.display().to_string(),
-                    );
-                }
-            }
-            if a.agent == "rsmp" || a.agent == "clash" {
-                let ckpt = a
-                    .checkpoint
-                    .clone()
-                    .unwrap_or_else(clash_agent::default_rsmp_checkpoint);
-                o.insert("checkpoint".to_string(), ckpt.display().to_string());
-                let name = ckpt
-                    .file_name()
-                    .map(|n| n.to_string_lossy().into_owned())
-                    .unwrap_or_default();
-                o.insert("planner".to_string(), name);
-            }
-            if a.no_sliding {
-                o.insert("sliding".to_string(), "off".to_string());
-            }
-            if a.agent == "clash" {
-                a.rlmr.reasoner.options(&mut o);
-                o.insert("strategy".to_string(), agent_spec.rlmr.strategy.label());
-                // The label rounds τ; resuming must not mix runs whose τ differs beyond it.
-                o.insert(
-                    "strategy_spec".to_string(),
-                    serde_json::to_string(&agent_spec.rlmr.strategy)?,
-                );
-            }
-            o
-        },
-    };
-    let spec = EvalSpec {
-        manifest,
-        out_dir: a.out.clone(),
-        episodes: &episodes,
-        gt: gt.as_ref(),
-    };
-    let pb = if progress {
-        bar(episodes.len(), "episodes")
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
-    let make_env = || -> Result<Box<dyn Environment>, String> {
-        Ok(Box::new(WorldEnv::new(library.clone(), sensors, actions)))
-    };
-    let outcome = run_eval(&spec, &make_env, &|| make_agent(&agent_spec), &|done, _| {
-        pb.set_position(done as u64)
-    })?;
-    pb.finish_and_clear();
-    if a.agent == "clash" {
-        super::rlmr_args::append_trace(&a.out.join("trace.jsonl"), &trace)?;
-    }
-    Ok(Evaluated {
-        already_done: episodes.len() - outcome.ran - outcome.failed.len(),
-        summary: outcome.summary,
-        ran: outcome.ran,
-        wall_time_s: outcome.wall_time_s,
-        failed: outcome.failed,
-    })
 }
 
 #[derive(clap::Args)]

@@ -11,7 +11,7 @@
 //! for another LoRA tool) as it is.
 
 use anyhow::{bail, Context, Result};
-use clash_agent::ucm::{CallKind, CallRecord, CallRecorder};
+use clash_rlmr::record::{CallKind, CallRecord, CallRecorder};
 use serde_json::json;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -105,7 +105,7 @@ fn sft(a: SftArgs) -> Result<()> {
     for (r, run) in a.runs.iter().enumerate() {
         for c in read_calls(run)? {
             counts.calls += 1;
-            if c.reasoner.starts_with("simulated") && !a.allow_simulated {
+            if c.is_privileged() && !a.allow_simulated {
                 bail!(
                     "{}: the calls were answered by `{}`, a simulated reasoner with no chain-of-thought; its answers are no fine-tuning data (pass --allow-simulated to test the pipeline anyway)",
                     run.display(),

@@ -6,6 +6,8 @@ pub mod eval;
 pub mod export;
 pub mod gen;
 pub mod render;
+pub mod render_pvp;
+pub mod render_topomap;
 pub mod rlmr_args;
 pub mod study;
 pub mod train;

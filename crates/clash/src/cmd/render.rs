@@ -1,6 +1,12 @@
+//! `clash render`: pictures of a scene at a pose (panorama, views, depth, LiDAR, top-down
+//! map), with `--pvp` the panoramic visual prompt and with `--hier` the topological map.
+
 use crate::dataset::ensure_builtin;
 use anyhow::{bail, Context, Result};
-use clash_core::{ActionConfig, Environment, Pose, SensorConfig, Vec3};
+use super::render_pvp::write_pvp;
+use super::render_topomap::draw_hierarchical;
+use clash_agent::WaypointKind;
+use clash_core::{ActionConfig, Environment, GeodesicOracle, Pose, SensorConfig, Vec3};
 use clash_world::{image_io, load_scene, SceneLibrary, WorldEnv};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -35,9 +41,9 @@ pub struct Args {
     /// this pose's predicted waypoints drawn as g1, g2, …, rear view masked, front outlined.
     #[arg(long)]
     pvp: bool,
-    /// Waypoint predictor of --pvp: lidar or learned.
-    #[arg(long, default_value = "lidar")]
-    waypoints: String,
+    /// Waypoint predictor of --pvp.
+    #[arg(long, value_enum, default_value_t = WaypointKind::Lidar)]
+    waypoints: WaypointKind,
 }
 
 fn parse_pose(s: &str) -> Result<Pose> {
@@ -171,7 +177,7 @@ pub fn run(a: Args) -> Result<()> {
         &a.out.join("topdown.png"),
     )?;
     if a.pvp {
-        write_pvp(&obs, &a.waypoints, a.pano_width, &a.out.join("pvp.png"))?;
+        write_pvp(&obs, a.waypoints, a.pano_width, &a.out.join("pvp.png"))?;
     }
     if a.hier {
         let id = a.episode.context("--hier needs --episode")?;
@@ -190,123 +196,6 @@ pub fn run(a: Args) -> Result<()> {
         pose.position.z,
         pose.heading_rad.to_degrees(),
         a.out.display()
-    );
-    Ok(())
-}
-
-/// The panoramic visual prompt of one observation, with its predicted waypoints as the
-/// candidates (the same drawing `clash eval --agent clash` sends to the large model).
-fn write_pvp(
-    obs: &clash_core::Observation,
-    waypoints: &str,
-    width: usize,
-    path: &std::path::Path,
-) -> Result<()> {
-    use clash_rlmr::pvp::{draw_pvp, encode_png, stitch, Marker, PvpConfig};
-    let mut predictor = clash_agent::make_predictor(waypoints, None)?;
-    let wps = predictor
-        .predict(obs)
-        .map_err(|e| anyhow::anyhow!("waypoint predictor {waypoints}: {e}"))?;
-    let markers: Vec<Marker> = wps
-        .iter()
-        .enumerate()
-        .map(|(i, w)| Marker {
-            id: format!("g{}", i + 1),
-            heading_rad: w.heading_rad,
-            distance_m: w.distance_m,
-        })
-        .collect();
-    let cfg = PvpConfig {
-        width_px: width,
-        ..PvpConfig::default()
-    };
-    let pano = stitch(
-        &obs.panorama,
-        SensorConfig::default().hfov_deg,
-        cfg.width_px,
-    )
-    .map_err(|e| anyhow::anyhow!("panoramic visual prompt: {e}"))?;
-    let png = encode_png(&draw_pvp(&pano, &markers, &cfg))
-        .map_err(|e| anyhow::anyhow!("panoramic visual prompt: {e}"))?;
-    std::fs::write(path, png).with_context(|| format!("writing {}", path.display()))?;
-    println!("panoramic visual prompt with {} candidates:", markers.len());
-    for m in &markers {
-        println!(
-            "  {}: {:.0}° {} at {:.2} m",
-            m.id,
-            m.heading_rad.to_degrees().abs(),
-            clash_rlmr::prompt::direction_words(m.heading_rad),
-            m.distance_m
-        );
-    }
-    println!("wrote {}", path.display());
-    Ok(())
-}
-
-/// Run the hierarchical oracle on one episode and draw its topological map.
-fn draw_hierarchical(
-    library: &Arc<SceneLibrary>,
-    world: &clash_world::World,
-    ep: &clash_core::Episode,
-    goal: Option<[f64; 2]>,
-    out: &std::path::Path,
-) -> Result<()> {
-    use clash_agent::hierarchical::{HierarchicalAgent, OracleHighLevel};
-    use clash_agent::Agent;
-    let mut env = WorldEnv::new(
-        library.clone(),
-        SensorConfig::default(),
-        ActionConfig::default(),
-    );
-    let mut rec = clash_eval::Recorder::start(&mut env, ep, ActionConfig::default().max_steps)?;
-    let mut agent = HierarchicalAgent::new(
-        "oracle-hier[lidar,map]",
-        clash_agent::make_predictor("lidar", None)?,
-        Box::new(OracleHighLevel::default()),
-        Box::new(clash_control::map::MapController::default()),
-    );
-    agent.run_episode(&mut rec, ep, 0)?;
-    let trace = rec.finish();
-    let map = agent.last_map.clone().unwrap_or_default();
-    let px = 40.0;
-    let mut img = image_io::top_down(world, None, &[], goal, px);
-    let mut lines = Vec::new();
-    for (a, nb) in &map.edges {
-        for b in nb.keys() {
-            if a < b {
-                if let (Some(p), Some(q)) = (map.nodes.get(a), map.nodes.get(b)) {
-                    lines.push((
-                        [p.position.x, p.position.z],
-                        [q.position.x, q.position.z],
-                        [90, 90, 90],
-                    ));
-                }
-            }
-        }
-    }
-    for w in trace.positions.windows(2) {
-        lines.push(([w[0][0], w[0][2]], [w[1][0], w[1][2]], [230, 120, 0]));
-    }
-    let mut discs: Vec<([f64; 2], f64, [u8; 3])> = map
-        .ghosts
-        .values()
-        .map(|g| ([g.position.x, g.position.z], 4.0, [240, 170, 40]))
-        .collect();
-    discs.extend(
-        map.nodes
-            .values()
-            .map(|n| ([n.position.x, n.position.z], 5.0, [30, 60, 220])),
-    );
-    image_io::overlay(&mut img, world, px, &lines, &discs);
-    image_io::save_top_down(img, &out.join("topomap.png"))?;
-    std::fs::write(out.join("topomap.json"), map.to_json())
-        .with_context(|| format!("writing {}", out.join("topomap.json").display()))?;
-    println!(
-        "hierarchical oracle: {} visited nodes, {} ghosts left, {} steps, final distance {:.2} m; wrote topomap.png and topomap.json",
-        map.nodes.len(),
-        map.ghosts.len(),
-        trace.steps,
-        trace.distances.last().copied().unwrap_or(f64::NAN)
     );
     Ok(())
 }

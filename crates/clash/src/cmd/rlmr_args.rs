@@ -1,8 +1,9 @@
 //! Command-line options of the large reasoner and the collaboration strategy (`--agent clash`).
 
 use anyhow::{bail, Context, Result};
-use clash_agent::ucm::{Strategy, TraceStep};
+use clash_agent::ucm::TraceStep;
 use clash_agent::RlmrSpec;
+use clash_ucm::{Strategy, StrategyKind};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -69,9 +70,9 @@ pub struct ReasonerArgs {
 /// When to ask, and on which candidates.
 #[derive(clap::Args, Clone, Debug)]
 pub struct StrategyArgs {
-    /// conformal (UCM), entropy, mc-dropout, rlmr (RLMR decides), arbiter, rsmp-only.
-    #[arg(long, default_value = "conformal")]
-    pub strategy: String,
+    /// When to ask the large model (conformal is the paper's UCM).
+    #[arg(long, value_enum, default_value_t = StrategyKind::Conformal)]
+    pub strategy: StrategyKind,
     /// Conformal threshold; default: from --epsilon and the checkpoint's calibration.json.
     #[arg(long)]
     pub tau: Option<f64>,
@@ -89,6 +90,13 @@ pub struct StrategyArgs {
     pub mc_samples: usize,
     #[arg(long, default_value_t = 0.75)]
     pub mc_agreement: f64,
+}
+
+/// `--calibration`, else the checkpoint's `calibration.json`.
+pub fn calibration_file(calibration: Option<&Path>, checkpoint: &Path) -> PathBuf {
+    calibration
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| checkpoint.join("calibration.json"))
 }
 
 /// τ for `epsilon` from a calibration file (`scores`: the calibration nonconformity scores).
@@ -125,34 +133,29 @@ impl StrategyArgs {
     /// The strategy named by `--strategy`; the conformal τ from `--tau`, or from `--epsilon`
     /// and the calibration file (default CHECKPOINT/calibration.json).
     pub fn strategy(&self, checkpoint: &Path) -> Result<Strategy> {
-        Ok(match self.strategy.as_str() {
-            "conformal" => Strategy::Conformal {
+        Ok(match self.strategy {
+            StrategyKind::Conformal => Strategy::Conformal {
                 tau: match self.tau {
                     Some(t) => t,
                     None => tau_from_file(&self.calibration_file(checkpoint), self.epsilon)?,
                 },
             },
-            "entropy" => self.entropy(),
-            "mc-dropout" => self.mc_dropout(),
-            "rlmr" => Strategy::RlmrDirect,
-            "arbiter" => Strategy::Arbiter,
-            "rsmp-only" => Strategy::RsmpOnly,
-            other => bail!(
-                "unknown --strategy `{other}` (known: conformal, entropy, mc-dropout, rlmr, arbiter, rsmp-only)"
-            ),
+            StrategyKind::Entropy => self.entropy(),
+            StrategyKind::McDropout => self.mc_dropout(),
+            StrategyKind::Rlmr => Strategy::RlmrDirect,
+            StrategyKind::Arbiter => Strategy::Arbiter,
+            StrategyKind::RsmpOnly => Strategy::RsmpOnly,
         })
     }
 
     pub fn calibration_file(&self, checkpoint: &Path) -> PathBuf {
-        self.calibration
-            .clone()
-            .unwrap_or_else(|| checkpoint.join("calibration.json"))
+        calibration_file(self.calibration.as_deref(), checkpoint)
     }
 
     pub fn entropy(&self) -> Strategy {
         Strategy::Entropy {
             threshold: self.entropy_threshold,
-            mass: 0.9,
+            mass: clash_ucm::ENTROPY_MASS,
         }
     }
 
@@ -176,8 +179,7 @@ impl ReasonerArgs {
             bail!("--rlmr-p and --rlmr-confidence must lie in [0, 1]");
         }
         let templates = match &self.rlmr_prompts {
-            Some(dir) => clash_rlmr::prompt::Templates::load(dir)
-                .map_err(|e| anyhow::anyhow!("--rlmr-prompts: {e}"))?,
+            Some(dir) => clash_rlmr::prompt::Templates::load(dir).context("--rlmr-prompts")?,
             None => Default::default(),
         };
         let client = clash_rlmr::client::ClientConfig {

@@ -3,9 +3,13 @@
 //! conformal prediction at several τ — each an evaluation run (resumable) on the same
 //! episodes, with SR, SPL and the share of decision steps that called the large model.
 
-use super::eval::{evaluate, set_threads, Args as EvalArgs, Evaluated};
-use super::rlmr_args::{tau_from_file, ReasonerArgs, RlmrArgs, StrategyArgs};
+use super::eval::set_threads;
+use super::rlmr_args::{calibration_file, tau_from_file, ReasonerArgs};
+use crate::job::{evaluate, EvalJob, Evaluated};
 use anyhow::{bail, Context, Result};
+use clash_agent::{AgentKind, AgentSpec, WaypointKind};
+use clash_control::ControllerKind;
+use clash_ucm::Strategy;
 use serde::Serialize;
 use std::path::PathBuf;
 
@@ -38,10 +42,10 @@ pub struct UcmArgs {
     /// RSMP checkpoint folder (default: the shipped models/rsmp-tiny).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
-    #[arg(long, default_value = "lidar")]
-    waypoints: String,
-    #[arg(long, default_value = "map")]
-    controller: String,
+    #[arg(long, value_enum, default_value_t = WaypointKind::Lidar)]
+    waypoints: WaypointKind,
+    #[arg(long, value_enum, default_value_t = ControllerKind::Map)]
+    controller: ControllerKind,
     /// Rows to run, comma-separated, from rsmp, rlmr, arbiter, entropy, mc-dropout, conformal.
     #[arg(
         long,
@@ -105,22 +109,10 @@ pub struct StudyRow {
 struct Planned {
     method: String,
     slug: String,
-    agent: &'static str,
-    strategy: StrategyArgs,
+    agent: AgentKind,
+    strategy: Strategy,
     tau: Option<f64>,
     epsilon: Option<f64>,
-}
-
-fn strategy_args(a: &UcmArgs, name: &str, tau: Option<f64>) -> StrategyArgs {
-    StrategyArgs {
-        strategy: name.to_string(),
-        tau,
-        epsilon: 0.1,
-        calibration: a.calibration.clone(),
-        entropy_threshold: a.entropy_threshold,
-        mc_samples: a.mc_samples,
-        mc_agreement: a.mc_agreement,
-    }
 }
 
 fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Planned>> {
@@ -153,8 +145,8 @@ fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Planned>> {
         row(
             "RSMP alone".into(),
             "rsmp".into(),
-            "rsmp",
-            strategy_args(a, "rsmp-only", None),
+            AgentKind::Rsmp,
+            Strategy::RsmpOnly,
             None,
             None,
         );
@@ -163,8 +155,8 @@ fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Planned>> {
         row(
             "RLMR decides directly".into(),
             "rlmr-direct".into(),
-            "clash",
-            strategy_args(a, "rlmr", None),
+            AgentKind::Clash,
+            Strategy::RlmrDirect,
             None,
             None,
         );
@@ -173,8 +165,8 @@ fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Planned>> {
         row(
             "Additional VLM decides".into(),
             "arbiter".into(),
-            "clash",
-            strategy_args(a, "arbiter", None),
+            AgentKind::Clash,
+            Strategy::Arbiter,
             None,
             None,
         );
@@ -183,8 +175,11 @@ fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Planned>> {
         row(
             format!("UCM (entropy > {})", a.entropy_threshold),
             format!("entropy-{}", a.entropy_threshold),
-            "clash",
-            strategy_args(a, "entropy", None),
+            AgentKind::Clash,
+            Strategy::Entropy {
+                threshold: a.entropy_threshold,
+                mass: clash_ucm::ENTROPY_MASS,
+            },
             None,
             None,
         );
@@ -196,14 +191,17 @@ fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Planned>> {
                 a.mc_samples, a.mc_agreement
             ),
             format!("mc-dropout-{}-{}", a.mc_samples, a.mc_agreement),
-            "clash",
-            strategy_args(a, "mc-dropout", None),
+            AgentKind::Clash,
+            Strategy::McDropout {
+                samples: a.mc_samples,
+                agreement: a.mc_agreement,
+            },
             None,
             None,
         );
     }
     if want("conformal") {
-        let cal = strategy_args(a, "conformal", None).calibration_file(checkpoint);
+        let cal = calibration_file(a.calibration.as_deref(), checkpoint);
         let mut taus: Vec<(f64, Option<f64>)> = Vec::new();
         for &e in &a.epsilons {
             taus.push((tau_from_file(&cal, e)?, Some(e)));
@@ -220,8 +218,8 @@ fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Planned>> {
             row(
                 method,
                 format!("conformal-tau{t:.4}"),
-                "clash",
-                strategy_args(a, "conformal", Some(t)),
+                AgentKind::Clash,
+                Strategy::Conformal { tau: t },
                 Some(t),
                 e,
             );
@@ -233,28 +231,31 @@ fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Planned>> {
     Ok(out)
 }
 
-fn eval_args(a: &UcmArgs, p: &Planned) -> EvalArgs {
-    EvalArgs {
+/// The run of one row: the same episodes, parts and reasoner for every row.
+fn job(a: &UcmArgs, p: &Planned) -> Result<EvalJob> {
+    let mut agent = AgentSpec::new(p.agent);
+    agent.waypoints = a.waypoints;
+    agent.controller = a.controller;
+    agent.checkpoint = a.checkpoint.clone();
+    agent.success_distance_m = a.success_distance;
+    let mut reasoner_options = std::collections::BTreeMap::new();
+    if p.agent == AgentKind::Clash {
+        agent.rlmr = a.reasoner.spec(p.strategy.clone())?;
+        a.reasoner.options(&mut reasoner_options);
+    }
+    Ok(EvalJob {
         data: a.data.clone(),
         split: a.split.clone(),
-        agent: p.agent.to_string(),
-        waypoints: a.waypoints.clone(),
-        controller: a.controller.clone(),
-        waypoint_checkpoint: None,
-        checkpoint: a.checkpoint.clone(),
+        agent,
+        reasoner_options,
+        record_calls: a.reasoner.rlmr_record,
         limit: Some(a.limit),
         shard: None,
         out: a.out.join(&p.slug),
-        success_distance: a.success_distance,
         max_steps: 500,
         seed: a.seed,
-        no_sliding: false,
-        threads: None,
-        rlmr: RlmrArgs {
-            reasoner: a.reasoner.clone(),
-            strategy: p.strategy.clone(),
-        },
-    }
+        sliding: true,
+    })
 }
 
 fn row_of(index: usize, p: &Planned, reasoner: &str, run: PathBuf, e: &Evaluated) -> StudyRow {
@@ -266,7 +267,7 @@ fn row_of(index: usize, p: &Planned, reasoner: &str, run: PathBuf, e: &Evaluated
     StudyRow {
         index,
         method: p.method.clone(),
-        reasoner: if p.agent == "rsmp" {
+        reasoner: if p.agent == AgentKind::Rsmp {
             "–".into()
         } else {
             reasoner.to_string()
@@ -329,9 +330,10 @@ fn ucm(a: UcmArgs) -> Result<()> {
     // The reasoner's table name, from the same spec the runs use.
     let reasoner = a
         .reasoner
-        .spec(clash_agent::ucm::Strategy::RsmpOnly)?
-        .reasoner(a.success_distance)
-        .name();
+        .spec(Strategy::RsmpOnly)?
+        .reasoner(a.success_distance);
+    let privileged = reasoner.privileged();
+    let reasoner = reasoner.name();
     let mut rows = Vec::new();
     for (i, p) in planned.iter().enumerate() {
         eprintln!(
@@ -343,11 +345,11 @@ fn ucm(a: UcmArgs) -> Result<()> {
             a.split,
             a.out.join(&p.slug).display()
         );
-        let args = eval_args(&a, p);
-        let e = evaluate(&args, true).with_context(|| format!("row `{}`", p.method))?;
-        e.check_failures(&args.out)
+        let job = job(&a, p)?;
+        let e = evaluate(&job, true).with_context(|| format!("row `{}`", p.method))?;
+        e.check_failures(&job.out)
             .with_context(|| format!("row `{}`", p.method))?;
-        let r = row_of(i + 1, p, &reasoner, args.out.clone(), &e);
+        let r = row_of(i + 1, p, &reasoner, job.out.clone(), &e);
         eprintln!(
             "    SR {:.1} SPL {:.1} call rate {:.1} % ({} episodes run now, {:.0} s)",
             100.0 * r.sr.unwrap_or(0.0),
@@ -358,7 +360,6 @@ fn ucm(a: UcmArgs) -> Result<()> {
         );
         rows.push(r);
     }
-    let privileged = reasoner.starts_with("simulated");
     let mut md = table(&rows, &a.split);
     if privileged {
         md.push_str(&format!(

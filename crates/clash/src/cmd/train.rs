@@ -2,19 +2,15 @@
 //! built-in world.
 
 use crate::dataset::ensure_builtin;
-use crate::progress::bar;
-use anyhow::{bail, Context, Result};
-use clash_core::{ActionConfig, Environment, SensorConfig};
+use crate::progress::{bar, Bars};
+use anyhow::Result;
 use clash_cwp::predictor::{save_checkpoint, CheckpointConfig};
-use clash_cwp::targets::{target_heatmap, target_waypoints, CoverageAcc};
 use clash_cwp::train::{evaluate_loss, train, Sample, TrainConfig};
 use clash_cwp::{CwpConfig, LearnedWaypointPredictor};
+use clash_train::scenes::scene_names;
+use clash_train::waypoints::{coverage, make_samples, Posed};
 use clash_waypoints::heatmap::NmsConfig;
-use clash_waypoints::lidar::LidarWaypointPredictor;
-use clash_waypoints::Waypoint;
-use clash_world::{SceneLibrary, WorldEnv};
-use rand::SeedableRng;
-use rayon::prelude::*;
+use clash_world::SceneLibrary;
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -50,81 +46,6 @@ pub struct WaypointArgs {
     seed: u64,
 }
 
-/// One pose with its panorama depth features and target waypoints.
-struct Posed {
-    sample: Option<Sample>,
-    obs: clash_core::Observation,
-    targets: Vec<Waypoint>,
-}
-
-pub(crate) fn scene_names(data: &std::path::Path, prefix: &str) -> Result<Vec<String>> {
-    let mut names: Vec<String> = std::fs::read_dir(data.join("scenes"))
-        .with_context(|| format!("reading {}", data.join("scenes").display()))?
-        .flatten()
-        .filter_map(|e| {
-            e.file_name()
-                .to_str()
-                .and_then(|n| n.strip_suffix(".json"))
-                .map(str::to_string)
-        })
-        .filter(|n| n.starts_with(prefix))
-        .collect();
-    names.sort();
-    if names.is_empty() {
-        bail!("no `{prefix}*` scenes in {}", data.join("scenes").display());
-    }
-    Ok(names)
-}
-
-/// Random navigable poses in `scenes`, rendered (depth only, `depth_px`²) with targets.
-fn make_samples(
-    lib: &Arc<SceneLibrary>,
-    scenes: &[String],
-    n: usize,
-    seed: u64,
-    cfg: &CwpConfig,
-    depth_px: usize,
-    what: &str,
-) -> Result<Vec<Posed>> {
-    let lidar = LidarWaypointPredictor::new(Default::default())?;
-    let pb = bar(n, what);
-    let out: Vec<Result<Posed>> = (0..n)
-        .into_par_iter()
-        .map(|k| {
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
-                seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
-            );
-            let name = &scenes[k % scenes.len()];
-            let world = lib.get(name)?;
-            let sensors = SensorConfig {
-                rgb: false,
-                depth_size_px: depth_px,
-                ..Default::default()
-            };
-            let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
-            let pose = world.random_free_pose(&mut rng, 0.05);
-            env.place(name, pose)?;
-            let obs = env.observe_parts(true, false)?;
-            let targets = target_waypoints(&mut env, &lidar, 3.0)?;
-            let features = clash_cwp::features::depth_features(
-                &obs.panorama,
-                cfg.views,
-                cfg.depth_grid,
-                cfg.depth_max_m,
-            )?;
-            let sample = target_heatmap(&targets).map(|target| Sample { features, target });
-            pb.inc(1);
-            Ok(Posed {
-                sample,
-                obs,
-                targets,
-            })
-        })
-        .collect();
-    pb.finish_and_clear();
-    out.into_iter().collect()
-}
-
 pub fn run(c: Command) -> Result<()> {
     match c {
         Command::Waypoints(a) => waypoints(a),
@@ -142,6 +63,7 @@ fn waypoints(a: WaypointArgs) -> Result<()> {
     let t0 = std::time::Instant::now();
     let train_scenes = scene_names(&data, "train-")?;
     let val_scenes = scene_names(&data, "val_unseen-")?;
+    let bars = Bars::default();
     let train_set: Vec<Sample> = make_samples(
         &lib,
         &train_scenes,
@@ -150,6 +72,7 @@ fn waypoints(a: WaypointArgs) -> Result<()> {
         &cfg,
         64,
         "train poses",
+        &bars,
     )?
     .into_iter()
     .filter_map(|p| p.sample)
@@ -162,6 +85,7 @@ fn waypoints(a: WaypointArgs) -> Result<()> {
         &cfg,
         256,
         "val poses",
+        &bars,
     )?;
     let val_set: Vec<Sample> = val.iter().filter_map(|p| p.sample.clone()).collect();
     println!(
@@ -211,25 +135,7 @@ fn waypoints(a: WaypointArgs) -> Result<()> {
 }
 
 fn coverage_table(learned: &LearnedWaypointPredictor, val: &[Posed]) -> Result<String> {
-    let mut acc_l = CoverageAcc::default();
-    let mut acc_r = CoverageAcc::default();
-    for p in val {
-        let pred = learned.predict_waypoints(&p.obs)?;
-        acc_l.add(&pred, &p.targets, 0.5);
-        // A blind baseline: five waypoints 1.5 m away every 72°, whatever the agent sees.
-        let ring: Vec<Waypoint> = (0..5)
-            .map(|k| {
-                Waypoint::from_polar(
-                    &p.obs.pose,
-                    1.5,
-                    k as f64 * std::f64::consts::TAU / 5.0,
-                    0.2,
-                )
-            })
-            .collect();
-        acc_r.add(&ring, &p.targets, 0.5);
-    }
-    let (l, r) = (acc_l.finish(), acc_r.finish());
+    let (l, r) = coverage(learned, val)?;
     let row = |name: &str, c: &clash_cwp::targets::Coverage| {
         format!(
             "| {name} | {} | {:.3} | {:.3} | {:.2} | {:.2} | {:.3} |\n",
@@ -280,6 +186,7 @@ pub fn eval_waypoints(a: EvalWaypointArgs) -> Result<()> {
         &learned.model.config,
         256,
         "val poses",
+        &Bars::default(),
     )?;
     println!(
         "checkpoint {}\n\n{}",

@@ -1,0 +1,113 @@
+//! UCM's calibration (paper Sec. UCM, Eq. 9–10): RSMP runs on a calibration split (the
+//! paper: 50 % of train) while the teacher acts; each decision step's candidate
+//! probabilities and the index of the teacher's (true) action form one record. τ is the
+//! split conformal quantile of the scores `1 − p(true)`, checked for coverage on held-out
+//! steps.
+
+use crate::rollouts::rollouts;
+use crate::{Progress, TrainError};
+use clash_agent::rsmp::{CalibrationRecord, RsmpMode};
+use clash_core::{Episode, SensorConfig};
+use clash_world::SceneLibrary;
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
+/// The calibration episodes: a seeded random `fraction` of the split, in file order.
+pub fn calibration_episodes(episodes: &[Episode], fraction: f64, seed: u64) -> Vec<Episode> {
+    let mut idx: Vec<usize> = (0..episodes.len()).collect();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xCA11_B4A7);
+    rand::seq::SliceRandom::shuffle(idx.as_mut_slice(), &mut rng);
+    let n = ((episodes.len() as f64) * fraction.clamp(0.0, 1.0)).round() as usize;
+    let mut pick: Vec<usize> = idx.into_iter().take(n).collect();
+    pick.sort();
+    pick.into_iter().map(|i| episodes[i].clone()).collect()
+}
+
+/// Run RSMP with the teacher acting and return the records, ordered by episode and step.
+pub fn collect_records(
+    planner: &Arc<clash_rsmp::Planner>,
+    lib: &Arc<SceneLibrary>,
+    episodes: &[Episode],
+    success_distance: f64,
+    progress: &dyn Progress,
+) -> Result<Vec<CalibrationRecord>, TrainError> {
+    let mut records = rollouts(
+        planner,
+        lib,
+        SensorConfig::default(),
+        episodes,
+        RsmpMode::Calibrate,
+        success_distance,
+        "calibration",
+        progress,
+    )?
+    .records;
+    records.sort_by_key(|r| (r.episode_id, r.step));
+    Ok(records)
+}
+
+/// Share of records whose RSMP argmax is the teacher's action.
+pub fn top1_rate(records: &[CalibrationRecord]) -> f64 {
+    let top1 = records
+        .iter()
+        .filter(|r| {
+            let best = r
+                .probs
+                .iter()
+                .enumerate()
+                .max_by(|x, y| x.1.total_cmp(y.1))
+                .map(|x| x.0);
+            best == Some(r.true_index)
+        })
+        .count();
+    top1 as f64 / records.len().max(1) as f64
+}
+
+/// The nonconformity scores `1 − p(true)` of the records, sorted.
+pub fn scores(records: &[CalibrationRecord]) -> Vec<f64> {
+    let mut scores: Vec<f64> = records
+        .iter()
+        .map(|r| 1.0 - r.probs.get(r.true_index).copied().unwrap_or(0.0))
+        .map(|s| s.clamp(0.0, 1.0))
+        .collect();
+    scores.sort_by(f64::total_cmp);
+    scores
+}
+
+/// τ for `epsilon` and how it does on held-out records.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Threshold {
+    pub calibration: clash_ucm::Calibration,
+    pub heldout_steps: usize,
+    /// Share of held-out steps whose teacher action is in the set.
+    pub heldout_coverage: f64,
+    pub mean_set_size: f64,
+    /// Share of held-out steps with a set of one (UCM acts without asking).
+    pub singleton_rate: f64,
+}
+
+/// Split conformal τ from `scores` at `epsilon`, checked on `held`.
+pub fn threshold(
+    scores: &[f64],
+    epsilon: f64,
+    held: &[CalibrationRecord],
+) -> Result<Threshold, TrainError> {
+    let cal = clash_ucm::calibrate(scores, epsilon)?;
+    let (coverage, mean_size, n_held) = clash_ucm::evaluate(
+        held.iter().map(|r| (r.probs.as_slice(), r.true_index)),
+        cal.tau,
+    );
+    let singleton = held
+        .iter()
+        .filter(|r| clash_ucm::prediction_set(&r.probs, cal.tau).len() == 1)
+        .count() as f64
+        / held.len().max(1) as f64;
+    Ok(Threshold {
+        calibration: cal,
+        heldout_steps: n_held,
+        heldout_coverage: coverage,
+        mean_set_size: mean_size,
+        singleton_rate: singleton,
+    })
+}

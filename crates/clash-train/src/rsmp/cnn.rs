@@ -1,0 +1,210 @@
+//! Stage 2 of RSMP training: the view CNN, trained on renders of the train scenes with the
+//! room type and object categories each view shows (paper Sec. RSMP b, the built-in
+//! default's `F_V`).
+
+use super::labels::{view_labels, ROOM_CLASSES};
+use super::RsmpTrainConfig;
+use crate::scenes::scene_names;
+use crate::{Progress, TrainError};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use clash_core::{ActionConfig, SensorConfig};
+use clash_rsmp::checkpoint::PlannerFiles;
+use clash_rsmp::visual::{bce_with_logits, downsample_rgb, ViewCnn, VisualConfig, CNN_PX};
+use clash_world::{SceneLibrary, WorldEnv};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use std::path::Path;
+use std::sync::Arc;
+
+/// One rendered view: CNN input pixels, category labels, room class, pooled depth.
+type ViewRow = (Vec<f32>, Vec<f32>, usize, Vec<f32>);
+
+/// View features and room labels of the CNN's training renders, kept for the dictionaries.
+pub type ViewsForDicts = (Vec<f32>, Vec<usize>);
+
+/// Render `n` random panoramas of `names` with their labels.
+fn render(
+    lib: &Arc<SceneLibrary>,
+    visual: VisualConfig,
+    names: &[String],
+    n: usize,
+    seed: u64,
+    what: &str,
+    progress: &dyn Progress,
+) -> Result<Vec<ViewRow>, TrainError> {
+    let sensors = SensorConfig::default();
+    progress.begin(what, n);
+    let out: Vec<Result<Vec<ViewRow>, TrainError>> = (0..n)
+        .into_par_iter()
+        .map(|k| {
+            let mut rng =
+                ChaCha8Rng::seed_from_u64(seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            let name = &names[k % names.len()];
+            let world = lib.get(name)?;
+            let pose = world.random_free_pose(&mut rng, 0.05);
+            let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
+            env.place(name, pose)?;
+            let pano = env.render_panorama()?;
+            let depth = clash_cwp::features::depth_features(
+                &pano,
+                pano.views.len(),
+                visual.depth_grid,
+                visual.depth_max_m,
+            )?;
+            let g2 = visual.depth_grid * visual.depth_grid;
+            let mut rows = Vec::new();
+            for (i, v) in pano.views.iter().enumerate() {
+                let (Some(rgb), Some(d)) = (&v.rgb, &v.depth) else {
+                    return Err(TrainError::NoRgbd {
+                        scene: name.clone(),
+                    });
+                };
+                let (room, cats) =
+                    view_labels(&world.scene, &pose, v.heading_rad, sensors.hfov_deg, d);
+                rows.push((
+                    downsample_rgb(rgb)?,
+                    cats,
+                    room,
+                    depth[i * g2..(i + 1) * g2].to_vec(),
+                ));
+            }
+            progress.advance(1);
+            Ok(rows)
+        })
+        .collect();
+    progress.end();
+    Ok(out
+        .into_iter()
+        .collect::<Result<Vec<_>, _>>()?
+        .into_iter()
+        .flatten()
+        .collect())
+}
+
+/// Train the view CNN, write `OUT/cnn.safetensors`, report its held-out accuracy, and return
+/// it with the raw view features of its training renders (for the visual dictionaries).
+pub fn train_cnn(
+    cfg: &RsmpTrainConfig,
+    data: &Path,
+    out: &Path,
+    lib: &Arc<SceneLibrary>,
+    visual: VisualConfig,
+    progress: &dyn Progress,
+) -> Result<(ViewCnn, ViewsForDicts), TrainError> {
+    let scenes = scene_names(data, "train-")?;
+    let val_scenes = scene_names(data, "val_unseen-")?;
+    let train_rows = render(
+        lib,
+        visual,
+        &scenes,
+        cfg.cnn_panoramas,
+        cfg.seed,
+        "cnn renders",
+        progress,
+    )?;
+    let val_rows = render(
+        lib,
+        visual,
+        &val_scenes,
+        (cfg.cnn_panoramas / 10).max(20),
+        cfg.seed ^ 0xBEEF,
+        "cnn val",
+        progress,
+    )?;
+    let dev = Device::Cpu;
+    let varmap = VarMap::new();
+    let cnn = ViewCnn::new(visual, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
+    let mut opt = AdamW::new(
+        varmap.all_vars(),
+        ParamsAdamW {
+            lr: 2e-3,
+            weight_decay: 1e-4,
+            ..Default::default()
+        },
+    )?;
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xC11);
+    let ncat = visual.categories;
+    let tensors = |rows: &[&ViewRow]| -> Result<(Tensor, Tensor, Tensor), TrainError> {
+        let n = rows.len();
+        let x: Vec<f32> = rows.iter().flat_map(|r| r.0.iter().copied()).collect();
+        let c: Vec<f32> = rows.iter().flat_map(|r| r.1.iter().copied()).collect();
+        let room: Vec<u32> = rows.iter().map(|r| r.2 as u32).collect();
+        Ok((
+            Tensor::from_vec(x, (n, 3, CNN_PX, CNN_PX), &dev)?,
+            Tensor::from_vec(c, (n, ncat), &dev)?,
+            Tensor::from_vec(room, n, &dev)?,
+        ))
+    };
+    progress.begin("view cnn", cfg.cnn_steps);
+    let mut ema: Option<f32> = None;
+    for step in 0..cfg.cnn_steps {
+        let rows: Vec<_> = (0..128)
+            .map(|_| &train_rows[rng.gen_range(0..train_rows.len())])
+            .collect();
+        let (x, c, room) = tensors(&rows)?;
+        let f = cnn.forward(&x)?;
+        let (rl, cl) = cnn.heads(&f)?;
+        let loss =
+            (candle_nn::loss::cross_entropy(&rl, &room)? + (bce_with_logits(&cl, &c)? * 4.0)?)?;
+        opt.backward_step(&loss)?;
+        let l = loss.to_scalar::<f32>()?;
+        let e = ema.map_or(l, |e| 0.98 * e + 0.02 * l);
+        ema = Some(e);
+        progress.advance(1);
+        if step % 10 == 0 {
+            progress.status(&format!("loss {e:.3}"));
+        }
+    }
+    progress.end();
+    // Held-out accuracy on val_unseen renders, against the majority-class baseline.
+    let rows: Vec<_> = val_rows.iter().collect();
+    let (x, c, room) = tensors(&rows)?;
+    let (rl, cl) = cnn.heads(&cnn.forward(&x)?)?;
+    let pred = rl.argmax(1)?.to_vec1::<u32>()?;
+    let truth = room.to_vec1::<u32>()?;
+    let acc =
+        pred.iter().zip(&truth).filter(|(p, t)| p == t).count() as f64 / truth.len().max(1) as f64;
+    let mut counts = [0usize; ROOM_CLASSES];
+    for r in &train_rows {
+        counts[r.2] += 1;
+    }
+    let major = counts
+        .iter()
+        .enumerate()
+        .max_by_key(|c| c.1)
+        .map(|c| c.0)
+        .unwrap_or(0) as u32;
+    let base = truth.iter().filter(|&&t| t == major).count() as f64 / truth.len().max(1) as f64;
+    let cat_pred = cl.ge(0.0)?.to_dtype(DType::F32)?;
+    let cat_acc = cat_pred
+        .eq(&c)?
+        .to_dtype(DType::F32)?
+        .mean_all()?
+        .to_scalar::<f32>()?;
+    let cat_base = c
+        .eq(0.0)?
+        .to_dtype(DType::F32)?
+        .mean_all()?
+        .to_scalar::<f32>()?;
+    progress.report(&format!(
+        "view cnn: {} train views; val_unseen room accuracy {acc:.3} (majority class {base:.3}), category accuracy {cat_acc:.3} (all-absent {cat_base:.3})",
+        train_rows.len()
+    ));
+    varmap.save(out.join(PlannerFiles::CNN))?;
+    // Raw view features of the training renders, for the visual dictionaries.
+    let mut feats = Vec::new();
+    let mut rooms = Vec::new();
+    for chunk in train_rows.chunks(256) {
+        let rows: Vec<_> = chunk.iter().collect();
+        let (x, _, _) = tensors(&rows)?;
+        let f = cnn.forward(&x)?.to_vec2::<f32>()?;
+        for (r, f) in chunk.iter().zip(f) {
+            feats.extend(f);
+            feats.extend(&r.3);
+            rooms.push(r.2);
+        }
+    }
+    Ok((cnn, (feats, rooms)))
+}

@@ -1,0 +1,205 @@
+//! One evaluation run on the built-in world, described by typed settings: `clash eval` builds
+//! it from its arguments, `clash study` from each row of its table. It wires the dataset, the
+//! world, the agent and the runner of `clash-eval` together and records every setting that
+//! changes results in `run.json`, so a resume cannot mix them.
+
+use crate::dataset::ensure_builtin;
+use crate::progress::bar;
+use anyhow::{bail, Context, Result};
+use clash_agent::{make_agent, AgentSpec, WaypointKind};
+use clash_core::{ActionConfig, CoreError, Environment, SensorConfig};
+use clash_data::Dataset;
+use clash_eval::runner::shard;
+use clash_eval::{run_eval, EvalSpec, RunManifest};
+use clash_world::{SceneLibrary, WorldEnv};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+
+/// Everything one run needs.
+pub struct EvalJob {
+    /// Dataset directory in the R2R-CE layout; the built-in default when `None`.
+    pub data: Option<PathBuf>,
+    pub split: String,
+    pub agent: AgentSpec,
+    /// The reasoner's settings that change results (`--agent clash`), for `run.json`.
+    pub reasoner_options: BTreeMap<String, String>,
+    /// Record every large-model call for `clash export sft`.
+    pub record_calls: bool,
+    /// Only the first N episodes of the split, in file order.
+    pub limit: Option<usize>,
+    /// Slice `i` of `n` of the (limited) episode list.
+    pub shard: Option<(usize, usize)>,
+    pub out: PathBuf,
+    pub max_steps: usize,
+    pub seed: u64,
+    pub sliding: bool,
+}
+
+/// What one evaluation did.
+pub struct Evaluated {
+    pub summary: clash_eval::Summary,
+    pub ran: usize,
+    pub already_done: usize,
+    pub wall_time_s: f64,
+    /// Episodes that failed, with their errors (not written; a rerun retries them).
+    pub failed: Vec<(u64, String)>,
+}
+
+impl Evaluated {
+    /// An error naming the failed episodes, if any (after the others are written).
+    pub fn check_failures(&self, out: &std::path::Path) -> Result<()> {
+        if self.failed.is_empty() {
+            return Ok(());
+        }
+        for (id, e) in self.failed.iter().take(10) {
+            eprintln!("episode {id} failed: {e}");
+        }
+        bail!(
+            "{} episodes of {} failed (not written; rerun the same command to retry them)",
+            self.failed.len(),
+            out.display()
+        );
+    }
+}
+
+impl EvalJob {
+    /// The settings `run.json` keeps beyond the manifest's own fields.
+    fn options(&self) -> Result<BTreeMap<String, String>> {
+        let a = &self.agent;
+        let mut o = BTreeMap::new();
+        if a.kind.is_hierarchical() {
+            o.insert("waypoints".to_string(), a.waypoints.to_string());
+            o.insert("controller".to_string(), a.controller.to_string());
+            if a.waypoints == WaypointKind::Learned {
+                let ckpt = a
+                    .waypoint_checkpoint
+                    .clone()
+                    .unwrap_or_else(clash_agent::default_cwp_checkpoint);
+                o.insert(
+                    "waypoint_checkpoint".to_string(),
+                    ckpt.display().to_string(),
+                );
+            }
+        }
+        if a.kind.uses_planner() {
+            let ckpt = a.planner_dir();
+            o.insert("checkpoint".to_string(), ckpt.display().to_string());
+            let name = ckpt
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            o.insert("planner".to_string(), name);
+        }
+        if !self.sliding {
+            o.insert("sliding".to_string(), "off".to_string());
+        }
+        if a.kind == clash_agent::AgentKind::Clash {
+            o.extend(self.reasoner_options.clone());
+            o.insert("strategy".to_string(), a.rlmr.strategy.label());
+            // The label rounds τ; resuming must not mix runs whose τ differs beyond it.
+            o.insert(
+                "strategy_spec".to_string(),
+                serde_json::to_string(&a.rlmr.strategy)?,
+            );
+        }
+        Ok(o)
+    }
+}
+
+/// Run (or resume) one evaluation into `job.out`; failed episodes are listed in the result
+/// (the others are written). With `progress`, a bar on stderr.
+pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
+    let mut agent_spec = job.agent.clone();
+    let is_clash = agent_spec.kind == clash_agent::AgentKind::Clash;
+    let trace = Arc::new(Mutex::new(Vec::new()));
+    if is_clash {
+        agent_spec.rlmr.trace = Some(trace.clone());
+        if job.record_calls {
+            std::fs::create_dir_all(&job.out)
+                .with_context(|| format!("creating {}", job.out.display()))?;
+            agent_spec.rlmr.recorder = Some(Arc::new(clash_rlmr::record::CallRecorder::new(
+                &job.out,
+                agent_spec.rlmr.templates.clone(),
+            )?));
+        }
+    }
+    make_agent(&agent_spec)?;
+    let data_dir = match &job.data {
+        Some(d) => d.clone(),
+        None => ensure_builtin()?,
+    };
+    let ds = Dataset::new(&data_dir);
+    let split = ds.split(&job.split)?;
+    let gt = ds.gt(&job.split)?;
+    if let Some(e) = split.episodes.first() {
+        if !e.scene_id.starts_with("clash/") {
+            bail!(
+                "split {} refers to scenes like `{}`, which the built-in world cannot load: run it through a Habitat bridge with the Matterport scenes",
+                job.split,
+                e.scene_id
+            );
+        }
+    }
+    let mut episodes = split.episodes;
+    if let Some(n) = job.limit {
+        episodes.truncate(n);
+    }
+    let episodes = match job.shard {
+        Some((i, n)) => shard(&episodes, i, n).to_vec(),
+        None => episodes,
+    };
+    let nav = clash_world::nav::NavConfig {
+        allow_sliding: job.sliding,
+        ..Default::default()
+    };
+    let library = Arc::new(SceneLibrary::new(data_dir.join("scenes"), nav));
+    let actions = ActionConfig {
+        max_steps: job.max_steps,
+        ..Default::default()
+    };
+    // Sensors render only when asked (observe_parts); RGB is off unless a part reads it.
+    let sensors = SensorConfig {
+        rgb: agent_spec.needs_rgb(),
+        ..SensorConfig::default()
+    };
+    let manifest = RunManifest {
+        split: job.split.clone(),
+        agent: agent_spec.kind.to_string(),
+        data: data_dir.display().to_string(),
+        limit: job.limit,
+        shard: job.shard,
+        success_distance: agent_spec.success_distance_m,
+        max_steps: job.max_steps,
+        seed: job.seed,
+        options: job.options()?,
+    };
+    let spec = EvalSpec {
+        manifest,
+        out_dir: job.out.clone(),
+        episodes: &episodes,
+        gt: gt.as_ref(),
+    };
+    let pb = if progress {
+        bar(episodes.len(), "episodes")
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    let make_env = || -> Result<Box<dyn Environment>, CoreError> {
+        Ok(Box::new(WorldEnv::new(library.clone(), sensors, actions)))
+    };
+    let outcome = run_eval(&spec, &make_env, &|| make_agent(&agent_spec), &|done, _| {
+        pb.set_position(done as u64)
+    })?;
+    pb.finish_and_clear();
+    if is_clash {
+        crate::cmd::rlmr_args::append_trace(&job.out.join("trace.jsonl"), &trace)?;
+    }
+    Ok(Evaluated {
+        already_done: episodes.len() - outcome.ran - outcome.failed.len(),
+        summary: outcome.summary,
+        ran: outcome.ran,
+        wall_time_s: outcome.wall_time_s,
+        failed: outcome.failed,
+    })
+}
