@@ -1,5 +1,6 @@
 pub mod bench;
 pub mod bench_rsmp;
+pub mod bench_waypoints;
 pub mod calibrate;
 pub mod data;
 pub mod eval;
@@ -10,5 +11,7 @@ pub mod render_pvp;
 pub mod render_topomap;
 pub mod rlmr_args;
 pub mod study;
+pub mod study_plan;
+pub mod study_table;
 pub mod train;
 pub mod train_rsmp;

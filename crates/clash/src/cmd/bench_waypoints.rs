@@ -1,0 +1,150 @@
+//! `clash bench waypoints`: the LiDAR predictor per scan, against scikit-learn's K-means on
+//! the same points when `python3` has it.
+
+use super::bench::percentile;
+use anyhow::Result;
+use clash_core::{ActionConfig, Pose, SensorConfig, Vec3};
+use clash_world::house::{generate_house, HouseConfig};
+use clash_world::{SceneLibrary, WorldEnv};
+use std::sync::Arc;
+use std::time::Instant;
+
+pub(crate) fn waypoints(json: bool, scans: usize, no_python: bool) -> Result<()> {
+    use clash_waypoints::lidar::{kmeans, LidarConfig, LidarWaypointPredictor};
+    let cfg = LidarConfig::default();
+    let pred = LidarWaypointPredictor::new(cfg)?;
+    let houses: Vec<_> = (0..5)
+        .map(|s| generate_house(&format!("bench-{s}"), 100 + s, &HouseConfig::default()))
+        .collect();
+    let names: Vec<String> = houses.iter().map(|h| h.name.clone()).collect();
+    let lib = Arc::new(SceneLibrary::from_scenes(houses, Default::default()));
+    let mut full = Vec::new();
+    let mut km = Vec::new();
+    let mut km_same = Vec::new();
+    let mut sets: Vec<Vec<[f64; 2]>> = Vec::new();
+    let mut k: u64 = 1;
+    let mut rnd = || {
+        k = k
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (k >> 11) as f64 / (1u64 << 53) as f64
+    };
+    while full.len() < scans {
+        let name = &names[full.len() % names.len()];
+        let world = lib.get(name)?;
+        let fp = world.scene.footprint;
+        let p = glam::DVec2::new(
+            fp.min[0] + rnd() * fp.width(),
+            fp.min[1] + rnd() * fp.depth(),
+        );
+        if !world.nav.is_navigable(p) {
+            continue;
+        }
+        let pose = Pose::new(Vec3::new(p.x, 0.0, p.y), rnd() * std::f64::consts::TAU);
+        let mut env = WorldEnv::new(
+            lib.clone(),
+            SensorConfig::default(),
+            ActionConfig::default(),
+        );
+        env.place(name, pose)?;
+        let scan = env.render_lidar()?;
+        let t = Instant::now();
+        let out = pred.predict(&scan, &pose)?;
+        full.push(t.elapsed().as_secs_f64() * 1000.0);
+        if !out.points.is_empty() {
+            let t = Instant::now();
+            let _ = kmeans(
+                &out.points,
+                cfg.clusters,
+                cfg.max_iterations,
+                cfg.tolerance_m,
+                cfg.seed,
+            );
+            km.push(t.elapsed().as_secs_f64() * 1000.0);
+            if sets.len() < 100 {
+                sets.push(out.points.iter().map(|p| [p.0, p.1]).collect());
+                km_same.push(*km.last().unwrap_or(&0.0));
+            }
+        }
+    }
+    full.sort_by(f64::total_cmp);
+    km.sort_by(f64::total_cmp);
+    km_same.sort_by(f64::total_cmp);
+    let sklearn = if no_python {
+        None
+    } else {
+        sklearn_kmeans(&sets, cfg.clusters, cfg.max_iterations)
+    };
+    let report = serde_json::json!({
+        "scans": full.len(),
+        "lidar_median_ms": percentile(&full, 0.5),
+        "lidar_p99_ms": percentile(&full, 0.99),
+        "kmeans_median_ms": percentile(&km, 0.5),
+        "kmeans_p99_ms": percentile(&km, 0.99),
+        "sklearn_kmeans_median_ms": sklearn.as_ref().and_then(|s| s.get("sklearn_kmeans_median_ms").cloned()),
+        "sklearn_kmeans_p99_ms": sklearn.as_ref().and_then(|s| s.get("sklearn_kmeans_p99_ms").cloned()),
+        "sklearn_version": sklearn.as_ref().and_then(|s| s.get("sklearn_version").cloned()),
+        "sklearn_sets": sets.len(),
+        "kmeans_same_sets_median_ms": percentile(&km_same, 0.5),
+    });
+    if json {
+        println!("{report}");
+        return Ok(());
+    }
+    println!("| measurement (one thread, {} scans, K = {}, 120×120 at 0.05 m) | median ms | p99 ms |\n|---|---:|---:|", full.len(), cfg.clusters);
+    println!(
+        "| LiDAR predictor, whole (cost map, EDT, flood fill, K-means, filter) | {:.3} | {:.3} |",
+        percentile(&full, 0.5),
+        percentile(&full, 0.99)
+    );
+    println!(
+        "| its K-means alone | {:.3} | {:.3} |",
+        percentile(&km, 0.5),
+        percentile(&km, 0.99)
+    );
+    match (report["sklearn_kmeans_median_ms"].as_f64(), report["sklearn_kmeans_p99_ms"].as_f64()) {
+        (Some(m), Some(p)) => {
+            println!("| scikit-learn {} KMeans on the same points ({} sets) | {m:.3} | {p:.3} |", report["sklearn_version"].as_str().unwrap_or("?"), sets.len());
+            let ours = percentile(&km_same, 0.5);
+            println!("| clash K-means on those same sets | {ours:.3} | {:.3} |", percentile(&km_same, 0.99));
+            println!("\nK-means speed-up over scikit-learn on the same sets (median): {:.1}×", m / ours.max(1e-9));
+        }
+        _ => println!("| scikit-learn KMeans | not run (python3 with scikit-learn not found, or --no-python) | |"),
+    }
+    Ok(())
+}
+
+/// Run `benches/kmeans_sklearn.py` on the point sets; `None` when Python or sklearn is missing.
+fn sklearn_kmeans(sets: &[Vec<[f64; 2]>], k: usize, max_iter: usize) -> Option<serde_json::Value> {
+    let script = [
+        std::path::PathBuf::from("benches/kmeans_sklearn.py"),
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../benches/kmeans_sklearn.py"),
+    ]
+    .into_iter()
+    .find(|p| p.is_file())?;
+    let dir = std::env::temp_dir().join(format!("clash-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).ok()?;
+    let input = dir.join("points.json");
+    std::fs::write(
+        &input,
+        serde_json::json!({"k": k, "max_iter": max_iter, "point_sets": sets}).to_string(),
+    )
+    .ok()?;
+    let out = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(&input)
+        .output();
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = out.ok()?;
+    if !out.status.success() {
+        tracing::warn!(
+            "scikit-learn comparison skipped: {}",
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
+        );
+        return None;
+    }
+    serde_json::from_slice(&out.stdout).ok()
+}

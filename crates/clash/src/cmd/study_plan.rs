@@ -1,0 +1,161 @@
+//! Which runs `clash study ucm` makes: one per row, each with its strategy.
+
+use super::rlmr_args::{calibration_file, tau_from_file};
+use super::study::UcmArgs;
+use crate::job::EvalJob;
+use anyhow::{bail, Result};
+use clash_agent::{AgentKind, AgentSpec};
+use clash_ucm::Strategy;
+
+pub(crate) struct Planned {
+    pub(crate) method: String,
+    pub(crate) slug: String,
+    pub(crate) agent: AgentKind,
+    pub(crate) strategy: Strategy,
+    pub(crate) tau: Option<f64>,
+    pub(crate) epsilon: Option<f64>,
+}
+
+pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Planned>> {
+    const KNOWN: [&str; 6] = [
+        "rsmp",
+        "rlmr",
+        "arbiter",
+        "entropy",
+        "mc-dropout",
+        "conformal",
+    ];
+    for r in &a.rows {
+        if !KNOWN.contains(&r.as_str()) {
+            bail!("unknown row `{r}` in --rows (known: {})", KNOWN.join(", "));
+        }
+    }
+    let want = |r: &str| a.rows.iter().any(|x| x == r);
+    let mut out = Vec::new();
+    let mut row = |method: String, slug: String, agent, strategy, tau, epsilon| {
+        out.push(Planned {
+            method,
+            slug,
+            agent,
+            strategy,
+            tau,
+            epsilon,
+        })
+    };
+    if want("rsmp") {
+        row(
+            "RSMP alone".into(),
+            "rsmp".into(),
+            AgentKind::Rsmp,
+            Strategy::RsmpOnly,
+            None,
+            None,
+        );
+    }
+    if want("rlmr") {
+        row(
+            "RLMR decides directly".into(),
+            "rlmr-direct".into(),
+            AgentKind::Clash,
+            Strategy::RlmrDirect,
+            None,
+            None,
+        );
+    }
+    if want("arbiter") {
+        row(
+            "Additional VLM decides".into(),
+            "arbiter".into(),
+            AgentKind::Clash,
+            Strategy::Arbiter,
+            None,
+            None,
+        );
+    }
+    if want("entropy") {
+        row(
+            format!("UCM (entropy > {})", a.entropy_threshold),
+            format!("entropy-{}", a.entropy_threshold),
+            AgentKind::Clash,
+            Strategy::Entropy {
+                threshold: a.entropy_threshold,
+                mass: clash_ucm::ENTROPY_MASS,
+            },
+            None,
+            None,
+        );
+    }
+    if want("mc-dropout") {
+        row(
+            format!(
+                "UCM (MC dropout, {} passes, agreement < {})",
+                a.mc_samples, a.mc_agreement
+            ),
+            format!("mc-dropout-{}-{}", a.mc_samples, a.mc_agreement),
+            AgentKind::Clash,
+            Strategy::McDropout {
+                samples: a.mc_samples,
+                agreement: a.mc_agreement,
+            },
+            None,
+            None,
+        );
+    }
+    if want("conformal") {
+        let cal = calibration_file(a.calibration.as_deref(), checkpoint);
+        let mut taus: Vec<(f64, Option<f64>)> = Vec::new();
+        for &e in &a.epsilons {
+            taus.push((tau_from_file(&cal, e)?, Some(e)));
+        }
+        taus.extend(a.taus.iter().map(|&t| (t, None)));
+        for (t, e) in taus {
+            if !(0.0..=1.0).contains(&t) {
+                bail!("τ = {t} is outside [0, 1]");
+            }
+            let method = match e {
+                Some(e) => format!("UCM (CP, τ = {t:.3}, ε = {e})"),
+                None => format!("UCM (CP, τ = {t:.3})"),
+            };
+            row(
+                method,
+                format!("conformal-tau{t:.4}"),
+                AgentKind::Clash,
+                Strategy::Conformal { tau: t },
+                Some(t),
+                e,
+            );
+        }
+    }
+    if out.is_empty() {
+        bail!("--rows selects nothing to run");
+    }
+    Ok(out)
+}
+
+/// The run of one row: the same episodes, parts and reasoner for every row.
+pub(crate) fn job(a: &UcmArgs, p: &Planned) -> Result<EvalJob> {
+    let mut agent = AgentSpec::new(p.agent);
+    agent.waypoints = a.waypoints;
+    agent.controller = a.controller;
+    agent.checkpoint = a.checkpoint.clone();
+    agent.success_distance_m = a.success_distance;
+    let mut reasoner_options = std::collections::BTreeMap::new();
+    if p.agent == AgentKind::Clash {
+        agent.rlmr = a.reasoner.spec(p.strategy.clone())?;
+        a.reasoner.options(&mut reasoner_options);
+    }
+    Ok(EvalJob {
+        data: a.data.clone(),
+        split: a.split.clone(),
+        agent,
+        reasoner_options,
+        record_calls: a.reasoner.rlmr_record,
+        limit: Some(a.limit),
+        shard: None,
+        out: a.out.join(&p.slug),
+        max_steps: 500,
+        seed: a.seed,
+        sliding: true,
+    })
+}
+
