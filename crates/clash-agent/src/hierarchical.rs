@@ -10,9 +10,7 @@
 
 use crate::{act, AgentError};
 use clash_control::Controller;
-use clash_core::{
-    Action, CoreError, Environment, Episode, GeodesicOracle, Observation, Pose,
-};
+use clash_core::{Action, CoreError, Environment, Episode, GeodesicOracle, Observation, Pose};
 use clash_map::{Candidate, MapConfig, TopoMap};
 use clash_waypoints::{Waypoint, WaypointPredictor};
 use rand::SeedableRng;

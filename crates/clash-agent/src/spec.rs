@@ -248,15 +248,14 @@ pub fn make_predictor(
             let dir = checkpoint
                 .map(Path::to_path_buf)
                 .unwrap_or_else(default_cwp_checkpoint);
-            let p = clash_cwp::LearnedWaypointPredictor::load(&dir).map_err(|e| {
-                AgentError::Load {
+            let p =
+                clash_cwp::LearnedWaypointPredictor::load(&dir).map_err(|e| AgentError::Load {
                     what: "learned waypoint predictor".into(),
                     path: dir.clone(),
                     hint: "train one with `clash train waypoints`, or pass --waypoint-checkpoint"
                         .into(),
                     source: Box::new(e),
-                }
-            })?;
+                })?;
             Ok(Box::new(p))
         }
     }

@@ -502,9 +502,8 @@ impl UcmPolicy {
         };
         // Recorded calls are labelled when the environment can tell the right answer; a
         // privileged reasoner cannot answer without it.
-        let wants_labels = self.recorder.is_some()
-            && input.episode.goal_position().is_some()
-            && oracle.is_some();
+        let wants_labels =
+            self.recorder.is_some() && input.episode.goal_position().is_some() && oracle.is_some();
         let oracle = if self.reasoner.privileged() || wants_labels {
             let env = need_oracle(oracle, &format!("the reasoner {}", self.reasoner.name()))?;
             let goal = input
@@ -553,7 +552,6 @@ impl UcmPolicy {
         Ok((query, png, oracle))
     }
 }
-
 
 /// A shorter-lived copy of an optional oracle, to pass it to more than one call.
 fn reborrow<'a>(

@@ -6,8 +6,8 @@
 //! environment's [`GeodesicOracle`] (privileged), so it fails with
 //! [`CoreError::NeedsOracle`] on an environment without one.
 
-use crate::geometry::{heading_from_direction, wrap_angle_rad};
 use crate::env::require_oracle;
+use crate::geometry::{heading_from_direction, wrap_angle_rad};
 use crate::{Action, CoreError, Environment, Vec3};
 
 /// Follows geodesic paths with MOVE_FORWARD / TURN_LEFT / TURN_RIGHT.

@@ -35,7 +35,8 @@ pub fn target_waypoints(
         // Reachable in a straight line: every point of the segment, 5 cm apart, navigable.
         let from = obs.pose.position;
         let n = (horizontal(w.position - from) / 0.05).ceil().max(1.0) as usize;
-        if (0..=n).all(|k| oracle.is_navigable(from + (w.position - from) * (k as f64 / n as f64))) {
+        if (0..=n).all(|k| oracle.is_navigable(from + (w.position - from) * (k as f64 / n as f64)))
+        {
             out.push(w);
         }
     }

@@ -5,32 +5,52 @@ use flate2::write::GzEncoder;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// `../shared/data/r2r-ce/R2R_VLNCE_v1-2_preprocessed` beside the checkout, or
-/// `$CLASH_R2R_DIR`.
-fn r2r_dir() -> PathBuf {
-    if let Some(d) = std::env::var_os("CLASH_R2R_DIR") {
-        return PathBuf::from(d);
-    }
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../..");
-    root.join("shared/data/r2r-ce/R2R_VLNCE_v1-2_preprocessed")
+/// A sample of the real R2R-CE release committed with the tests: the first 5 episodes of
+/// val_unseen with their ground-truth paths, and the first 3 of test (no goals), each file
+/// in the release's own layout (its `instruction_vocab` included).
+fn sample(split: &str, file: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/r2r-ce-sample")
+        .join(split)
+        .join(file)
 }
 
-fn real(split: &str, file: &str) -> PathBuf {
-    let p = r2r_dir().join(split).join(file);
-    assert!(p.is_file(), "real R2R-CE file {} is missing: set CLASH_R2R_DIR to the R2R_VLNCE_v1-2_preprocessed folder", p.display());
+/// The full release (`R2R_VLNCE_v1-2_preprocessed`) from `$CLASH_R2R_DIR`; `None` (the
+/// test prints "skipped") when it is not set. `.ci/run` sets it, so there the full-count
+/// checks always run.
+fn full_release() -> Option<PathBuf> {
+    match std::env::var_os("CLASH_R2R_DIR") {
+        Some(d) => Some(PathBuf::from(d)),
+        None => {
+            eprintln!("skipped: set CLASH_R2R_DIR to the R2R_VLNCE_v1-2_preprocessed folder to check the full splits");
+            None
+        }
+    }
+}
+
+fn real(dir: &Path, split: &str, file: &str) -> PathBuf {
+    let p = dir.join(split).join(file);
+    assert!(
+        p.is_file(),
+        "real R2R-CE file {} is missing (CLASH_R2R_DIR must be the R2R_VLNCE_v1-2_preprocessed folder)",
+        p.display()
+    );
     p
 }
 
 #[test]
 fn real_splits_load_with_their_true_counts() {
+    let Some(dir) = full_release() else {
+        return;
+    };
     for (split, n, scenes) in [
         ("train", 10819, 61),
         ("val_seen", 778, 53),
         ("val_unseen", 1839, 11),
         ("test", 3408, 18),
     ] {
-        let s =
-            read_split(&real(split, &format!("{split}.json.gz"))).unwrap_or_else(|e| panic!("{e}"));
+        let s = read_split(&real(&dir, split, &format!("{split}.json.gz")))
+            .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(s.episodes.len(), n, "{split}");
         let sc: std::collections::BTreeSet<_> =
             s.episodes.iter().map(|e| e.scene_id.clone()).collect();
@@ -42,8 +62,8 @@ fn real_splits_load_with_their_true_counts() {
         let with_goals = s.episodes.iter().filter(|e| !e.goals.is_empty()).count();
         assert_eq!(with_goals, if split == "test" { 0 } else { n });
     }
-    let gt =
-        read_gt(&real("val_unseen", "val_unseen_gt.json.gz")).unwrap_or_else(|e| panic!("{e}"));
+    let gt = read_gt(&real(&dir, "val_unseen", "val_unseen_gt.json.gz"))
+        .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(gt.len(), 1839);
     let g = &gt["1"];
     assert_eq!(g.locations.len(), g.forward_steps + 1);
@@ -51,8 +71,33 @@ fn real_splits_load_with_their_true_counts() {
 }
 
 #[test]
+fn sample_of_the_real_files_reads_in_the_release_layout() {
+    let s =
+        read_split(&sample("val_unseen", "val_unseen.json.gz")).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(s.episodes.len(), 5);
+    assert_eq!(
+        s.instruction_vocab.num_vocab,
+        s.instruction_vocab.itos.len()
+    );
+    assert!(s.episodes.iter().all(|e| !e.goals.is_empty()));
+    let gt =
+        read_gt(&sample("val_unseen", "val_unseen_gt.json.gz")).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(gt.len(), 5);
+    for e in &s.episodes {
+        let g = &gt[&e.episode_id.to_string()];
+        assert_eq!(g.locations.len(), g.forward_steps + 1);
+        assert_eq!(g.actions.last(), Some(&0));
+    }
+    // Test splits hide the goals.
+    let t = read_split(&sample("test", "test.json.gz")).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(t.episodes.len(), 3);
+    assert!(t.episodes.iter().all(|e| e.goals.is_empty()));
+}
+
+#[test]
 fn real_episode_fields_round_trip() {
-    let s = read_split(&real("val_unseen", "val_unseen.json.gz")).unwrap_or_else(|e| panic!("{e}"));
+    let s =
+        read_split(&sample("val_unseen", "val_unseen.json.gz")).unwrap_or_else(|e| panic!("{e}"));
     let e = &s.episodes[0];
     assert_eq!(e.episode_id, 1);
     assert_eq!(e.scene_id, "mp3d/zsNo4HB9uLZ/zsNo4HB9uLZ.glb");

@@ -97,10 +97,7 @@ pub fn stitch(pano: &Panorama, hfov_deg: f64, width: usize) -> Result<RgbImage, 
     let mut out = RgbImage::new(width, height.max(1));
     let step = std::f64::consts::TAU / n as f64;
     for (k, v) in pano.views.iter().enumerate() {
-        let rgb = v
-            .rgb
-            .as_ref()
-            .ok_or(StitchError::NoRgb { view: k })?;
+        let rgb = v.rgb.as_ref().ok_or(StitchError::NoRgb { view: k })?;
         if rgb.width != vw || rgb.height != vh {
             return Err(StitchError::Mismatch {
                 view: k,

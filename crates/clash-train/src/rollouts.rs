@@ -28,19 +28,21 @@ pub fn rollouts(
 ) -> Result<Collected, TrainError> {
     let sink = Arc::new(Mutex::new(Collected::default()));
     progress.begin(what, episodes.len());
-    let result = episodes.par_iter().try_for_each(|ep| -> Result<(), TrainError> {
-        let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
-        let mut agent = make_rsmp_agent(planner, mode, success_distance, Some(sink.clone()))?;
-        env.reset(ep)?;
-        agent
-            .run_episode(&mut env, ep, ep.episode_id)
-            .map_err(|source| TrainError::Episode {
-                episode_id: ep.episode_id,
-                source,
-            })?;
-        progress.advance(1);
-        Ok(())
-    });
+    let result = episodes
+        .par_iter()
+        .try_for_each(|ep| -> Result<(), TrainError> {
+            let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
+            let mut agent = make_rsmp_agent(planner, mode, success_distance, Some(sink.clone()))?;
+            env.reset(ep)?;
+            agent
+                .run_episode(&mut env, ep, ep.episode_id)
+                .map_err(|source| TrainError::Episode {
+                    episode_id: ep.episode_id,
+                    source,
+                })?;
+            progress.advance(1);
+            Ok(())
+        });
     progress.end();
     result?;
     let mut c = sink.lock().map_err(|_| TrainError::Poisoned {

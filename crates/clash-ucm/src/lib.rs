@@ -17,8 +17,8 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 pub use strategy::{
-    conformal_set, entropy_set, mc_dropout_set, ConformalChoice, Strategy, StrategyKind, ENTROPY_MASS,
-    UnknownStrategy,
+    conformal_set, entropy_set, mc_dropout_set, ConformalChoice, Strategy, StrategyKind,
+    UnknownStrategy, ENTROPY_MASS,
 };
 
 #[derive(Debug, Error, PartialEq)]

@@ -193,7 +193,10 @@ mod tests {
             conformal_set(&[0.01, 0.43, 0.56], 0.6),
             ConformalChoice::Ask(vec![1, 2])
         );
-        assert_eq!(conformal_set(&[0.02, 0.95, 0.03], 0.3), ConformalChoice::Act);
+        assert_eq!(
+            conformal_set(&[0.02, 0.95, 0.03], 0.3),
+            ConformalChoice::Act
+        );
         assert_eq!(
             conformal_set(&[0.3, 0.35, 0.35], 0.5),
             ConformalChoice::AskAllEmpty
@@ -225,7 +228,10 @@ mod tests {
             assert_eq!(k.as_str().parse::<StrategyKind>(), Ok(k));
         }
         assert!("nope".parse::<StrategyKind>().is_err());
-        assert_eq!(Strategy::Conformal { tau: 0.9655 }.label(), "UCM conformal τ = 0.966");
+        assert_eq!(
+            Strategy::Conformal { tau: 0.9655 }.label(),
+            "UCM conformal τ = 0.966"
+        );
         assert_eq!(Strategy::RlmrDirect.kind(), StrategyKind::Rlmr);
     }
 }

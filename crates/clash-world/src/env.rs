@@ -2,9 +2,9 @@
 
 use crate::geodesic::DistanceField;
 use crate::world::{SceneLibrary, World};
+use crate::WorldError;
 use clash_core::geometry::forward_from_heading;
 use clash_core::observation::{LidarScan, Panorama, View};
-use crate::WorldError;
 use clash_core::{
     Action, ActionConfig, CoreError, Environment, Episode, GeodesicOracle, Observation, Pose,
     SensorConfig, StepOutcome, Vec3,

@@ -54,11 +54,7 @@ impl clash_train::Progress for Bars {
         }
     }
     fn report(&self, line: &str) {
-        let shown = self
-            .current
-            .lock()
-            .ok()
-            .and_then(|g| g.as_ref().cloned());
+        let shown = self.current.lock().ok().and_then(|g| g.as_ref().cloned());
         match shown {
             Some(pb) => pb.suspend(|| println!("{line}")),
             None => println!("{line}"),

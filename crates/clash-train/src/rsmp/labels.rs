@@ -73,7 +73,6 @@ pub fn view_labels(
     (room, cats)
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;

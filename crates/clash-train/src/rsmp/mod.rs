@@ -211,8 +211,7 @@ pub fn train_rsmp(
     // CNN).
     let visual = labels::visual_config();
     let cnn_path = out.join(PlannerFiles::CNN);
-    let (cnn, views_for_dicts) = if cnn_path.is_file() && out.join(PlannerFiles::DICTS).is_file()
-    {
+    let (cnn, views_for_dicts) = if cnn_path.is_file() && out.join(PlannerFiles::DICTS).is_file() {
         (load_module(&cnn_path, |vb| ViewCnn::new(visual, vb))?, None)
     } else {
         let (cnn, feats) = cnn::train_cnn(cfg, data, out, &lib, visual, progress)?;
@@ -298,8 +297,9 @@ pub fn train_rsmp(
             let dict_path = out.join(PlannerFiles::DICTS);
             let dicts = match &views_for_dicts {
                 Some((feats, rooms)) => {
-                    let d =
-                        dicts::build_dictionaries(&planner, &rcfg, feats, rooms, &buffer, cfg.seed)?;
+                    let d = dicts::build_dictionaries(
+                        &planner, &rcfg, feats, rooms, &buffer, cfg.seed,
+                    )?;
                     save_dictionaries(&dict_path, &d)?;
                     d
                 }
@@ -330,14 +330,7 @@ pub fn train_rsmp(
         let steps_before = state.step;
         let tt = std::time::Instant::now();
         train_round(
-            &run,
-            cfg,
-            round,
-            &buffer,
-            &mut opt,
-            &mut rng,
-            &mut state,
-            progress,
+            &run, cfg, round, &buffer, &mut opt, &mut rng, &mut state, progress,
         )?;
         progress.report(&format!(
             "round {round}: {} optimiser steps in {:.0} s (buffer {} steps)",

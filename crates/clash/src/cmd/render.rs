@@ -1,10 +1,10 @@
 //! `clash render`: pictures of a scene at a pose (panorama, views, depth, LiDAR, top-down
 //! map), with `--pvp` the panoramic visual prompt and with `--hier` the topological map.
 
-use crate::dataset::ensure_builtin;
-use anyhow::{bail, Context, Result};
 use super::render_pvp::write_pvp;
 use super::render_topomap::draw_hierarchical;
+use crate::dataset::ensure_builtin;
+use anyhow::{bail, Context, Result};
 use clash_agent::WaypointKind;
 use clash_core::{ActionConfig, Environment, GeodesicOracle, Pose, SensorConfig, Vec3};
 use clash_world::{image_io, load_scene, SceneLibrary, WorldEnv};

@@ -51,4 +51,3 @@ pub(crate) fn write_pvp(
     println!("wrote {}", path.display());
     Ok(())
 }
-

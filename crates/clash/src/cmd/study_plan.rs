@@ -158,4 +158,3 @@ pub(crate) fn job(a: &UcmArgs, p: &Planned) -> Result<EvalJob> {
         sliding: true,
     })
 }
-

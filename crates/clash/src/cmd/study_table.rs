@@ -32,7 +32,13 @@ pub struct StudyRow {
     pub wall_time_s: f64,
 }
 
-pub(crate) fn row_of(index: usize, p: &Planned, reasoner: &str, run: PathBuf, e: &Evaluated) -> StudyRow {
+pub(crate) fn row_of(
+    index: usize,
+    p: &Planned,
+    reasoner: &str,
+    run: PathBuf,
+    e: &Evaluated,
+) -> StudyRow {
     let s = &e.summary;
     let t = &s.agent_totals;
     let get = |k: &str| t.get(k).copied().unwrap_or(0.0);
@@ -92,4 +98,3 @@ pub fn table(rows: &[StudyRow], split: &str) -> String {
     }
     s
 }
-
