@@ -60,7 +60,8 @@ pub struct RunManifest {
     pub success_distance: f64,
     pub max_steps: usize,
     pub seed: u64,
-    /// Extra agent options that change results (later issues add some).
+    /// Extra agent options that change results (parts, checkpoints, the reasoner, the
+    /// strategy), compared on resume.
     #[serde(default)]
     pub options: BTreeMap<String, String>,
 }

@@ -9,7 +9,7 @@ use glam::DVec2;
 use std::collections::BTreeSet;
 
 #[test]
-fn houses_have_rooms_types_objects_and_colours_the_issue_asks_for() {
+fn houses_have_rooms_of_several_types_objects_and_colours() {
     let mut types = BTreeSet::new();
     let mut cats = BTreeSet::new();
     let mut colours = BTreeSet::new();

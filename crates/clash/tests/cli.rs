@@ -285,8 +285,13 @@ fn hierarchical_oracle_walks_with_every_controller() {
         ],
         &f.root.join("hier-nope"),
     );
+    // Typed choices: clap names the flag and lists every controller.
+    let err = String::from_utf8_lossy(&e.stderr);
     assert!(
-        !e.status.success() && String::from_utf8_lossy(&e.stderr).contains("unknown --controller")
+        !e.status.success()
+            && err.contains("invalid value 'nope' for '--controller")
+            && err.contains("tryout, slide, map"),
+        "{err}"
     );
 }
 
@@ -545,7 +550,13 @@ fn bad_inputs_fail_with_clear_errors() {
         &["--split", "val_unseen", "--agent", "nosuch"],
         &f.root.join("x"),
     );
-    assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("unknown agent"));
+    let err = String::from_utf8_lossy(&e.stderr);
+    assert!(
+        !e.status.success()
+            && err.contains("invalid value 'nosuch' for '--agent")
+            && err.contains("random, handcrafted, oracle, oracle-hier, rsmp, clash"),
+        "{err}"
+    );
     let e = eval(
         &[
             "--split",
