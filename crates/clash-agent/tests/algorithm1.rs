@@ -40,7 +40,10 @@ impl Reasoner for Scripted {
         let mut asked = self.asked.lock().expect("lock");
         let turn = self.script[asked.len() % self.script.len()];
         asked.push(q.candidates.clone());
-        assert!(q.oracle_distances_m.is_none(), "a non-privileged reasoner got distances");
+        assert!(
+            q.oracle_distances_m.is_none(),
+            "a non-privileged reasoner got distances"
+        );
         let outcome = match turn {
             Some((k, c)) => {
                 let decision = pick(&q.candidates, k).clone();
@@ -196,9 +199,18 @@ fn check(r: &Run, tau: f64, script: &[Option<(usize, f64)>]) -> (usize, usize, u
         }
         assert!(s.asked, "step {}: |C| = {} must ask", s.step, c.len());
         // An empty set asks about every candidate.
-        let set: Vec<usize> = if c.is_empty() { (0..p.len()).collect() } else { c };
+        let set: Vec<usize> = if c.is_empty() {
+            (0..p.len()).collect()
+        } else {
+            c
+        };
         let ids: Vec<String> = set.iter().map(|&i| s.candidates[i].clone()).collect();
-        assert_eq!(calls.next(), Some(&ids), "step {}: the set asked about", s.step);
+        assert_eq!(
+            calls.next(),
+            Some(&ids),
+            "step {}: the set asked about",
+            s.step
+        );
         let turn = script[asked_steps % script.len()];
         asked_steps += 1;
         match turn {
@@ -211,20 +223,36 @@ fn check(r: &Run, tau: f64, script: &[Option<(usize, f64)>]) -> (usize, usize, u
                     .map(|i| (1.0 - alpha) * p[i] + alpha * if i == pick { conf } else { 0.0 })
                     .collect();
                 for (a, b) in fused.iter().zip(&s.fused_probs) {
-                    assert!((a - b).abs() < 1e-12, "step {}: fused {fused:?} vs {:?}", s.step, s.fused_probs);
+                    assert!(
+                        (a - b).abs() < 1e-12,
+                        "step {}: fused {fused:?} vs {:?}",
+                        s.step,
+                        s.fused_probs
+                    );
                 }
                 assert_eq!(s.choice, s.candidates[argmax(&fused)], "step {}", s.step);
             }
             None => {
-                assert!(s.fallback.is_some(), "step {}: a failed call is a fallback", s.step);
-                assert_eq!(s.choice, s.candidates[best], "step {}: falls back to RSMP", s.step);
+                assert!(
+                    s.fallback.is_some(),
+                    "step {}: a failed call is a fallback",
+                    s.step
+                );
+                assert_eq!(
+                    s.choice, s.candidates[best],
+                    "step {}: falls back to RSMP",
+                    s.step
+                );
                 failed += 1;
             }
         }
     }
     assert!(calls.next().is_none(), "no call outside the asked steps");
     assert_eq!(r.stats.get("rlmr_calls").copied(), Some(asked_steps as f64));
-    assert_eq!(r.stats.get("fallback_timeout").copied().unwrap_or(0.0), failed as f64);
+    assert_eq!(
+        r.stats.get("fallback_timeout").copied().unwrap_or(0.0),
+        failed as f64
+    );
     assert_eq!(r.stats.get("fallbacks").copied(), Some(failed as f64));
     (asked_steps, acted, failed)
 }
@@ -235,7 +263,11 @@ fn algorithm_1_asks_only_when_the_set_is_not_a_singleton_and_fuses_with_alpha() 
     let script = vec![Some((0, 0.95)), Some((1, 0.3)), None];
     // τ = 1: every candidate is in the set, so every step asks.
     let all = run(1.0, script.clone());
-    assert!(all.trace.len() >= 3, "too few decision steps: {}", all.trace.len());
+    assert!(
+        all.trace.len() >= 3,
+        "too few decision steps: {}",
+        all.trace.len()
+    );
     let (asked, acted, failed) = check(&all, 1.0, &script);
     assert_eq!(acted, 0);
     assert!(asked >= 3 && failed >= 1);
@@ -245,7 +277,10 @@ fn algorithm_1_asks_only_when_the_set_is_not_a_singleton_and_fuses_with_alpha() 
     assert!(p[0] > p[1], "first step has a tie");
     let tau = ((1.0 - p[0]) + (1.0 - p[1])) / 2.0;
     let some = run(tau, script.clone());
-    assert!(!some.trace[0].asked, "the first step of the first episode has |C| = 1");
+    assert!(
+        !some.trace[0].asked,
+        "the first step of the first episode has |C| = 1"
+    );
     let (_, acted, _) = check(&some, tau, &script);
     assert!(acted >= 1);
 }

@@ -14,6 +14,7 @@ pub struct Args {
     /// Dataset directory in the R2R-CE layout; the built-in default dataset when left out.
     #[arg(long)]
     pub(crate) data: Option<PathBuf>,
+    /// Split to run (train, val_seen, val_unseen, test).
     #[arg(long)]
     pub(crate) split: String,
     /// The agent; the hierarchical ones (oracle-hier, rsmp, clash) run waypoints → map →
