@@ -109,7 +109,7 @@ impl fmt::Display for StrategyKind {
 
 /// A strategy name that is not one of [`StrategyKind::ALL`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown strategy `{0}` (known: conformal, entropy, mc-dropout, rlmr, arbiter, rsmp-only)")]
+#[error("unknown strategy `{0}` (known: {known})", known = StrategyKind::ALL.map(StrategyKind::as_str).join(", "))]
 pub struct UnknownStrategy(pub String);
 
 impl FromStr for StrategyKind {

@@ -5,7 +5,7 @@
 
 use super::eval::set_threads;
 use super::rlmr_args::ReasonerArgs;
-use super::study_plan::{job, plan};
+use super::study_plan::{job, plan, RowKind};
 use super::study_table::{row_of, table};
 use crate::job::evaluate;
 use anyhow::{Context, Result};
@@ -47,13 +47,14 @@ pub struct UcmArgs {
     pub(crate) waypoints: WaypointKind,
     #[arg(long, value_enum, default_value_t = ControllerKind::Map)]
     pub(crate) controller: ControllerKind,
-    /// Rows to run, comma-separated, from rsmp, rlmr, arbiter, entropy, mc-dropout, conformal.
+    /// Rows to run, comma-separated.
     #[arg(
         long,
+        value_enum,
         value_delimiter = ',',
         default_value = "rsmp,rlmr,arbiter,entropy,mc-dropout,conformal"
     )]
-    pub(crate) rows: Vec<String>,
+    pub(crate) rows: Vec<RowKind>,
     /// Miscoverage rates of the conformal rows; τ from the calibration file (the paper's
     /// 0.05, 0.10, 0.15, 0.25).
     #[arg(long, value_delimiter = ',', default_value = "0.05,0.1,0.15,0.25")]

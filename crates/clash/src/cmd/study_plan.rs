@@ -7,6 +7,23 @@ use anyhow::{bail, Result};
 use clash_agent::{AgentKind, AgentSpec};
 use clash_ucm::Strategy;
 
+/// The rows of the table (`--rows`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RowKind {
+    /// RSMP alone.
+    Rsmp,
+    /// RLMR decides directly.
+    Rlmr,
+    /// An additional VLM arbitrates disagreements.
+    Arbiter,
+    /// UCM with the entropy of RSMP's distribution.
+    Entropy,
+    /// UCM with MC-dropout agreement.
+    McDropout,
+    /// UCM with conformal prediction, one row per ε and per τ.
+    Conformal,
+}
+
 pub(crate) struct Planned {
     pub(crate) method: String,
     pub(crate) slug: String,
@@ -17,20 +34,7 @@ pub(crate) struct Planned {
 }
 
 pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Planned>> {
-    const KNOWN: [&str; 6] = [
-        "rsmp",
-        "rlmr",
-        "arbiter",
-        "entropy",
-        "mc-dropout",
-        "conformal",
-    ];
-    for r in &a.rows {
-        if !KNOWN.contains(&r.as_str()) {
-            bail!("unknown row `{r}` in --rows (known: {})", KNOWN.join(", "));
-        }
-    }
-    let want = |r: &str| a.rows.iter().any(|x| x == r);
+    let want = |r: RowKind| a.rows.contains(&r);
     let mut out = Vec::new();
     let mut row = |method: String, slug: String, agent, strategy, tau, epsilon| {
         out.push(Planned {
@@ -42,7 +46,7 @@ pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Plan
             epsilon,
         })
     };
-    if want("rsmp") {
+    if want(RowKind::Rsmp) {
         row(
             "RSMP alone".into(),
             "rsmp".into(),
@@ -52,7 +56,7 @@ pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Plan
             None,
         );
     }
-    if want("rlmr") {
+    if want(RowKind::Rlmr) {
         row(
             "RLMR decides directly".into(),
             "rlmr-direct".into(),
@@ -62,7 +66,7 @@ pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Plan
             None,
         );
     }
-    if want("arbiter") {
+    if want(RowKind::Arbiter) {
         row(
             "Additional VLM decides".into(),
             "arbiter".into(),
@@ -72,7 +76,7 @@ pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Plan
             None,
         );
     }
-    if want("entropy") {
+    if want(RowKind::Entropy) {
         row(
             format!("UCM (entropy > {})", a.entropy_threshold),
             format!("entropy-{}", a.entropy_threshold),
@@ -85,7 +89,7 @@ pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Plan
             None,
         );
     }
-    if want("mc-dropout") {
+    if want(RowKind::McDropout) {
         row(
             format!(
                 "UCM (MC dropout, {} passes, agreement < {})",
@@ -101,7 +105,7 @@ pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Plan
             None,
         );
     }
-    if want("conformal") {
+    if want(RowKind::Conformal) {
         let cal = calibration_file(a.calibration.as_deref(), checkpoint);
         let mut taus: Vec<(f64, Option<f64>)> = Vec::new();
         for &e in &a.epsilons {
