@@ -51,6 +51,25 @@ pub fn rollouts(
     Ok(std::mem::take(&mut *c))
 }
 
+/// Run `agent` on `ep` in a fresh environment (no step limit: the agent's decision budget
+/// ends it); returns the environment where the agent stopped.
+fn run_one(
+    mut agent: HierarchicalAgent,
+    lib: &Arc<SceneLibrary>,
+    sensors: SensorConfig,
+    ep: &Episode,
+) -> Result<WorldEnv, TrainError> {
+    let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
+    env.reset(ep)?;
+    agent
+        .run_episode(&mut env, ep, ep.episode_id)
+        .map_err(|source| TrainError::Episode {
+            episode_id: ep.episode_id,
+            source,
+        })?;
+    Ok(env)
+}
+
 /// The hierarchical RSMP agent of training and calibration, its policy writing to `sink`.
 pub fn make_rsmp_agent(
     planner: &Arc<Planner>,
@@ -84,15 +103,8 @@ pub fn val_success(
     let ok: Vec<bool> = eps
         .par_iter()
         .map(|ep| -> Result<bool, TrainError> {
-            let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
-            let mut agent = make_rsmp_agent(planner, RsmpMode::Greedy, success_distance, None)?;
-            env.reset(ep)?;
-            agent
-                .run_episode(&mut env, ep, ep.episode_id)
-                .map_err(|source| TrainError::Episode {
-                    episode_id: ep.episode_id,
-                    source,
-                })?;
+            let agent = make_rsmp_agent(planner, RsmpMode::Greedy, success_distance, None)?;
+            let mut env = run_one(agent, lib, sensors, ep)?;
             let goal = ep
                 .goal_position()
                 .ok_or(TrainError::NoGoal(ep.episode_id))?;
