@@ -6,11 +6,12 @@
 //!
 //! Policies see what a robot has (the observation, the map, the pose); privileged policies
 //! (the oracle, RSMP's teacher, a simulated reasoner) also get the environment's
-//! [`GeodesicOracle`] when it has one, and fail with [`CoreError::NeedsOracle`] otherwise.
+//! [`GeodesicOracle`] when it has one, and fail with
+//! [`clash_core::CoreError::NeedsOracle`] otherwise.
 
 use crate::{act, AgentError};
 use clash_control::Controller;
-use clash_core::{Action, CoreError, Environment, Episode, GeodesicOracle, Observation, Pose};
+use clash_core::{need_oracle, Action, Environment, Episode, GeodesicOracle, Observation, Pose};
 use clash_map::{Candidate, MapConfig, TopoMap};
 use clash_waypoints::{Waypoint, WaypointPredictor};
 use rand::SeedableRng;
@@ -51,19 +52,6 @@ pub struct Decision {
     pub choice: Choice,
     pub stop_score: f64,
     pub probs: Vec<(String, f64)>,
-}
-
-/// `oracle`, or [`CoreError::NeedsOracle`] naming `what` needs it.
-pub fn need_oracle<'a>(
-    oracle: Option<&'a mut dyn GeodesicOracle>,
-    what: &str,
-) -> Result<&'a mut dyn GeodesicOracle, AgentError> {
-    oracle.ok_or_else(|| {
-        CoreError::NeedsOracle {
-            what: what.to_string(),
-        }
-        .into()
-    })
 }
 
 /// Chooses among {stop} ∪ ghosts: the oracle, RSMP and UCM implement it.

@@ -5,11 +5,9 @@
 //! (geodesic), else the ghost geodesically closest to the goal. It reads the environment's
 //! geodesic oracle, so DAgger and calibration need a simulator; greedy RSMP does not.
 
-use crate::hierarchical::{
-    need_oracle, Choice, Decision, DecisionInput, HighLevelPolicy, MapFeatures,
-};
+use crate::hierarchical::{Choice, Decision, DecisionInput, HighLevelPolicy, MapFeatures};
 use crate::AgentError;
-use clash_core::{Episode, GeodesicOracle, Observation};
+use clash_core::{need_oracle, Episode, GeodesicOracle, Observation};
 use clash_rsmp::sample::{build_sample, heading_weights, mean_views, mix_views};
 use clash_rsmp::{DecisionSample, Planner, TextStates};
 use clash_waypoints::Waypoint;

@@ -3,12 +3,10 @@
 //! collaboration strategies of the paper's comparison table. The set-selection rules and the
 //! fusion are the pure functions of `clash-ucm`; this is the glue that asks and records.
 
-use crate::hierarchical::{
-    need_oracle, Choice, Decision, DecisionInput, HighLevelPolicy, MapFeatures,
-};
+use crate::hierarchical::{Choice, Decision, DecisionInput, HighLevelPolicy, MapFeatures};
 use crate::rsmp::{argmax, RsmpMode, RsmpPolicy, Scored};
 use crate::AgentError;
-use clash_core::{Episode, GeodesicOracle, Observation};
+use clash_core::{need_oracle, Episode, GeodesicOracle, Observation};
 use clash_rlmr::prompt::{CandidateInfo, HistoryStep, PromptInput};
 use clash_rlmr::pvp::{draw_pvp, stitch, Marker, PvpConfig};
 use clash_rlmr::record::{CallContext, CallKind, CallRecorder};
@@ -133,15 +131,6 @@ impl UcmPolicy {
                 episode_id: 0,
             },
         }
-    }
-
-    /// The counters of the episode so far.
-    pub fn ucm_stats(&self) -> &UcmStats {
-        &self.stats
-    }
-
-    pub fn strategy(&self) -> &Strategy {
-        &self.strategy
     }
 
     /// The members of the set to ask about (indices into the selectable list), or `None` to

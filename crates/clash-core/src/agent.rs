@@ -40,13 +40,6 @@ pub enum AgentError {
         #[source]
         source: BoxError,
     },
-    /// Writing the agent's records (traces, recorded calls) failed.
-    #[error("writing {path}: {source}")]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
     /// A lock shared between worker threads was poisoned by a panic in another thread.
     #[error("{what} was poisoned by a panic in another worker")]
     Poisoned { what: String },

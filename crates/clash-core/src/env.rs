@@ -69,7 +69,16 @@ pub fn require_oracle<'a>(
     env: &'a mut dyn Environment,
     what: &str,
 ) -> Result<&'a mut dyn GeodesicOracle, CoreError> {
-    env.oracle().ok_or_else(|| CoreError::NeedsOracle {
+    need_oracle(env.oracle(), what)
+}
+
+/// `oracle` (as an environment offered it), or [`CoreError::NeedsOracle`] naming `what`
+/// needs it.
+pub fn need_oracle<'a>(
+    oracle: Option<&'a mut dyn GeodesicOracle>,
+    what: &str,
+) -> Result<&'a mut dyn GeodesicOracle, CoreError> {
+    oracle.ok_or_else(|| CoreError::NeedsOracle {
         what: what.to_string(),
     })
 }

@@ -23,7 +23,7 @@ pub mod observation;
 
 pub use action::{Action, ActionConfig};
 pub use agent::{act, is_episode_over, Agent, AgentError, BoxError};
-pub use env::{require_oracle, Environment, GeodesicOracle, StepOutcome};
+pub use env::{need_oracle, require_oracle, Environment, GeodesicOracle, StepOutcome};
 pub use episode::{Episode, EpisodeInfo, Goal, GroundTruthPath, Instruction};
 pub use error::CoreError;
 pub use follower::GeodesicFollower;

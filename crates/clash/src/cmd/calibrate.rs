@@ -106,24 +106,18 @@ pub fn run(a: Args) -> Result<()> {
     }
     let held = collect_records(&planner, &lib, &held_eps, a.success_distance, &bars)?;
     let t = threshold(&scores, epsilon, &held)?;
-    let (cal, n_held, coverage, mean_size, singleton) = (
-        t.calibration,
-        t.heldout_steps,
-        t.heldout_coverage,
-        t.mean_set_size,
-        t.singleton_rate,
-    );
+    let cal = t.calibration;
     println!(
         "ε = {epsilon}: τ = {:.4} (rank {} of {} calibration steps); held-out {} ({} steps): coverage {:.3} (target ≥ {:.3}), mean set size {:.2}, singleton sets {:.1} %",
         cal.tau,
         cal.rank,
         cal.n,
         a.heldout_split,
-        n_held,
-        coverage,
+        t.heldout_steps,
+        t.heldout_coverage,
         1.0 - epsilon,
-        mean_size,
-        100.0 * singleton
+        t.mean_set_size,
+        100.0 * t.singleton_rate
     );
     if let Some(path) = &a.json {
         if let Some(parent) = path.parent() {
@@ -137,10 +131,10 @@ pub fn run(a: Args) -> Result<()> {
             "calibration_split": a.split,
             "calibration_fraction": a.fraction,
             "heldout_split": a.heldout_split,
-            "heldout_steps": n_held,
-            "heldout_coverage": coverage,
-            "mean_set_size": mean_size,
-            "singleton_rate": singleton,
+            "heldout_steps": t.heldout_steps,
+            "heldout_coverage": t.heldout_coverage,
+            "mean_set_size": t.mean_set_size,
+            "singleton_rate": t.singleton_rate,
             "rsmp_top1_rate": top1_rate,
             "checkpoint": dir.display().to_string(),
             "scores": scores,
