@@ -1,8 +1,12 @@
 //! The hierarchical agent of ETPNav and CLASH: at each decision step, waypoints → topological
 //! map update → a high-level policy picks a ghost node or STOP → a controller walks there
 //! (back over visited nodes to the ghost's front, then to the ghost). The episode ends when
-//! the policy says STOP, when no ghost is left, or after `max_decisions` steps; the agent then
-//! walks to the visited node with the highest stop score and calls STOP.
+//! the policy says STOP, when no ghost is left, or at the `max_decisions`-th step; at the last
+//! two the policy still scores the current node ([`HighLevelPolicy::final_stop_score`]) and
+//! the agent stops without moving (ETPNav forces STOP at `max_traj_len` and scores the node
+//! first). The agent then walks to the visited node with the highest stop score and calls
+//! STOP. After a move the map links the new node to the ghost's front that was walked through
+//! ([`TopoMap::walked_through`]).
 //!
 //! Policies see what a robot has (the observation, the map, the pose); privileged policies
 //! (the oracle, RSMP's teacher, a simulated reasoner) also get the environment's
@@ -80,6 +84,16 @@ pub trait HighLevelPolicy: Send {
         input: &DecisionInput,
         oracle: Option<&mut dyn GeodesicOracle>,
     ) -> Result<Decision, AgentError>;
+    /// The current node's stop score at a step where the agent stops whatever the policy
+    /// says (the last decision step, or no ghost left). Default: [`Self::decide`]'s; a policy
+    /// that would spend something on the choice (a large-model call) overrides it.
+    fn final_stop_score(
+        &mut self,
+        input: &DecisionInput,
+        oracle: Option<&mut dyn GeodesicOracle>,
+    ) -> Result<f64, AgentError> {
+        Ok(self.decide(input, oracle)?.stop_score)
+    }
 }
 
 /// Picks the ghost geodesically closest to the goal; stops when within the success distance.
@@ -172,6 +186,8 @@ impl Default for HierarchicalConfig {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct HierarchicalStats {
     pub decisions: usize,
+    /// Steps where the agent stopped because it had to (last step, no ghost left).
+    pub forced_stops: usize,
     pub waypoints_predicted: usize,
     pub controller_calls: usize,
     pub controller_failures: usize,
@@ -248,6 +264,7 @@ impl crate::Agent for HierarchicalAgent {
     fn stats(&self) -> std::collections::BTreeMap<String, f64> {
         let mut s = self.policy.stats();
         s.insert("decisions".into(), self.stats.decisions as f64);
+        s.insert("forced_stops".into(), self.stats.forced_stops as f64);
         s.insert(
             "controller_failures".into(),
             self.stats.controller_failures as f64,
@@ -288,21 +305,22 @@ impl crate::Agent for HierarchicalAgent {
                 })
                 .collect();
             let cur = map.update(obs.pose.position, step, features.node, &cands);
-            if map.ghosts.is_empty() {
+            let input = DecisionInput {
+                episode,
+                map: &map,
+                current: &cur,
+                pose: obs.pose,
+                observation: &obs,
+                waypoints: &waypoints,
+                step,
+            };
+            if map.ghosts.is_empty() || step + 1 == self.config.max_decisions {
+                let score = self.policy.final_stop_score(&input, env.oracle())?;
+                self.stats.forced_stops += 1;
+                map.set_stop_score(&cur, score);
                 break;
             }
-            let decision = self.policy.decide(
-                &DecisionInput {
-                    episode,
-                    map: &map,
-                    current: &cur,
-                    pose: obs.pose,
-                    observation: &obs,
-                    waypoints: &waypoints,
-                    step,
-                },
-                env.oracle(),
-            )?;
+            let decision = self.policy.decide(&input, env.oracle())?;
             self.stats.decisions += 1;
             map.set_stop_score(&cur, decision.stop_score);
             let ghost = match decision.choice {
@@ -315,6 +333,7 @@ impl crate::Agent for HierarchicalAgent {
                 continue;
             };
             let path = map.path(&cur, &front).unwrap_or_default();
+            map.walked_through(&front);
             if !self.walk(env, &map, &path, &mut rng)? {
                 self.last_map = Some(map);
                 return Ok(());

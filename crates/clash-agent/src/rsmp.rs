@@ -1,9 +1,12 @@
 //! RSMP as the hierarchical agent's high-level policy, with the teacher used for imitation
 //! learning (DAgger) and for calibration records.
 //!
-//! Teacher (ETPNav's expert): stop when the agent is within the success distance of the goal
-//! (geodesic), else the ghost geodesically closest to the goal. It reads the environment's
-//! geodesic oracle, so DAgger and calibration need a simulator; greedy RSMP does not.
+//! Teacher (ETPNav's expert, `ss_trainer_CLASH.py`): stop when the agent is within
+//! `teacher_stop_m` (1.5 m, its own setting, well inside the 3 m success distance) of the
+//! goal (geodesic), else the ghost geodesically closest to the goal; when no ghost has a
+//! finite distance the step has no label and is left out (ETPNav's −100). It reads the
+//! environment's geodesic oracle, so DAgger and calibration need a simulator; greedy RSMP
+//! does not.
 
 use crate::hierarchical::{Choice, Decision, DecisionInput, HighLevelPolicy, MapFeatures};
 use crate::AgentError;
@@ -16,16 +19,22 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::sync::{Arc, Mutex};
 
+/// The teacher's stop radius (ETPNav/CLASH: `curr_dis_to_goal < 1.5`).
+pub const TEACHER_STOP_M: f64 = 1.5;
+
 /// How the policy acts.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum RsmpMode {
     /// argmax of RSMP's probabilities (evaluation).
     Greedy,
-    /// Follow the teacher with probability `teacher_prob`, else RSMP's argmax (DAgger; CLASH's
-    /// sample_ratio 0.75). `teacher_prob = 1` is behaviour cloning and skips the network.
+    /// Follow the teacher with probability `teacher_prob`, else an action *sampled* from
+    /// RSMP's distribution with the episode's seeded generator (CLASH's DAgger with
+    /// `sample_ratio`). `teacher_prob = 1` is teacher forcing and skips the network.
     Dagger { teacher_prob: f64 },
-    /// Always follow the teacher and record RSMP's probabilities (calibration records).
-    Calibrate,
+    /// Record RSMP's probabilities with the teacher's action as the label at each state.
+    /// `teacher_forced: false` acts as the agent does at test time (argmax), so the states are
+    /// exchangeable with evaluation; `true` follows the teacher (the old, optimistic records).
+    Calibrate { teacher_forced: bool },
 }
 
 /// One decision step of a calibration run (JSONL row).
@@ -59,7 +68,8 @@ pub struct Scored {
 pub struct RsmpPolicy {
     pub planner: Arc<Planner>,
     pub mode: RsmpMode,
-    pub success_distance_m: f64,
+    /// The teacher stops within this geodesic distance of the goal.
+    pub teacher_stop_m: f64,
     /// Where samples (with teacher labels) and calibration records go, if anywhere.
     pub sink: Option<Arc<Mutex<Collected>>>,
     pub keep_samples: bool,
@@ -71,7 +81,8 @@ pub struct RsmpPolicy {
 }
 
 impl RsmpPolicy {
-    pub fn new(planner: Arc<Planner>, mode: RsmpMode, success_distance_m: f64) -> Self {
+    /// A policy in `mode` whose teacher (if it has one) stops at [`TEACHER_STOP_M`].
+    pub fn new(planner: Arc<Planner>, mode: RsmpMode) -> Self {
         let label = planner
             .dir
             .file_name()
@@ -80,7 +91,7 @@ impl RsmpPolicy {
         Self {
             planner,
             mode,
-            success_distance_m,
+            teacher_stop_m: TEACHER_STOP_M,
             sink: None,
             keep_samples: false,
             text: None,
@@ -139,13 +150,21 @@ impl RsmpPolicy {
         })
     }
 
-    /// The teacher's slot and the agent's geodesic distance to the goal.
+    /// The teacher stops within `m` of the goal.
+    pub fn with_teacher_stop(mut self, m: f64) -> Self {
+        self.teacher_stop_m = m;
+        self
+    }
+
+    /// The teacher's slot (`None`: no ghost has a finite distance to the goal and the agent
+    /// is not within the stop radius, so the step cannot be labelled) and the agent's
+    /// geodesic distance to the goal.
     pub fn teacher(
         &self,
         env: &mut dyn GeodesicOracle,
         input: &DecisionInput,
         sample: &DecisionSample,
-    ) -> Result<(u32, f64), AgentError> {
+    ) -> Result<(Option<u32>, f64), AgentError> {
         let goal = input
             .episode
             .goal_position()
@@ -154,8 +173,8 @@ impl RsmpPolicy {
                 episode_id: input.episode.episode_id,
             })?;
         let here = env.geodesic_distance(input.pose.position, goal)?;
-        if here <= self.success_distance_m {
-            return Ok((0, here));
+        if here < self.teacher_stop_m {
+            return Ok((Some(0), here));
         }
         let mut best: Option<(u32, f64)> = None;
         for (slot, id) in sample.slot_ids.iter().enumerate().skip(1) {
@@ -167,8 +186,25 @@ impl RsmpPolicy {
                 best = Some((slot as u32, d));
             }
         }
-        Ok((best.map(|b| b.0).unwrap_or(0), here))
+        Ok((best.map(|b| b.0), here))
     }
+}
+
+/// An index drawn from `p` restricted to `allowed` (the selectable slots), by inverse CDF on
+/// one uniform draw of `rng`; the argmax when the mass is not positive.
+pub(crate) fn sample_slot(p: &[f32], allowed: &[usize], rng: &mut ChaCha8Rng) -> usize {
+    let mass: f64 = allowed.iter().map(|&i| p[i].max(0.0) as f64).sum();
+    if mass.is_nan() || mass <= 0.0 || mass.is_infinite() {
+        return argmax(p);
+    }
+    let mut u = rng.gen::<f64>() * mass;
+    for &i in allowed {
+        u -= p[i].max(0.0) as f64;
+        if u <= 0.0 {
+            return i;
+        }
+    }
+    allowed.last().copied().unwrap_or(0)
 }
 
 pub(crate) fn argmax(p: &[f32]) -> usize {
@@ -259,25 +295,34 @@ impl HighLevelPolicy for RsmpPolicy {
             _ => {
                 let env = need_oracle(oracle, "the RSMP teacher (DAgger and calibration)")?;
                 let (t, here) = self.teacher(env, input, &sample)?;
-                (Some(t), Some(here))
+                (t, Some(here))
             }
         };
         let slot = match (self.mode, teacher) {
-            (RsmpMode::Dagger { teacher_prob }, Some(t)) => {
-                if self.rng.gen::<f64>() < teacher_prob {
-                    t as usize
-                } else {
-                    argmax(&probs)
+            (RsmpMode::Dagger { teacher_prob }, _) => {
+                // One draw decides who acts, whatever the label, so the generator's sequence
+                // (and the rollout) depends on the seed alone.
+                let follow = self.rng.gen::<f64>() < teacher_prob;
+                match teacher {
+                    Some(t) if follow => t as usize,
+                    _ if need_net => sample_slot(&probs, &selectable, &mut self.rng),
+                    // Teacher forcing without a label: nothing to follow, stop.
+                    _ => 0,
                 }
             }
-            (RsmpMode::Calibrate, Some(t)) => t as usize,
+            (
+                RsmpMode::Calibrate {
+                    teacher_forced: true,
+                },
+                Some(t),
+            ) => t as usize,
             _ => argmax(&probs),
         };
         if let (Some(sink), Some(t)) = (&self.sink, teacher) {
             let mut s = sink
                 .lock()
                 .map_err(|_| AgentError::poisoned("the rsmp sample sink"))?;
-            if self.mode == RsmpMode::Calibrate {
+            if matches!(self.mode, RsmpMode::Calibrate { .. }) {
                 let true_index = selectable
                     .iter()
                     .position(|&i| i == t as usize)

@@ -285,10 +285,7 @@ fn policy_label(dir: &Path) -> String {
 fn greedy_rsmp(spec: &AgentSpec) -> Result<(rsmp::RsmpPolicy, PathBuf), AgentError> {
     let dir = spec.planner_dir();
     let planner = load_planner(&dir)?;
-    Ok((
-        rsmp::RsmpPolicy::new(planner, rsmp::RsmpMode::Greedy, spec.success_distance_m),
-        dir,
-    ))
+    Ok((rsmp::RsmpPolicy::new(planner, rsmp::RsmpMode::Greedy), dir))
 }
 
 /// A hierarchical agent with `spec`'s waypoints and controller around `policy`, labelled

@@ -213,6 +213,17 @@ impl HighLevelPolicy for UcmPolicy {
         self.rsmp.map_features(observation, waypoints)
     }
 
+    /// The agent stops here whatever is chosen: RSMP's stop probability scores the node, and
+    /// the large model is not asked (no call is spent on a forced action).
+    fn final_stop_score(
+        &mut self,
+        input: &DecisionInput,
+        _oracle: Option<&mut dyn GeodesicOracle>,
+    ) -> Result<f64, AgentError> {
+        let Scored { probs, .. } = self.rsmp.score(input, true, false)?;
+        Ok(probs.first().copied().unwrap_or(0.0) as f64)
+    }
+
     fn decide(
         &mut self,
         input: &DecisionInput,

@@ -87,13 +87,10 @@ fn run(tau: f64, script: Vec<Option<(usize, f64)>>) -> Run {
         asked: Mutex::new(Vec::new()),
     });
     let trace = Arc::new(Mutex::new(Vec::new()));
-    let policy = UcmPolicy::builder(
-        RsmpPolicy::new(planner, RsmpMode::Greedy, 3.0),
-        reasoner.clone(),
-    )
-    .strategy(Strategy::Conformal { tau })
-    .trace(Some(trace.clone()))
-    .build();
+    let policy = UcmPolicy::builder(RsmpPolicy::new(planner, RsmpMode::Greedy), reasoner.clone())
+        .strategy(Strategy::Conformal { tau })
+        .trace(Some(trace.clone()))
+        .build();
     let mut agent = HierarchicalAgent::new(
         "clash-test",
         make_predictor(WaypointKind::Lidar, None).expect("lidar"),

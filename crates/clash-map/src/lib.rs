@@ -4,7 +4,10 @@
 //!
 //! Rules (ETPNav, `vlnce_baselines/models/graph_utils.py`):
 //! - the current position localises to the nearest visited node within `loc_noise_m` (0.5 m),
-//!   else becomes a new node with id `len(nodes)`; an edge joins it to the previous node;
+//!   else becomes a new node with id `len(nodes)`; an edge joins it to the node the agent
+//!   last left from: the current node, or, after a move to a ghost, the ghost's front it
+//!   walked through ([`TopoMap::walked_through`]; ETPNav sets `prev_vp = front_vp`), so that
+//!   backtracking never adds a shortcut edge from the decision node;
 //! - a candidate that localises to a visited node adds an edge to it;
 //! - otherwise (with `merge_ghost`) it merges into the nearest ghost within `loc_noise_m`: its
 //!   position joins the ghost's list and the ghost sits at their mean, its feature is summed
@@ -235,6 +238,15 @@ impl TopoMap {
         self.ghosts.remove(id)
     }
 
+    /// The agent walked from the current node back to `front` (a visited node) and on towards
+    /// a ghost seen from there: the next [`TopoMap::update`] links the new position to
+    /// `front`, not to the node the decision was taken at (ETPNav: `prev_vp = front_vp`).
+    pub fn walked_through(&mut self, front: &str) {
+        if self.nodes.contains_key(front) {
+            self.current = Some(front.to_string());
+        }
+    }
+
     /// Store the planner's stop score for a visited node.
     pub fn set_stop_score(&mut self, id: &str, score: f64) {
         if let Some(n) = self.nodes.get_mut(id) {
@@ -242,7 +254,9 @@ impl TopoMap {
         }
     }
 
-    /// The visited node with the highest stop score (ties: the earliest id).
+    /// The visited node with the highest stop score. Ties go to the node first reached
+    /// latest: one-hot stop scores (a large model's answer taken outright) are 0 on every
+    /// node it walked on from, and the earliest-id rule sent such episodes back to the start.
     pub fn best_stop_node(&self) -> Option<&Node> {
         self.nodes
             .values()
@@ -251,7 +265,7 @@ impl TopoMap {
                 a.stop_score
                     .unwrap_or(f64::MIN)
                     .total_cmp(&b.stop_score.unwrap_or(f64::MIN))
-                    .then(b.id.cmp(&a.id))
+                    .then(a.step.cmp(&b.step))
             })
     }
 
@@ -454,5 +468,39 @@ mod tests {
         assert_eq!(m.best_stop_node().map(|n| n.id.as_str()), Some("1"));
         let back: TopoMap = serde_json::from_str(&m.to_json()).expect("json");
         assert_eq!(back, m);
+        // Equal scores: the node reached latest wins, not the start.
+        m.set_stop_score("0", 0.0);
+        m.set_stop_score("1", 0.0);
+        assert_eq!(m.best_stop_node().map(|n| n.id.as_str()), Some("1"));
+    }
+
+    #[test]
+    fn the_node_after_a_move_links_to_the_front_walked_through() {
+        // 0 —— 1 —— 2 in a corridor; from 0 a ghost g0 is seen to the south.
+        let mut m = TopoMap::new(MapConfig::default());
+        m.update(
+            v(0.0, 0.0),
+            0,
+            vec![],
+            &[cand(0.0, 3.0, 0.0), cand(3.0, 0.0, 0.0)],
+        );
+        m.consume_ghost("g1");
+        m.update(v(3.0, 0.0), 1, vec![], &[cand(6.0, 0.0, 0.0)]);
+        m.consume_ghost("g2");
+        m.update(v(6.0, 0.0), 2, vec![], &[]);
+        // At 2 the agent picks g0: it walks back 2 → 1 → 0 (the front) and then to g0.
+        let (front, _) = m.ghost_front("2", "g0").expect("front");
+        assert_eq!(front, "0");
+        m.walked_through(&front);
+        m.consume_ghost("g0");
+        let c = m.update(v(0.0, 3.0), 3, vec![], &[]);
+        assert_eq!(c, "3");
+        assert!(m.edges["3"].contains_key("0"));
+        // No shortcut from the decision node 2 (6 m away, maybe through a wall).
+        assert!(!m.edges["3"].contains_key("2"), "{:?}", m.edges["3"]);
+        assert!((m.shortest_distance("2", "3").expect("path") - 9.0).abs() < 1e-12);
+        // An unknown front changes nothing.
+        m.walked_through("nope");
+        assert_eq!(m.current.as_deref(), Some("3"));
     }
 }

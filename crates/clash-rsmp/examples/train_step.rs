@@ -38,7 +38,7 @@ fn main() -> anyhow::Result<()> {
             cands: (0..8)
                 .map(|c| CandSlot {
                     interp: heading_weights(c as f64, 12),
-                    pos: [0.1, 0.2, 0.3],
+                    pos: [0.1, 0.2, 0.3, 0.1, 0.9, 0.0, 1.0, 0.2, 0.3, 0.1],
                     node: Some(4 + c),
                     back: false,
                 })
@@ -46,7 +46,9 @@ fn main() -> anyhow::Result<()> {
             nodes,
             pair_dist: vec![0.1; 16 * 16],
             slot_ids: (0..16).map(|i| i.to_string()).collect(),
+            start_pos: [0.0; 7],
             label: Some(5),
+            weight: 1.0,
         }
     };
     let samples: Vec<DecisionSample> = (0..16).map(mk).collect();

@@ -31,7 +31,9 @@ impl PlannerFiles {
     pub const TEXT: &'static str = "text";
 }
 
-pub const FORMAT_VERSION: u32 = 1;
+/// 2: navigation-type embedding, 10-d candidate and 7-d start positions on the local tokens,
+/// and the way-back rule of CLASH (version 1 checkpoints were trained without them).
+pub const FORMAT_VERSION: u32 = 2;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -91,7 +93,7 @@ pub fn read_config(dir: &Path) -> Result<PlannerConfig, RsmpError> {
         return Err(err(
             &path,
             format!(
-                "format_version {} (this build reads {FORMAT_VERSION})",
+                "format_version {} (this build reads {FORMAT_VERSION}; retrain with `clash train rsmp`)",
                 cfg.format_version
             ),
         ));

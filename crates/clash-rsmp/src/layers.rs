@@ -2,8 +2,9 @@
 //! additive bias, a self-attention layer, DUET's cross-modal layer, and the causal
 //! adjustment modules of paper Eq. 1–2.
 
-use candle_core::{Module, Result, Tensor, D};
-use candle_nn::{linear, Linear, VarBuilder};
+use candle_core::{Result, Tensor, D};
+use candle_nn::VarBuilder;
+use clash_nn::{linear, Linear};
 
 /// Additive attention bias from a key mask `[B, L]` (1 keep, 0 drop): `[B, 1, 1, L]`.
 pub fn key_bias(mask: &Tensor) -> Result<Tensor> {

@@ -3,12 +3,22 @@
 //! (back-door) → local branch over [CLS] + views + this step's candidates; map nodes →
 //! (front-door) → global branch with graph-aware self-attention; both cross-attend the
 //! instruction; fused logits `B_f = w·F_l + (1 − w)·F_g` over {stop} ∪ nodes (Eq. 7–8).
+//!
+//! Local tokens carry a navigation-type embedding (view, ghost candidate, way back, stop) and
+//! their targets' 7-d graph position features; [CLS] (the stop token) carries the start's
+//! position seen from here (DUET's `vp_pos_fts`). A candidate's local logit reaches the map
+//! slot of the ghost it went to; candidates that lead back to visited nodes only reach
+//! visited slots, which are masked, so ghosts not seen from here get no local term (CLASH's
+//! `vilmodel_scalevln.py`; DUET instead gave them the way-back sum, which adds the local
+//! head's bias once per way-back candidate). [`Rsmp::losses`] trains the fused, global and
+//! local outputs (DUET's three losses).
 
 use crate::layers::{
     key_bias, ln, BackDoor, CrossLayer, FrontDoor, LayerNorm, ScoreHead, SelfLayer,
 };
 use candle_core::{DType, Device, Module, Result, Tensor, D};
-use candle_nn::{embedding, linear, Embedding, Linear, VarBuilder};
+use candle_nn::{embedding, Embedding, VarBuilder};
+use clash_nn::{linear, Linear};
 use serde::{Deserialize, Serialize};
 
 /// Which causal modules are on (each can be switched off, paper Table "causal learning").
@@ -216,14 +226,17 @@ pub struct Batch {
     pub view_dir: Tensor,
     /// `[B, C, V]`: each candidate's view as linear-interpolation weights over the views.
     pub cand_interp: Tensor,
-    /// `[B, C, 3]`: sin, cos of the relative heading and distance / 3 m.
+    /// `[B, C, 10]`: sin, cos of the relative heading, distance / 3 m, then the 7-d graph
+    /// position features of the map slot it went to.
     pub cand_pos: Tensor,
     /// `[B, C]`.
     pub cand_mask: Tensor,
+    /// `[B, C]` u32 navigation types ([`NavType`]): ghost candidate or way back (padding 0).
+    pub cand_type: Tensor,
     /// `[B, C, N]`: 1 where candidate c went to ghost node n.
     pub cand_to_node: Tensor,
-    /// `[B, C]`: 1 where candidate c localised to a visited node (a way back).
-    pub cand_back: Tensor,
+    /// `[B, 7]`: the start node's position features seen from here.
+    pub start_pos: Tensor,
     /// `[B, N, view_dim]`, `[B, N, 7]`, `[B, N]` u32 step ids, `[B, N]` u32 types
     /// (1 visited, 2 ghost, 0 padding), `[B, N]` mask.
     pub node_feat: Tensor,
@@ -237,6 +250,20 @@ pub struct Batch {
     pub nav_mask: Tensor,
 }
 
+/// Navigation type of a local-branch token (the `nav_type` embedding's rows).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum NavType {
+    /// One of the panorama's views.
+    View = 0,
+    /// A candidate that created or merged into a ghost.
+    Ghost = 1,
+    /// A candidate that localised to a visited node.
+    WayBack = 2,
+    /// The [CLS] token, whose logit is the local stop score.
+    Stop = 3,
+}
+
 /// What a forward pass returns.
 #[derive(Debug, Clone)]
 pub struct RsmpOutput {
@@ -246,8 +273,33 @@ pub struct RsmpOutput {
     pub global: Tensor,
     /// `[B, 1+N]` local-branch logits mapped onto the map slots.
     pub local: Tensor,
+    /// `[B, 1+C]` local-branch logits over its own tokens: stop, then this step's candidates
+    /// (padding at −1e9); zeros without the local branch.
+    pub local_tokens: Tensor,
     /// `[B]` fusion weight w of the local branch.
     pub fusion_weight: Tensor,
+}
+
+/// Training targets of one batch ([`crate::sample::targets`]).
+#[derive(Debug, Clone)]
+pub struct Targets {
+    /// `[B]` u32: the teacher's map slot (0 = stop).
+    pub slot: Tensor,
+    /// `[B]` u32: the teacher's local token (0 = stop, 1 + c = candidate c).
+    pub local: Tensor,
+    /// `[B]` f32: 1 where the teacher's ghost is one of this step's candidates (or it stops).
+    pub local_valid: Tensor,
+    /// `[B]` f32 per-sample loss weights (DAgger: teacher-forced rollouts weigh less).
+    pub weight: Tensor,
+}
+
+/// The three losses and their sum.
+#[derive(Debug, Clone)]
+pub struct Losses {
+    pub total: Tensor,
+    pub fused: Tensor,
+    pub global: Tensor,
+    pub local: Tensor,
 }
 
 /// The network.
@@ -264,8 +316,9 @@ pub struct Rsmp {
     pano_layers: Vec<SelfLayer>,
     vis_bd: BackDoor,
     local_cls: Tensor,
-    local_type: Embedding,
+    nav_type: Embedding,
     cand_pos: Linear,
+    start_pos: Linear,
     local_layers: Vec<CrossLayer>,
     local_head: ScoreHead,
     node_proj: Linear,
@@ -315,8 +368,9 @@ impl Rsmp {
                 "local_cls",
                 candle_nn::init::DEFAULT_KAIMING_NORMAL,
             )?,
-            local_type: embedding(2, h, vb.pp("local_type"))?,
-            cand_pos: linear(3, h, vb.pp("cand_pos"))?,
+            nav_type: embedding(4, h, vb.pp("nav_type"))?,
+            cand_pos: linear(10, h, vb.pp("cand_pos"))?,
+            start_pos: linear(7, h, vb.pp("start_pos"))?,
             local_layers: cross(c.cross_layers, "local_layers")?,
             local_head: ScoreHead::new(h, vb.pp("local_head"))?,
             node_proj: linear(c.view_dim, h, vb.pp("node_proj"))?,
@@ -353,11 +407,16 @@ impl Rsmp {
                 .forward(&t, &dicts.text_frontdoor, Some(&text_bias))?;
         }
         // b. Panorama: Q_v = F_SA(ψ_v(F_V(E)) + φ_d(γ)), then Q̃_v = LN[ψ_r(BA(Q_v, Z_r))].
-        let views = if train && c.feature_dropout > 0.0 {
-            candle_nn::ops::dropout(&b.views, c.feature_dropout as f32)?
-        } else {
-            b.views.clone()
+        // ETPNav's env_dropout acts on the view features wherever they enter: the panorama
+        // and the map's copies of them.
+        let drop = |x: &Tensor| -> Result<Tensor> {
+            if train && c.feature_dropout > 0.0 {
+                candle_nn::ops::dropout(x, c.feature_dropout as f32)
+            } else {
+                Ok(x.clone())
+            }
         };
+        let views = drop(&b.views)?;
         let mut v = self
             .view_ln
             .forward(&(self.view_proj.forward(&views)? + self.dir_proj.forward(&b.view_dir)?)?)?;
@@ -375,15 +434,18 @@ impl Rsmp {
         let nv = v.dim(1)?;
         let nc = b.cand_mask.dim(1)?;
         let (local_stop, cand_logits, local_cls) = if c.local_branch {
-            let type_ids = Tensor::from_vec(vec![0u32, 1], 2, &dev)?;
-            let types = self.local_type.forward(&type_ids)?;
+            let type_ids =
+                Tensor::from_vec(vec![NavType::View as u32, NavType::Stop as u32], 2, &dev)?;
+            let types = self.nav_type.forward(&type_ids)?;
             let view_t = v.broadcast_add(&types.get(0)?)?;
-            let cand_t = (b.cand_interp.matmul(&v)? + self.cand_pos.forward(&b.cand_pos)?)?
-                .broadcast_add(&types.get(1)?)?;
-            let cls = self
+            let cand_t = ((b.cand_interp.matmul(&v)? + self.cand_pos.forward(&b.cand_pos)?)?
+                + self.nav_type.forward(&b.cand_type)?)?;
+            let cls = (self
                 .local_cls
+                .broadcast_add(&types.get(1)?)?
                 .reshape((1, 1, h))?
-                .broadcast_as((bsz, 1, h))?;
+                .broadcast_as((bsz, 1, h))?
+                + self.start_pos.forward(&b.start_pos)?.unsqueeze(1)?)?;
             let mut x = Tensor::cat(&[&cls, &view_t, &cand_t], 1)?;
             let mask = Tensor::cat(&[&ones(1 + nv)?, &b.cand_mask], 1)?;
             let bias = key_bias(&mask)?;
@@ -410,7 +472,7 @@ impl Rsmp {
         let (global_logits, global_cls) = if c.global_branch {
             let mut steps = b.node_step.clamp(0u32, (c.max_steps.max(1) - 1) as u32)?;
             steps = steps.to_dtype(DType::U32)?;
-            let nodes = (((self.node_proj.forward(&b.node_feat)?
+            let nodes = (((self.node_proj.forward(&drop(&b.node_feat)?)?
                 + self.node_pos.forward(&b.node_pos)?)?
                 + self.step_emb.forward(&steps)?)?
                 + self.type_emb.forward(&b.node_type)?)?;
@@ -444,21 +506,25 @@ impl Rsmp {
             (None, None)
         };
 
-        // d. Local candidate logits onto map slots (DUET): a ghost seen now takes the mean of
-        // its candidates' logits; other ghosts take the summed logits of the candidates that
-        // lead back to visited nodes.
+        // d. Local candidate logits onto map slots: a ghost seen now takes the mean of its
+        // candidates' logits; every other slot gets no local term (CLASH: the way-back sum
+        // goes to visited slots only, and those are masked).
         let local_slots = match (&local_stop, &cand_logits) {
             (Some(stop), Some(cl)) => {
                 let cl = (cl * &b.cand_mask)?;
                 let sum = cl.unsqueeze(1)?.matmul(&b.cand_to_node)?.squeeze(1)?;
                 let count = b.cand_to_node.sum(1)?;
-                let has = count.clamp(0.0, 1.0)?;
-                let mean = (sum / count.clamp(1.0, f64::MAX)?)?;
-                let bw = (&cl * &b.cand_back)?.sum_keepdim(1)?;
-                let nodes = ((&has * mean)? + (1.0 - &has)?.broadcast_mul(&bw)?)?;
+                let nodes = (sum / count.clamp(1.0, f64::MAX)?)?;
                 Some(Tensor::cat(&[stop, &nodes], 1)?)
             }
             _ => None,
+        };
+        let local_tokens = match (&local_stop, &cand_logits) {
+            (Some(stop), Some(cl)) => {
+                let pad = ((&b.cand_mask - 1.0)? * -NEG)?;
+                Tensor::cat(&[stop, &(cl + pad)?], 1)?
+            }
+            _ => Tensor::zeros((bsz, 1 + nc), DType::F32, &dev)?,
         };
         let zeros = Tensor::zeros((bsz, 1 + nn), DType::F32, &dev)?;
         let (fused, w) = match (&global_logits, &local_slots) {
@@ -480,9 +546,51 @@ impl Rsmp {
             fused: masked,
             global: global_logits.unwrap_or_else(|| zeros.clone()),
             local: local_slots.unwrap_or(zeros),
+            local_tokens,
             fusion_weight: w,
         })
     }
+
+    /// DUET's training losses: cross entropy of the fused and of the global logits against
+    /// the teacher's slot (visited and padded slots masked), and of the local tokens against
+    /// the teacher's candidate where it is one of this step's candidates; each weighted per
+    /// sample, the total their sum over the branches that are on.
+    pub fn losses(&self, out: &RsmpOutput, b: &Batch, t: &Targets) -> Result<Losses> {
+        let fused = masked_cross_entropy(&out.fused, &t.slot, &t.weight)?;
+        let zero = Tensor::zeros((), DType::F32, fused.device())?;
+        let global = if self.config.global_branch {
+            let masked = (&out.global + ((&b.nav_mask - 1.0)? * -NEG)?)?;
+            masked_cross_entropy(&masked, &t.slot, &t.weight)?
+        } else {
+            zero.clone()
+        };
+        let local = if self.config.local_branch {
+            masked_cross_entropy(&out.local_tokens, &t.local, &(&t.weight * &t.local_valid)?)?
+        } else {
+            zero
+        };
+        let total = ((&fused + &global)? + &local)?;
+        Ok(Losses {
+            total,
+            fused,
+            global,
+            local,
+        })
+    }
+}
+
+/// Weighted mean of `−log softmax(logits)[label]` over the batch; rows of weight 0 are
+/// ignored (ETPNav's label −100), and a batch with no weight gives 0.
+pub fn masked_cross_entropy(logits: &Tensor, labels: &Tensor, weight: &Tensor) -> Result<Tensor> {
+    let logp = candle_nn::ops::log_softmax(logits, D::Minus1)?;
+    let picked = logp.gather(&labels.unsqueeze(1)?, 1)?.squeeze(1)?;
+    let total = weight.sum_all()?.to_scalar::<f32>()?;
+    if total <= 0.0 {
+        return Tensor::zeros((), DType::F32, logits.device());
+    }
+    (picked * weight)?
+        .sum_all()?
+        .affine(-1.0 / total as f64, 0.0)
 }
 
 /// Cross-entropy of fused logits `[B, S]` against slot labels `[B]` (u32).

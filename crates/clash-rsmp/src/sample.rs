@@ -7,7 +7,7 @@
 //! batch decision steps from many episodes without back-propagating through past panoramas
 //! (the learned `node_proj` plays the encoder's part for the map).
 
-use crate::model::Batch;
+use crate::model::{Batch, NavType, Targets};
 use crate::RsmpError;
 use candle_core::{Device, Tensor};
 use clash_core::Pose;
@@ -28,8 +28,9 @@ pub struct TextStates {
 pub struct CandSlot {
     /// Interpolation weights over the views (two neighbours are non-zero).
     pub interp: Vec<f32>,
-    /// sin, cos of the relative heading, distance / 3 m.
-    pub pos: [f32; 3],
+    /// sin, cos of the relative heading, distance / 3 m, then the 7-d position features of
+    /// the map slot it went to (ghost or visited node; [`TopoMap::position_features`]).
+    pub pos: [f32; 10],
     /// Index into `nodes` of the ghost it went to.
     pub node: Option<usize>,
     /// It localised to a visited node.
@@ -56,7 +57,54 @@ pub struct DecisionSample {
     pub pair_dist: Vec<f32>,
     /// `stop` then the node ids, in slot order.
     pub slot_ids: Vec<String>,
+    /// The start node's 7-d position features seen from here (the stop token's).
+    pub start_pos: [f32; 7],
     pub label: Option<u32>,
+    /// Loss weight in training (DAgger: teacher-forced rollouts weigh less).
+    pub weight: f32,
+}
+
+impl DecisionSample {
+    /// The local token of the teacher's label: 0 for stop, `1 + c` for the first candidate
+    /// `c` that went to the labelled ghost; `None` when unlabelled or the ghost is not seen
+    /// from here (no local supervision then).
+    pub fn local_label(&self) -> Option<u32> {
+        match self.label? {
+            0 => Some(0),
+            slot => self
+                .cands
+                .iter()
+                .position(|c| c.node == Some(slot as usize - 1))
+                .map(|c| c as u32 + 1),
+        }
+    }
+}
+
+/// The training targets of labelled samples (an unlabelled sample is an error: training
+/// drops steps the teacher cannot label).
+pub fn targets(samples: &[&DecisionSample]) -> Result<Targets, RsmpError> {
+    let n = samples.len();
+    let mut slot = Vec::with_capacity(n);
+    let mut local = Vec::with_capacity(n);
+    let mut valid = Vec::with_capacity(n);
+    let mut weight = Vec::with_capacity(n);
+    for s in samples {
+        let l = s
+            .label
+            .ok_or_else(|| RsmpError::Observation("training sample without a label".into()))?;
+        slot.push(l);
+        let ll = s.local_label();
+        local.push(ll.unwrap_or(0));
+        valid.push(if ll.is_some() { 1f32 } else { 0.0 });
+        weight.push(s.weight);
+    }
+    let dev = Device::Cpu;
+    Ok(Targets {
+        slot: Tensor::from_vec(slot, n, &dev)?,
+        local: Tensor::from_vec(local, n, &dev)?,
+        local_valid: Tensor::from_vec(valid, n, &dev)?,
+        weight: Tensor::from_vec(weight, n, &dev)?,
+    })
 }
 
 /// Views of a 12-view panorama, relative heading of view i = −i·360°/V (clockwise).
@@ -149,21 +197,31 @@ pub fn build_sample(
     let index = |id: &str| slot_ids.iter().position(|s| s == id).map(|i| i - 1);
     let mut cands = Vec::new();
     for (w, a) in waypoints.iter().zip(&map.last_assignment) {
-        let (node, back) = match a {
-            Assigned::Ghost(id) => (index(id), false),
-            Assigned::Node(_) => (None, true),
+        let (node, back, target) = match a {
+            Assigned::Ghost(id) => (index(id), false, id),
+            Assigned::Node(id) => (None, true, id),
         };
+        let graph = map
+            .position_features(pose, current, target)
+            .unwrap_or([0.0; 7]);
+        let mut pos = [0f32; 10];
+        pos[0] = w.heading_rad.sin() as f32;
+        pos[1] = w.heading_rad.cos() as f32;
+        pos[2] = (w.distance_m / 3.0) as f32;
+        pos[3..].copy_from_slice(&graph);
         cands.push(CandSlot {
             interp: heading_weights(w.heading_rad, n_views),
-            pos: [
-                w.heading_rad.sin() as f32,
-                w.heading_rad.cos() as f32,
-                (w.distance_m / 3.0) as f32,
-            ],
+            pos,
             node,
             back,
         });
     }
+    let start_pos = map
+        .nodes
+        .keys()
+        .next()
+        .and_then(|first| map.position_features(pose, current, first))
+        .unwrap_or([0.0; 7]);
     let pair_dist = pair_distances(map, &slot_ids[1..]);
     Ok(DecisionSample {
         text,
@@ -172,7 +230,9 @@ pub fn build_sample(
         nodes,
         pair_dist,
         slot_ids,
+        start_pos,
         label: None,
+        weight: 1.0,
     })
 }
 
@@ -253,10 +313,11 @@ pub fn collate(
     let dirs = view_directions(n_views);
     let mut view_dir = Vec::with_capacity(b * n_views * 4);
     let mut cand_interp = vec![0f32; b * nc * n_views];
-    let mut cand_pos = vec![0f32; b * nc * 3];
+    let mut cand_pos = vec![0f32; b * nc * 10];
     let mut cand_mask = vec![0f32; b * nc];
     let mut cand_to_node = vec![0f32; b * nc * nn];
-    let mut cand_back = vec![0f32; b * nc];
+    let mut cand_type = vec![0u32; b * nc];
+    let mut start_pos = vec![0f32; b * 7];
     let mut node_feat = vec![0f32; b * nn * view_dim];
     let mut node_pos = vec![0f32; b * nn * 7];
     let mut node_step = vec![0u32; b * nn];
@@ -289,15 +350,24 @@ pub fn collate(
         for (c, cs) in s.cands.iter().enumerate() {
             let base = (k * nc + c) * n_views;
             cand_interp[base..base + n_views].copy_from_slice(&cs.interp);
-            cand_pos[(k * nc + c) * 3..(k * nc + c) * 3 + 3].copy_from_slice(&cs.pos);
+            cand_pos[(k * nc + c) * 10..(k * nc + c) * 10 + 10].copy_from_slice(&cs.pos);
             cand_mask[k * nc + c] = 1.0;
             if let Some(n) = cs.node {
+                if n >= s.nodes.len() {
+                    return Err(RsmpError::Observation(format!(
+                        "candidate {c} points at node slot {n} of {}",
+                        s.nodes.len()
+                    )));
+                }
                 cand_to_node[(k * nc + c) * nn + n] = 1.0;
             }
-            if cs.back {
-                cand_back[k * nc + c] = 1.0;
-            }
+            cand_type[k * nc + c] = if cs.back {
+                NavType::WayBack as u32
+            } else {
+                NavType::Ghost as u32
+            };
         }
+        start_pos[k * 7..k * 7 + 7].copy_from_slice(&s.start_pos);
         nav[k * (nn + 1)] = 1.0;
         for (n, ns) in s.nodes.iter().enumerate() {
             if ns.feature.len() != view_dim {
@@ -338,10 +408,11 @@ pub fn collate(
         views: t(views, &[b, n_views, view_dim])?,
         view_dir: t(view_dir, &[b, n_views, 4])?,
         cand_interp: t(cand_interp, &[b, nc, n_views])?,
-        cand_pos: t(cand_pos, &[b, nc, 3])?,
+        cand_pos: t(cand_pos, &[b, nc, 10])?,
         cand_mask: t(cand_mask, &[b, nc])?,
+        cand_type: Tensor::from_vec(cand_type, (b, nc), &dev)?,
         cand_to_node: t(cand_to_node, &[b, nc, nn])?,
-        cand_back: t(cand_back, &[b, nc])?,
+        start_pos: t(start_pos, &[b, 7])?,
         node_feat: t(node_feat, &[b, nn, view_dim])?,
         node_pos: t(node_pos, &[b, nn, 7])?,
         node_step: Tensor::from_vec(node_step, (b, nn), &dev)?,

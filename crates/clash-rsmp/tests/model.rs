@@ -54,14 +54,14 @@ fn sample(seed: u64, visited: usize, ghosts: usize, tokens: usize) -> DecisionSa
     for g in 0..ghosts {
         cands.push(CandSlot {
             interp: clash_rsmp::sample::heading_weights(g as f64 * 0.7, 12),
-            pos: [0.3, 0.9, 0.5],
+            pos: [0.3, 0.9, 0.5, 0.3, 0.9, 0.0, 1.0, 0.1, 0.2, 0.1],
             node: Some(visited + g),
             back: false,
         });
     }
     cands.push(CandSlot {
         interp: clash_rsmp::sample::heading_weights(3.0, 12),
-        pos: [0.1, -0.99, 0.6],
+        pos: [0.1, -0.99, 0.6, 0.1, -0.99, 0.0, 1.0, 0.1, 0.1, 0.1],
         node: None,
         back: true,
     });
@@ -77,7 +77,9 @@ fn sample(seed: u64, visited: usize, ghosts: usize, tokens: usize) -> DecisionSa
         nodes,
         pair_dist: (0..n * n).map(|k| ((k % 7) as f32) * 0.1).collect(),
         slot_ids,
+        start_pos: [0.0, 1.0, 0.0, 1.0, 0.1, 0.1, 0.2],
         label: None,
+        weight: 1.0,
     }
 }
 
@@ -191,19 +193,128 @@ fn fusion_weight_moves_the_output_between_the_branches() {
         assert!((f2[0][j] - g[0][j]).abs() < 1e-4);
     }
     assert!(max_abs_diff(&f, &f2) > 1e-3);
-    // Ghosts not seen from here take the way-back logit of the local branch (DUET): with
-    // g0 and g1 no longer candidates, both get the same local value, unlike g2.
+}
+
+/// CLASH's way-back rule: a ghost not seen from the current node gets no local term, however
+/// many candidates lead back to visited nodes (DUET gave it their summed logits).
+#[test]
+fn unseen_ghosts_get_no_local_term_whatever_the_way_backs() {
+    let cfg = small_config();
+    let (_vm, m) = model(&cfg);
+    let d = dicts(&cfg, 2);
+    let s = sample(3, 2, 3, 5);
+    let local_of = |s: &DecisionSample| {
+        let b = collate(&[s], 12, VIEW_DIM, TEXT_DIM).expect("collate");
+        m.forward(&b, &d, false)
+            .expect("forward")
+            .local
+            .to_vec2::<f32>()
+            .expect("v")
+            .remove(0)
+    };
+    // Slots: stop, 0, 1 (visited), g0, g1, g2. Drop g0's and g1's candidates.
     let mut s2 = s.clone();
     s2.cands.drain(0..2);
-    let b2 = collate(&[&s2], 12, VIEW_DIM, TEXT_DIM).expect("collate");
-    let l2 = m
-        .forward(&b2, &d, false)
-        .expect("forward")
-        .local
-        .to_vec2::<f32>()
-        .expect("v");
-    assert_eq!(l2[0][3], l2[0][4]);
-    assert!((l2[0][3] - l2[0][5]).abs() > 1e-5);
+    let l2 = local_of(&s2);
+    assert_eq!((l2[3], l2[4]), (0.0, 0.0), "{l2:?}");
+    assert!(
+        l2[5].abs() > 1e-6,
+        "a seen ghost keeps its local logit: {l2:?}"
+    );
+    // Three more ways back: the unseen ghosts still get nothing.
+    let mut s3 = s2.clone();
+    for _ in 0..3 {
+        s3.cands.push(s3.cands.last().expect("way back").clone());
+    }
+    let l3 = local_of(&s3);
+    assert_eq!((l3[3], l3[4]), (0.0, 0.0), "{l3:?}");
+}
+
+/// Candidate tokens carry a navigation type: the same candidate read as a way back instead of
+/// a ghost candidate scores differently, and the type rows are trained.
+#[test]
+fn the_nav_type_embedding_marks_ghost_candidates_and_ways_back() {
+    let cfg = small_config();
+    let (_vm, m) = model(&cfg);
+    let d = dicts(&cfg, 7);
+    let s = sample(8, 2, 3, 5);
+    let toks = |s: &DecisionSample| {
+        let b = collate(&[s], 12, VIEW_DIM, TEXT_DIM).expect("collate");
+        assert_eq!(
+            b.cand_type.to_vec2::<u32>().expect("types")[0],
+            s.cands
+                .iter()
+                .map(|c| if c.back { 2 } else { 1 })
+                .collect::<Vec<u32>>()
+        );
+        m.forward(&b, &d, false)
+            .expect("forward")
+            .local_tokens
+            .to_vec2::<f32>()
+            .expect("v")
+            .remove(0)
+    };
+    let a = toks(&s);
+    let mut flipped = s.clone();
+    flipped.cands[0].back = true;
+    flipped.cands[0].node = None;
+    let b = toks(&flipped);
+    assert!((a[1] - b[1]).abs() > 1e-5, "{a:?} vs {b:?}");
+    assert_eq!(a.len(), 1 + s.cands.len());
+}
+
+/// The local loss reads the teacher's candidate, and is skipped where the teacher's ghost is
+/// not seen from here.
+#[test]
+fn local_labels_follow_the_teachers_ghost_and_skip_unseen_ones() {
+    let mut s = sample(9, 2, 3, 4);
+    // Slots: stop, 0, 1, g0 (slot 3), g1, g2; candidate i → ghost i.
+    s.label = Some(0);
+    assert_eq!(s.local_label(), Some(0));
+    s.label = Some(4);
+    assert_eq!(s.local_label(), Some(2));
+    s.cands.remove(1);
+    assert_eq!(s.local_label(), None);
+    s.label = None;
+    assert_eq!(s.local_label(), None);
+    assert!(clash_rsmp::sample::targets(&[&s]).is_err());
+    // Weighted losses: a skipped local label contributes nothing.
+    let cfg = small_config();
+    let (_vm, m) = model(&cfg);
+    let d = dicts(&cfg, 3);
+    let mut a = sample(10, 2, 3, 4);
+    a.label = Some(4);
+    let mut b = a.clone();
+    b.cands.remove(1);
+    let refs = [&a, &b];
+    let batch = collate(&refs, 12, VIEW_DIM, TEXT_DIM).expect("collate");
+    let t = clash_rsmp::sample::targets(&refs).expect("targets");
+    assert_eq!(t.local_valid.to_vec1::<f32>().expect("v"), vec![1.0, 0.0]);
+    let out = m.forward(&batch, &d, false).expect("forward");
+    let l = m.losses(&out, &batch, &t).expect("losses");
+    let only_a = {
+        let batch = collate(&[&a], 12, VIEW_DIM, TEXT_DIM).expect("collate");
+        let t = clash_rsmp::sample::targets(&[&a]).expect("targets");
+        let out = m.forward(&batch, &d, false).expect("forward");
+        m.losses(&out, &batch, &t).expect("losses")
+    };
+    let v = |t: &Tensor| t.to_scalar::<f32>().expect("s");
+    assert!((v(&l.local) - v(&only_a.local)).abs() < 1e-4);
+    let sum = v(&l.fused) + v(&l.global) + v(&l.local);
+    assert!((v(&l.total) - sum).abs() < 1e-4);
+    // Independent check of the fused term: −log softmax at the label, averaged.
+    let f = out.fused.to_vec2::<f32>().expect("v");
+    let ce = |row: &[f32], k: usize| {
+        let mx = row.iter().cloned().fold(f32::MIN, f32::max);
+        let z: f32 = row.iter().map(|x| (x - mx).exp()).sum();
+        -(row[k] - mx - z.ln())
+    };
+    let want = (ce(&f[0], 4) + ce(&f[1], 4)) / 2.0;
+    assert!(
+        (v(&l.fused) - want).abs() < 1e-4,
+        "{} vs {want}",
+        v(&l.fused)
+    );
 }
 
 #[test]
@@ -398,9 +509,15 @@ fn every_parameter_receives_a_gradient() {
         .collect();
     let refs: Vec<&DecisionSample> = samples.iter().collect();
     let b = collate(&refs, 12, VIEW_DIM, TEXT_DIM).expect("collate");
-    let labels = Tensor::from_vec(vec![0u32, 3, 4, 5, 6, 3, 0, 4], 8, &Device::Cpu).expect("t");
+    let labels = [0u32, 3, 4, 5, 6, 3, 0, 4];
+    let mut samples = samples;
+    for (s, l) in samples.iter_mut().zip(labels) {
+        s.label = Some(l);
+    }
+    let refs: Vec<&DecisionSample> = samples.iter().collect();
+    let t = clash_rsmp::sample::targets(&refs).expect("targets");
     let out = m.forward(&b, &d, false).expect("forward");
-    let loss = clash_rsmp::model::cross_entropy(&out.fused, &labels).expect("ce");
+    let loss = m.losses(&out, &b, &t).expect("losses").total;
     let grads = loss.backward().expect("backward");
     let data = vm.data().lock().expect("lock");
     let norm = |v: &candle_core::Var| {

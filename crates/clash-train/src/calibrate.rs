@@ -1,8 +1,14 @@
-//! UCM's calibration (paper Sec. UCM, Eq. 9–10): RSMP runs on a calibration split (the
-//! paper: 50 % of train) while the teacher acts; each decision step's candidate
-//! probabilities and the index of the teacher's (true) action form one record. τ is the
-//! split conformal quantile of the scores `1 − p(true)`, checked for coverage on held-out
-//! steps.
+//! UCM's calibration (paper Sec. UCM, Eq. 9–10): RSMP runs on calibration episodes; each
+//! decision step's candidate probabilities and the index of the teacher's (true) action
+//! there form one record. τ is the split conformal quantile of the scores `1 − p(true)`,
+//! checked for coverage on held-out steps.
+//!
+//! Split conformal prediction promises coverage only when calibration and test steps are
+//! exchangeable, so by default ([`States::Own`]) the agent acts as at test time (RSMP's
+//! argmax) and the teacher only labels, on episodes of train scenes the planner never saw
+//! (held out by `clash train rsmp`, listed in its provenance); held-out coverage is measured
+//! the same way on val_unseen. [`States::Teacher`] follows the teacher instead (the states
+//! of a perfect agent, the older and optimistic records).
 
 use crate::rollouts::rollouts;
 use crate::{Progress, TrainError};
@@ -24,12 +30,34 @@ pub fn calibration_episodes(episodes: &[Episode], fraction: f64, seed: u64) -> V
     pick.into_iter().map(|i| episodes[i].clone()).collect()
 }
 
-/// Run RSMP with the teacher acting and return the records, ordered by episode and step.
+/// Whose actions produce the calibration states.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "snake_case")]
+pub enum States {
+    /// The agent's own (greedy RSMP), as at test time; the teacher labels.
+    Own,
+    /// The teacher's (teacher-forced; optimistic).
+    Teacher,
+}
+
+impl States {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            States::Own => "own",
+            States::Teacher => "teacher",
+        }
+    }
+}
+
+/// Run RSMP on `episodes` with the `states` policy acting and the teacher (stopping within
+/// `teacher_stop_m`) labelling; returns the records, ordered by episode and step.
 pub fn collect_records(
     planner: &Arc<clash_rsmp::Planner>,
     lib: &Arc<SceneLibrary>,
     episodes: &[Episode],
-    success_distance: f64,
+    teacher_stop_m: f64,
+    states: States,
     progress: &dyn Progress,
 ) -> Result<Vec<CalibrationRecord>, TrainError> {
     let mut records = rollouts(
@@ -37,8 +65,10 @@ pub fn collect_records(
         lib,
         SensorConfig::default(),
         episodes,
-        RsmpMode::Calibrate,
-        success_distance,
+        RsmpMode::Calibrate {
+            teacher_forced: states == States::Teacher,
+        },
+        teacher_stop_m,
         "calibration",
         progress,
     )?

@@ -4,7 +4,7 @@
 
 use crate::{Progress, TrainError};
 use clash_agent::hierarchical::HierarchicalAgent;
-use clash_agent::rsmp::{Collected, RsmpMode, RsmpPolicy};
+use clash_agent::rsmp::{Collected, RsmpMode, RsmpPolicy, TEACHER_STOP_M};
 use clash_agent::{Agent, WaypointKind};
 use clash_control::ControllerKind;
 use clash_core::{ActionConfig, Environment, Episode, GeodesicOracle, SensorConfig};
@@ -22,7 +22,7 @@ pub fn rollouts(
     sensors: SensorConfig,
     episodes: &[Episode],
     mode: RsmpMode,
-    success_distance: f64,
+    teacher_stop_m: f64,
     what: &str,
     progress: &dyn Progress,
 ) -> Result<Collected, TrainError> {
@@ -32,7 +32,7 @@ pub fn rollouts(
         .par_iter()
         .try_for_each(|ep| -> Result<(), TrainError> {
             let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
-            let mut agent = make_rsmp_agent(planner, mode, success_distance, Some(sink.clone()))?;
+            let mut agent = make_rsmp_agent(planner, mode, teacher_stop_m, Some(sink.clone()))?;
             env.reset(ep)?;
             agent
                 .run_episode(&mut env, ep, ep.episode_id)
@@ -53,12 +53,13 @@ pub fn rollouts(
 
 /// Run `agent` on `ep` in a fresh environment (no step limit: the agent's decision budget
 /// ends it); returns the environment where the agent stopped.
-fn run_one(
+fn run_one<T>(
     mut agent: HierarchicalAgent,
     lib: &Arc<SceneLibrary>,
     sensors: SensorConfig,
     ep: &Episode,
-) -> Result<WorldEnv, TrainError> {
+    keep: impl Fn(&HierarchicalAgent) -> T,
+) -> Result<(WorldEnv, T), TrainError> {
     let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
     env.reset(ep)?;
     agent
@@ -67,17 +68,19 @@ fn run_one(
             episode_id: ep.episode_id,
             source,
         })?;
-    Ok(env)
+    let kept = keep(&agent);
+    Ok((env, kept))
 }
 
-/// The hierarchical RSMP agent of training and calibration, its policy writing to `sink`.
+/// The hierarchical RSMP agent of training and calibration, its policy writing to `sink`
+/// and its teacher stopping within `teacher_stop_m` of the goal.
 pub fn make_rsmp_agent(
     planner: &Arc<Planner>,
     mode: RsmpMode,
-    success_distance: f64,
+    teacher_stop_m: f64,
     sink: Option<Arc<Mutex<Collected>>>,
 ) -> Result<HierarchicalAgent, TrainError> {
-    let mut policy = RsmpPolicy::new(planner.clone(), mode, success_distance);
+    let mut policy = RsmpPolicy::new(planner.clone(), mode).with_teacher_stop(teacher_stop_m);
     // Training keeps whole decision steps; calibration only its small records.
     policy.keep_samples = sink.is_some() && matches!(mode, RsmpMode::Dagger { .. });
     policy.sink = sink;
@@ -89,8 +92,21 @@ pub fn make_rsmp_agent(
     ))
 }
 
-/// Share of the first `n` of `val` whose greedy run ends within the success distance
-/// (geodesic): a progress signal; `clash eval --agent rsmp` gives the real measures.
+/// The learning curve's point: greedy runs on the first `n` of `val`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ValScore {
+    pub episodes: usize,
+    /// Share ending within the success distance (geodesic).
+    pub sr: f64,
+    /// Share that stood within the success distance at some visited map node (an oracle
+    /// stop measured at the nodes, not along the whole trajectory as VLN-CE's OSR).
+    pub osr_nodes: f64,
+    /// Mean geodesic distance to the goal at the end.
+    pub ne: f64,
+}
+
+/// Greedy RSMP on the first `n` of `val`: a progress signal (`clash eval --agent rsmp` gives
+/// the full measures on the same episodes).
 pub fn val_success(
     planner: &Arc<Planner>,
     lib: &Arc<SceneLibrary>,
@@ -98,19 +114,35 @@ pub fn val_success(
     val: &[Episode],
     n: usize,
     success_distance: f64,
-) -> Result<f64, TrainError> {
+) -> Result<ValScore, TrainError> {
     let eps = &val[..n.min(val.len())];
-    let ok: Vec<bool> = eps
+    let ends: Vec<(f64, bool)> = eps
         .par_iter()
-        .map(|ep| -> Result<bool, TrainError> {
-            let agent = make_rsmp_agent(planner, RsmpMode::Greedy, success_distance, None)?;
-            let mut env = run_one(agent, lib, sensors, ep)?;
+        .map(|ep| -> Result<(f64, bool), TrainError> {
+            let agent = make_rsmp_agent(planner, RsmpMode::Greedy, TEACHER_STOP_M, None)?;
+            let map_nodes = |a: &HierarchicalAgent| {
+                a.last_map
+                    .as_ref()
+                    .map(|m| m.nodes.values().map(|n| n.position).collect::<Vec<_>>())
+                    .unwrap_or_default()
+            };
+            let (mut env, nodes) = run_one(agent, lib, sensors, ep, map_nodes)?;
             let goal = ep
                 .goal_position()
                 .ok_or(TrainError::NoGoal(ep.episode_id))?;
             let d = env.geodesic_distance(env.pose().position, goal)?;
-            Ok(d <= success_distance)
+            let mut passed = d <= success_distance;
+            for p in nodes {
+                passed |= env.geodesic_distance(p, goal)? <= success_distance;
+            }
+            Ok((d, passed))
         })
         .collect::<Result<_, _>>()?;
-    Ok(ok.iter().filter(|&&b| b).count() as f64 / eps.len().max(1) as f64)
+    let n = ends.len().max(1) as f64;
+    Ok(ValScore {
+        episodes: ends.len(),
+        sr: ends.iter().filter(|e| e.0 <= success_distance).count() as f64 / n,
+        osr_nodes: ends.iter().filter(|e| e.1).count() as f64 / n,
+        ne: ends.iter().map(|e| e.0).sum::<f64>() / n,
+    })
 }

@@ -691,6 +691,11 @@ fn calibrate_writes_records_with_the_true_action() {
         .args([
             "--split",
             "train",
+            // Another dataset than the checkpoint's: none of its scenes was trained on.
+            "--scenes",
+            "all",
+            "--states",
+            "teacher",
             "--fraction",
             "0.5",
             "--limit",
@@ -701,7 +706,7 @@ fn calibrate_writes_records_with_the_true_action() {
         .output()
         .expect("run"));
     assert!(
-        stdout.contains("decision steps from 6 episodes"),
+        stdout.contains("decision steps (teacher states) from 6 episodes"),
         "{stdout}"
     );
     let text = std::fs::read_to_string(&path).expect("records");
@@ -736,6 +741,28 @@ fn calibrate_writes_records_with_the_true_action() {
         last.values().filter(|t| **t == Some(0)).count() >= 4,
         "{last:?}"
     );
+}
+
+/// Calibration settings out of range fail before any episode runs, naming the flag.
+#[test]
+fn calibrate_rejects_bad_epsilon_and_fraction_up_front() {
+    let f = fixture();
+    for (flag, value) in [
+        ("--epsilon", "1.5"),
+        ("--epsilon", "nan"),
+        ("--fraction", "2"),
+    ] {
+        let out = bin()
+            .args(["calibrate", "--data"])
+            .arg(&f.data)
+            .args([flag, value, "--records"])
+            .arg(f.root.join("cal/bad.jsonl"))
+            .output()
+            .expect("run");
+        assert!(!out.status.success(), "{flag} {value} was accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(flag), "{flag} {value}: {err}");
+    }
 }
 
 /// A scripted OpenAI-compatible server on localhost: each request gets the next behaviour of

@@ -6,13 +6,21 @@
 //! 2. `cnn.safetensors` — the view CNN, trained on renders of the train scenes with the free
 //!    room-type and object labels ([`cnn::train_cnn`]);
 //! 3. `dictionaries.safetensors` — the confounder dictionaries ([`dicts::build_dictionaries`]);
-//! 4. `rsmp.safetensors` — imitation learning with DAgger: round 0 follows the teacher, later
-//!    rounds follow it with probability `sample_ratio` (CLASH: 0.75) and RSMP's argmax
-//!    otherwise; every round's decision steps join one buffer that AdamW samples from
-//!    ([`train_round`]). Checkpoints every `checkpoint_every` steps (`state.json` holds the
-//!    step); a resumed run reloads the weights and recollects the buffer (round 0 with the
-//!    teacher, later rounds with the resumed weights), and AdamW's moments start again from
-//!    zero.
+//! 4. `rsmp.safetensors` — imitation learning with DAgger as CLASH's `ss_trainer_CLASH.py`:
+//!    round 0 follows the teacher (the network starts untrained here, CLASH's from a
+//!    pretrained DUET); each later round k rolls out the same episodes twice, once
+//!    teacher-forced (loss weight `teacher_weight`, CLASH 0.25) and once following the
+//!    teacher with probability `sample_ratio`^k (CLASH: 0.75^(k+1) from a pretrained start)
+//!    and otherwise an action *sampled* from RSMP. The teacher stops within
+//!    `teacher_stop_distance` (1.5 m); steps it cannot label are dropped. Every round's steps
+//!    join one buffer that AdamW samples from, with linear warm-up and cosine decay of the
+//!    learning rate, on the fused + global + local losses ([`train_round`]); after each
+//!    round greedy RSMP runs on `eval_episodes` of val_unseen (the learning curve, kept in
+//!    `state.json` and the checkpoint's provenance). The train scenes listed in the
+//!    provenance as `calibration_scenes` are held out for `clash calibrate`. Checkpoints
+//!    every `checkpoint_every` steps; a resumed run reloads the weights and recollects the
+//!    buffer (round 0 with the teacher, later rounds with the resumed weights), and AdamW's
+//!    moments start again from zero.
 
 pub mod cnn;
 pub mod dicts;
@@ -20,7 +28,7 @@ pub mod labels;
 
 use crate::rollouts::{rollouts, val_success};
 use crate::{Progress, TrainError};
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Device};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
 use clash_agent::rsmp::RsmpMode;
 use clash_core::{Episode, SensorConfig};
@@ -58,13 +66,23 @@ pub struct RsmpTrainConfig {
     /// Optimiser steps after each round's collection.
     pub steps_per_round: usize,
     pub batch: usize,
+    /// Peak learning rate (after the warm-up; cosine decay to `lr / 20` at the last step).
     pub lr: f64,
-    /// Probability of following the teacher in rounds ≥ 1 (CLASH: 0.75).
+    /// Linear warm-up steps of the learning rate.
+    pub warmup_steps: usize,
+    /// Round k ≥ 1 follows the teacher with probability `sample_ratio`^k (CLASH: 0.75).
     pub sample_ratio: f64,
-    /// The teacher stops within this geodesic distance of the goal.
+    /// Loss weight of the teacher-forced rollouts of rounds ≥ 1 (CLASH: 0.25; 0 skips them).
+    pub teacher_weight: f64,
+    /// The teacher stops within this geodesic distance of the goal (ETPNav/CLASH: 1.5 m).
+    pub teacher_stop_distance: f64,
+    /// Success distance of the periodic validation (the eval's, 3 m).
     pub success_distance: f64,
-    /// val_unseen episodes for the periodic success rate.
+    /// Train scenes held out for UCM's calibration.
+    pub calibration_scenes: usize,
+    /// val_unseen episodes of the learning curve (after every round).
     pub eval_episodes: usize,
+    /// Also validate every this many optimiser steps (0: only after rounds).
     pub eval_every: usize,
     pub checkpoint_every: usize,
     /// The causal modules (off: the ablation).
@@ -72,40 +90,70 @@ pub struct RsmpTrainConfig {
     /// The local branch (off: the ablation).
     pub local_branch: bool,
     pub seed: u64,
+    /// Side of the RGB views rendered for training rollouts (the view CNN reads 32×32 area
+    /// averages; evaluation renders 224): 4× fewer rays per pixel of the CNN's input, with
+    /// features within a few per cent of the full-size ones (`tests/render_size.rs`).
+    pub render_rgb_px: usize,
+    /// Side of the depth views rendered for training rollouts (pooled to a 4×4 grid).
+    pub render_depth_px: usize,
+}
+
+/// The sensors of training rollouts: the eval's, with views at `render_*_px`.
+pub fn training_sensors(cfg: &RsmpTrainConfig) -> SensorConfig {
+    SensorConfig {
+        rgb_size_px: cfg.render_rgb_px,
+        depth_size_px: cfg.render_depth_px,
+        ..SensorConfig::default()
+    }
 }
 
 impl Default for RsmpTrainConfig {
     fn default() -> Self {
-        Self {
-            text_encoder: None,
-            vocab_from: Vec::new(),
-            cnn_panoramas: 1500,
-            cnn_steps: 800,
-            episodes_per_round: 1000,
-            rounds: 3,
-            steps_per_round: 1300,
-            batch: 16,
-            lr: 5e-4,
-            sample_ratio: 0.75,
-            success_distance: 3.0,
-            eval_episodes: 60,
-            eval_every: 1300,
-            checkpoint_every: 500,
-            causal: true,
-            local_branch: true,
-            seed: 0,
-        }
+        Self::DEFAULT
     }
 }
 
 impl RsmpTrainConfig {
+    /// The shipped checkpoint's settings.
+    pub const DEFAULT: Self = Self {
+        text_encoder: None,
+        vocab_from: Vec::new(),
+        cnn_panoramas: 1500,
+        cnn_steps: 800,
+        episodes_per_round: 1000,
+        rounds: 6,
+        steps_per_round: 2500,
+        batch: 32,
+        lr: 5e-4,
+        warmup_steps: 500,
+        sample_ratio: 0.75,
+        teacher_weight: 0.25,
+        teacher_stop_distance: 1.5,
+        success_distance: 3.0,
+        calibration_scenes: 10,
+        eval_episodes: 200,
+        eval_every: 0,
+        checkpoint_every: 500,
+        causal: true,
+        local_branch: true,
+        seed: 0,
+        render_rgb_px: 96,
+        render_depth_px: 64,
+    };
+
     /// The command that reproduces a run, kept in the checkpoint's provenance.
     pub fn command_line(&self, out: &Path) -> String {
         let mut s = format!(
-            "clash train rsmp --out {} --cnn-panoramas {} --cnn-steps {} --episodes-per-round {} --rounds {} --steps-per-round {} --batch {} --lr {} --sample-ratio {} --seed {}",
+            "clash train rsmp --out {} --cnn-panoramas {} --cnn-steps {} --episodes-per-round {} --rounds {} --steps-per-round {} --batch {} --lr {} --warmup-steps {} --sample-ratio {} --teacher-weight {} --teacher-stop-distance {} --calibration-scenes {} --eval-episodes {} --seed {}",
             out.display(), self.cnn_panoramas, self.cnn_steps, self.episodes_per_round, self.rounds,
-            self.steps_per_round, self.batch, self.lr, self.sample_ratio, self.seed
+            self.steps_per_round, self.batch, self.lr, self.warmup_steps, self.sample_ratio,
+            self.teacher_weight, self.teacher_stop_distance, self.calibration_scenes,
+            self.eval_episodes, self.seed
         );
+        s.push_str(&format!(
+            " --render-rgb-px {} --render-depth-px {}",
+            self.render_rgb_px, self.render_depth_px
+        ));
         for v in &self.vocab_from {
             s.push_str(&format!(" --vocab-from {}", v.display()));
         }
@@ -119,12 +167,43 @@ impl RsmpTrainConfig {
     }
 
     fn check(&self) -> Result<(), TrainError> {
-        if self.batch == 0 || self.checkpoint_every == 0 || self.eval_every == 0 {
+        if self.batch == 0 || self.checkpoint_every == 0 {
             return Err(TrainError::Setting(
-                "batch, checkpoint_every and eval_every must be positive".into(),
+                "batch and checkpoint_every must be positive".into(),
+            ));
+        }
+        let unit = |v: f64| v.is_finite() && (0.0..=1.0).contains(&v);
+        if !unit(self.sample_ratio) || !unit(self.teacher_weight) {
+            return Err(TrainError::Setting(
+                "sample_ratio and teacher_weight must lie in [0, 1]".into(),
+            ));
+        }
+        if self.render_rgb_px < clash_rsmp::visual::CNN_PX || self.render_depth_px < 4 {
+            return Err(TrainError::Setting(format!(
+                "render_rgb_px must be at least the CNN's {} px and render_depth_px at least 4",
+                clash_rsmp::visual::CNN_PX
+            )));
+        }
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        if !pos(self.lr) || !pos(self.teacher_stop_distance) || !pos(self.success_distance) {
+            return Err(TrainError::Setting(
+                "lr, teacher_stop_distance and success_distance must be positive and finite".into(),
             ));
         }
         Ok(())
+    }
+
+    /// The learning rate at optimiser step `step` (0-based): linear warm-up to `lr`, then
+    /// cosine decay to `lr / 20` at the last step.
+    pub fn lr_at(&self, step: usize) -> f64 {
+        let total = (self.rounds * self.steps_per_round).max(1);
+        if step < self.warmup_steps {
+            return self.lr * (step + 1) as f64 / self.warmup_steps as f64;
+        }
+        let span = total.saturating_sub(self.warmup_steps).max(1) as f64;
+        let t = ((step - self.warmup_steps) as f64 / span).min(1.0);
+        let floor = self.lr / 20.0;
+        floor + (self.lr - floor) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
     }
 }
 
@@ -132,8 +211,12 @@ impl RsmpTrainConfig {
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct TrainState {
     pub step: usize,
-    /// One entry per validation: step, loss, val_unseen SR, seconds.
+    /// One entry per validation (the learning curve): round, step, val_unseen SR, node OSR,
+    /// NE, episodes, seconds.
     pub history: Vec<serde_json::Value>,
+    /// Smoothed fused, global and local losses at the last checkpoint.
+    #[serde(default)]
+    pub last_loss: Option<[f32; 3]>,
 }
 
 /// Stage 1: the pretrained text encoder pruned to the word pieces of every split of `ds`,
@@ -178,7 +261,15 @@ pub fn train_rsmp(
     cfg.check()?;
     let t0 = std::time::Instant::now();
     let ds = Dataset::new(data);
-    let train = ds.split("train")?.episodes;
+    let all_train = ds.split("train")?.episodes;
+    let calibration_scenes = crate::scenes::held_out_scenes(&all_train, cfg.calibration_scenes);
+    let (train, _calibration) = crate::scenes::split_by_scenes(all_train, &calibration_scenes);
+    if train.is_empty() {
+        return Err(TrainError::Setting(format!(
+            "holding out {} calibration scenes leaves no train episodes",
+            cfg.calibration_scenes
+        )));
+    }
     let val = ds.split("val_unseen")?.episodes;
     std::fs::create_dir_all(out).map_err(TrainError::io(out))?;
     let lib = Arc::new(SceneLibrary::new(data.join("scenes"), Default::default()));
@@ -230,7 +321,11 @@ pub fn train_rsmp(
         format_version: FORMAT_VERSION,
         rsmp: rcfg.clone(),
         visual,
-        provenance: serde_json::json!({ "command": cfg.command_line(out), "data": data.display().to_string() }),
+        provenance: serde_json::json!({
+            "command": cfg.command_line(out),
+            "data": data.display().to_string(),
+            "calibration_scenes": calibration_scenes,
+        }),
     };
     let mut planner = Arc::new(Planner {
         config: planner_cfg.clone(),
@@ -257,13 +352,13 @@ pub fn train_rsmp(
         progress.report(&format!("resuming at step {}", state.step));
     }
 
-    let sensors = SensorConfig::default();
+    let sensors = training_sensors(cfg);
     let mut buffer: Vec<DecisionSample> = Vec::new();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut order: Vec<usize> = (0..train.len()).collect();
     rand::seq::SliceRandom::shuffle(order.as_mut_slice(), &mut rng);
     let params = ParamsAdamW {
-        lr: cfg.lr,
+        lr: cfg.lr_at(state.step),
         weight_decay: 0.01,
         ..Default::default()
     };
@@ -273,26 +368,40 @@ pub fn train_rsmp(
         let eps: Vec<Episode> = (0..cfg.episodes_per_round)
             .map(|k| train[order[(round * cfg.episodes_per_round + k) % train.len()]].clone())
             .collect();
-        let teacher_prob = if round == 0 { 1.0 } else { cfg.sample_ratio };
-        let tc = std::time::Instant::now();
-        let collected = rollouts(
-            &planner,
-            &lib,
-            sensors,
-            &eps,
-            RsmpMode::Dagger { teacher_prob },
-            cfg.success_distance,
-            &format!("round {round}"),
-            progress,
-        )?
-        .samples;
-        progress.report(&format!(
-            "round {round}: {} decision steps from {} episodes (teacher p = {teacher_prob}) in {:.0} s",
-            collected.len(),
-            eps.len(),
-            tc.elapsed().as_secs_f64()
-        ));
-        buffer.extend(collected);
+        // (teacher probability, loss weight) of this round's rollouts.
+        let mut plan = vec![];
+        if round == 0 {
+            plan.push((1.0, 1.0));
+        } else {
+            if cfg.teacher_weight > 0.0 {
+                plan.push((1.0, cfg.teacher_weight));
+            }
+            plan.push((cfg.sample_ratio.powi(round as i32), 1.0));
+        }
+        for (teacher_prob, weight) in plan {
+            let tc = std::time::Instant::now();
+            let mut collected = rollouts(
+                &planner,
+                &lib,
+                sensors,
+                &eps,
+                RsmpMode::Dagger { teacher_prob },
+                cfg.teacher_stop_distance,
+                &format!("round {round} p={teacher_prob:.2}"),
+                progress,
+            )?
+            .samples;
+            for s in &mut collected {
+                s.weight = weight as f32;
+            }
+            progress.report(&format!(
+                "round {round}: {} decision steps from {} episodes (teacher p = {teacher_prob:.3}, weight {weight}) in {:.0} s",
+                collected.len(),
+                eps.len(),
+                tc.elapsed().as_secs_f64()
+            ));
+            buffer.extend(collected);
+        }
         if round == 0 {
             let dict_path = out.join(PlannerFiles::DICTS);
             let dicts = match &views_for_dicts {
@@ -329,15 +438,18 @@ pub fn train_rsmp(
         };
         let steps_before = state.step;
         let tt = std::time::Instant::now();
-        train_round(
+        let times = train_round(
             &run, cfg, round, &buffer, &mut opt, &mut rng, &mut state, progress,
         )?;
         progress.report(&format!(
-            "round {round}: {} optimiser steps in {:.0} s (buffer {} steps)",
+            "round {round}: {} optimiser steps in {:.0} s (buffer {} steps; per step: collate {:.1} ms, forward + backward {:.1} ms per half-batch, both halves on the two cores, then gradient sum + AdamW {:.1} ms)",
             state.step - steps_before,
             tt.elapsed().as_secs_f64(),
-            buffer.len()
+            buffer.len(),
+            times.collate_ms, times.forward_ms, times.backward_ms
         ));
+        validate(&run, cfg, round, &mut state, progress)?;
+        save(out, &varmap, &planner_cfg, &state)?;
     }
     let mut final_cfg = planner_cfg.clone();
     final_cfg.provenance["history"] =
@@ -368,9 +480,56 @@ pub struct RoundRun<'a> {
     pub t0: std::time::Instant,
 }
 
-/// One DAgger round's optimisation: AdamW steps on batches sampled from `buffer` (cross
-/// entropy of the fused logits against the teacher's slot) until `state.step` reaches the
-/// round's end, with checkpoints and the periodic val_unseen success rate.
+/// Mean time per optimiser step of a round, by part.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepTimes {
+    pub collate_ms: f64,
+    pub forward_ms: f64,
+    pub backward_ms: f64,
+}
+
+/// The learning curve: greedy RSMP on the first `eval_episodes` of val_unseen.
+fn validate(
+    run: &RoundRun,
+    cfg: &RsmpTrainConfig,
+    round: usize,
+    state: &mut TrainState,
+    progress: &dyn Progress,
+) -> Result<(), TrainError> {
+    if cfg.eval_episodes == 0 {
+        return Ok(());
+    }
+    let tv = std::time::Instant::now();
+    let v = val_success(
+        run.planner,
+        run.lib,
+        SensorConfig::default(),
+        run.val,
+        cfg.eval_episodes,
+        cfg.success_distance,
+    )?;
+    let secs = run.t0.elapsed().as_secs_f64();
+    progress.report(&format!(
+        "round {round}, step {}: val_unseen SR {:.3}, node OSR {:.3}, NE {:.2} m ({} episodes, {:.0} s); {secs:.0} s in all",
+        state.step,
+        v.sr,
+        v.osr_nodes,
+        v.ne,
+        v.episodes,
+        tv.elapsed().as_secs_f64()
+    ));
+    state.history.push(serde_json::json!({
+        "round": round, "step": state.step, "val_unseen_sr": v.sr,
+        "val_unseen_osr_nodes": v.osr_nodes, "val_unseen_ne": v.ne,
+        "episodes": v.episodes, "seconds": secs,
+    }));
+    Ok(())
+}
+
+/// One DAgger round's optimisation: AdamW steps on batches sampled from `buffer` (the
+/// weighted fused + global + local cross entropies of [`clash_rsmp::Rsmp::losses`]) until
+/// `state.step` reaches the round's end, at the learning rate of [`RsmpTrainConfig::lr_at`],
+/// with checkpoints (and the val_unseen success rate every `eval_every` steps if set).
 #[allow(clippy::too_many_arguments)]
 pub fn train_round(
     run: &RoundRun,
@@ -381,8 +540,7 @@ pub fn train_round(
     rng: &mut ChaCha8Rng,
     state: &mut TrainState,
     progress: &dyn Progress,
-) -> Result<(), TrainError> {
-    let dev = Device::Cpu;
+) -> Result<StepTimes, TrainError> {
     let planner = run.planner;
     let total_steps = cfg.rounds * cfg.steps_per_round;
     let round_end = (round + 1) * cfg.steps_per_round;
@@ -397,52 +555,125 @@ pub fn train_round(
         .map(f64::ln)
         .sum::<f64>()
         / buffer.len().max(1) as f64;
-    let mut ema: Option<f32> = None;
+    let mut ema: Option<[f32; 3]> = None;
+    let (mut tc, mut tf, mut tb, mut n) = (0f64, 0f64, 0f64, 0usize);
     while state.step < round_end {
+        opt.set_learning_rate(cfg.lr_at(state.step));
+        let t = std::time::Instant::now();
         let idx: Vec<&DecisionSample> = (0..cfg.batch)
             .map(|_| &buffer[rng.gen_range(0..buffer.len())])
             .collect();
-        let labels: Vec<u32> = idx.iter().map(|s| s.label.unwrap_or(0)).collect();
-        let batch = planner.batch(&idx)?;
-        let out = planner.rsmp.forward(&batch, &planner.dicts, true)?;
-        let labels = Tensor::from_vec(labels, cfg.batch, &dev)?;
-        let loss = clash_rsmp::model::cross_entropy(&out.fused, &labels)?;
-        opt.backward_step(&loss)?;
-        let l = loss.to_scalar::<f32>()?;
-        let e = ema.map_or(l, |e| 0.98 * e + 0.02 * l);
+        // Two half-batches on the two cores at once, their gradients averaged: candle's own
+        // threading of these small ops gains little over one thread (measured in the note).
+        let halves: Vec<&[&DecisionSample]> = idx.chunks(idx.len().div_ceil(2)).collect();
+        let half = |part: &[&DecisionSample]| -> Result<
+            (f64, f64, [f32; 3], candle_core::backprop::GradStore),
+            TrainError,
+        > {
+            let t = std::time::Instant::now();
+            let batch = planner.batch(part)?;
+            let targets = clash_rsmp::sample::targets(part)?;
+            let t1 = t.elapsed().as_secs_f64();
+            let out = planner.rsmp.forward(&batch, &planner.dicts, true)?;
+            let losses = planner.rsmp.losses(&out, &batch, &targets)?;
+            let grads = losses.total.backward()?;
+            let l = [
+                losses.fused.to_scalar::<f32>()?,
+                losses.global.to_scalar::<f32>()?,
+                losses.local.to_scalar::<f32>()?,
+            ];
+            Ok((t1, t.elapsed().as_secs_f64() - t1, l, grads))
+        };
+        let results: Vec<_> = match halves.as_slice() {
+            [a, b] => {
+                let (ra, rb) = rayon::join(|| half(a), || half(b));
+                vec![ra?, rb?]
+            }
+            parts => parts.iter().map(|p| half(p)).collect::<Result<_, _>>()?,
+        };
+        let t2 = t.elapsed().as_secs_f64();
+        let k = results.len() as f32;
+        let mut it = results.into_iter();
+        let Some((c0, f0, mut l, mut grads)) = it.next() else {
+            return Err(TrainError::NothingCollected);
+        };
+        let (mut cmax, mut fsum) = (c0, f0);
+        for (c, f, li, g) in it {
+            cmax = cmax.max(c);
+            fsum += f;
+            for i in 0..3 {
+                l[i] += li[i];
+            }
+            for var in run.varmap.all_vars() {
+                let t = var.as_tensor();
+                if let Some(gi) = g.get(t) {
+                    let sum = match grads.get(t) {
+                        Some(g0) => (g0 + gi)?,
+                        None => gi.clone(),
+                    };
+                    grads.insert(t, sum);
+                }
+            }
+        }
+        if k > 1.0 {
+            for var in run.varmap.all_vars() {
+                let t = var.as_tensor();
+                if let Some(g) = grads.remove(t) {
+                    grads.insert(t, (g / k as f64)?);
+                }
+            }
+            for v in &mut l {
+                *v /= k;
+            }
+        }
+        opt.step(&grads)?;
+        let t3 = t.elapsed().as_secs_f64();
+        (tc, tf, tb, n) = (tc + cmax, tf + fsum / k as f64, tb + t3 - t2, n + 1);
+        if !l.iter().all(|v| v.is_finite()) {
+            return Err(TrainError::Setting(format!(
+                "the loss became non-finite at step {} (fused, global, local: {l:?}); lower --lr",
+                state.step
+            )));
+        }
+        let e = ema.map_or(l, |e| [0, 1, 2].map(|i| 0.98 * e[i] + 0.02 * l[i]));
         ema = Some(e);
         state.step += 1;
         progress.advance(1);
         if state.step.is_multiple_of(10) {
-            progress.status(&format!("loss {e:.3}"));
+            progress.status(&format!(
+                "loss fused {:.3} global {:.3} local {:.3} lr {:.1e}",
+                e[0],
+                e[1],
+                e[2],
+                cfg.lr_at(state.step)
+            ));
         }
         if state.step.is_multiple_of(250) {
-            tracing::info!("step {}: loss {e:.3} (uniform {uniform:.3})", state.step);
+            tracing::info!(
+                "step {}: loss fused {:.3} global {:.3} local {:.3} (uniform {uniform:.3})",
+                state.step,
+                e[0],
+                e[1],
+                e[2]
+            );
         }
         if state.step.is_multiple_of(cfg.checkpoint_every) || state.step == total_steps {
+            state.last_loss = Some(e);
             save(run.out, run.varmap, run.planner_cfg, state)?;
         }
-        if state.step.is_multiple_of(cfg.eval_every) || state.step == total_steps {
-            let sr = val_success(
-                planner,
-                run.lib,
-                SensorConfig::default(),
-                run.val,
-                cfg.eval_episodes,
-                cfg.success_distance,
-            )?;
-            let secs = run.t0.elapsed().as_secs_f64();
-            progress.report(&format!(
-                "step {}/{total_steps}: loss {e:.3}, val_unseen SR {sr:.3} ({} episodes), {secs:.0} s",
-                state.step,
-                cfg.eval_episodes.min(run.val.len()),
-            ));
-            state.history.push(serde_json::json!({"step": state.step, "loss": e, "val_unseen_sr": sr, "seconds": secs}));
+        if cfg.eval_every > 0 && state.step.is_multiple_of(cfg.eval_every) {
+            validate(run, cfg, round, state, progress)?;
             save(run.out, run.varmap, run.planner_cfg, state)?;
         }
     }
     progress.end();
-    Ok(())
+    state.last_loss = ema;
+    let per = |t: f64| 1e3 * t / n.max(1) as f64;
+    Ok(StepTimes {
+        collate_ms: per(tc),
+        forward_ms: per(tf),
+        backward_ms: per(tb),
+    })
 }
 
 fn save(

@@ -39,7 +39,7 @@ fn synthetic(cfg: &RsmpConfig, seed: u64) -> DecisionSample {
         cands: (0..CANDS)
             .map(|c| CandSlot {
                 interp: heading_weights(c as f64 * 0.8, cfg.views),
-                pos: [0.5, 0.5, 0.6],
+                pos: [0.5, 0.5, 0.6, 0.1, 0.9, 0.0, 1.0, 0.2, 0.3, 0.1],
                 node: Some(VISITED + c),
                 back: false,
             })
@@ -47,7 +47,9 @@ fn synthetic(cfg: &RsmpConfig, seed: u64) -> DecisionSample {
         nodes,
         pair_dist: vec![0.3; n * n],
         slot_ids: (0..n).map(|i| i.to_string()).collect(),
+        start_pos: [0.0, 1.0, 0.0, 1.0, 0.1, 0.1, 0.2],
         label: None,
+        weight: 1.0,
     }
 }
 

@@ -6,7 +6,9 @@ use crate::dataset::ensure_builtin;
 use crate::progress::Bars;
 use anyhow::{Context, Result};
 use clash_data::Dataset;
-use clash_train::calibrate::{calibration_episodes, collect_records, scores, threshold, top1_rate};
+use clash_train::calibrate::{
+    calibration_episodes, collect_records, scores, threshold, top1_rate, States,
+};
 use clash_world::SceneLibrary;
 use std::io::Write;
 use std::path::PathBuf;
@@ -20,9 +22,17 @@ pub struct Args {
     /// Split the calibration episodes come from.
     #[arg(long, default_value = "train")]
     split: String,
-    /// Share of the split used (a seeded random subset; the paper uses 50 % of train).
+    /// Which scenes of the split: `heldout`, the train scenes the checkpoint was not trained
+    /// on (its provenance lists them), or `all` (scenes it was trained on: optimistic).
+    #[arg(long, value_enum, default_value_t = Scenes::Heldout)]
+    scenes: Scenes,
+    /// Share of those episodes used (a seeded random subset; the paper uses 50 % of train).
     #[arg(long, default_value_t = 0.5)]
     fraction: f64,
+    /// Whose actions produce the states: the agent's own, as at test time (the teacher only
+    /// labels), or the teacher's (the old, optimistic records).
+    #[arg(long, value_enum, default_value_t = States::Own)]
+    states: States,
     /// At most this many calibration episodes.
     #[arg(long)]
     limit: Option<usize>,
@@ -32,9 +42,10 @@ pub struct Args {
     /// JSONL file to write.
     #[arg(long, default_value = "runs/calibration/records.jsonl")]
     records: PathBuf,
-    /// The teacher stops within this geodesic distance of the goal.
-    #[arg(long, default_value_t = 3.0)]
-    success_distance: f64,
+    /// The teacher stops within this geodesic distance of the goal (its labels; ETPNav/CLASH:
+    /// 1.5 m, as in training).
+    #[arg(long, alias = "success-distance", default_value_t = clash_agent::rsmp::TEACHER_STOP_M)]
+    teacher_stop_distance: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Miscoverage rate ε: compute the split conformal threshold τ from the records and check
@@ -44,34 +55,91 @@ pub struct Args {
     /// Write τ, the held-out coverage and set size (and the calibration scores) as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
-    /// Split whose decision steps are held out to check the coverage.
-    #[arg(long, default_value = "val_seen")]
+    /// Split whose decision steps are held out to check the coverage (the agent's own states
+    /// there with `--states own`).
+    #[arg(long, default_value = "val_unseen")]
     heldout_split: String,
     /// At most this many held-out episodes.
     #[arg(long)]
     heldout_limit: Option<usize>,
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Scenes {
+    Heldout,
+    All,
+}
+
 pub fn run(a: Args) -> Result<()> {
+    if !(a.fraction > 0.0 && a.fraction <= 1.0) {
+        anyhow::bail!("--fraction must lie in (0, 1], got {}", a.fraction);
+    }
+    if let Some(e) = a.epsilon {
+        if !(e > 0.0 && e < 1.0) {
+            anyhow::bail!("--epsilon must lie in (0, 1), got {e}");
+        }
+    }
+    if !(a.teacher_stop_distance.is_finite() && a.teacher_stop_distance > 0.0) {
+        anyhow::bail!(
+            "--teacher-stop-distance must be positive, got {}",
+            a.teacher_stop_distance
+        );
+    }
     let data = match &a.data {
         Some(d) => d.clone(),
         None => ensure_builtin()?,
     };
     let ds = Dataset::new(&data);
     let split = ds.split(&a.split)?;
-    let mut episodes = calibration_episodes(&split.episodes, a.fraction, a.seed);
-    if let Some(n) = a.limit {
-        episodes.truncate(n);
-    }
     let dir = a
         .checkpoint
         .clone()
         .unwrap_or_else(clash_agent::default_rsmp_checkpoint);
     let planner = clash_agent::load_planner(&dir)?;
+    let held_out: Vec<String> = match a.scenes {
+        Scenes::All => Vec::new(),
+        Scenes::Heldout => {
+            let listed = planner.config.provenance.get("calibration_scenes");
+            let names: Vec<String> = listed
+                .and_then(|v| serde_json::from_value(v.clone()).ok())
+                .unwrap_or_default();
+            if names.is_empty() {
+                anyhow::bail!(
+                    "checkpoint {} lists no held-out calibration scenes (provenance.calibration_scenes); retrain it with `clash train rsmp --calibration-scenes N`, or pass --scenes all to calibrate on scenes it was trained on (optimistic)",
+                    dir.display()
+                );
+            }
+            names
+        }
+    };
+    let pool = if held_out.is_empty() {
+        split.episodes
+    } else {
+        let (_, calib) = clash_train::scenes::split_by_scenes(split.episodes, &held_out);
+        if calib.is_empty() {
+            anyhow::bail!(
+                "split {} has no episodes in the checkpoint's {} held-out scenes",
+                a.split,
+                held_out.len()
+            );
+        }
+        calib
+    };
+    let mut episodes = calibration_episodes(&pool, a.fraction, a.seed);
+    if let Some(n) = a.limit {
+        episodes.truncate(n);
+    }
     let lib = Arc::new(SceneLibrary::new(data.join("scenes"), Default::default()));
     let t0 = std::time::Instant::now();
     let bars = Bars::default();
-    let records = collect_records(&planner, &lib, &episodes, a.success_distance, &bars)?;
+    let records = collect_records(
+        &planner,
+        &lib,
+        &episodes,
+        a.teacher_stop_distance,
+        a.states,
+        &bars,
+    )?;
     if let Some(parent) = a.records.parent() {
         std::fs::create_dir_all(parent)
             .with_context(|| format!("creating {}", parent.display()))?;
@@ -86,10 +154,16 @@ pub fn run(a: Args) -> Result<()> {
     f.flush()?;
     let top1_rate = top1_rate(&records);
     println!(
-        "{} decision steps from {} episodes of {} ({:.0} s): RSMP's top choice is the teacher's in {:.1} %; records in {}",
+        "{} decision steps ({} states) from {} episodes of {} ({}) ({:.0} s): RSMP's top choice is the teacher's in {:.1} %; records in {}",
         records.len(),
+        a.states.as_str(),
         episodes.len(),
         a.split,
+        if held_out.is_empty() {
+            "all scenes".to_string()
+        } else {
+            format!("{} held-out scenes", held_out.len())
+        },
         t0.elapsed().as_secs_f64(),
         100.0 * top1_rate,
         a.records.display()
@@ -104,7 +178,14 @@ pub fn run(a: Args) -> Result<()> {
     if let Some(n) = a.heldout_limit {
         held_eps.truncate(n);
     }
-    let held = collect_records(&planner, &lib, &held_eps, a.success_distance, &bars)?;
+    let held = collect_records(
+        &planner,
+        &lib,
+        &held_eps,
+        a.teacher_stop_distance,
+        a.states,
+        &bars,
+    )?;
     let t = threshold(&scores, epsilon, &held)?;
     let cal = t.calibration;
     println!(
@@ -130,6 +211,10 @@ pub fn run(a: Args) -> Result<()> {
             "n_calibration": cal.n,
             "calibration_split": a.split,
             "calibration_fraction": a.fraction,
+            "calibration_scenes": held_out,
+            "calibration_episodes": episodes.len(),
+            "states": a.states.as_str(),
+            "teacher_stop_distance": a.teacher_stop_distance,
             "heldout_split": a.heldout_split,
             "heldout_steps": t.heldout_steps,
             "heldout_coverage": t.heldout_coverage,

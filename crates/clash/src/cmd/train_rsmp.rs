@@ -7,6 +7,9 @@ use anyhow::Result;
 use clash_train::rsmp::RsmpTrainConfig;
 use std::path::PathBuf;
 
+/// The library's defaults are the flags' defaults.
+const D: RsmpTrainConfig = RsmpTrainConfig::DEFAULT;
+
 #[derive(clap::Args, Clone)]
 pub struct RsmpArgs {
     /// Dataset directory; the built-in default when left out.
@@ -23,36 +26,57 @@ pub struct RsmpArgs {
     #[arg(long)]
     vocab_from: Vec<PathBuf>,
     /// Panoramas rendered for the view CNN (12 views each).
-    #[arg(long, default_value_t = 1500)]
+    #[arg(long, default_value_t = D.cnn_panoramas)]
     cnn_panoramas: usize,
-    #[arg(long, default_value_t = 800)]
+    #[arg(long, default_value_t = D.cnn_steps)]
     cnn_steps: usize,
     /// Train episodes rolled out per DAgger round.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = D.episodes_per_round)]
     episodes_per_round: usize,
     /// DAgger rounds (round 0 is the teacher alone).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = D.rounds)]
     rounds: usize,
     /// Optimiser steps after each round's collection.
-    #[arg(long, default_value_t = 1300)]
+    #[arg(long, default_value_t = D.steps_per_round)]
     steps_per_round: usize,
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = D.batch)]
     batch: usize,
-    #[arg(long, default_value_t = 5e-4)]
+    /// Peak learning rate (linear warm-up, then cosine decay to lr / 20).
+    #[arg(long, default_value_t = D.lr)]
     lr: f64,
-    /// Probability of following the teacher in rounds ≥ 1 (CLASH: 0.75).
-    #[arg(long, default_value_t = 0.75)]
+    #[arg(long, default_value_t = D.warmup_steps)]
+    warmup_steps: usize,
+    /// Round k ≥ 1 follows the teacher with probability sample_ratio^k, else samples from
+    /// RSMP (CLASH: 0.75).
+    #[arg(long, default_value_t = D.sample_ratio)]
     sample_ratio: f64,
-    /// The teacher stops within this geodesic distance of the goal.
-    #[arg(long, default_value_t = 3.0)]
+    /// Loss weight of the teacher-forced rollouts of rounds ≥ 1 (CLASH: 0.25; 0 skips them).
+    #[arg(long, default_value_t = D.teacher_weight)]
+    teacher_weight: f64,
+    /// The teacher stops within this geodesic distance of the goal (ETPNav/CLASH: 1.5 m).
+    #[arg(long, default_value_t = D.teacher_stop_distance)]
+    teacher_stop_distance: f64,
+    /// Success distance of the learning curve's validation.
+    #[arg(long, default_value_t = D.success_distance)]
     success_distance: f64,
-    /// val_unseen episodes for the periodic success rate.
-    #[arg(long, default_value_t = 60)]
+    /// Train scenes held out of training for `clash calibrate`.
+    #[arg(long, default_value_t = D.calibration_scenes)]
+    calibration_scenes: usize,
+    /// val_unseen episodes of the learning curve (after every round).
+    #[arg(long, default_value_t = D.eval_episodes)]
     eval_episodes: usize,
-    #[arg(long, default_value_t = 1300)]
+    /// Also validate every this many optimiser steps (0: after rounds only).
+    #[arg(long, default_value_t = D.eval_every)]
     eval_every: usize,
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = D.checkpoint_every)]
     checkpoint_every: usize,
+    /// Side of the RGB views of training rollouts (evaluation renders 224; the view CNN reads
+    /// 32×32 area averages).
+    #[arg(long, default_value_t = D.render_rgb_px)]
+    render_rgb_px: usize,
+    /// Side of the depth views of training rollouts.
+    #[arg(long, default_value_t = D.render_depth_px)]
+    render_depth_px: usize,
     /// Train without the causal modules (ablation).
     #[arg(long)]
     no_causal: bool,
@@ -75,14 +99,20 @@ impl RsmpArgs {
             steps_per_round: self.steps_per_round,
             batch: self.batch,
             lr: self.lr,
+            warmup_steps: self.warmup_steps,
             sample_ratio: self.sample_ratio,
+            teacher_weight: self.teacher_weight,
+            teacher_stop_distance: self.teacher_stop_distance,
             success_distance: self.success_distance,
+            calibration_scenes: self.calibration_scenes,
             eval_episodes: self.eval_episodes,
             eval_every: self.eval_every,
             checkpoint_every: self.checkpoint_every,
             causal: !self.no_causal,
             local_branch: !self.no_local,
             seed: self.seed,
+            render_rgb_px: self.render_rgb_px,
+            render_depth_px: self.render_depth_px,
         }
     }
 }

@@ -1,0 +1,268 @@
+//! RSMP's teacher and DAgger rollouts: the teacher's stop radius is its own setting, steps it
+//! cannot label are left out, and sampled rollouts are reproducible from their seed.
+
+use clash_agent::hierarchical::{DecisionInput, HierarchicalAgent};
+use clash_agent::rsmp::{Collected, RsmpMode, RsmpPolicy, TEACHER_STOP_M};
+use clash_agent::{Agent, WaypointKind};
+use clash_control::ControllerKind;
+use clash_core::{
+    ActionConfig, CoreError, Environment, Episode, GeodesicOracle, Goal, Instruction, Observation,
+    Panorama, Pose, SensorConfig, Vec3,
+};
+use clash_map::{Candidate, MapConfig, TopoMap};
+use clash_rsmp::{DecisionSample, TextStates};
+use clash_world::{SceneLibrary, WorldEnv};
+use rand::SeedableRng;
+use std::sync::{Arc, Mutex};
+
+/// Straight-line distances, or none at all (`reachable: false`).
+struct Euclid {
+    reachable: bool,
+}
+
+impl GeodesicOracle for Euclid {
+    fn geodesic_distance(&mut self, a: Vec3, b: Vec3) -> Result<f64, CoreError> {
+        Ok(if self.reachable {
+            (a - b).length()
+        } else {
+            f64::INFINITY
+        })
+    }
+    fn shortest_path(&mut self, a: Vec3, b: Vec3) -> Result<Vec<Vec3>, CoreError> {
+        Ok(vec![a, b])
+    }
+    fn is_navigable(&self, _p: Vec3) -> bool {
+        true
+    }
+}
+
+fn planner() -> Arc<clash_rsmp::Planner> {
+    clash_agent::load_planner(&clash_agent::default_rsmp_checkpoint()).expect("shipped planner")
+}
+
+fn episode_with_goal(goal: Vec3) -> Episode {
+    Episode {
+        episode_id: 1,
+        trajectory_id: 1,
+        scene_id: "none".into(),
+        start_position: [0.0; 3],
+        start_rotation: [0.0, 0.0, 0.0, 1.0],
+        info: None,
+        goals: vec![Goal {
+            position: goal.to_array(),
+            radius: 3.0,
+        }],
+        instruction: Instruction {
+            instruction_text: "go".into(),
+            instruction_tokens: Vec::new(),
+        },
+        reference_path: None,
+    }
+}
+
+/// The teacher's label with the agent at the origin, the goal `goal_m` ahead and one ghost
+/// 2 m beyond the goal.
+fn label(goal_m: f64, stop_m: f64, reachable: bool) -> Option<u32> {
+    let policy = RsmpPolicy::new(
+        planner(),
+        RsmpMode::Calibrate {
+            teacher_forced: true,
+        },
+    )
+    .with_teacher_stop(stop_m);
+    let goal = Vec3::new(0.0, 0.0, -goal_m);
+    let mut map = TopoMap::new(MapConfig::default());
+    let cur = map.update(
+        Vec3::ZERO,
+        0,
+        vec![],
+        &[Candidate {
+            position: Vec3::new(0.0, 0.0, -goal_m - 2.0),
+            feature: vec![],
+        }],
+    );
+    let ep = episode_with_goal(goal);
+    let obs = Observation {
+        pose: Pose::new(Vec3::ZERO, 0.0),
+        panorama: Panorama { views: Vec::new() },
+        lidar: None,
+    };
+    let input = DecisionInput {
+        episode: &ep,
+        map: &map,
+        current: &cur,
+        pose: obs.pose,
+        observation: &obs,
+        waypoints: &[],
+        step: 0,
+    };
+    let sample = DecisionSample {
+        text: Arc::new(TextStates {
+            data: vec![],
+            len: 0,
+            dim: 0,
+        }),
+        views: vec![],
+        cands: vec![],
+        nodes: vec![],
+        pair_dist: vec![],
+        slot_ids: vec!["stop".into(), "g0".into()],
+        start_pos: [0.0; 7],
+        label: None,
+        weight: 1.0,
+    };
+    policy
+        .teacher(&mut Euclid { reachable }, &input, &sample)
+        .expect("teacher")
+        .0
+}
+
+#[test]
+fn the_teacher_stops_within_its_own_radius_not_the_success_distance() {
+    assert_eq!(TEACHER_STOP_M, 1.5);
+    // 2 m from the goal: inside the 3 m success distance, yet the teacher walks on.
+    assert_eq!(label(2.0, TEACHER_STOP_M, true), Some(1));
+    assert_eq!(label(1.0, TEACHER_STOP_M, true), Some(0));
+    // The radius is a setting: at 3 m the same state is a stop.
+    assert_eq!(label(2.0, 3.0, true), Some(0));
+    // No ghost with a finite distance and not within the radius: no label (ETPNav's −100),
+    // not a false stop.
+    assert_eq!(label(2.0, TEACHER_STOP_M, false), None);
+}
+
+/// A generated house with a reachable goal some metres from the start.
+fn world_episode(seed: u64) -> (Arc<SceneLibrary>, Episode) {
+    let scene =
+        clash_world::house::generate_house("dag", 7, &clash_world::house::HouseConfig::default());
+    let lib = Arc::new(SceneLibrary::from_scenes(vec![scene], Default::default()));
+    let world = lib.get("dag").expect("scene");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut env = WorldEnv::new(
+        lib.clone(),
+        SensorConfig::default(),
+        ActionConfig::default(),
+    );
+    loop {
+        let start = world.random_free_pose(&mut rng, 0.3);
+        let goal = world.random_free_pose(&mut rng, 0.3).position;
+        let d = env
+            .geodesic_distance(start.position, goal)
+            .expect("geodesic");
+        if d.is_finite() && d > 6.0 {
+            let mut ep = episode_with_goal(goal);
+            ep.episode_id = seed;
+            ep.scene_id = clash_world::scene_id("dag");
+            ep.start_position = start.position.to_array();
+            ep.start_rotation = clash_core::quat_from_heading(start.heading_rad);
+            ep.instruction.instruction_text =
+                "walk past the table and stop at the door of the bedroom".into();
+            return (lib, ep);
+        }
+    }
+}
+
+/// One rollout: the collected (slot ids, label) per step and where the agent ended.
+type Run = (Vec<(Vec<String>, Option<u32>)>, [f64; 3]);
+
+/// One DAgger rollout.
+fn dagger_run(
+    lib: &Arc<SceneLibrary>,
+    ep: &Episode,
+    teacher_prob: f64,
+    oracle_reachable: bool,
+) -> Run {
+    let sink = Arc::new(Mutex::new(Collected::default()));
+    let mut policy = RsmpPolicy::new(planner(), RsmpMode::Dagger { teacher_prob });
+    policy.keep_samples = true;
+    policy.sink = Some(sink.clone());
+    let mut agent = HierarchicalAgent::new(
+        "dagger",
+        clash_agent::make_predictor(WaypointKind::Lidar, None).expect("predictor"),
+        Box::new(policy),
+        ControllerKind::Map.build(),
+    );
+    let mut env = WorldEnv::new(
+        lib.clone(),
+        SensorConfig::default(),
+        ActionConfig::default(),
+    );
+    env.reset(ep).expect("reset");
+    if oracle_reachable {
+        agent.run_episode(&mut env, ep, ep.episode_id).expect("run");
+    } else {
+        let mut blind = Blind(env);
+        agent
+            .run_episode(&mut blind, ep, ep.episode_id)
+            .expect("run");
+        env = blind.0;
+    }
+    let c = sink.lock().expect("sink");
+    (
+        c.samples
+            .iter()
+            .map(|s| (s.slot_ids.clone(), s.label))
+            .collect(),
+        env.pose().position.to_array(),
+    )
+}
+
+#[test]
+fn sampled_dagger_rollouts_are_reproducible_from_the_seed() {
+    let (lib, ep) = world_episode(3);
+    let a = dagger_run(&lib, &ep, 0.5, true);
+    let b = dagger_run(&lib, &ep, 0.5, true);
+    assert!(!a.0.is_empty());
+    assert_eq!(a, b);
+    assert!(a.0.iter().all(|(_, l)| l.is_some()));
+}
+
+/// The world's sensors with an oracle that knows no path anywhere.
+struct Blind(WorldEnv);
+
+impl GeodesicOracle for Blind {
+    fn geodesic_distance(&mut self, _a: Vec3, _b: Vec3) -> Result<f64, CoreError> {
+        Ok(f64::INFINITY)
+    }
+    fn shortest_path(&mut self, _a: Vec3, _b: Vec3) -> Result<Vec<Vec3>, CoreError> {
+        Ok(Vec::new())
+    }
+    fn is_navigable(&self, p: Vec3) -> bool {
+        self.0.is_navigable(p)
+    }
+}
+
+impl Environment for Blind {
+    fn reset(&mut self, e: &Episode) -> Result<(), CoreError> {
+        self.0.reset(e)
+    }
+    fn step(&mut self, a: clash_core::Action) -> Result<clash_core::StepOutcome, CoreError> {
+        self.0.step(a)
+    }
+    fn pose(&self) -> Pose {
+        self.0.pose()
+    }
+    fn observe(&mut self) -> Result<Observation, CoreError> {
+        self.0.observe()
+    }
+    fn observe_parts(&mut self, p: bool, l: bool) -> Result<Observation, CoreError> {
+        self.0.observe_parts(p, l)
+    }
+    fn action_config(&self) -> ActionConfig {
+        self.0.action_config()
+    }
+    fn oracle(&mut self) -> Option<&mut dyn GeodesicOracle> {
+        Some(self)
+    }
+}
+
+#[test]
+fn steps_the_teacher_cannot_label_are_left_out() {
+    let (lib, ep) = world_episode(4);
+    // Teacher forcing with no finite distance anywhere: nothing to learn from, and the agent
+    // stops rather than following a made-up label.
+    let (samples, _) = dagger_run(&lib, &ep, 1.0, false);
+    assert!(samples.is_empty(), "{samples:?}");
+    // With RSMP acting the rollout goes on, still without samples.
+    let (samples, _) = dagger_run(&lib, &ep, 0.0, false);
+    assert!(samples.is_empty(), "{samples:?}");
+}
