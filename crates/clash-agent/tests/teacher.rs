@@ -145,17 +145,18 @@ fn world_episode(seed: u64) -> (Arc<SceneLibrary>, Episode) {
     loop {
         let start = world.random_free_pose(&mut rng, 0.3);
         let goal = world.random_free_pose(&mut rng, 0.3).position;
+        let mut ep = episode_with_goal(goal);
+        ep.episode_id = seed;
+        ep.scene_id = clash_world::scene_id("dag");
+        ep.start_position = start.position.to_array();
+        ep.start_rotation = clash_core::quat_from_heading(start.heading_rad);
+        ep.instruction.instruction_text =
+            "walk past the table and stop at the door of the bedroom".into();
+        env.reset(&ep).expect("reset");
         let d = env
             .geodesic_distance(start.position, goal)
             .expect("geodesic");
         if d.is_finite() && d > 6.0 {
-            let mut ep = episode_with_goal(goal);
-            ep.episode_id = seed;
-            ep.scene_id = clash_world::scene_id("dag");
-            ep.start_position = start.position.to_array();
-            ep.start_rotation = clash_core::quat_from_heading(start.heading_rad);
-            ep.instruction.instruction_text =
-                "walk past the table and stop at the door of the bedroom".into();
             return (lib, ep);
         }
     }
