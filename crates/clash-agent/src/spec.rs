@@ -182,19 +182,63 @@ impl AgentSpec {
     }
 }
 
-/// A shipped model folder: `$CLASH_MODELS_DIR/<name>`, else the `models/<name>` folder of
-/// the source tree this binary was built from, else `./models/<name>`.
-pub fn shipped_model_dir(name: &str) -> PathBuf {
+/// Where a shipped model folder is looked for, in order: `$CLASH_MODELS_DIR/<name>` alone when
+/// that variable is set; else `models/<name>` beside the executable and in each of its
+/// ancestors up to four levels (a binary in `target/release/` finds the source tree's
+/// `models/`), `share/clash/models/<name>` under the executable's parent (an installed
+/// layout: `~/.cargo/bin/clash` → `~/.cargo/share/clash/models`), and `./models/<name>`.
+pub fn shipped_model_candidates(name: &str) -> Vec<PathBuf> {
     if let Some(d) = std::env::var_os("CLASH_MODELS_DIR") {
-        return PathBuf::from(d).join(name);
+        return vec![PathBuf::from(d).join(name)];
     }
-    let built = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../models")
-        .join(name);
-    if built.is_dir() {
-        return built;
+    let mut out = Vec::new();
+    if let Some(exe_dir) = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.canonicalize().ok())
+        .and_then(|e| e.parent().map(Path::to_path_buf))
+    {
+        for dir in exe_dir.ancestors().take(5) {
+            out.push(dir.join("models").join(name));
+        }
+        if let Some(prefix) = exe_dir.parent() {
+            out.push(prefix.join("share/clash/models").join(name));
+        }
     }
-    PathBuf::from("models").join(name)
+    out.push(PathBuf::from("models").join(name));
+    out
+}
+
+/// A shipped model folder: the first of [`shipped_model_candidates`] that exists, else the
+/// first candidate (loading it then fails with [`missing_shipped_model_hint`]).
+pub fn shipped_model_dir(name: &str) -> PathBuf {
+    let candidates = shipped_model_candidates(name);
+    candidates
+        .iter()
+        .find(|d| d.is_dir())
+        .or(candidates.first())
+        .cloned()
+        .unwrap_or_else(|| PathBuf::from("models").join(name))
+}
+
+/// When `dir` does not exist and is the default folder of a shipped model, the places looked
+/// in and how to point at the models; else `None`.
+pub fn missing_shipped_model_hint(dir: &Path) -> Option<String> {
+    if dir.is_dir() {
+        return None;
+    }
+    let name = dir.file_name()?.to_str()?;
+    let candidates = shipped_model_candidates(name);
+    if !candidates.iter().any(|c| c == dir) {
+        return None;
+    }
+    Some(format!(
+        "the shipped model `{name}` was not found; looked in {}. Set CLASH_MODELS_DIR to the folder that holds `{name}/` (the source tree's models/), or put models/ beside the executable",
+        candidates
+            .iter()
+            .map(|c| c.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    ))
 }
 
 /// The shipped learned waypoint predictor (`cwp-tiny`, see [`shipped_model_dir`]).
@@ -226,7 +270,9 @@ pub fn load_planner(dir: &Path) -> Result<Arc<clash_rsmp::Planner>, AgentError> 
         clash_rsmp::Planner::load(dir).map_err(|e| AgentError::Load {
             what: "RSMP checkpoint".into(),
             path: dir.to_path_buf(),
-            hint: "train one with `clash train rsmp`, or pass --checkpoint".into(),
+            hint: missing_shipped_model_hint(dir).unwrap_or_else(|| {
+                "train one with `clash train rsmp`, or pass --checkpoint".into()
+            }),
             source: Box::new(e),
         })?,
     );
@@ -252,8 +298,10 @@ pub fn make_predictor(
                 clash_cwp::LearnedWaypointPredictor::load(&dir).map_err(|e| AgentError::Load {
                     what: "learned waypoint predictor".into(),
                     path: dir.clone(),
-                    hint: "train one with `clash train waypoints`, or pass --waypoint-checkpoint"
-                        .into(),
+                    hint: missing_shipped_model_hint(&dir).unwrap_or_else(|| {
+                        "train one with `clash train waypoints`, or pass --waypoint-checkpoint"
+                            .into()
+                    }),
                     source: Box::new(e),
                 })?;
             Ok(Box::new(p))

@@ -42,6 +42,48 @@ impl CwpConfig {
             depth_max_m: 10.0,
         }
     }
+    /// Ranges and cross-checks, at load: a config that cannot run fails there, not in every
+    /// episode.
+    pub fn validate(&self) -> Result<(), String> {
+        let panorama = clash_core::SensorConfig::default().num_views;
+        if self.views != panorama {
+            return Err(format!(
+                "views {} but the agent's panorama has {panorama} views",
+                self.views
+            ));
+        }
+        if self.heads == 0 || !self.hidden.is_multiple_of(self.heads) {
+            return Err(format!(
+                "hidden {} must be a positive multiple of heads {}",
+                self.hidden, self.heads
+            ));
+        }
+        for (name, v) in [
+            ("depth_grid", self.depth_grid),
+            ("layers", self.layers),
+            ("intermediate", self.intermediate),
+            ("angles_per_view", self.angles_per_view),
+            ("distances", self.distances),
+        ] {
+            if v == 0 {
+                return Err(format!("{name} must be positive"));
+            }
+        }
+        if self.heatmap_offset >= self.angles() {
+            return Err(format!(
+                "heatmap_offset {} must be below the {} angle bins",
+                self.heatmap_offset,
+                self.angles()
+            ));
+        }
+        if !(self.depth_max_m.is_finite() && self.depth_max_m > 0.0) {
+            return Err(format!(
+                "depth_max_m {} must be a positive distance",
+                self.depth_max_m
+            ));
+        }
+        Ok(())
+    }
     pub fn angles(&self) -> usize {
         self.views * self.angles_per_view
     }

@@ -65,12 +65,41 @@ impl LearnedWaypointPredictor {
                 path: cfg_path.clone(),
                 reason: e.to_string(),
             })?;
+        let bad_cfg = |reason: String| CwpError::Checkpoint {
+            path: cfg_path.clone(),
+            reason,
+        };
+        cfg.model.validate().map_err(bad_cfg)?;
+        if cfg.nms.max_predictions == 0 {
+            return Err(bad_cfg("nms.max_predictions must be at least 1".into()));
+        }
+        let (sd, sa) = cfg.nms.sigma;
+        if !(sd.is_finite() && sa.is_finite() && sd >= 0.0 && sa >= 0.0) {
+            return Err(bad_cfg(format!(
+                "nms.sigma ({sd}, {sa}) must be two non-negative window sizes"
+            )));
+        }
         let w = dir.join("model.safetensors");
         let tensors =
             candle_core::safetensors::load(&w, &Device::Cpu).map_err(|e| CwpError::Checkpoint {
                 path: w.clone(),
                 reason: e.to_string(),
             })?;
+        for (name, t) in &tensors {
+            let bad = clash_nn::non_finite_count(t).map_err(|e| CwpError::Checkpoint {
+                path: w.clone(),
+                reason: format!("tensor {name}: {e}"),
+            })?;
+            if bad > 0 {
+                return Err(CwpError::Checkpoint {
+                    path: w.clone(),
+                    reason: format!(
+                        "tensor {name}: {bad} of {} values are NaN or infinite (a diverged or corrupt checkpoint)",
+                        t.elem_count()
+                    ),
+                });
+            }
+        }
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
         let model = Cwp::new(cfg.model, vb).map_err(|e| CwpError::Checkpoint {
             path: w.clone(),

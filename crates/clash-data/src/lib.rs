@@ -8,6 +8,7 @@ pub mod vocab;
 
 pub use error::DataError;
 pub use r2r::{
-    read_gt, read_split, split_paths, write_gt, write_split, Dataset, GtFile, SplitFile,
+    check_gt_matches, read_gt, read_split, split_paths, write_gt, write_split, Dataset, GtFile,
+    SplitFile,
 };
 pub use vocab::Vocab;

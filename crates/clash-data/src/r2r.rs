@@ -147,10 +147,114 @@ pub fn read_split(path: &Path) -> Result<SplitFile, DataError> {
         }
         out.push(ep);
     }
+    check_goals(path, &out)?;
     Ok(SplitFile {
         episodes: out,
         instruction_vocab,
     })
+}
+
+/// Every episode of a split has goals, or (a test split, whose goals are hidden) none has: an
+/// episode without goals among scored ones cannot be scored and would make means silently
+/// cover fewer episodes than a table counts.
+fn check_goals(path: &Path, episodes: &[Episode]) -> Result<(), DataError> {
+    let lacking: Vec<usize> = (0..episodes.len())
+        .filter(|&i| episodes[i].goals.is_empty())
+        .collect();
+    let Some(&first) = lacking.first() else {
+        return Ok(());
+    };
+    let is_test = path
+        .file_name()
+        .and_then(|n| n.to_str())
+        .is_some_and(|n| n.starts_with("test"));
+    if lacking.len() == episodes.len() && is_test {
+        return Ok(());
+    }
+    let reason = if lacking.len() == episodes.len() {
+        "missing on every episode: only a test split (a file named test*) may hide its goals"
+            .to_string()
+    } else {
+        format!(
+            "missing ({} of {} episodes lack goals, the others have them): an episode without goals cannot be scored",
+            lacking.len(),
+            episodes.len()
+        )
+    };
+    Err(field_err(
+        path,
+        format!(
+            "episode #{first} (episode_id {})",
+            episodes[first].episode_id
+        ),
+        "goals",
+        reason,
+    ))
+}
+
+/// How far a gt path's first location may lie from the episode's start, and its last from the
+/// goal (R2R-CE's gt paths start at the start exactly and end within 0.5 m of the goal).
+pub const GT_START_TOLERANCE_M: f64 = 0.5;
+pub const GT_GOAL_TOLERANCE_M: f64 = 1.0;
+
+/// Check that a gt file belongs to these episodes: every episode has an entry, starting at its
+/// start position and ending near its goal. A gt file of another split (ids that exist there
+/// too) or another dataset fails here, naming the first episode that does not match, instead
+/// of giving a wrong nDTW.
+pub fn check_gt_matches(
+    gt_path: &Path,
+    episodes: &[Episode],
+    gt: &GtFile,
+) -> Result<(), DataError> {
+    let dist = |a: &[f64; 3], b: &[f64; 3]| {
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+    };
+    let absent = episodes
+        .iter()
+        .filter(|e| !gt.contains_key(&e.episode_id.to_string()))
+        .count();
+    for ep in episodes {
+        let location = format!("gt entry \"{}\"", ep.episode_id);
+        let Some(g) = gt.get(&ep.episode_id.to_string()) else {
+            return Err(field_err(
+                gt_path,
+                location,
+                "",
+                format!(
+                    "absent: {absent} of the {} episodes have no gt entry (a gt file of another split?)",
+                    episodes.len()
+                ),
+            ));
+        };
+        let (Some(first), Some(last)) = (g.locations.first(), g.locations.last()) else {
+            return Err(field_err(gt_path, location, "locations", "empty"));
+        };
+        let d = dist(first, &ep.start_position);
+        if d > GT_START_TOLERANCE_M {
+            return Err(field_err(
+                gt_path,
+                location,
+                "locations[0]",
+                format!(
+                    "{d:.2} m from the episode's start position (over {GT_START_TOLERANCE_M} m): a gt file of another split?"
+                ),
+            ));
+        }
+        if let Some(goal) = ep.goals.first() {
+            let d = dist(last, &goal.position);
+            if d > GT_GOAL_TOLERANCE_M {
+                return Err(field_err(
+                    gt_path,
+                    location,
+                    format!("locations[{}]", g.locations.len() - 1),
+                    format!(
+                        "{d:.2} m from the episode's goal (over {GT_GOAL_TOLERANCE_M} m): a gt file of another split?"
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 fn finite(v: &[f64]) -> bool {

@@ -62,7 +62,12 @@ fn euclid(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 }
 
 pub fn trajectory_length(t: &EpisodeTrace) -> f64 {
-    t.positions.windows(2).map(|w| euclid(&w[0], &w[1])).sum()
+    // A fold from +0.0: `Sum for f64` starts at -0.0, so an agent that never moved had TL
+    // written as `-0.0`.
+    t.positions
+        .windows(2)
+        .map(|w| euclid(&w[0], &w[1]))
+        .fold(0.0, |a, b| a + b)
 }
 
 fn ne(x: &MeasureInput) -> Option<f64> {
@@ -296,5 +301,15 @@ mod tests {
         let names: Vec<&str> = registry().iter().map(|m| m.name()).collect();
         let set: std::collections::BTreeSet<&str> = names.iter().copied().collect();
         assert_eq!(names.len(), set.len());
+    }
+
+    #[test]
+    fn an_agent_that_never_moved_has_tl_plus_zero() {
+        let mut t = EpisodeTrace::default();
+        t.positions.push([1.0, 0.0, 2.0]);
+        let tl = trajectory_length(&t);
+        assert_eq!(tl, 0.0);
+        assert!(tl.is_sign_positive(), "TL is -0.0");
+        assert_eq!(serde_json::to_string(&tl).ok().as_deref(), Some("0.0"));
     }
 }

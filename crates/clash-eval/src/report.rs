@@ -8,9 +8,10 @@ use std::collections::BTreeMap;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SweepRow {
     pub success_distance: f64,
-    pub sr: f64,
-    pub osr: f64,
-    pub spl: f64,
+    /// Null when the run has no episodes or an episode lacks the distances.
+    pub sr: Option<f64>,
+    pub osr: Option<f64>,
+    pub spl: Option<f64>,
 }
 
 /// The means over a run's episodes. Rates are fractions in [0, 1].
@@ -18,11 +19,26 @@ pub struct SweepRow {
 pub struct Summary {
     pub split: String,
     pub agent: String,
+    /// Episodes measured: every mean below is over exactly these.
     pub episodes: usize,
+    /// Episodes the run was asked for (the split after --limit and --shard); more than
+    /// `episodes` when some failed or the run was cut short.
+    #[serde(default)]
+    pub planned_episodes: usize,
+    /// Episodes that failed in the last invocation (not written; a rerun retries them).
+    #[serde(default)]
+    pub failed_episodes: usize,
+    /// `episodes == planned_episodes`: the summary covers the whole run.
+    #[serde(default)]
+    pub complete: bool,
     pub success_distance: f64,
-    /// Mean of every measure over the episodes that have it (null when none has).
+    /// Mean of every measure over all `episodes`; null when any episode lacks it (then
+    /// `missing` counts the episodes without it), never a mean over a subset.
     #[serde(flatten)]
     pub means: BTreeMap<String, Option<f64>>,
+    /// Measures some episodes lack, with how many lack them (e.g. `ndtw` without a gt file).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub missing: BTreeMap<String, usize>,
     /// SR, OSR and SPL at success distances 1.0, 1.5, …, 3.0 m.
     pub sweep: Vec<SweepRow>,
     /// Share of decision steps that asked the large model (agents that have one).
@@ -55,6 +71,7 @@ impl Summary {
                 }
             }
         }
+        let mut missing = BTreeMap::new();
         let means = names
             .into_iter()
             .map(|name| {
@@ -62,34 +79,42 @@ impl Summary {
                     .iter()
                     .filter_map(|r| r.measures.get(&name).copied().flatten())
                     .collect();
-                let mean = (!vals.is_empty()).then(|| vals.iter().sum::<f64>() / vals.len() as f64);
+                let lacking = recs.len() - vals.len();
+                if lacking > 0 {
+                    missing.insert(name.clone(), lacking);
+                }
+                let mean = (lacking == 0 && !vals.is_empty())
+                    .then(|| vals.iter().sum::<f64>() / vals.len() as f64);
                 (name, mean)
             })
             .collect();
         let sweep = SWEEP
             .iter()
             .map(|&sd| {
-                let n = recs.len().max(1) as f64;
                 let mut sr = 0.0;
                 let mut osr = 0.0;
                 let mut spl = 0.0;
+                let mut measurable = !recs.is_empty();
                 for r in &recs {
                     let get = |k: &str| r.measures.get(k).copied().flatten();
-                    if let (Some(ne), Some(one)) = (get("ne"), get("oracle_ne")) {
-                        let s = if r.stopped && ne <= sd { 1.0 } else { 0.0 };
-                        sr += s;
-                        osr += if one <= sd { 1.0 } else { 0.0 };
-                        if let (Some(d0), Some(tl)) = (r.d0, get("tl")) {
+                    match (get("ne"), get("oracle_ne"), r.d0, get("tl")) {
+                        (Some(ne), Some(one), Some(d0), Some(tl)) => {
+                            let s = if r.stopped && ne <= sd { 1.0 } else { 0.0 };
+                            sr += s;
+                            osr += if one <= sd { 1.0 } else { 0.0 };
                             let den = d0.max(tl);
                             spl += if den > 0.0 { s * d0 / den } else { s };
                         }
+                        _ => measurable = false,
                     }
                 }
+                let n = recs.len() as f64;
+                let mean = |x: f64| measurable.then_some(x / n);
                 SweepRow {
                     success_distance: sd,
-                    sr: sr / n,
-                    osr: osr / n,
-                    spl: spl / n,
+                    sr: mean(sr),
+                    osr: mean(osr),
+                    spl: mean(spl),
                 }
             })
             .collect();
@@ -111,12 +136,24 @@ impl Summary {
             split: split.into(),
             agent: agent.into(),
             episodes: recs.len(),
+            planned_episodes: recs.len(),
+            failed_episodes: 0,
+            complete: true,
             success_distance,
             means,
+            missing,
             sweep,
             rlmr_call_rate,
             agent_totals,
         }
+    }
+
+    /// Record how many episodes the run was asked for and how many failed now.
+    pub fn with_plan(mut self, planned: usize, failed: usize) -> Self {
+        self.planned_episodes = planned;
+        self.failed_episodes = failed;
+        self.complete = self.episodes == planned && failed == 0;
+        self
     }
 
     pub fn get(&self, name: &str) -> Option<f64> {
@@ -138,7 +175,11 @@ pub fn markdown_table(rows: &[&Summary]) -> String {
             "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             r.agent,
             r.split,
-            r.episodes,
+            if r.planned_episodes > r.episodes {
+                format!("{} of {}", r.episodes, r.planned_episodes)
+            } else {
+                r.episodes.to_string()
+            },
             f(r.get("tl"), false),
             f(r.get("ne"), false),
             f(r.get("osr"), true),
@@ -158,12 +199,13 @@ pub fn sweep_table(s: &Summary) -> String {
     let mut out =
         String::from("| success distance (m) | SR↑ | OSR↑ | SPL↑ |\n|---:|---:|---:|---:|\n");
     for r in &s.sweep {
+        let pct = |v: Option<f64>| v.map_or("–".to_string(), |x| format!("{:.1}", 100.0 * x));
         out.push_str(&format!(
-            "| {:.1} | {:.1} | {:.1} | {:.1} |\n",
+            "| {:.1} | {} | {} | {} |\n",
             r.success_distance,
-            100.0 * r.sr,
-            100.0 * r.osr,
-            100.0 * r.spl
+            pct(r.sr),
+            pct(r.osr),
+            pct(r.spl)
         ));
     }
     out

@@ -84,6 +84,49 @@ impl RunManifest {
     }
 }
 
+/// The settings two manifests differ in, in words: `success_distance: 3 in the run directory,
+/// 2.5 now`, `rlmr_temperature: not set in the run directory, 0.7 now`.
+pub fn manifest_differences(stored: &RunManifest, now: &RunManifest) -> Vec<String> {
+    fn opt<T: std::fmt::Debug>(v: &Option<T>) -> String {
+        match v {
+            Some(x) => format!("{x:?}"),
+            None => "not set".into(),
+        }
+    }
+    let mut out = Vec::new();
+    let mut field = |name: &str, a: String, b: String| {
+        if a != b {
+            out.push(format!("{name}: {a} in the run directory, {b} now"));
+        }
+    };
+    field("split", stored.split.clone(), now.split.clone());
+    field("agent", stored.agent.clone(), now.agent.clone());
+    field("data", stored.data.clone(), now.data.clone());
+    field("limit", opt(&stored.limit), opt(&now.limit));
+    field(
+        "shard",
+        stored.shard.map_or("none".into(), |(i, n)| format!("{i}/{n}")),
+        now.shard.map_or("none".into(), |(i, n)| format!("{i}/{n}")),
+    );
+    field(
+        "success_distance",
+        stored.success_distance.to_string(),
+        now.success_distance.to_string(),
+    );
+    field(
+        "max_steps",
+        stored.max_steps.to_string(),
+        now.max_steps.to_string(),
+    );
+    field("seed", stored.seed.to_string(), now.seed.to_string());
+    let keys: BTreeSet<&String> = stored.options.keys().chain(now.options.keys()).collect();
+    for k in keys {
+        let show = |m: &BTreeMap<String, String>| m.get(k).cloned().unwrap_or("not set".into());
+        field(k, show(&stored.options), show(&now.options));
+    }
+    out
+}
+
 /// Inputs of an evaluation.
 pub struct EvalSpec<'a> {
     pub manifest: RunManifest,
@@ -249,7 +292,7 @@ pub fn run_eval(
         if old != spec.manifest {
             return Err(EvalError::ManifestMismatch {
                 dir: dir.clone(),
-                what: format!("stored {:?} vs now {:?}", old, spec.manifest),
+                what: manifest_differences(&old, &spec.manifest).join("; "),
             });
         }
     } else {
@@ -323,7 +366,13 @@ pub fn run_eval(
     let mut failed = failed.into_inner().unwrap_or_default();
     failed.sort();
     let records = read_records(&jsonl, false)?;
-    let summary = write_outputs(dir, &spec.manifest, &records)?;
+    let summary = write_outputs(
+        dir,
+        &spec.manifest,
+        &records,
+        spec.episodes.len(),
+        failed.len(),
+    )?;
     Ok(EvalOutcome {
         summary,
         ran: todo.len() - failed.len(),
@@ -337,13 +386,16 @@ pub fn write_outputs(
     dir: &Path,
     manifest: &RunManifest,
     records: &[EpisodeRecord],
+    planned: usize,
+    failed: usize,
 ) -> Result<Summary, EvalError> {
     let summary = Summary::from_records(
         &manifest.split,
         &manifest.agent_label(),
         manifest.success_distance,
         records,
-    );
+    )
+    .with_plan(planned, failed);
     let p = dir.join("summary.json");
     std::fs::write(
         &p,
@@ -378,11 +430,28 @@ pub fn write_outputs(
     Ok(summary)
 }
 
-/// Join the episodes of several runs (shards) into `out`. Runs must share split, agent and
-/// settings; an episode present in two runs must have the same record.
-pub fn merge_runs(inputs: &[PathBuf], out: &Path) -> Result<Summary, EvalError> {
+/// Join the shards of one run into `out`. The inputs must be shards `0/n … (n−1)/n` of the same
+/// settings, each exactly once and each complete: `expected_ids` gives the episode ids a
+/// shard's manifest asks for (the caller reads them from the dataset), and a shard that lacks
+/// any of them, has others, or ends in a line cut by a crash is refused with what is missing.
+/// `out` may not be one of the inputs.
+pub fn merge_runs(
+    inputs: &[PathBuf],
+    out: &Path,
+    expected_ids: &dyn Fn(&RunManifest) -> Result<Vec<u64>, EvalError>,
+) -> Result<Summary, EvalError> {
+    let canon = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+    if inputs.iter().any(|d| canon(d) == canon(out)) {
+        return Err(EvalError::Merge(format!(
+            "--out {} is one of the inputs: its run.json and episodes would be overwritten; give a new folder",
+            out.display()
+        )));
+    }
     let mut manifest: Option<RunManifest> = None;
     let mut by_id: BTreeMap<u64, EpisodeRecord> = BTreeMap::new();
+    let mut shards: BTreeMap<usize, PathBuf> = BTreeMap::new();
+    let mut n_shards: Option<usize> = None;
+    let mut planned = 0;
     for dir in inputs {
         let mp = dir.join("run.json");
         let text = std::fs::read_to_string(&mp).map_err(io(&mp))?;
@@ -391,43 +460,91 @@ pub fn merge_runs(inputs: &[PathBuf], out: &Path) -> Result<Summary, EvalError> 
             line: 1,
             reason: e.to_string(),
         })?;
-        let key = |m: &RunManifest| {
-            (
-                m.split.clone(),
-                m.agent.clone(),
-                m.data.clone(),
-                m.success_distance.to_bits(),
-                m.max_steps,
-                m.seed,
-                m.options.clone(),
-                m.limit,
-            )
-        };
         if let Some(prev) = &manifest {
-            if key(prev) != key(&m) {
+            let mut a = prev.clone();
+            let mut b = m.clone();
+            a.shard = None;
+            b.shard = None;
+            let diff = manifest_differences(&a, &b);
+            if !diff.is_empty() {
                 return Err(EvalError::Merge(format!(
-                    "{} was run with other settings than {}",
+                    "{} was run with other settings than {} ({})",
                     dir.display(),
-                    inputs[0].display()
+                    inputs[0].display(),
+                    diff.join("; ").replace("in the run directory", "there").replace(" now", " here")
                 )));
             }
-        } else {
-            manifest = Some(m);
         }
-        for mut r in read_records(&dir.join("episodes.jsonl"), false)? {
-            if let Some(old) = by_id.get(&r.episode_id) {
-                r.wall_time_s = old.wall_time_s;
-                if *old != r {
-                    return Err(EvalError::Merge(format!(
-                        "episode {} differs between runs",
-                        r.episode_id
-                    )));
-                }
+        let (i, n) = m.shard.unwrap_or((0, 1));
+        match n_shards {
+            Some(k) if k != n => {
+                return Err(EvalError::Merge(format!(
+                    "{} is shard {i}/{n}, the others are of {k}",
+                    dir.display()
+                )))
+            }
+            _ => n_shards = Some(n),
+        }
+        if let Some(first) = shards.insert(i, dir.clone()) {
+            return Err(EvalError::Merge(format!(
+                "shard {i}/{n} given twice ({} and {})",
+                first.display(),
+                dir.display()
+            )));
+        }
+        let jsonl = dir.join("episodes.jsonl");
+        let bytes = std::fs::read(&jsonl).map_err(io(&jsonl))?;
+        if bytes.last().is_some_and(|b| *b != b'\n') {
+            return Err(EvalError::Merge(format!(
+                "{} ends in a line cut by a crash: resume shard {i}/{n} with its command first",
+                jsonl.display()
+            )));
+        }
+        let want: BTreeSet<u64> = expected_ids(&m)?.into_iter().collect();
+        planned += want.len();
+        let records = read_records(&jsonl, false)?;
+        let have: BTreeSet<u64> = records.iter().map(|r| r.episode_id).collect();
+        let lacking: Vec<u64> = want.difference(&have).copied().collect();
+        if !lacking.is_empty() {
+            return Err(EvalError::Merge(format!(
+                "shard {i}/{n} ({}) has {} of its {} episodes; missing {}: resume it with its command first",
+                dir.display(),
+                have.intersection(&want).count(),
+                want.len(),
+                id_list(&lacking)
+            )));
+        }
+        let extra: Vec<u64> = have.difference(&want).copied().collect();
+        if !extra.is_empty() {
+            return Err(EvalError::Merge(format!(
+                "shard {i}/{n} ({}) has episodes that are not in it: {}",
+                dir.display(),
+                id_list(&extra)
+            )));
+        }
+        for r in records {
+            if by_id.contains_key(&r.episode_id) {
+                return Err(EvalError::Merge(format!(
+                    "episode {} is in two shards",
+                    r.episode_id
+                )));
             }
             by_id.insert(r.episode_id, r);
         }
+        manifest.get_or_insert(m);
     }
     let mut manifest = manifest.ok_or_else(|| EvalError::Merge("no input runs".into()))?;
+    let n = n_shards.unwrap_or(1);
+    let absent: Vec<String> = (0..n)
+        .filter(|i| !shards.contains_key(i))
+        .map(|i| format!("{i}/{n}"))
+        .collect();
+    if !absent.is_empty() {
+        return Err(EvalError::Merge(format!(
+            "shards {} are missing: a merge needs every shard of {n}",
+            absent.join(", ")
+        )));
+    }
     manifest.shard = None;
     std::fs::create_dir_all(out).map_err(io(out))?;
     let mp = out.join("run.json");
@@ -444,5 +561,15 @@ pub fn merge_runs(inputs: &[PathBuf], out: &Path) -> Result<Summary, EvalError> 
         text.push('\n');
     }
     std::fs::write(&jp, text).map_err(io(&jp))?;
-    write_outputs(out, &manifest, &records)
+    write_outputs(out, &manifest, &records, planned, 0)
+}
+
+/// `3, 5, 8, … (12 in all)`.
+fn id_list(ids: &[u64]) -> String {
+    let head: Vec<String> = ids.iter().take(8).map(u64::to_string).collect();
+    if ids.len() > 8 {
+        format!("{}, … ({} in all)", head.join(", "), ids.len())
+    } else {
+        head.join(", ")
+    }
 }

@@ -16,6 +16,16 @@ use candle_core::{Result, Tensor, D};
 use candle_nn::VarBuilder;
 
 /// `v` (`[H]`) repeated over `n` rows as `[n, H]`, by a matmul (see the crate docs).
+/// How many entries of `t` are NaN or infinite (a checkpoint with any of them loads, and then
+/// every forward pass gives NaN probabilities: loaders refuse it, naming the tensor).
+pub fn non_finite_count(t: &Tensor) -> Result<usize> {
+    let v = t
+        .to_dtype(candle_core::DType::F32)?
+        .flatten_all()?
+        .to_vec1::<f32>()?;
+    Ok(v.iter().filter(|x| !x.is_finite()).count())
+}
+
 pub fn repeat_rows(v: &Tensor, n: usize) -> Result<Tensor> {
     let h = v.dim(0)?;
     let ones = Tensor::ones((n, 1), v.dtype(), v.device())?;

@@ -109,9 +109,21 @@ pub struct ChatClient {
 
 impl ChatClient {
     pub fn new(config: ClientConfig) -> Self {
-        let agent = ureq::AgentBuilder::new()
-            .timeout(Duration::from_secs_f64(config.timeout_s.max(0.001)))
-            .build();
+        // The command line range-checks --rlmr-timeout; a library caller's value that no
+        // `Duration` holds (NaN, ≤ 0, inf) is clamped into [1 ms, 1 day] with a warning
+        // instead of panicking.
+        let timeout = Duration::try_from_secs_f64(config.timeout_s)
+            .ok()
+            .filter(|d| !d.is_zero())
+            .unwrap_or_else(|| {
+                tracing::warn!(
+                    "RLMR client: timeout {} s is not a duration; using 1 day",
+                    config.timeout_s
+                );
+                Duration::from_secs(86_400)
+            })
+            .clamp(Duration::from_millis(1), Duration::from_secs(86_400));
+        let agent = ureq::AgentBuilder::new().timeout(timeout).build();
         let slots = Arc::new(Slots {
             free: Mutex::new(config.max_in_flight.max(1)),
             cv: Condvar::new(),

@@ -183,7 +183,18 @@ impl Planner {
         let out = self.rsmp.forward(&batch, &self.dicts, dropout)?;
         let p = candle_nn::ops::softmax_last_dim(&out.fused)?;
         let p = p.squeeze(0)?.to_vec1::<f32>()?;
-        Ok(p[..sample.slot_ids.len()].to_vec())
+        let p = p[..sample.slot_ids.len()].to_vec();
+        // NaN would make every choice STOP at step 0 (argmax over NaN) with a clean exit.
+        if let Some(bad) = p.iter().find(|x| !x.is_finite()) {
+            return Err(err(
+                &self.dir,
+                format!(
+                    "the planner gave a non-finite probability ({bad}) over {} slots: its weights or this step's inputs hold NaN or infinity",
+                    p.len()
+                ),
+            ));
+        }
+        Ok(p)
     }
 }
 

@@ -142,6 +142,30 @@ impl RsmpConfig {
         if self.causal.frontdoor && self.causal.frontdoor_clusters == 0 {
             return Err(Config("frontdoor_clusters must be positive".into()));
         }
+        let panorama = clash_core::SensorConfig::default().num_views;
+        if self.views != panorama {
+            return Err(Config(format!(
+                "views {} but the agent's panorama has {panorama} views",
+                self.views
+            )));
+        }
+        for (name, p) in [
+            ("dropout", self.dropout),
+            ("feature_dropout", self.feature_dropout),
+        ] {
+            if !(p.is_finite() && (0.0..1.0).contains(&p)) {
+                return Err(Config(format!("{name} {p} must lie in [0, 1)")));
+            }
+        }
+        if self.max_text_len == 0 || self.max_steps == 0 || self.intermediate == 0 {
+            return Err(Config(format!(
+                "max_text_len ({}), max_steps ({}) and intermediate ({}) must be positive",
+                self.max_text_len, self.max_steps, self.intermediate
+            )));
+        }
+        if self.cross_layers == 0 {
+            return Err(Config("cross_layers must be at least 1".into()));
+        }
         Ok(())
     }
 }

@@ -183,6 +183,17 @@ pub fn load_f32(path: &Path) -> Result<HashMap<String, Tensor>, RsmpError> {
             let v = v
                 .to_dtype(DType::F32)
                 .map_err(|e| ckpt_err(path, format!("tensor {k}: {e}")))?;
+            let bad = clash_nn::non_finite_count(&v)
+                .map_err(|e| ckpt_err(path, format!("tensor {k}: {e}")))?;
+            if bad > 0 {
+                return Err(ckpt_err(
+                    path,
+                    format!(
+                        "tensor {k}: {bad} of {} values are NaN or infinite (a diverged or corrupt checkpoint)",
+                        v.elem_count()
+                    ),
+                ));
+            }
             Ok((k, v))
         })
         .collect()

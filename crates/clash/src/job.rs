@@ -76,15 +76,12 @@ impl EvalJob {
                     .waypoint_checkpoint
                     .clone()
                     .unwrap_or_else(clash_agent::default_cwp_checkpoint);
-                o.insert(
-                    "waypoint_checkpoint".to_string(),
-                    ckpt.display().to_string(),
-                );
+                o.insert("waypoint_checkpoint".to_string(), canonical(&ckpt));
             }
         }
         if a.kind.uses_planner() {
             let ckpt = a.planner_dir();
-            o.insert("checkpoint".to_string(), ckpt.display().to_string());
+            o.insert("checkpoint".to_string(), canonical(&ckpt));
             let name = ckpt
                 .file_name()
                 .map(|n| n.to_string_lossy().into_owned())
@@ -105,6 +102,32 @@ impl EvalJob {
         }
         Ok(o)
     }
+}
+
+/// A checkpoint folder as `run.json` keeps it: the absolute path with links and `..` resolved,
+/// so the default folder passed explicitly (or by another relative path) is the same setting.
+fn canonical(p: &std::path::Path) -> String {
+    std::fs::canonicalize(p)
+        .unwrap_or_else(|_| p.to_path_buf())
+        .display()
+        .to_string()
+}
+
+/// The episodes a run asks for: the split, its first `limit`, then shard `i/n`.
+pub fn planned_episodes(
+    ds: &Dataset,
+    split: &str,
+    limit: Option<usize>,
+    shard_of: Option<(usize, usize)>,
+) -> Result<Vec<clash_core::Episode>> {
+    let mut episodes = ds.split(split)?.episodes;
+    if let Some(n) = limit {
+        episodes.truncate(n);
+    }
+    Ok(match shard_of {
+        Some((i, n)) => shard(&episodes, i, n).to_vec(),
+        None => episodes,
+    })
 }
 
 /// Run (or resume) one evaluation into `job.out`; failed episodes are listed in the result
@@ -130,9 +153,8 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
         None => ensure_builtin()?,
     };
     let ds = Dataset::new(&data_dir);
-    let split = ds.split(&job.split)?;
-    let gt = ds.gt(&job.split)?;
-    if let Some(e) = split.episodes.first() {
+    let episodes = planned_episodes(&ds, &job.split, job.limit, job.shard)?;
+    if let Some(e) = episodes.first() {
         if !e.scene_id.starts_with("clash/") {
             bail!(
                 "split {} refers to scenes like `{}`, which the built-in world cannot load: run it through a Habitat bridge with the Matterport scenes",
@@ -141,14 +163,22 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
             );
         }
     }
-    let mut episodes = split.episodes;
-    if let Some(n) = job.limit {
-        episodes.truncate(n);
+    if let Some(e) = episodes.iter().find(|e| e.goals.is_empty()) {
+        bail!(
+            "split {} has no goals (episode {} and the others: a test split hides them), so no episode can be scored; evaluate a split with goals",
+            job.split,
+            e.episode_id
+        );
     }
-    let episodes = match job.shard {
-        Some((i, n)) => shard(&episodes, i, n).to_vec(),
-        None => episodes,
-    };
+    let gt = ds.gt(&job.split)?;
+    let gt_path = clash_data::split_paths(&data_dir, &job.split).1;
+    match &gt {
+        Some(g) => clash_data::check_gt_matches(&gt_path, &episodes, g)?,
+        None => eprintln!(
+            "note: no {} — nDTW and SDTW are left out (null in summary.json, `missing` counts them)",
+            gt_path.display()
+        ),
+    }
     let nav = clash_world::nav::NavConfig {
         allow_sliding: job.sliding,
         ..Default::default()

@@ -11,7 +11,7 @@ pub enum Command {
     /// on one thread.
     World {
         /// Seconds per measurement.
-        #[arg(long, default_value_t = 2.0)]
+        #[arg(long, default_value_t = 2.0, value_parser = crate::cmd::numeric::positive)]
         seconds: f64,
     },
     /// LiDAR waypoint predictor latency per scan (median, p99) at the default settings, with
@@ -21,7 +21,7 @@ pub enum Command {
         #[arg(long)]
         json: bool,
         /// Scans to time (from random poses in generated houses).
-        #[arg(long, default_value_t = 300)]
+        #[arg(long, default_value_t = 300, value_parser = crate::cmd::numeric::at_least_one)]
         scans: usize,
         /// Skip the scikit-learn comparison.
         #[arg(long)]
@@ -32,7 +32,7 @@ pub enum Command {
     /// whole decision (view CNN + network) and its instruction encoding.
     Rsmp {
         /// Forward passes to time per row.
-        #[arg(long, default_value_t = 100)]
+        #[arg(long, default_value_t = 100, value_parser = crate::cmd::numeric::at_least_one)]
         iters: usize,
         /// Print one JSON object instead of the table.
         #[arg(long)]

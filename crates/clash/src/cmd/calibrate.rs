@@ -27,14 +27,14 @@ pub struct Args {
     #[arg(long, value_enum, default_value_t = Scenes::Heldout)]
     scenes: Scenes,
     /// Share of those episodes used (a seeded random subset; the paper uses 50 % of train).
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = crate::cmd::numeric::share)]
     fraction: f64,
     /// Whose actions produce the states: the agent's own, as at test time (the teacher only
     /// labels), or the teacher's (the old, optimistic records).
     #[arg(long, value_enum, default_value_t = States::Own)]
     states: States,
     /// At most this many calibration episodes.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cmd::numeric::at_least_one)]
     limit: Option<usize>,
     /// RSMP checkpoint (default: the shipped models/rsmp-tiny).
     #[arg(long)]
@@ -44,13 +44,13 @@ pub struct Args {
     records: PathBuf,
     /// The teacher stops within this geodesic distance of the goal (its labels; ETPNav/CLASH:
     /// 1.5 m, as in training).
-    #[arg(long, alias = "success-distance", default_value_t = clash_agent::rsmp::TEACHER_STOP_M)]
+    #[arg(long, alias = "success-distance", default_value_t = clash_agent::rsmp::TEACHER_STOP_M, value_parser = crate::cmd::numeric::positive)]
     teacher_stop_distance: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Miscoverage rate ε: compute the split conformal threshold τ from the records and check
     /// its coverage and set size on held-out steps.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cmd::numeric::open_unit)]
     epsilon: Option<f64>,
     /// Write τ, the held-out coverage and set size (and the calibration scores) as JSON.
     #[arg(long)]
@@ -60,7 +60,7 @@ pub struct Args {
     #[arg(long, default_value = "val_unseen")]
     heldout_split: String,
     /// At most this many held-out episodes.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cmd::numeric::at_least_one)]
     heldout_limit: Option<usize>,
 }
 
@@ -71,20 +71,7 @@ enum Scenes {
 }
 
 pub fn run(a: Args) -> Result<()> {
-    if !(a.fraction > 0.0 && a.fraction <= 1.0) {
-        anyhow::bail!("--fraction must lie in (0, 1], got {}", a.fraction);
-    }
-    if let Some(e) = a.epsilon {
-        if !(e > 0.0 && e < 1.0) {
-            anyhow::bail!("--epsilon must lie in (0, 1), got {e}");
-        }
-    }
-    if !(a.teacher_stop_distance.is_finite() && a.teacher_stop_distance > 0.0) {
-        anyhow::bail!(
-            "--teacher-stop-distance must be positive, got {}",
-            a.teacher_stop_distance
-        );
-    }
+    // --fraction, --epsilon and --teacher-stop-distance are range-checked when parsed.
     let data = match &a.data {
         Some(d) => d.clone(),
         None => ensure_builtin()?,

@@ -27,6 +27,17 @@ pub fn run(c: Command) -> Result<()> {
                 println!("scenes: {}", scenes.len());
                 println!("with goals: {with_goals}");
                 println!("vocabulary: {}", split.instruction_vocab.num_vocab);
+                // The gt file beside it must belong to these episodes.
+                let gt_name = match name.strip_suffix(".json.gz") {
+                    Some(stem) => format!("{stem}_gt.json.gz"),
+                    None => format!("{}_gt.json", name.trim_end_matches(".json")),
+                };
+                let gt_path = file.with_file_name(gt_name);
+                if gt_path != file && gt_path.is_file() {
+                    let gt = clash_data::read_gt(&gt_path)?;
+                    clash_data::check_gt_matches(&gt_path, &split.episodes, &gt)?;
+                    println!("gt: {} matches every episode", gt_path.display());
+                }
             }
             Ok(())
         }

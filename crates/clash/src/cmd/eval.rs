@@ -30,11 +30,12 @@ pub struct Args {
     /// Checkpoint folder of the learned waypoint predictor (default: the shipped models/cwp-tiny).
     #[arg(long)]
     pub(crate) waypoint_checkpoint: Option<PathBuf>,
-    /// RSMP planner checkpoint folder of `--agent rsmp` (default: the shipped models/rsmp-tiny).
+    /// RSMP planner checkpoint folder of `--agent rsmp` and `--agent clash` (default: the
+    /// shipped models/rsmp-tiny).
     #[arg(long)]
     pub(crate) checkpoint: Option<PathBuf>,
     /// Only the first N episodes of the split, in file order.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cmd::numeric::at_least_one)]
     pub(crate) limit: Option<usize>,
     /// Run slice i of n (0 ≤ i < n) of the (limited) episode list.
     #[arg(long)]
@@ -42,10 +43,10 @@ pub struct Args {
     /// Run directory; rerunning into it resumes.
     #[arg(long)]
     pub(crate) out: PathBuf,
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = 3.0, value_parser = crate::cmd::numeric::positive)]
     pub(crate) success_distance: f64,
     /// Low-level action limit per episode (VLN-CE: 500).
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = 500, value_parser = crate::cmd::numeric::at_least_one)]
     pub(crate) max_steps: usize,
     #[arg(long, default_value_t = 0)]
     pub(crate) seed: u64,
@@ -53,7 +54,7 @@ pub struct Args {
     #[arg(long)]
     pub(crate) no_sliding: bool,
     /// Worker threads (default: all cores).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cmd::numeric::at_least_one)]
     pub(crate) threads: Option<usize>,
     #[command(flatten)]
     pub(crate) rlmr: super::rlmr_args::RlmrArgs,
@@ -142,7 +143,21 @@ pub struct MergeArgs {
 }
 
 pub fn merge(a: MergeArgs) -> Result<()> {
-    let s = merge_runs(&a.runs, &a.out)?;
+    // A shard is complete when it holds every episode its manifest asks for: read the
+    // dataset it names to know which.
+    let expected = |m: &clash_eval::RunManifest| {
+        let ds = clash_data::Dataset::new(&m.data);
+        crate::job::planned_episodes(&ds, &m.split, m.limit, m.shard)
+            .map(|eps| eps.iter().map(|e| e.episode_id).collect())
+            .map_err(|e| {
+                clash_eval::EvalError::Merge(format!(
+                    "cannot list the episodes of shard {} ({e:#}); the dataset {} must be where the run read it",
+                    m.shard.map_or("whole".into(), |(i, n)| format!("{i}/{n}")),
+                    m.data
+                ))
+            })
+    };
+    let s = merge_runs(&a.runs, &a.out, &expected)?;
     println!("{}", markdown_table(&[&s]));
     Ok(())
 }

@@ -41,7 +41,7 @@ pub struct SftArgs {
     #[arg(long)]
     include_arbiter: bool,
     /// Keep only answers with at least this confidence.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = crate::cmd::numeric::unit)]
     min_confidence: f64,
     /// Allow answers of a simulated reasoner (they have no chain-of-thought: for testing the
     /// pipeline only; each entry still names its source).

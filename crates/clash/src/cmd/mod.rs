@@ -6,6 +6,7 @@ pub mod data;
 pub mod eval;
 pub mod export;
 pub mod gen;
+pub mod numeric;
 pub mod render;
 pub mod render_pvp;
 pub mod render_topomap;

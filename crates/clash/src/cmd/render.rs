@@ -35,7 +35,7 @@ pub struct Args {
     #[arg(long)]
     hier: bool,
     /// Width of the equirectangular panorama (height is half).
-    #[arg(long, default_value_t = 1024)]
+    #[arg(long, default_value_t = 1024, value_parser = crate::cmd::numeric::at_least_one)]
     pano_width: usize,
     /// Also write the panoramic visual prompt RLMR sees (pvp.png): the 12 views stitched,
     /// this pose's predicted waypoints drawn as g1, g2, …, rear view masked, front outlined.

@@ -28,24 +28,24 @@ pub struct ReasonerArgs {
     #[arg(long, default_value = "Qwen2-VL-72B-Instruct")]
     pub rlmr_model: String,
     /// Probability that the simulated reasoner picks the best candidate.
-    #[arg(long, default_value_t = 0.8)]
+    #[arg(long, default_value_t = 0.8, value_parser = crate::cmd::numeric::unit)]
     pub rlmr_p: f64,
     /// Confidence the simulated reasoner reports.
-    #[arg(long, default_value_t = 0.8)]
+    #[arg(long, default_value_t = 0.8, value_parser = crate::cmd::numeric::unit)]
     pub rlmr_confidence: f64,
     /// Send no image (text-only models).
     #[arg(long)]
     pub rlmr_no_images: bool,
-    #[arg(long, default_value_t = 120.0)]
+    #[arg(long, default_value_t = 120.0, value_parser = crate::cmd::numeric::seconds)]
     pub rlmr_timeout: f64,
     #[arg(long, default_value_t = 3)]
     pub rlmr_retries: usize,
-    #[arg(long, default_value_t = 1024)]
+    #[arg(long, default_value_t = 1024, value_parser = crate::cmd::numeric::at_least_one)]
     pub rlmr_max_tokens: usize,
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = crate::cmd::numeric::non_negative)]
     pub rlmr_temperature: f64,
     /// Requests in flight at once (over all worker threads).
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, value_parser = crate::cmd::numeric::at_least_one)]
     pub rlmr_max_in_flight: usize,
     /// Environment variable holding the API key (sent as a bearer token, never logged).
     #[arg(long, default_value = "OPENAI_API_KEY")]
@@ -74,21 +74,21 @@ pub struct StrategyArgs {
     #[arg(long, value_enum, default_value_t = StrategyKind::Conformal)]
     pub strategy: StrategyKind,
     /// Conformal threshold; default: from --epsilon and the checkpoint's calibration.json.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cmd::numeric::unit)]
     pub tau: Option<f64>,
     /// Miscoverage rate for the conformal threshold.
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = 0.1, value_parser = crate::cmd::numeric::open_unit)]
     pub epsilon: f64,
     /// Calibration file (`clash calibrate --json`); default CHECKPOINT/calibration.json.
     #[arg(long)]
     pub calibration: Option<PathBuf>,
     /// Normalised-entropy threshold of `--strategy entropy`.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = crate::cmd::numeric::unit)]
     pub entropy_threshold: f64,
     /// Dropout passes and agreement threshold of `--strategy mc-dropout`.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = crate::cmd::numeric::at_least_one)]
     pub mc_samples: usize,
-    #[arg(long, default_value_t = 0.75)]
+    #[arg(long, default_value_t = 0.75, value_parser = crate::cmd::numeric::unit)]
     pub mc_agreement: f64,
 }
 
@@ -224,8 +224,21 @@ impl ReasonerArgs {
                 "rlmr_images".to_string(),
                 (!self.rlmr_no_images).to_string(),
             );
+            // Sampling settings change the answers. Timeouts, retries, streaming, the
+            // in-flight bound and the cache change only how an answer is fetched (a failed
+            // fetch is a counted fallback in the episode's record), so they may differ on
+            // resume.
+            o.insert(
+                "rlmr_temperature".to_string(),
+                self.rlmr_temperature.to_string(),
+            );
+            o.insert(
+                "rlmr_max_tokens".to_string(),
+                self.rlmr_max_tokens.to_string(),
+            );
         }
         if let Some(dir) = &self.rlmr_prompts {
+            let dir = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.clone());
             o.insert("rlmr_prompts".to_string(), dir.display().to_string());
         }
     }

@@ -35,7 +35,7 @@ pub struct UcmArgs {
     #[arg(long, default_value = "val_unseen")]
     pub(crate) split: String,
     /// The first N episodes of the split (every row runs the same ones).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = crate::cmd::numeric::at_least_one)]
     pub(crate) limit: usize,
     /// Study folder: one run folder per row (rerunning resumes), study.md, study.json.
     #[arg(long, default_value = "runs/study-ucm")]
@@ -57,26 +57,26 @@ pub struct UcmArgs {
     pub(crate) rows: Vec<RowKind>,
     /// Miscoverage rates of the conformal rows; τ from the calibration file (the paper's
     /// 0.05, 0.10, 0.15, 0.25).
-    #[arg(long, value_delimiter = ',', default_value = "0.05,0.1,0.15,0.25")]
+    #[arg(long, value_delimiter = ',', default_value = "0.05,0.1,0.15,0.25", value_parser = crate::cmd::numeric::open_unit)]
     pub(crate) epsilons: Vec<f64>,
     /// Conformal thresholds given directly (rows in addition to --epsilons).
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', value_parser = crate::cmd::numeric::unit)]
     pub(crate) taus: Vec<f64>,
     /// Calibration file (`clash calibrate --json`); default CHECKPOINT/calibration.json.
     #[arg(long)]
     pub(crate) calibration: Option<PathBuf>,
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = crate::cmd::numeric::unit)]
     pub(crate) entropy_threshold: f64,
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = crate::cmd::numeric::at_least_one)]
     pub(crate) mc_samples: usize,
-    #[arg(long, default_value_t = 0.75)]
+    #[arg(long, default_value_t = 0.75, value_parser = crate::cmd::numeric::unit)]
     pub(crate) mc_agreement: f64,
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = 3.0, value_parser = crate::cmd::numeric::positive)]
     pub(crate) success_distance: f64,
     #[arg(long, default_value_t = 0)]
     pub(crate) seed: u64,
     /// Worker threads (default: all cores).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cmd::numeric::at_least_one)]
     pub(crate) threads: Option<usize>,
     #[command(flatten)]
     pub(crate) reasoner: ReasonerArgs,

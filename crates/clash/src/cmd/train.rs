@@ -38,9 +38,9 @@ pub struct WaypointArgs {
     val_samples: usize,
     #[arg(long, default_value_t = 3000)]
     steps: usize,
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = 32, value_parser = crate::cmd::numeric::at_least_one)]
     batch: usize,
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = 1e-3, value_parser = crate::cmd::numeric::positive)]
     lr: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,

@@ -39,25 +39,25 @@ pub struct RsmpArgs {
     /// Optimiser steps after each round's collection.
     #[arg(long, default_value_t = D.steps_per_round)]
     steps_per_round: usize,
-    #[arg(long, default_value_t = D.batch)]
+    #[arg(long, default_value_t = D.batch, value_parser = crate::cmd::numeric::at_least_one)]
     batch: usize,
     /// Peak learning rate (linear warm-up, then cosine decay to lr / 20).
-    #[arg(long, default_value_t = D.lr)]
+    #[arg(long, default_value_t = D.lr, value_parser = crate::cmd::numeric::positive)]
     lr: f64,
     #[arg(long, default_value_t = D.warmup_steps)]
     warmup_steps: usize,
     /// Round k ≥ 1 follows the teacher with probability sample_ratio^k, else samples from
     /// RSMP (CLASH: 0.75).
-    #[arg(long, default_value_t = D.sample_ratio)]
+    #[arg(long, default_value_t = D.sample_ratio, value_parser = crate::cmd::numeric::unit)]
     sample_ratio: f64,
     /// Loss weight of the teacher-forced rollouts of rounds ≥ 1 (CLASH: 0.25; 0 skips them).
-    #[arg(long, default_value_t = D.teacher_weight)]
+    #[arg(long, default_value_t = D.teacher_weight, value_parser = crate::cmd::numeric::non_negative)]
     teacher_weight: f64,
     /// The teacher stops within this geodesic distance of the goal (ETPNav/CLASH: 1.5 m).
-    #[arg(long, default_value_t = D.teacher_stop_distance)]
+    #[arg(long, default_value_t = D.teacher_stop_distance, value_parser = crate::cmd::numeric::positive)]
     teacher_stop_distance: f64,
     /// Success distance of the learning curve's validation.
-    #[arg(long, default_value_t = D.success_distance)]
+    #[arg(long, default_value_t = D.success_distance, value_parser = crate::cmd::numeric::positive)]
     success_distance: f64,
     /// Train scenes held out of training for `clash calibrate`.
     #[arg(long, default_value_t = D.calibration_scenes)]
