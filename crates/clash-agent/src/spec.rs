@@ -266,16 +266,17 @@ pub fn load_planner(dir: &Path) -> Result<Arc<clash_rsmp::Planner>, AgentError> 
     if let Some(p) = map.get(&key) {
         return Ok(p.clone());
     }
-    let p = Arc::new(
-        clash_rsmp::Planner::load(dir).map_err(|e| AgentError::Load {
-            what: "RSMP checkpoint".into(),
-            path: dir.to_path_buf(),
-            hint: missing_shipped_model_hint(dir).unwrap_or_else(|| {
-                "train one with `clash train rsmp`, or pass --checkpoint".into()
-            }),
-            source: Box::new(e),
-        })?,
-    );
+    let p =
+        Arc::new(
+            clash_rsmp::Planner::load(dir).map_err(|e| AgentError::Load {
+                what: "RSMP checkpoint".into(),
+                path: dir.to_path_buf(),
+                hint: missing_shipped_model_hint(dir).unwrap_or_else(|| {
+                    "train one with `clash train rsmp`, or pass --checkpoint".into()
+                }),
+                source: Box::new(e),
+            })?,
+        );
     map.insert(key, p.clone());
     Ok(p)
 }

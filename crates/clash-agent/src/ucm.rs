@@ -31,6 +31,8 @@ pub struct UcmStats {
     pub rlmr_overrides: usize,
     /// Requests sent (the arbiter strategy sends a second one when the two disagree).
     pub rlmr_requests: usize,
+    /// Answers cut at the client's bound (`max_tokens × MAX_BYTES_PER_TOKEN`).
+    pub rlmr_truncated: usize,
     /// Fallbacks to RSMP's choice by reason (`timeout`, `http_5xx`, `out_of_set`, …).
     pub fallbacks: BTreeMap<String, usize>,
 }
@@ -195,6 +197,7 @@ impl HighLevelPolicy for UcmPolicy {
         m.insert("rlmr_calls".into(), s.rlmr_calls as f64);
         m.insert("rlmr_requests".into(), s.rlmr_requests as f64);
         m.insert("rlmr_answers".into(), s.rlmr_answers as f64);
+        m.insert("rlmr_truncated".into(), s.rlmr_truncated as f64);
         m.insert("rlmr_overrides".into(), s.rlmr_overrides as f64);
         m.insert("empty_sets".into(), s.empty_sets as f64);
         let total: usize = s.fallbacks.values().sum();
@@ -406,6 +409,9 @@ impl UcmPolicy {
         let (query, png, distances) =
             self.query(oracle, input, set_ids, ids, p, rsmp_best, kind)?;
         let reply = self.reasoner.reason(&query);
+        if reply.truncated {
+            self.stats.rlmr_truncated += 1;
+        }
         if let Some(rec) = &self.recorder {
             let oracle = distances.map(|d| {
                 set_ids[clash_rlmr::oracle_best(set_ids, &d, self.success_distance_m)].clone()

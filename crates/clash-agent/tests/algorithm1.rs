@@ -59,6 +59,7 @@ impl Reasoner for Scripted {
             text: None,
             prompt_hash: format!("scripted-{}", asked.len()),
             cached: false,
+            truncated: false,
         }
     }
 }

@@ -210,3 +210,53 @@ pub fn sweep_table(s: &Summary) -> String {
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(id: u64, sr: f64, ndtw: Option<f64>) -> EpisodeRecord {
+        let mut measures = BTreeMap::new();
+        for (k, v) in [
+            ("ne", Some(1.0)),
+            ("oracle_ne", Some(0.5)),
+            ("tl", Some(4.0)),
+            ("sr", Some(sr)),
+            ("ndtw", ndtw),
+        ] {
+            measures.insert(k.to_string(), v);
+        }
+        EpisodeRecord {
+            episode_id: id,
+            trajectory_id: id,
+            scene_id: "clash/x/x.json".into(),
+            measures,
+            d0: Some(4.0),
+            stopped: true,
+            trajectory: vec![],
+            wall_time_s: 0.0,
+            agent_stats: BTreeMap::new(),
+        }
+    }
+
+    #[test]
+    fn no_episodes_give_null_rates_not_zero() {
+        let s = Summary::from_records("val_unseen", "rsmp", 3.0, &[]).with_plan(6, 6);
+        assert_eq!(s.episodes, 0);
+        assert!(!s.complete);
+        assert!(s.sweep.iter().all(|r| r.sr.is_none() && r.spl.is_none()));
+        assert!(sweep_table(&s).contains("| 3.0 | – | – | – |"));
+        assert!(markdown_table(&[&s]).contains("| 0 of 6 |"));
+    }
+
+    #[test]
+    fn a_mean_is_over_every_counted_episode_or_null() {
+        let recs = [record(1, 1.0, Some(0.5)), record(2, 0.0, None)];
+        let s = Summary::from_records("val_unseen", "rsmp", 3.0, &recs).with_plan(2, 0);
+        assert_eq!(s.get("sr"), Some(0.5));
+        assert_eq!(s.get("ndtw"), None, "a mean over 1 of 2 episodes");
+        assert_eq!(s.missing.get("ndtw"), Some(&1));
+        assert!(s.complete);
+        assert_eq!(s.sweep[4].sr, Some(1.0));
+    }
+}

@@ -105,7 +105,9 @@ pub fn manifest_differences(stored: &RunManifest, now: &RunManifest) -> Vec<Stri
     field("limit", opt(&stored.limit), opt(&now.limit));
     field(
         "shard",
-        stored.shard.map_or("none".into(), |(i, n)| format!("{i}/{n}")),
+        stored
+            .shard
+            .map_or("none".into(), |(i, n)| format!("{i}/{n}")),
         now.shard.map_or("none".into(), |(i, n)| format!("{i}/{n}")),
     );
     field(
@@ -471,7 +473,9 @@ pub fn merge_runs(
                     "{} was run with other settings than {} ({})",
                     dir.display(),
                     inputs[0].display(),
-                    diff.join("; ").replace("in the run directory", "there").replace(" now", " here")
+                    diff.join("; ")
+                        .replace("in the run directory", "there")
+                        .replace(" now", " here")
                 )));
             }
         }

@@ -91,6 +91,27 @@ pub struct ChatResponse {
     pub request_hash: String,
     pub cached: bool,
     pub attempts: usize,
+    /// The answer ran past `max_tokens` (the server ignored it) and was cut to the bound.
+    #[serde(default)]
+    pub truncated: bool,
+}
+
+/// Bytes of answer kept per allowed token: a server that ignores `max_tokens` gets its answer
+/// cut at `max_tokens × MAX_BYTES_PER_TOKEN` (16: above the longest BPE pieces of English
+/// text and of 3-byte UTF-8 scripts), which is counted as truncated.
+pub const MAX_BYTES_PER_TOKEN: usize = 16;
+
+/// `text` cut to at most `max_bytes` on a character boundary; whether it was cut.
+pub fn truncate_to(text: &mut String, max_bytes: usize) -> bool {
+    if text.len() <= max_bytes {
+        return false;
+    }
+    let mut end = max_bytes;
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    text.truncate(end);
+    true
 }
 
 /// Counting semaphore for the in-flight bound.
@@ -201,11 +222,14 @@ impl ChatClient {
             if let Ok(s) = std::fs::read_to_string(&p) {
                 if let Ok(v) = serde_json::from_str::<serde_json::Value>(&s) {
                     if let Some(t) = v.get("text").and_then(|t| t.as_str()) {
+                        let mut text = t.to_string();
+                        let truncated = truncate_to(&mut text, self.max_answer_bytes());
                         return Ok(ChatResponse {
-                            text: t.to_string(),
+                            text,
                             request_hash: hash,
                             cached: true,
                             attempts: 0,
+                            truncated,
                         });
                     }
                 }
@@ -217,7 +241,8 @@ impl ChatClient {
         self.acquire();
         let out = self.send_with_retries(&body);
         self.release();
-        let (text, attempts) = out?;
+        let (mut text, attempts) = out?;
+        let truncated = truncate_to(&mut text, self.max_answer_bytes());
         if let Some(p) = self.cache_path(&hash) {
             if let Some(d) = p.parent() {
                 let _ = std::fs::create_dir_all(d);
@@ -233,7 +258,16 @@ impl ChatClient {
             request_hash: hash,
             cached: false,
             attempts,
+            truncated,
         })
+    }
+
+    /// The most answer bytes kept (`max_tokens × MAX_BYTES_PER_TOKEN`).
+    pub fn max_answer_bytes(&self) -> usize {
+        self.config
+            .max_tokens
+            .max(1)
+            .saturating_mul(MAX_BYTES_PER_TOKEN)
     }
 
     fn send_with_retries(
@@ -259,15 +293,21 @@ impl ChatClient {
                 req = req.set("Authorization", &format!("Bearer {k}"));
             }
             match req.send_string(&body.to_string()) {
-                Ok(resp) => {
-                    let text = resp
-                        .into_string()
-                        .map_err(|e| RequestFailure::BadBody(e.to_string()));
-                    return match text {
-                        Ok(t) => parse_body(&t, self.config.stream).map(|s| (s, attempt + 1)),
-                        Err(e) => Err(e),
-                    };
-                }
+                Ok(resp) => match resp.into_string() {
+                    Ok(t) => {
+                        return parse_body(&t, self.config.stream).map(|s| (s, attempt + 1));
+                    }
+                    // The server stalled mid-body: a timeout like any other, so retried.
+                    Err(e)
+                        if matches!(
+                            e.kind(),
+                            std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock
+                        ) =>
+                    {
+                        last = RequestFailure::Timeout;
+                    }
+                    Err(e) => return Err(RequestFailure::BadBody(e.to_string())),
+                },
                 Err(ureq::Error::Status(code, _)) => {
                     last = RequestFailure::Http(code);
                     if !(code == 429 || code >= 500) {
@@ -294,8 +334,10 @@ impl ChatClient {
 /// The assistant text of a chat-completions response (plain JSON, or server-sent events when
 /// streaming: `data: {…delta…}` lines up to `data: [DONE]`).
 pub fn parse_body(body: &str, stream: bool) -> Result<String, RequestFailure> {
+    // With --rlmr-stream some servers still answer one plain JSON object; take either.
     let looks_sse = body.trim_start().starts_with("data:");
-    if stream || looks_sse {
+    let looks_json = body.trim_start().starts_with('{');
+    if looks_sse || (stream && !looks_json) {
         let mut out = String::new();
         let mut any = false;
         for line in body.lines() {
@@ -382,5 +424,29 @@ mod tests {
             Some("u")
         );
         assert_ne!(ChatClient::hash(&b), ChatClient::hash(&b2));
+    }
+
+    #[test]
+    fn a_plain_answer_to_a_streamed_request_is_read() {
+        let plain = r#"{"choices":[{"message":{"content":"{\"decision\": \"g1\"}"}}]}"#;
+        assert_eq!(
+            parse_body(plain, true).expect("plain JSON with --rlmr-stream"),
+            "{\"decision\": \"g1\"}"
+        );
+        assert!(parse_body("neither", true).is_err());
+    }
+
+    #[test]
+    fn answers_are_cut_on_a_character_boundary() {
+        let mut t = "ééé".to_string(); // 6 bytes
+        assert!(truncate_to(&mut t, 3));
+        assert_eq!(t, "é");
+        let mut t = "abc".to_string();
+        assert!(!truncate_to(&mut t, 3));
+        let c = ChatClient::new(ClientConfig {
+            max_tokens: 4,
+            ..Default::default()
+        });
+        assert_eq!(c.max_answer_bytes(), 4 * MAX_BYTES_PER_TOKEN);
     }
 }

@@ -79,6 +79,9 @@ pub struct Reply {
     pub text: Option<String>,
     pub prompt_hash: String,
     pub cached: bool,
+    /// The answer ran past `max_tokens` and was cut (counted as `rlmr_truncated`).
+    #[serde(default)]
+    pub truncated: bool,
 }
 
 pub trait Reasoner: Send + Sync {
@@ -121,12 +124,14 @@ impl Reasoner for VlmReasoner {
                 text: Some(resp.text),
                 prompt_hash: resp.request_hash,
                 cached: resp.cached,
+                truncated: resp.truncated,
             },
             Err(e) => Reply {
                 outcome: Err(Fallback::Request(e)),
                 text: None,
                 prompt_hash: ChatClient::hash(&self.client.body(&req)),
                 cached: false,
+                truncated: false,
             },
         }
     }
@@ -194,6 +199,7 @@ impl Reasoner for SimulatedReasoner {
                 text: None,
                 prompt_hash: hash,
                 cached: false,
+                truncated: false,
             };
         };
         let best = oracle_best(&q.candidates, d, self.success_distance_m);
@@ -227,6 +233,7 @@ impl Reasoner for SimulatedReasoner {
             }),
             prompt_hash: hash,
             cached: false,
+            truncated: false,
         }
     }
 }

@@ -64,7 +64,11 @@ fn configs_that_cannot_run_are_refused_at_load() {
     for (field, value, says) in [
         ("views", serde_json::json!(8), "views 8"),
         ("dropout", serde_json::json!(1.5), "dropout 1.5"),
-        ("feature_dropout", serde_json::json!(-0.1), "feature_dropout"),
+        (
+            "feature_dropout",
+            serde_json::json!(-0.1),
+            "feature_dropout",
+        ),
         ("max_text_len", serde_json::json!(0), "max_text_len"),
         ("max_steps", serde_json::json!(0), "max_steps"),
     ] {

@@ -104,6 +104,51 @@ impl EvalJob {
     }
 }
 
+/// Ids of the episodes written to `RUN/episodes.jsonl` (none when there is no such file).
+fn done_episodes(run: &std::path::Path) -> Result<std::collections::BTreeSet<u64>> {
+    Ok(
+        clash_eval::runner::read_records(&run.join("episodes.jsonl"), false)?
+            .iter()
+            .map(|r| r.episode_id)
+            .collect(),
+    )
+}
+
+/// Keep the JSONL lines of `path` whose `episode_id` is in `keep`; a line cut by a crash or
+/// without an id goes too. Rewritten through a temporary file; returns the lines dropped.
+pub fn retain_episode_lines(
+    path: &std::path::Path,
+    keep: &std::collections::BTreeSet<u64>,
+) -> Result<usize> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(0);
+    };
+    let mut kept = String::with_capacity(text.len());
+    let mut dropped = 0;
+    for line in text.split_inclusive('\n') {
+        let id = line
+            .ends_with('\n')
+            .then(|| serde_json::from_str::<serde_json::Value>(line).ok())
+            .flatten()
+            .and_then(|v| v.get("episode_id").and_then(|x| x.as_u64()));
+        match id {
+            Some(id) if keep.contains(&id) => kept.push_str(line),
+            _ if line.trim().is_empty() => {}
+            _ => dropped += 1,
+        }
+    }
+    if dropped > 0 {
+        let tmp = path.with_extension("jsonl.tmp");
+        std::fs::write(&tmp, kept).with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, path).with_context(|| format!("replacing {}", path.display()))?;
+        tracing::info!(
+            "{}: dropped {dropped} lines of episodes that were not finished (they run again)",
+            path.display()
+        );
+    }
+    Ok(dropped)
+}
+
 /// A checkpoint folder as `run.json` keeps it: the absolute path with links and `..` resolved,
 /// so the default folder passed explicitly (or by another relative path) is the same setting.
 fn canonical(p: &std::path::Path) -> String {
@@ -137,6 +182,12 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
     let is_clash = agent_spec.kind == clash_agent::AgentKind::Clash;
     let trace = Arc::new(Mutex::new(Vec::new()));
     if is_clash {
+        // Lines of episodes that are not in episodes.jsonl (in flight at a kill, or failed)
+        // go: their episodes run again and write them anew.
+        let done = done_episodes(&job.out)?;
+        for name in ["trace.jsonl", clash_rlmr::record::CallRecorder::CALLS_FILE] {
+            retain_episode_lines(&job.out.join(name), &done)?;
+        }
         agent_spec.rlmr.trace = Some(trace.clone());
         if job.record_calls {
             std::fs::create_dir_all(&job.out)
@@ -223,6 +274,11 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
     })?;
     pb.finish_and_clear();
     if is_clash {
+        // Only the steps of episodes that were written (a failed episode reruns later).
+        let done = done_episodes(&job.out)?;
+        if let Ok(mut steps) = trace.lock() {
+            steps.retain(|s| done.contains(&s.episode_id));
+        }
         crate::cmd::rlmr_args::append_trace(&job.out.join("trace.jsonl"), &trace)?;
     }
     Ok(Evaluated {
@@ -232,4 +288,29 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
         wall_time_s: outcome.wall_time_s,
         failed: outcome.failed,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::retain_episode_lines;
+
+    #[test]
+    fn lines_of_unfinished_episodes_and_cut_lines_are_dropped() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let p = tmp.path().join("rlmr_calls.jsonl");
+        std::fs::write(
+            &p,
+            "{\"episode_id\": 1, \"step\": 0}\n{\"episode_id\": 2, \"step\": 0}\n{\"episode_id\": 1, \"step\": 1}\n{\"episode_id\": 3, \"st",
+        )
+        .expect("write");
+        let keep = [1u64].into_iter().collect();
+        assert_eq!(retain_episode_lines(&p, &keep).expect("retain"), 2);
+        assert_eq!(
+            std::fs::read_to_string(&p).expect("read"),
+            "{\"episode_id\": 1, \"step\": 0}\n{\"episode_id\": 1, \"step\": 1}\n"
+        );
+        assert_eq!(retain_episode_lines(&p, &keep).expect("again"), 0);
+        let absent = tmp.path().join("none.jsonl");
+        assert_eq!(retain_episode_lines(&absent, &keep).expect("absent"), 0);
+    }
 }

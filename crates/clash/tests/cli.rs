@@ -571,7 +571,7 @@ fn bad_inputs_fail_with_clear_errors() {
     assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("--shard"));
     let e = eval(&["--split", "test", "--agent", "oracle"], &f.root.join("z"));
     assert!(
-        !e.status.success() && String::from_utf8_lossy(&e.stderr).contains("needs the goal"),
+        !e.status.success() && String::from_utf8_lossy(&e.stderr).contains("no goals"),
         "{}",
         String::from_utf8_lossy(&e.stderr)
     );
