@@ -87,6 +87,11 @@ impl RunManifest {
 /// The settings two manifests differ in, in words: `success_distance: 3 in the run directory,
 /// 2.5 now`, `rlmr_temperature: not set in the run directory, 0.7 now`.
 pub fn manifest_differences(stored: &RunManifest, now: &RunManifest) -> Vec<String> {
+    differences(stored, now, ("in the run directory", "now"))
+}
+
+/// As [`manifest_differences`], with the words that say where each value comes from.
+fn differences(stored: &RunManifest, now: &RunManifest, (at_a, at_b): (&str, &str)) -> Vec<String> {
     fn opt<T: std::fmt::Debug>(v: &Option<T>) -> String {
         match v {
             Some(x) => format!("{x:?}"),
@@ -96,7 +101,7 @@ pub fn manifest_differences(stored: &RunManifest, now: &RunManifest) -> Vec<Stri
     let mut out = Vec::new();
     let mut field = |name: &str, a: String, b: String| {
         if a != b {
-            out.push(format!("{name}: {a} in the run directory, {b} now"));
+            out.push(format!("{name}: {a} {at_a}, {b} {at_b}"));
         }
     };
     field("split", stored.split.clone(), now.split.clone());
@@ -467,15 +472,15 @@ pub fn merge_runs(
             let mut b = m.clone();
             a.shard = None;
             b.shard = None;
-            let diff = manifest_differences(&a, &b);
+            let first = format!("in {}", inputs[0].display());
+            let this = format!("in {}", dir.display());
+            let diff = differences(&a, &b, (&first, &this));
             if !diff.is_empty() {
                 return Err(EvalError::Merge(format!(
-                    "{} was run with other settings than {} ({})",
+                    "{} was run with other settings than {}: {}",
                     dir.display(),
                     inputs[0].display(),
                     diff.join("; ")
-                        .replace("in the run directory", "there")
-                        .replace(" now", " here")
                 )));
             }
         }

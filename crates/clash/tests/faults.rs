@@ -328,6 +328,25 @@ fn merge_needs_every_shard_once_and_complete() {
     assert!(e.contains("twice"), "{e}");
     let e = fails(merge(&s0, &[&s0, &s1]));
     assert!(e.contains("one of the inputs"), "{e}");
+    let other = f.root.join("m1-seed3");
+    ok(eval_on(
+        &f.data,
+        &[
+            "--split",
+            "val_unseen",
+            "--agent",
+            "random",
+            "--limit",
+            "10",
+            "--shard",
+            "1/2",
+            "--seed",
+            "3",
+        ],
+        &other,
+    ));
+    let e = fails(merge(&out, &[&s0, &other]));
+    assert!(e.contains("seed: 0 in") && e.contains(", 3 in"), "{e}");
     // A shard with an episode less, then with its last line cut.
     let jsonl = s1.join("episodes.jsonl");
     let clean = std::fs::read_to_string(&jsonl).expect("read");
