@@ -2,25 +2,11 @@
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use std::sync::OnceLock;
 
-fn bin() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_clash"));
-    c.env("CLASH_LOG", "warn");
-    c
-}
-
-fn ok(out: Output) -> String {
-    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
-    assert!(
-        out.status.success(),
-        "command failed: {}\nstdout: {stdout}\nstderr: {}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    stdout
-}
+mod common;
+use common::{bin, generate, ok};
 
 const SMALL: &str = r#"{
   "scene_sets": [["train", 4], ["val_unseen", 2], ["test", 1]],
@@ -44,15 +30,7 @@ fn fixture() -> &'static Fixture {
     F.get_or_init(|| {
         let tmp = tempfile::tempdir().expect("tmp");
         let root = tmp.path().to_path_buf();
-        std::fs::write(root.join("small.json"), SMALL).expect("config");
-        let data = root.join("data");
-        ok(bin()
-            .args(["gen", "--seed", "3", "--config"])
-            .arg(root.join("small.json"))
-            .arg("--out")
-            .arg(&data)
-            .output()
-            .expect("run"));
+        let data = generate(&root, SMALL, 3);
         Fixture {
             _tmp: tmp,
             root,

@@ -6,26 +6,13 @@ use serde_json::Value;
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use std::sync::OnceLock;
 
-fn bin() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_clash"));
-    c.env("CLASH_LOG", "warn");
-    c
-}
+mod common;
+use common::{bin, copy_dir, generate, ok};
+use std::sync::OnceLock;
 
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).to_string()
-}
-
-fn ok(out: Output) -> String {
-    assert!(
-        out.status.success(),
-        "command failed: {}\nstderr: {}",
-        out.status,
-        stderr(&out)
-    );
-    String::from_utf8_lossy(&out.stdout).to_string()
 }
 
 /// Failed with a message (not a panic: clap exits 2, the commands 1, a panic 101).
@@ -56,15 +43,7 @@ fn fixture() -> &'static Fixture {
     F.get_or_init(|| {
         let tmp = tempfile::tempdir().expect("tmp");
         let root = tmp.path().to_path_buf();
-        std::fs::write(root.join("small.json"), SMALL).expect("config");
-        let data = root.join("data");
-        ok(bin()
-            .args(["gen", "--seed", "5", "--config"])
-            .arg(root.join("small.json"))
-            .arg("--out")
-            .arg(&data)
-            .output()
-            .expect("run"));
+        let data = generate(&root, SMALL, 5);
         Fixture {
             _tmp: tmp,
             root,
@@ -293,8 +272,8 @@ fn a_gt_file_of_another_split_is_refused_and_a_missing_one_is_said() {
 #[test]
 fn merge_needs_every_shard_once_and_complete() {
     let f = fixture();
-    let shard = |i: usize| {
-        let dir = f.root.join(format!("m{i}"));
+    let shard = |i: usize, seed: &str| {
+        let dir = f.root.join(format!("m{i}-seed{seed}"));
         let s = format!("{i}/2");
         ok(eval_on(
             &f.data,
@@ -307,12 +286,14 @@ fn merge_needs_every_shard_once_and_complete() {
                 "10",
                 "--shard",
                 &s,
+                "--seed",
+                seed,
             ],
             &dir,
         ));
         dir
     };
-    let (s0, s1) = (shard(0), shard(1));
+    let (s0, s1) = (shard(0, "0"), shard(1, "0"));
     let merge = |out: &Path, inputs: &[&Path]| {
         let mut c = bin();
         c.args(["merge", "--out"]).arg(out);
@@ -328,23 +309,7 @@ fn merge_needs_every_shard_once_and_complete() {
     assert!(e.contains("twice"), "{e}");
     let e = fails(merge(&s0, &[&s0, &s1]));
     assert!(e.contains("one of the inputs"), "{e}");
-    let other = f.root.join("m1-seed3");
-    ok(eval_on(
-        &f.data,
-        &[
-            "--split",
-            "val_unseen",
-            "--agent",
-            "random",
-            "--limit",
-            "10",
-            "--shard",
-            "1/2",
-            "--seed",
-            "3",
-        ],
-        &other,
-    ));
+    let other = shard(1, "3");
     let e = fails(merge(&out, &[&s0, &other]));
     assert!(e.contains("seed: 0 in") && e.contains(", 3 in"), "{e}");
     // A shard with an episode less, then with its last line cut.
@@ -368,17 +333,7 @@ fn merge_needs_every_shard_once_and_complete() {
 fn broken_planner(name: &str, edit: impl FnOnce(&Path)) -> PathBuf {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/rsmp-tiny");
     let dst = fixture().root.join(name);
-    fn copy(src: &Path, dst: &Path) {
-        std::fs::create_dir_all(dst).expect("mkdir");
-        for e in std::fs::read_dir(src).expect("dir").flatten() {
-            if e.path().is_dir() {
-                copy(&e.path(), &dst.join(e.file_name()));
-            } else {
-                std::fs::copy(e.path(), dst.join(e.file_name())).expect("copy");
-            }
-        }
-    }
-    copy(&src, &dst);
+    copy_dir(&src, &dst);
     edit(&dst);
     dst
 }

@@ -10,8 +10,11 @@ use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
 use std::io::Read;
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
+
+mod common;
+use common::{copy_dir, generate};
 
 const SMALL: &str = r#"{
   "scene_sets": [["train", 2], ["val_unseen", 2], ["test", 1]],
@@ -22,25 +25,6 @@ const SMALL: &str = r#"{
     {"name": "test", "scene_set": "test", "paths_per_scene": 2, "hide_goals": true}
   ]
 }"#;
-
-fn dataset(root: &Path) -> PathBuf {
-    std::fs::write(root.join("small.json"), SMALL).expect("config");
-    let data = root.join("data");
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_clash"))
-        .env("CLASH_LOG", "warn")
-        .args(["gen", "--seed", "9", "--config"])
-        .arg(root.join("small.json"))
-        .arg("--out")
-        .arg(&data)
-        .output()
-        .expect("gen");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    data
-}
 
 fn gunzip(p: &Path) -> String {
     let mut s = String::new();
@@ -202,7 +186,7 @@ fn preview(s: &str) -> String {
 #[test]
 fn episode_and_gt_readers_survive_mutations() {
     let tmp = tempfile::tempdir().expect("tmp");
-    let data = dataset(tmp.path());
+    let data = generate(tmp.path(), SMALL, 9);
     let split_text = gunzip(&data.join("val_unseen/val_unseen.json.gz"));
     let gt_text = gunzip(&data.join("val_unseen/val_unseen_gt.json.gz"));
     let clean = clash_data::read_split(&data.join("val_unseen/val_unseen.json.gz"))
@@ -367,17 +351,6 @@ fn the_lidar_predictor_survives_mutated_scans() {
                     "scan case {case}: a non-finite waypoint {w:?}"
                 );
             }
-        }
-    }
-}
-
-fn copy_dir(src: &Path, dst: &Path) {
-    std::fs::create_dir_all(dst).expect("mkdir");
-    for e in std::fs::read_dir(src).expect("dir").flatten() {
-        if e.path().is_dir() {
-            copy_dir(&e.path(), &dst.join(e.file_name()));
-        } else {
-            std::fs::copy(e.path(), dst.join(e.file_name())).expect("copy");
         }
     }
 }
