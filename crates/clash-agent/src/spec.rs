@@ -150,6 +150,8 @@ pub struct AgentSpec {
     pub waypoint_checkpoint: Option<PathBuf>,
     /// RSMP planner checkpoint (`rsmp`, `clash`); the shipped one when `None`.
     pub checkpoint: Option<PathBuf>,
+    /// Checkpoint of a learned controller (`ddppo`); the shipped one when `None`.
+    pub controller_checkpoint: Option<PathBuf>,
     /// The large reasoner and the collaboration strategy of `clash`.
     pub rlmr: RlmrSpec,
     /// The evaluation's success distance: the oracle high-level policy stops within it.
@@ -165,6 +167,7 @@ impl AgentSpec {
             controller: ControllerKind::Map,
             waypoint_checkpoint: None,
             checkpoint: None,
+            controller_checkpoint: None,
             rlmr: RlmrSpec::default(),
             success_distance_m: 3.0,
         }
@@ -249,6 +252,56 @@ pub fn default_cwp_checkpoint() -> PathBuf {
 /// The shipped RSMP planner (`rsmp-tiny`, see [`shipped_model_dir`]).
 pub fn default_rsmp_checkpoint() -> PathBuf {
     shipped_model_dir("rsmp-tiny")
+}
+
+/// The shipped point-goal policy (`ddppo-tiny`, see [`shipped_model_dir`]).
+pub fn default_ddppo_checkpoint() -> PathBuf {
+    shipped_model_dir("ddppo-tiny")
+}
+
+/// Point-goal policies loaded once per process and shared by every controller.
+pub fn load_ddppo(dir: &Path) -> Result<Arc<clash_ddppo::DdppoPolicy>, AgentError> {
+    use std::collections::HashMap;
+    use std::sync::OnceLock;
+    type Cache = Mutex<HashMap<PathBuf, Arc<clash_ddppo::DdppoPolicy>>>;
+    static CACHE: OnceLock<Cache> = OnceLock::new();
+    let key = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf());
+    let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
+    let mut map = cache
+        .lock()
+        .map_err(|_| AgentError::poisoned("the point-goal policy cache"))?;
+    if let Some(p) = map.get(&key) {
+        return Ok(p.clone());
+    }
+    let p = Arc::new(
+        clash_ddppo::DdppoPolicy::load(dir).map_err(|e| AgentError::Load {
+            what: "point-goal policy (DD-PPO) checkpoint".into(),
+            path: dir.to_path_buf(),
+            hint: missing_shipped_model_hint(dir).unwrap_or_else(|| {
+                "train one with `clash train ddppo`, or pass --controller-checkpoint".into()
+            }),
+            source: Box::new(e),
+        })?,
+    );
+    map.insert(key, p.clone());
+    Ok(p)
+}
+
+/// A controller of `kind`: the rule-based ones built, the learned one loaded from
+/// `checkpoint` (the shipped `ddppo-tiny` when `None`).
+pub fn make_controller(
+    kind: ControllerKind,
+    checkpoint: Option<&Path>,
+) -> Result<Box<dyn clash_control::Controller>, AgentError> {
+    if let Some(c) = kind.build() {
+        return Ok(c);
+    }
+    let dir = checkpoint
+        .map(Path::to_path_buf)
+        .unwrap_or_else(default_ddppo_checkpoint);
+    Ok(Box::new(clash_ddppo::DdppoController::new(load_ddppo(
+        &dir,
+    )?)))
 }
 
 /// Planners loaded once per process and shared by every agent (evaluation builds one agent
@@ -349,7 +402,7 @@ fn hierarchical_agent(
         label,
         make_predictor(spec.waypoints, spec.waypoint_checkpoint.as_deref())?,
         policy,
-        spec.controller.build(),
+        make_controller(spec.controller, spec.controller_checkpoint.as_deref())?,
     )))
 }
 

@@ -11,7 +11,6 @@ use clash_agent::hierarchical::HierarchicalAgent;
 use clash_agent::rsmp::{RsmpMode, RsmpPolicy};
 use clash_agent::ucm::{TraceStep, UcmPolicy};
 use clash_agent::{load_planner, make_predictor, Agent, WaypointKind};
-use clash_control::ControllerKind;
 use clash_core::Environment;
 use clash_rlmr::client::RequestFailure;
 use clash_rlmr::parse::Answer;
@@ -96,7 +95,7 @@ fn run(tau: f64, script: Vec<Option<(usize, f64)>>) -> Run {
         "clash-test",
         make_predictor(WaypointKind::Lidar, None).expect("lidar"),
         Box::new(policy),
-        ControllerKind::Map.build(),
+        Box::new(clash_control::map::MapController::default()),
     );
     let mut stats = std::collections::BTreeMap::new();
     for seed in 0..3 {

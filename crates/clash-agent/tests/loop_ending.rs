@@ -6,7 +6,6 @@ use clash_agent::hierarchical::{
     Choice, Decision, DecisionInput, HierarchicalAgent, HighLevelPolicy,
 };
 use clash_agent::{Agent, AgentError, WaypointKind};
-use clash_control::ControllerKind;
 use clash_core::{Environment, GeodesicOracle};
 use common::setup;
 use std::sync::{Arc, Mutex};
@@ -64,7 +63,7 @@ fn the_last_step_scores_the_current_node_and_stops_there() {
         "ending",
         clash_agent::make_predictor(WaypointKind::Lidar, None).expect("predictor"),
         Box::new(FirstGhost(calls.clone())),
-        ControllerKind::Map.build(),
+        Box::new(clash_control::map::MapController::default()),
     );
     agent.config.max_decisions = 4;
     env.reset(&ep).expect("reset");

@@ -4,7 +4,6 @@
 use clash_agent::hierarchical::{DecisionInput, HierarchicalAgent};
 use clash_agent::rsmp::{Collected, RsmpMode, RsmpPolicy, TEACHER_STOP_M};
 use clash_agent::{Agent, WaypointKind};
-use clash_control::ControllerKind;
 use clash_core::{
     ActionConfig, CoreError, Environment, Episode, GeodesicOracle, Goal, Instruction, Observation,
     Panorama, Pose, SensorConfig, Vec3,
@@ -180,7 +179,7 @@ fn dagger_run(
         "dagger",
         clash_agent::make_predictor(WaypointKind::Lidar, None).expect("predictor"),
         Box::new(policy),
-        ControllerKind::Map.build(),
+        Box::new(clash_control::map::MapController::default()),
     );
     let mut env = WorldEnv::new(
         lib.clone(),

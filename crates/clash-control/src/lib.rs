@@ -4,7 +4,9 @@
 //! - [`tryout::Tryout`]: ETPNav's rotate-then-forward with the Tryout heuristic;
 //! - [`straight::SlideStraight`]: ETPNav's default with sliding on (rotate, then forward);
 //! - [`map::MapController`]: an occupancy grid built online from LiDAR, A* with inflation and
-//!   path following, replanning on collision: the stand-in for SLAM + `move_base`.
+//!   path following, replanning on collision: the stand-in for SLAM + `move_base`;
+//! - the learned DD-PPO policy lives in `clash-ddppo` (it needs candle and a checkpoint);
+//!   [`ControllerKind::Ddppo`] names it and `clash_agent::make_controller` loads it.
 //!
 //! A new controller implements [`Controller`] and gets a [`ControllerKind`] variant.
 
@@ -126,6 +128,8 @@ pub enum ControllerKind {
     Slide,
     /// Occupancy grid from LiDAR + A* (the stand-in for SLAM + move_base).
     Map,
+    /// The learned point-goal policy (DD-PPO) on the front depth view and odometry.
+    Ddppo,
 }
 
 impl ControllerKind {
@@ -135,14 +139,22 @@ impl ControllerKind {
             ControllerKind::Tryout => "tryout",
             ControllerKind::Slide => "slide",
             ControllerKind::Map => "map",
+            ControllerKind::Ddppo => "ddppo",
         }
     }
-    /// A fresh controller of this kind with its default settings.
-    pub fn build(self) -> Box<dyn Controller> {
+    /// Whether the controller is a learned model that needs a checkpoint.
+    pub fn is_learned(self) -> bool {
+        self == ControllerKind::Ddppo
+    }
+    /// A fresh rule-based controller of this kind with its default settings; `None` for a
+    /// learned one ([`ControllerKind::is_learned`]), which `clash_agent::make_controller`
+    /// loads from its checkpoint.
+    pub fn build(self) -> Option<Box<dyn Controller>> {
         match self {
-            ControllerKind::Tryout => Box::new(tryout::Tryout),
-            ControllerKind::Slide => Box::new(straight::SlideStraight),
-            ControllerKind::Map => Box::new(map::MapController::default()),
+            ControllerKind::Tryout => Some(Box::new(tryout::Tryout)),
+            ControllerKind::Slide => Some(Box::new(straight::SlideStraight)),
+            ControllerKind::Map => Some(Box::new(map::MapController::default())),
+            ControllerKind::Ddppo => None,
         }
     }
 }

@@ -1,6 +1,6 @@
 //! The seam between agents and worlds, and the privileged queries some worlds can answer.
 
-use crate::{Action, ActionConfig, CoreError, Episode, Observation, Pose, Vec3};
+use crate::{Action, ActionConfig, CoreError, DepthImage, Episode, Observation, Pose, Vec3};
 
 /// What one low-level action did.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -42,6 +42,24 @@ pub trait Environment {
         }
         Ok(o)
     }
+    /// The front depth view (the camera looking along the agent's heading) at
+    /// `size_px × size_px`, for policies that read one view per low-level step (the learned
+    /// point-goal controller). Backends where rendering costs time override it to render
+    /// only that view at that size; the default renders the panorama and box-averages
+    /// view 0's depth image down (or repeats pixels up) to `size_px`.
+    fn front_depth(&mut self, size_px: usize) -> Result<DepthImage, CoreError> {
+        let o = self.observe_parts(true, false)?;
+        let depth = o
+            .panorama
+            .views
+            .first()
+            .and_then(|v| v.depth.as_ref())
+            .ok_or_else(|| CoreError::Sensor {
+                sensor: "front depth".into(),
+                reason: "the panorama has no depth image in view 0".into(),
+            })?;
+        Ok(resample_depth(depth, size_px))
+    }
     /// Sizes of the low-level actions.
     fn action_config(&self) -> ActionConfig;
     /// The privileged queries of a simulator, when this environment has them (a robot has
@@ -81,4 +99,49 @@ pub fn need_oracle<'a>(
     oracle.ok_or_else(|| CoreError::NeedsOracle {
         what: what.to_string(),
     })
+}
+
+/// `depth` resampled to `size × size`: each output pixel is the mean of the source pixels
+/// whose centres fall in it (box filter), or the nearest source pixel when upsampling.
+pub fn resample_depth(depth: &DepthImage, size: usize) -> DepthImage {
+    let mut out = DepthImage::new(size, size);
+    if depth.width == 0 || depth.height == 0 || size == 0 {
+        return out;
+    }
+    for y in 0..size {
+        let y0 = y * depth.height / size;
+        let y1 = ((y + 1) * depth.height / size).max(y0 + 1);
+        for x in 0..size {
+            let x0 = x * depth.width / size;
+            let x1 = ((x + 1) * depth.width / size).max(x0 + 1);
+            let mut sum = 0.0f64;
+            for sy in y0..y1 {
+                for sx in x0..x1 {
+                    sum += depth.at(sx, sy) as f64;
+                }
+            }
+            out.data_m[y * size + x] = (sum / ((y1 - y0) * (x1 - x0)) as f64) as f32;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resampling_averages_blocks_and_repeats_when_upsampling() {
+        let mut d = DepthImage::new(4, 4);
+        for (i, v) in d.data_m.iter_mut().enumerate() {
+            *v = i as f32;
+        }
+        let r = resample_depth(&d, 2);
+        // Top-left block: 0, 1, 4, 5.
+        assert_eq!(r.data_m, vec![2.5, 4.5, 10.5, 12.5]);
+        let up = resample_depth(&d, 8);
+        assert_eq!(up.at(0, 0), 0.0);
+        assert_eq!(up.at(1, 1), 0.0);
+        assert_eq!(up.at(7, 7), 15.0);
+    }
 }

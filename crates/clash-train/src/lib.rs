@@ -10,13 +10,17 @@
 //!   calibration records, the periodic validation);
 //! - [`calibrate`]: UCM's calibration records (paper Sec. UCM: 50 % of train) and τ with its
 //!   held-out coverage;
+//! - [`ddppo`]: the learned point-goal controller, PPO on point goals of the train scenes;
+//! - [`pointnav`]: every point-goal controller scored on the same point goals;
 //! - [`waypoints`]: the learned waypoint predictor's training samples and its coverage.
 //!
 //! Everything here needs the simulator's privileged geodesics (the teacher, the waypoint
 //! targets), so it runs on the built-in world. Long work reports through [`Progress`].
 
 pub mod calibrate;
+pub mod ddppo;
 pub mod error;
+pub mod pointnav;
 pub mod progress;
 pub mod rollouts;
 pub mod rsmp;

@@ -6,7 +6,6 @@ use crate::{Progress, TrainError};
 use clash_agent::hierarchical::HierarchicalAgent;
 use clash_agent::rsmp::{Collected, RsmpMode, RsmpPolicy, TEACHER_STOP_M};
 use clash_agent::{Agent, WaypointKind};
-use clash_control::ControllerKind;
 use clash_core::{ActionConfig, Environment, Episode, GeodesicOracle, SensorConfig};
 use clash_rsmp::Planner;
 use clash_world::{SceneLibrary, WorldEnv};
@@ -88,7 +87,7 @@ pub fn make_rsmp_agent(
         "rsmp-train",
         clash_agent::make_predictor(WaypointKind::Lidar, None)?,
         Box::new(policy),
-        ControllerKind::Map.build(),
+        Box::new(clash_control::map::MapController::default()),
     ))
 }
 

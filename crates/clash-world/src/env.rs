@@ -4,7 +4,7 @@ use crate::geodesic::DistanceField;
 use crate::world::{SceneLibrary, World};
 use crate::WorldError;
 use clash_core::geometry::forward_from_heading;
-use clash_core::observation::{LidarScan, Panorama, View};
+use clash_core::observation::{DepthImage, LidarScan, Panorama, View};
 use clash_core::{
     Action, ActionConfig, CoreError, Environment, Episode, GeodesicOracle, Observation, Pose,
     SensorConfig, StepOutcome, Vec3,
@@ -240,6 +240,24 @@ impl Environment for WorldEnv {
             pose: self.pose,
             panorama,
             lidar,
+        })
+    }
+
+    /// Renders only the front view's depth, at `size_px` (no panorama, no RGB).
+    fn front_depth(&mut self, size_px: usize) -> Result<DepthImage, CoreError> {
+        let world = self.world()?;
+        let s = &self.sensors;
+        let (_, depth) = world.renderer.render_view(
+            self.eye(world),
+            self.pose.heading_rad,
+            s.hfov_deg,
+            0,
+            size_px,
+            (s.depth_min_m, s.depth_max_m),
+        );
+        depth.ok_or_else(|| CoreError::Sensor {
+            sensor: "front depth".into(),
+            reason: format!("no depth image at {size_px} px"),
         })
     }
 

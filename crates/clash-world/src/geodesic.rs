@@ -44,6 +44,13 @@ impl DistanceField {
     /// not itself navigable (as habitat-sim snaps goals onto the navmesh); `None` when no free
     /// cell lies within 1 m of it.
     pub fn compute(nav: &NavMap, target: DVec2) -> Option<Self> {
+        Self::compute_within(nav, target, f64::INFINITY)
+    }
+
+    /// [`DistanceField::compute`] expanded only to geodesic distance `max_m`: cells further
+    /// away stay unreachable (infinite). Point-goal training needs only the neighbourhood of
+    /// a goal, and the whole-house field is the slow part of drawing an episode.
+    pub fn compute_within(nav: &NavMap, target: DVec2, max_m: f64) -> Option<Self> {
         let g = &nav.grid;
         let n = g.nx * g.nz;
         let mut dist = vec![f64::INFINITY; n];
@@ -85,6 +92,9 @@ impl DistanceField {
             if done[k] || d > dist[k] {
                 continue;
             }
+            if d > max_m {
+                break;
+            }
             done[k] = true;
             let (i, j) = (k % g.nx, k / g.nx);
             let ck = g.centre(i, j);
@@ -124,6 +134,14 @@ impl DistanceField {
                     dist[m] = cand;
                     parent[m] = par;
                     heap.push(Entry(cand, m as u32));
+                }
+            }
+        }
+        if max_m.is_finite() {
+            // Tentative distances of the unsettled frontier are only upper bounds: drop them.
+            for (d, settled) in dist.iter_mut().zip(&done) {
+                if !settled {
+                    *d = f64::INFINITY;
                 }
             }
         }

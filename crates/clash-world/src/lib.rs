@@ -4,6 +4,7 @@
 //! - [`nav`] is the free space, motion with sliding and the free-space grid;
 //! - [`geodesic`] computes geodesic distance fields and paths;
 //! - [`render`] ray-casts RGB-D views, panoramas, LiDAR scans; [`image_io`] writes PNGs;
+//! - [`pointgoal`] draws point-goal episodes for the point-goal controllers;
 //! - [`env`] is the [`clash_core::Environment`] implementation;
 //! - [`episodes`] samples R2R-style paths and [`speaker`] writes their instructions.
 
@@ -14,6 +15,7 @@ pub mod geodesic;
 pub mod house;
 pub mod image_io;
 pub mod nav;
+pub mod pointgoal;
 pub mod render;
 pub mod scene;
 pub mod speaker;

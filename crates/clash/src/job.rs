@@ -71,6 +71,13 @@ impl EvalJob {
         if a.kind.is_hierarchical() {
             o.insert("waypoints".to_string(), a.waypoints.to_string());
             o.insert("controller".to_string(), a.controller.to_string());
+            if a.controller.is_learned() {
+                let ckpt = a
+                    .controller_checkpoint
+                    .clone()
+                    .unwrap_or_else(clash_agent::default_ddppo_checkpoint);
+                o.insert("controller_checkpoint".to_string(), canonical(&ckpt));
+            }
             if a.waypoints == WaypointKind::Learned {
                 let ckpt = a
                     .waypoint_checkpoint

@@ -40,6 +40,9 @@ enum Command {
     },
     /// How well a learned waypoint predictor covers the target waypoints.
     EvalWaypoints(cmd::train::EvalWaypointArgs),
+    /// The point-goal controllers (tryout, slide, map, ddppo) on the same point goals of a
+    /// split: success, SPL, collisions, actions.
+    EvalPointnav(cmd::eval_pointnav::Args),
     /// Calibration records of RSMP: candidate probabilities and the teacher's action per
     /// decision step, on a calibration split.
     Calibrate(cmd::calibrate::Args),
@@ -83,6 +86,7 @@ fn main() {
         Command::Export { command } => cmd::export::run(command),
         Command::Train { command } => cmd::train::run(command),
         Command::EvalWaypoints(a) => cmd::train::eval_waypoints(a),
+        Command::EvalPointnav(a) => cmd::eval_pointnav::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {}", error_text(&e));

@@ -38,6 +38,19 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// The learned point-goal controller (DD-PPO) per low-level step: its front depth view,
+    /// its forward pass, a whole step; the panorama-cut depth view as the baseline.
+    Ddppo {
+        /// Steps to time per row.
+        #[arg(long, default_value_t = 300, value_parser = crate::cmd::numeric::at_least_one)]
+        iters: usize,
+        /// Checkpoint folder (default: the shipped models/ddppo-tiny).
+        #[arg(long)]
+        checkpoint: Option<std::path::PathBuf>,
+        /// Print one JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn rate(seconds: f64, mut f: impl FnMut() -> Result<()>) -> Result<(f64, usize)> {
@@ -61,6 +74,11 @@ pub fn run(c: Command) -> Result<()> {
             no_python,
         } => super::bench_waypoints::waypoints(json, scans, no_python),
         Command::Rsmp { iters, json } => super::bench_rsmp::run(iters, json),
+        Command::Ddppo {
+            iters,
+            checkpoint,
+            json,
+        } => super::bench_ddppo::run(iters, checkpoint, json),
     }
 }
 

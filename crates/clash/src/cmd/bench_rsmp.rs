@@ -53,7 +53,7 @@ fn synthetic(cfg: &RsmpConfig, seed: u64) -> DecisionSample {
     }
 }
 
-fn time_ms(iters: usize, mut f: impl FnMut() -> Result<()>) -> Result<(f64, f64)> {
+pub(crate) fn time_ms(iters: usize, mut f: impl FnMut() -> Result<()>) -> Result<(f64, f64)> {
     f()?;
     let mut t = Vec::with_capacity(iters);
     for _ in 0..iters {

@@ -27,6 +27,9 @@ pub struct Args {
     /// Low-level controller of hierarchical agents.
     #[arg(long, value_enum, default_value_t = ControllerKind::Map)]
     pub(crate) controller: ControllerKind,
+    /// Checkpoint folder of `--controller ddppo` (default: the shipped models/ddppo-tiny).
+    #[arg(long)]
+    pub(crate) controller_checkpoint: Option<PathBuf>,
     /// Checkpoint folder of the learned waypoint predictor (default: the shipped models/cwp-tiny).
     #[arg(long)]
     pub(crate) waypoint_checkpoint: Option<PathBuf>,
@@ -110,6 +113,7 @@ impl Args {
         agent.controller = self.controller;
         agent.waypoint_checkpoint = self.waypoint_checkpoint.clone();
         agent.checkpoint = self.checkpoint.clone();
+        agent.controller_checkpoint = self.controller_checkpoint.clone();
         agent.success_distance_m = self.success_distance;
         let mut reasoner_options = std::collections::BTreeMap::new();
         if self.agent == AgentKind::Clash {

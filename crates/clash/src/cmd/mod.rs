@@ -1,9 +1,11 @@
 pub mod bench;
+pub mod bench_ddppo;
 pub mod bench_rsmp;
 pub mod bench_waypoints;
 pub mod calibrate;
 pub mod data;
 pub mod eval;
+pub mod eval_pointnav;
 pub mod export;
 pub mod gen;
 pub mod numeric;
@@ -15,4 +17,5 @@ pub mod study;
 pub mod study_plan;
 pub mod study_table;
 pub mod train;
+pub mod train_ddppo;
 pub mod train_rsmp;

@@ -2,7 +2,6 @@
 
 use anyhow::{Context, Result};
 use clash_agent::WaypointKind;
-use clash_control::ControllerKind;
 use clash_core::{ActionConfig, SensorConfig};
 use clash_world::{image_io, SceneLibrary, WorldEnv};
 use std::sync::Arc;
@@ -27,7 +26,7 @@ pub(crate) fn draw_hierarchical(
         "oracle-hier[lidar,map]",
         clash_agent::make_predictor(WaypointKind::Lidar, None)?,
         Box::new(OracleHighLevel::default()),
-        ControllerKind::Map.build(),
+        Box::new(clash_control::map::MapController::default()),
     );
     agent.run_episode(&mut rec, ep, 0)?;
     let trace = rec.finish();

@@ -47,6 +47,9 @@ pub struct UcmArgs {
     pub(crate) waypoints: WaypointKind,
     #[arg(long, value_enum, default_value_t = ControllerKind::Map)]
     pub(crate) controller: ControllerKind,
+    /// Checkpoint folder of `--controller ddppo` (default: the shipped models/ddppo-tiny).
+    #[arg(long)]
+    pub(crate) controller_checkpoint: Option<PathBuf>,
     /// Rows to run, comma-separated.
     #[arg(
         long,

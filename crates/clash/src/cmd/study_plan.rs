@@ -141,6 +141,7 @@ pub(crate) fn job(a: &UcmArgs, p: &Planned) -> Result<EvalJob> {
     let mut agent = AgentSpec::new(p.agent);
     agent.waypoints = a.waypoints;
     agent.controller = a.controller;
+    agent.controller_checkpoint = a.controller_checkpoint.clone();
     agent.checkpoint = a.checkpoint.clone();
     agent.success_distance_m = a.success_distance;
     let mut reasoner_options = std::collections::BTreeMap::new();

@@ -20,6 +20,8 @@ pub enum Command {
     Waypoints(WaypointArgs),
     /// Train the small planner (RSMP): text encoder export, view CNN, dictionaries, DAgger.
     Rsmp(super::train_rsmp::RsmpArgs),
+    /// Train the learned point-goal controller (DD-PPO): PPO on point goals of the train scenes.
+    Ddppo(super::train_ddppo::DdppoArgs),
 }
 
 #[derive(clap::Args)]
@@ -50,6 +52,7 @@ pub fn run(c: Command) -> Result<()> {
     match c {
         Command::Waypoints(a) => waypoints(a),
         Command::Rsmp(a) => super::train_rsmp::run(a),
+        Command::Ddppo(a) => super::train_ddppo::run(a),
     }
 }
 
