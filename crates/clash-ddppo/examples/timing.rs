@@ -4,10 +4,14 @@ use clash_ddppo::model::{DdppoConfig, DdppoNet, PolicyInput};
 fn main() -> candle_core::Result<()> {
     let dev = Device::Cpu;
     let vm = VarMap::new();
-    let net = DdppoNet::new(DdppoConfig::tiny(), VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+    let net = DdppoNet::new(
+        DdppoConfig::tiny(),
+        VarBuilder::from_varmap(&vm, DType::F32, &dev),
+    )?;
     let (t, b) = (64usize, 8usize);
     let n = t * b;
-    let input = PolicyInput::from_host(vec![0.5; n * 1024], vec![1.0; n * 3], &vec![1; n], 32, &dev)?;
+    let input =
+        PolicyInput::from_host(vec![0.5; n * 1024], vec![1.0; n * 3], &vec![1; n], 32, &dev)?;
     let masks = Tensor::ones((t, b), DType::F32, &dev)?;
     let h0 = net.zero_hidden(b, &dev)?;
     for _ in 0..3 {
@@ -22,7 +26,13 @@ fn main() -> candle_core::Result<()> {
         let t3 = s.elapsed();
         let _g = l.backward()?;
         let t4 = s.elapsed();
-        println!("encode fwd {:?} bwd {:?} | full fwd {:?} bwd {:?}", t1, t2 - t1, t3 - t2, t4 - t3);
+        println!(
+            "encode fwd {:?} bwd {:?} | full fwd {:?} bwd {:?}",
+            t1,
+            t2 - t1,
+            t3 - t2,
+            t4 - t3
+        );
     }
     Ok(())
 }

@@ -71,7 +71,9 @@ fn load_tensors(path: &Path) -> Result<HashMap<String, Tensor>, DdppoError> {
         .map_err(|e| err(path, format!("unreadable safetensors ({e})")))?;
     let mut out = HashMap::new();
     for (name, t) in tensors {
-        let t = t.to_dtype(DType::F32).map_err(|e| err(path, e.to_string()))?;
+        let t = t
+            .to_dtype(DType::F32)
+            .map_err(|e| err(path, e.to_string()))?;
         let bad = clash_nn::non_finite_count(&t).map_err(|e| err(path, e.to_string()))?;
         if bad > 0 {
             return Err(err(
@@ -109,9 +111,7 @@ pub fn save(
 ) -> Result<(), DdppoError> {
     std::fs::create_dir_all(dir).map_err(|e| err(dir, e.to_string()))?;
     let tmp = dir.join(format!("{MODEL_FILE}.tmp"));
-    varmap
-        .save(&tmp)
-        .map_err(|e| err(&tmp, e.to_string()))?;
+    varmap.save(&tmp).map_err(|e| err(&tmp, e.to_string()))?;
     let path = dir.join(MODEL_FILE);
     std::fs::rename(&tmp, &path).map_err(|e| err(&path, e.to_string()))?;
     let cfg = CheckpointConfig {

@@ -124,7 +124,10 @@ impl DdppoController {
 pub fn argmax(p: &[f32]) -> usize {
     p.iter()
         .enumerate()
-        .fold((0, f32::NEG_INFINITY), |b, (i, &v)| if v > b.1 { (i, v) } else { b })
+        .fold(
+            (0, f32::NEG_INFINITY),
+            |b, (i, &v)| if v > b.1 { (i, v) } else { b },
+        )
         .0
 }
 
@@ -190,8 +193,8 @@ impl Controller for DdppoController {
             prev = a;
         }
         let p = env.pose().position;
-        out.reached = ((p.x - target.x).powi(2) + (p.z - target.z).powi(2)).sqrt()
-            < self.success_radius_m;
+        out.reached =
+            ((p.x - target.x).powi(2) + (p.z - target.z).powi(2)).sqrt() < self.success_radius_m;
         Ok(out)
     }
 }
@@ -225,7 +228,7 @@ mod tests {
     fn nan_depth_is_an_error_naming_the_pixel() {
         let mut d = DepthImage::new(4, 4);
         d.data_m[6] = f32::NAN;
-        let e = push_normalised_depth(&d, 10.0, &mut Vec::new()).unwrap_err();
+        let e = push_normalised_depth(&d, 10.0, &mut Vec::new()).expect_err("NaN must be refused");
         assert!(e.to_string().contains("(2, 1)"), "{e}");
     }
 }

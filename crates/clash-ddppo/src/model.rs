@@ -164,10 +164,7 @@ impl PatchConv {
             .transpose(2, 3)?
             .contiguous()?
             .reshape((n * ho * wo, k * k * c))?;
-        self.lin
-            .forward(&patches)?
-            .relu()?
-            .reshape((n, ho, wo, ()))
+        self.lin.forward(&patches)?.relu()?.reshape((n, ho, wo, ()))
     }
 }
 
@@ -251,11 +248,9 @@ impl DdppoNet {
                 stdev: 0.01,
             },
         )?;
-        let ab = vb.pp("actor").get_with_hints(
-            ACTIONS,
-            "bias",
-            candle_nn::Init::Const(0.0),
-        )?;
+        let ab = vb
+            .pp("actor")
+            .get_with_hints(ACTIONS, "bias", candle_nn::Init::Const(0.0))?;
         Ok(Self {
             config,
             c1: PatchConv::new(1, a, 4, vb.pp("c1"))?,
@@ -313,7 +308,10 @@ impl DdppoNet {
                 }
                 b
             };
-            varmap.set_one(&name, Tensor::from_vec(values, dims.as_slice(), &Device::Cpu)?)?;
+            varmap.set_one(
+                &name,
+                Tensor::from_vec(values, dims.as_slice(), &Device::Cpu)?,
+            )?;
         }
         Ok(())
     }
@@ -374,7 +372,9 @@ impl DdppoNet {
         let mut hs = Vec::with_capacity(t_len);
         for t in 0..t_len {
             let m = masks.get(t)?.reshape((b, 1))?;
-            h = self.gru.step(&x.narrow(0, t * b, b)?, &h.broadcast_mul(&m)?)?;
+            h = self
+                .gru
+                .step(&x.narrow(0, t * b, b)?, &h.broadcast_mul(&m)?)?;
             hs.push(h.clone());
         }
         let all = Tensor::cat(&hs, 0)?;

@@ -152,26 +152,30 @@ mod tests {
         let dev = Device::Cpu;
         // Ratios e^0.5 ≈ 1.65 (A = +1: clipped to 1.2) and e^−0.5 ≈ 0.61 (A = −1: clipped
         // to 0.8, so min(−0.61, −0.8) = −0.8), and e^0.1 with A = −2 (unclipped: −2.21).
-        let new = Tensor::new(&[0.5f32, -0.5, 0.1], &dev).unwrap();
-        let old = Tensor::new(&[0.0f32, 0.0, 0.0], &dev).unwrap();
-        let adv = Tensor::new(&[1.0f32, -1.0, -2.0], &dev).unwrap();
+        let new = Tensor::new(&[0.5f32, -0.5, 0.1], &dev).expect("ok");
+        let old = Tensor::new(&[0.0f32, 0.0, 0.0], &dev).expect("ok");
+        let adv = Tensor::new(&[1.0f32, -1.0, -2.0], &dev).expect("ok");
         let l = clipped_surrogate(&new, &old, &adv, 0.2)
-            .unwrap()
+            .expect("ok")
             .to_scalar::<f32>()
-            .unwrap();
+            .expect("ok");
         let want = -(1.2 + -0.8 + -2.0 * 0.1f32.exp()) / 3.0;
         assert!((l - want).abs() < 1e-5, "{l} vs {want}");
         // No gradient flows through a clipped term.
-        let v = candle_core::Var::new(&[0.5f32], &dev).unwrap();
+        let v = candle_core::Var::new(&[0.5f32], &dev).expect("ok");
         let l = clipped_surrogate(
             v.as_tensor(),
-            &Tensor::new(&[0.0f32], &dev).unwrap(),
-            &Tensor::new(&[1.0f32], &dev).unwrap(),
+            &Tensor::new(&[0.0f32], &dev).expect("ok"),
+            &Tensor::new(&[1.0f32], &dev).expect("ok"),
             0.2,
         )
-        .unwrap();
-        let g = l.backward().unwrap();
-        let gv = g.get(v.as_tensor()).unwrap().to_vec1::<f32>().unwrap()[0];
+        .expect("ok");
+        let g = l.backward().expect("ok");
+        let gv = g
+            .get(v.as_tensor())
+            .expect("ok")
+            .to_vec1::<f32>()
+            .expect("ok")[0];
         assert_eq!(gv, 0.0);
     }
 
@@ -180,14 +184,14 @@ mod tests {
         let dev = Device::Cpu;
         // v = 2, v_old = 0, R = 3, ε = 0.5: unclipped (2−3)² = 1, clipped (0.5−3)² = 6.25.
         let l = clipped_value_loss(
-            &Tensor::new(&[2.0f32], &dev).unwrap(),
-            &Tensor::new(&[0.0f32], &dev).unwrap(),
-            &Tensor::new(&[3.0f32], &dev).unwrap(),
+            &Tensor::new(&[2.0f32], &dev).expect("ok"),
+            &Tensor::new(&[0.0f32], &dev).expect("ok"),
+            &Tensor::new(&[3.0f32], &dev).expect("ok"),
             0.5,
         )
-        .unwrap()
+        .expect("ok")
         .to_scalar::<f32>()
-        .unwrap();
+        .expect("ok");
         assert!((l - 3.125).abs() < 1e-6);
     }
 
@@ -195,11 +199,11 @@ mod tests {
     fn entropy_and_log_probs_of_a_known_distribution() {
         let dev = Device::Cpu;
         let p = [0.1f32, 0.2, 0.3, 0.4];
-        let logits = Tensor::new(&[p.map(f32::ln)], &dev).unwrap();
-        let onehot = Tensor::new(&[[0f32, 0.0, 1.0, 0.0]], &dev).unwrap();
-        let (lp, ent) = action_log_probs_and_entropy(&logits, &onehot).unwrap();
-        let lp = lp.to_vec1::<f32>().unwrap()[0];
-        let ent = ent.to_vec1::<f32>().unwrap()[0];
+        let logits = Tensor::new(&[p.map(f32::ln)], &dev).expect("ok");
+        let onehot = Tensor::new(&[[0f32, 0.0, 1.0, 0.0]], &dev).expect("ok");
+        let (lp, ent) = action_log_probs_and_entropy(&logits, &onehot).expect("ok");
+        let lp = lp.to_vec1::<f32>().expect("ok")[0];
+        let ent = ent.to_vec1::<f32>().expect("ok")[0];
         assert!((lp - 0.3f32.ln()).abs() < 1e-5);
         let want: f32 = -p.iter().map(|x| x * x.ln()).sum::<f32>();
         assert!((ent - want).abs() < 1e-5);
@@ -208,13 +212,20 @@ mod tests {
     #[test]
     fn gradients_are_scaled_to_the_max_norm() {
         let dev = Device::Cpu;
-        let v = candle_core::Var::new(&[3.0f32, 4.0], &dev).unwrap();
+        let v = candle_core::Var::new(&[3.0f32, 4.0], &dev).expect("ok");
         // d/dv of v·v summed = 2v = (6, 8), norm 10.
-        let l = (v.as_tensor() * v.as_tensor()).unwrap().sum_all().unwrap();
-        let mut g = l.backward().unwrap();
-        let n = clip_grad_norm(&mut g, std::slice::from_ref(&v), 1.0).unwrap();
+        let l = (v.as_tensor() * v.as_tensor())
+            .expect("ok")
+            .sum_all()
+            .expect("ok");
+        let mut g = l.backward().expect("ok");
+        let n = clip_grad_norm(&mut g, std::slice::from_ref(&v), 1.0).expect("ok");
         assert!((n - 10.0).abs() < 1e-5);
-        let gv = g.get(v.as_tensor()).unwrap().to_vec1::<f32>().unwrap();
+        let gv = g
+            .get(v.as_tensor())
+            .expect("ok")
+            .to_vec1::<f32>()
+            .expect("ok");
         assert!((gv[0] - 0.6).abs() < 1e-4 && (gv[1] - 0.8).abs() < 1e-4);
     }
 }

@@ -22,13 +22,21 @@ fn fresh(dir: &Path) -> (VarMap, DdppoNet) {
     )
     .expect("net");
     net.initialise(&mut vm, 5).expect("init");
-    save(dir, &DdppoConfig::tiny(), &vm, serde_json::json!({"test": true})).expect("save");
+    save(
+        dir,
+        &DdppoConfig::tiny(),
+        &vm,
+        serde_json::json!({"test": true}),
+    )
+    .expect("save");
     (vm, net)
 }
 
 fn input(seed: f32) -> PolicyInput {
     let px = DdppoConfig::tiny().depth_px;
-    let depth: Vec<f32> = (0..px * px).map(|i| ((i as f32 * 0.37 + seed).sin() + 1.0) / 2.0).collect();
+    let depth: Vec<f32> = (0..px * px)
+        .map(|i| ((i as f32 * 0.37 + seed).sin() + 1.0) / 2.0)
+        .collect();
     PolicyInput::from_host(depth, vec![1.5, 0.6, 0.8], &[1], px, &Device::Cpu).expect("input")
 }
 
@@ -43,8 +51,18 @@ fn a_saved_policy_loads_with_identical_outputs_and_actions() {
     let mask = Tensor::ones((1, 1), DType::F32, &dev).expect("mask");
     let a = net.forward(&input(0.3), &h, &mask).expect("forward");
     let b = loaded.net.forward(&input(0.3), &h, &mask).expect("forward");
-    let la = a.logits.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-    let lb = b.logits.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let la = a
+        .logits
+        .flatten_all()
+        .expect("ok")
+        .to_vec1::<f32>()
+        .expect("ok");
+    let lb = b
+        .logits
+        .flatten_all()
+        .expect("ok")
+        .to_vec1::<f32>()
+        .expect("ok");
     assert_eq!(la, lb);
     // The STOP bias of a fresh network survives the round trip.
     assert!(la[0] < la[1] - 1.0, "{la:?}");
@@ -52,7 +70,7 @@ fn a_saved_policy_loads_with_identical_outputs_and_actions() {
     // The same walk in a house, action for action.
     let scene = generate_house("t", 4, &HouseConfig::default());
     let lib = Arc::new(SceneLibrary::from_scenes(vec![scene], Default::default()));
-    let world = lib.get("t").unwrap();
+    let world = lib.get("t").expect("ok");
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
     let g = clash_world::pointgoal::sample_point_goal(&world, "t", &Default::default(), &mut rng)
         .expect("goal");
@@ -74,10 +92,10 @@ fn a_saved_policy_loads_with_identical_outputs_and_actions() {
             },
             ActionConfig::default(),
         );
-        env.place("t", g.start).unwrap();
+        env.place("t", g.start).expect("ok");
         let mut c = DdppoController::new(policy).with_choice(ActionChoice::Sample);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
-        let o = c.go_to(&mut env, g.goal, &mut rng).unwrap();
+        let o = c.go_to(&mut env, g.goal, &mut rng).expect("ok");
         (o.steps, o.collisions, env.pose())
     };
     let (s1, c1, p1) = walk(in_memory);
@@ -88,7 +106,9 @@ fn a_saved_policy_loads_with_identical_outputs_and_actions() {
 }
 
 fn load_err(dir: &Path) -> String {
-    DdppoPolicy::load(dir).expect_err("must be refused").to_string()
+    DdppoPolicy::load(dir)
+        .expect_err("must be refused")
+        .to_string()
 }
 
 #[test]
@@ -102,22 +122,27 @@ fn bad_checkpoints_are_refused_naming_the_file_and_the_fault() {
     let dir = tmp.path().join("truncated");
     fresh(&dir);
     let w = dir.join(MODEL_FILE);
-    let bytes = std::fs::read(&w).unwrap();
-    std::fs::write(&w, &bytes[..bytes.len() / 2]).unwrap();
+    let bytes = std::fs::read(&w).expect("ok");
+    std::fs::write(&w, &bytes[..bytes.len() / 2]).expect("ok");
     let e = load_err(&dir);
     assert!(e.contains(MODEL_FILE) && e.contains("unreadable"), "{e}");
 
     // A NaN weight.
     let dir = tmp.path().join("nan");
     let (vm, _) = fresh(&dir);
-    let data = vm.data().lock().unwrap();
+    let data = vm.data().lock().expect("ok");
     let v = data.get("critic.weight").expect("critic.weight");
-    let mut vals = v.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let mut vals = v
+        .as_tensor()
+        .flatten_all()
+        .expect("ok")
+        .to_vec1::<f32>()
+        .expect("ok");
     vals[3] = f32::NAN;
-    v.set(&Tensor::from_vec(vals, v.as_tensor().shape(), &Device::Cpu).unwrap())
-        .unwrap();
+    v.set(&Tensor::from_vec(vals, v.as_tensor().shape(), &Device::Cpu).expect("ok"))
+        .expect("ok");
     drop(data);
-    vm.save(dir.join(MODEL_FILE)).unwrap();
+    vm.save(dir.join(MODEL_FILE)).expect("ok");
     let e = load_err(&dir);
     assert!(e.contains("critic.weight") && e.contains("NaN"), "{e}");
 
@@ -125,16 +150,20 @@ fn bad_checkpoints_are_refused_naming_the_file_and_the_fault() {
     let dir = tmp.path().join("format");
     fresh(&dir);
     let c = dir.join("config.json");
-    let text = std::fs::read_to_string(&c).unwrap();
-    std::fs::write(&c, text.replace("\"format_version\": 1", "\"format_version\": 7")).unwrap();
+    let text = std::fs::read_to_string(&c).expect("ok");
+    std::fs::write(
+        &c,
+        text.replace("\"format_version\": 1", "\"format_version\": 7"),
+    )
+    .expect("ok");
     let e = load_err(&dir);
     assert!(e.contains("format_version 7"), "{e}");
-    std::fs::write(&c, text.replace("\"depth_px\": 32", "\"depth_px\": 30")).unwrap();
+    std::fs::write(&c, text.replace("\"depth_px\": 32", "\"depth_px\": 30")).expect("ok");
     let e = load_err(&dir);
     assert!(e.contains("depth_px 30"), "{e}");
 
     // Weights of another shape than the config says.
-    std::fs::write(&c, text.replace("\"hidden\": 128", "\"hidden\": 64")).unwrap();
+    std::fs::write(&c, text.replace("\"hidden\": 128", "\"hidden\": 64")).expect("ok");
     let e = load_err(&dir);
     assert!(e.contains(MODEL_FILE), "{e}");
 }

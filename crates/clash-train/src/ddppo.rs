@@ -270,17 +270,21 @@ impl PgEnv {
 
     fn distance_to_goal(&self) -> Result<f64, TrainError> {
         let world = self.env.world()?;
-        Ok(self
-            .site
-            .as_ref()
-            .map_or(f64::INFINITY, |s| s.distance(world, self.env.pose().position)))
+        Ok(self.site.as_ref().map_or(f64::INFINITY, |s| {
+            s.distance(world, self.env.pose().position)
+        }))
     }
 
     /// Normalised depth and point goal of the current pose.
-    fn observe(&mut self, model: &DdppoConfig, depth: &mut Vec<f32>) -> Result<[f32; 3], TrainError> {
+    fn observe(
+        &mut self,
+        model: &DdppoConfig,
+        depth: &mut Vec<f32>,
+    ) -> Result<[f32; 3], TrainError> {
         let d = self.env.front_depth(model.depth_px)?;
-        push_normalised_depth(&d, model.depth_max_m, depth)
-            .map_err(|e| TrainError::Setting(format!("front depth in {}: {e}", self.goal.scene_id)))?;
+        push_normalised_depth(&d, model.depth_max_m, depth).map_err(|e| {
+            TrainError::Setting(format!("front depth in {}: {e}", self.goal.scene_id))
+        })?;
         Ok(point_goal(&self.env.pose(), self.goal.goal))
     }
 
@@ -349,8 +353,14 @@ struct Rollout {
     masks: Vec<f32>,
 }
 
+/// What one environment step gives: (reward, done, the finished episode if done).
+type StepResult = Result<(f32, bool, Option<Finished>), TrainError>;
+/// One environment's observation: normalised depth and point goal.
+type ObsResult = Result<(Vec<f32>, [f32; 3]), TrainError>;
+
 /// Train a policy into `out` (resuming from `out/train_state.json` when `resume`). Progress
 /// goes to `progress` (one status line per update, a report line per checkpoint).
+#[allow(clippy::too_many_arguments)]
 pub fn train(
     lib_dir: &Path,
     train_scenes: Vec<String>,
@@ -391,9 +401,9 @@ pub fn train(
             )));
         }
         let weights = out.join(clash_ddppo::checkpoint::MODEL_FILE);
-        varmap.load(&weights).map_err(|e| {
-            TrainError::Setting(format!("resume from {}: {e}", weights.display()))
-        })?;
+        varmap
+            .load(&weights)
+            .map_err(|e| TrainError::Setting(format!("resume from {}: {e}", weights.display())))?;
         state.updates_done = s.updates_done;
         state.frames = s.frames;
         state.episodes = s.episodes;
@@ -510,7 +520,7 @@ pub fn train(
                 ro.values.push(values[i]);
             }
             let te = Instant::now();
-            let results: Vec<Result<(f32, bool, Option<Finished>), TrainError>> = envs
+            let results: Vec<StepResult> = envs
                 .par_iter_mut()
                 .zip(actions.par_iter())
                 .map(|(e, &a)| {
@@ -544,7 +554,10 @@ pub fn train(
         let prev: Vec<usize> = envs.iter().map(|e| e.prev_action).collect();
         let input = PolicyInput::from_host(obs_depth.clone(), obs_goal.clone(), &prev, px, &dev)?;
         let mask = Tensor::from_vec(masks_now.clone(), (n, 1), &dev)?;
-        let last = net.forward(&input, &hidden, &mask)?.values.to_vec1::<f32>()?;
+        let last = net
+            .forward(&input, &hidden, &mask)?
+            .values
+            .to_vec1::<f32>()?;
         let mut adv = vec![0f32; t_len * n];
         let mut ret = vec![0f32; t_len * n];
         for i in 0..n {
@@ -591,8 +604,13 @@ pub fn train(
                     .flat_map(|t| chunk.iter().map(move |&i| t * n + i))
                     .map(|k| ro.actions[k])
                     .collect();
-                let input =
-                    PolicyInput::from_host(pick_f(&ro.depth, pp), pick_f(&ro.goal, 3), &prev, px, &dev)?;
+                let input = PolicyInput::from_host(
+                    pick_f(&ro.depth, pp),
+                    pick_f(&ro.goal, 3),
+                    &prev,
+                    px,
+                    &dev,
+                )?;
                 let masks = Tensor::from_vec(pick_f(&ro.masks, 1), (t_len, b), &dev)?;
                 let idx = Tensor::from_vec(
                     chunk.iter().map(|&i| i as u32).collect::<Vec<u32>>(),
@@ -658,7 +676,10 @@ pub fn train(
             entry.success, entry.spl, entry.episode_reward, entry.entropy, entry.frames_per_s
         ));
         progress.advance(1);
-        if state.updates_done % cfg.checkpoint_every.max(1) == 0 || state.updates_done == cfg.updates
+        if state
+            .updates_done
+            .is_multiple_of(cfg.checkpoint_every.max(1))
+            || state.updates_done == cfg.updates
         {
             save_all(out, &model, &varmap, &state, &provenance)?;
             progress.report(&format!(
@@ -707,7 +728,7 @@ fn observe_all(
     goal: &mut [f32],
 ) -> Result<(), TrainError> {
     let pp = model.depth_px * model.depth_px;
-    let obs: Vec<Result<(Vec<f32>, [f32; 3]), TrainError>> = envs
+    let obs: Vec<ObsResult> = envs
         .par_iter_mut()
         .map(|e| {
             let mut d = Vec::with_capacity(pp);

@@ -8,8 +8,8 @@ use crate::{Progress, TrainError};
 use clash_agent::make_controller;
 use clash_control::ControllerKind;
 use clash_core::{
-    Action, ActionConfig, CoreError, DepthImage, Environment, Episode, GeodesicOracle,
-    Observation, Pose, SensorConfig, StepOutcome,
+    Action, ActionConfig, CoreError, DepthImage, Environment, Episode, GeodesicOracle, Observation,
+    Pose, SensorConfig, StepOutcome,
 };
 use clash_world::pointgoal::{sample_point_goal, PointGoal, PointGoalSampling};
 use clash_world::{SceneLibrary, WorldEnv};
@@ -30,14 +30,17 @@ pub fn point_goals(
     seed: u64,
 ) -> Result<Vec<PointGoal>, TrainError> {
     if scenes.is_empty() {
-        return Err(TrainError::Setting("no scenes to draw point goals on".into()));
+        return Err(TrainError::Setting(
+            "no scenes to draw point goals on".into(),
+        ));
     }
     (0..n)
         .into_par_iter()
         .map(|k| {
             let id = &scenes[k % scenes.len()];
             let world = lib.get(id)?;
-            let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(1_000_003).wrapping_add(k as u64));
+            let mut rng =
+                ChaCha8Rng::seed_from_u64(seed.wrapping_mul(1_000_003).wrapping_add(k as u64));
             sample_point_goal(&world, id, cfg, &mut rng).ok_or_else(|| {
                 TrainError::Setting(format!(
                     "scene {id}: no point goal {}–{} m from a navigable start",

@@ -13,9 +13,9 @@ use std::sync::Arc;
 fn a_short_training_run_raises_point_goal_success_on_a_fixed_scene() {
     let tmp = tempfile::tempdir().expect("tmp");
     let scenes = tmp.path().join("scenes");
-    std::fs::create_dir_all(&scenes).unwrap();
+    std::fs::create_dir_all(&scenes).expect("ok");
     let scene = generate_house("train-000", 11, &HouseConfig::default());
-    save_scene(&scene, &scenes.join("train-000.json")).unwrap();
+    save_scene(&scene, &scenes.join("train-000.json")).expect("ok");
     let goals_cfg = PointGoalSampling {
         min_distance_m: 0.5,
         max_distance_m: 1.5,
@@ -36,22 +36,50 @@ fn a_short_training_run_raises_point_goal_success_on_a_fixed_scene() {
     let names = vec!["train-000".to_string()];
     let untrained = tmp.path().join("untrained");
     let s = clash_train::Silent;
-    train(&scenes, names.clone(), model, &cfg, &untrained, false, serde_json::json!({}), &s)
-        .expect("untrained checkpoint");
+    train(
+        &scenes,
+        names.clone(),
+        model,
+        &cfg,
+        &untrained,
+        false,
+        serde_json::json!({}),
+        &s,
+    )
+    .expect("untrained checkpoint");
     let trained = tmp.path().join("trained");
     let half = DdppoTrainConfig { updates: 30, ..cfg };
-    train(&scenes, names.clone(), model, &half, &trained, false, serde_json::json!({}), &s)
-        .expect("train");
+    train(
+        &scenes,
+        names.clone(),
+        model,
+        &half,
+        &trained,
+        false,
+        serde_json::json!({}),
+        &s,
+    )
+    .expect("train");
     // Resume to 60 updates: the count goes on from the saved state.
     let full = DdppoTrainConfig { updates: 60, ..cfg };
-    let state = train(&scenes, names.clone(), model, &full, &trained, true, serde_json::json!({}), &s)
-        .expect("resume");
+    let state = train(
+        &scenes,
+        names.clone(),
+        model,
+        &full,
+        &trained,
+        true,
+        serde_json::json!({}),
+        &s,
+    )
+    .expect("resume");
     assert_eq!(state.updates_done, 60);
     assert_eq!(state.frames, 60 * 16 * 32);
     let saved: TrainState =
-        serde_json::from_str(&std::fs::read_to_string(trained.join(STATE_FILE)).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(trained.join(STATE_FILE)).expect("ok"))
+            .expect("ok");
     assert_eq!(saved.updates_done, 60);
-    let log = std::fs::read_to_string(trained.join("train_log.jsonl")).unwrap();
+    let log = std::fs::read_to_string(trained.join("train_log.jsonl")).expect("ok");
     assert_eq!(log.lines().count(), 60);
 
     let lib = Arc::new(SceneLibrary::new(&scenes, Default::default()));

@@ -39,11 +39,19 @@ fn train_ddppo_resumes_and_its_checkpoint_drives_eval_pointnav_and_eval() {
         ok(c.output().expect("run"))
     };
     train("2", false);
-    for f in ["config.json", "model.safetensors", "train_state.json", "train_log.jsonl"] {
+    for f in [
+        "config.json",
+        "model.safetensors",
+        "train_state.json",
+        "train_log.jsonl",
+    ] {
         assert!(ckpt.join(f).is_file(), "{f} missing");
     }
     let printed = train("3", true);
-    assert!(printed.contains("resuming") && printed.contains("update 2"), "{printed}");
+    assert!(
+        printed.contains("resuming") && printed.contains("update 2"),
+        "{printed}"
+    );
     let state = read_json(&ckpt.join("train_state.json"));
     assert_eq!(state["updates_done"], 3);
     assert_eq!(state["frames"], 3 * 4 * 8);

@@ -85,7 +85,7 @@ pub fn run(iters: usize, checkpoint: Option<PathBuf>, json: bool) -> Result<()> 
             let input = PolicyInput::from_host(v, g.to_vec(), &[NO_ACTION], px, &dev)?;
             policy.net.forward(&input, &hidden, &mask)?;
             k += 1;
-            env.step(if k % 3 == 0 { Action::TurnLeft } else { Action::MoveForward })?;
+            env.step(if k.is_multiple_of(3) { Action::TurnLeft } else { Action::MoveForward })?;
             Ok(())
         })?;
         rows.push(("whole step: render + forward + action".into(), m, p99));
@@ -112,6 +112,8 @@ pub fn run(iters: usize, checkpoint: Option<PathBuf>, json: bool) -> Result<()> 
     for (w, m, p) in &rows {
         println!("| {w} | {m:.3} | {p:.3} |");
     }
-    println!("\nrendering only the front view is {ratio:.0}× faster than cutting it from a panorama");
+    println!(
+        "\nrendering only the front view is {ratio:.0}× faster than cutting it from a panorama"
+    );
     Ok(())
 }

@@ -29,7 +29,12 @@ pub struct Args {
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     /// Controllers in the table, comma-separated (default: all).
-    #[arg(long, value_enum, value_delimiter = ',', default_value = "tryout,slide,map,ddppo")]
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "tryout,slide,map,ddppo"
+    )]
     controllers: Vec<ControllerKind>,
     /// Ending within this geodesic distance of the goal is a success, metres (the forward
     /// step: the radius the rule-based controllers aim for and the policy was trained with).
