@@ -71,7 +71,12 @@ fn train_ddppo_resumes_and_its_checkpoint_drives_eval_pointnav_and_eval() {
             .output()
             .expect("run")
     };
-    let v: Value = serde_json::from_str(&ok(pointnav(&["--json"]))).expect("json");
+    let v: Value = serde_json::from_str(&ok(pointnav(&[
+        "--json",
+        "--controllers",
+        "tryout,slide,map,ddppo",
+    ])))
+    .expect("json");
     assert_eq!(v["controller"], "ddppo");
     assert_eq!(v["goals"], 6);
     for k in ["success", "spl", "collisions", "steps"] {
@@ -80,15 +85,10 @@ fn train_ddppo_resumes_and_its_checkpoint_drives_eval_pointnav_and_eval() {
     }
     assert_eq!(v["all"].as_array().expect("all").len(), 4);
     // The same goals for every controller, and the chosen one is reported.
-    let t: Value = serde_json::from_str(&ok(pointnav(&[
-        "--json",
-        "--controller",
-        "tryout",
-        "--controllers",
-        "tryout",
-    ])))
-    .expect("json");
+    let t: Value = serde_json::from_str(&ok(pointnav(&["--json", "--controller", "tryout"])))
+        .expect("json");
     assert_eq!(t["controller"], "tryout");
+    assert_eq!(t["all"].as_array().expect("all").len(), 1);
     assert_eq!(t["goals"], 6);
     assert!(t["success"].as_f64().expect("success") > 0.0, "{t}");
     let table = ok(pointnav(&["--controllers", "tryout,map"]));

@@ -28,14 +28,10 @@ pub struct Args {
     /// Checkpoint folder of the ddppo controller (default: the shipped models/ddppo-tiny).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
-    /// Controllers in the table, comma-separated (default: all).
-    #[arg(
-        long,
-        value_enum,
-        value_delimiter = ',',
-        default_value = "tryout,slide,map,ddppo"
-    )]
-    controllers: Vec<ControllerKind>,
+    /// Controllers to run on the goals, comma-separated (default: all four for the table,
+    /// `--controller` alone with `--json`).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    controllers: Option<Vec<ControllerKind>>,
     /// Ending within this geodesic distance of the goal is a success, metres (the forward
     /// step: the radius the rule-based controllers aim for and the policy was trained with).
     #[arg(long, default_value_t = 0.25, value_parser = crate::cmd::numeric::positive)]
@@ -83,7 +79,16 @@ pub fn run(a: Args) -> Result<()> {
         ..Default::default()
     };
     let goals = point_goals(&lib, &scenes, a.limit, &cfg, a.seed)?;
-    let mut kinds = a.controllers.clone();
+    let mut kinds = match (&a.controllers, a.json) {
+        (Some(k), _) => k.clone(),
+        (None, true) => vec![a.controller],
+        (None, false) => vec![
+            ControllerKind::Tryout,
+            ControllerKind::Slide,
+            ControllerKind::Map,
+            ControllerKind::Ddppo,
+        ],
+    };
     if !kinds.contains(&a.controller) {
         kinds.push(a.controller);
     }
