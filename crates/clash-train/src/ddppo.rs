@@ -85,7 +85,7 @@ impl Default for DdppoTrainConfig {
         Self {
             envs: 32,
             rollout_steps: 32,
-            updates: 1500,
+            updates: 1200,
             ppo_epochs: 2,
             minibatches: 2,
             lr: 1e-3,
