@@ -3,8 +3,8 @@
 
 use crate::measures::EpisodeTrace;
 use clash_core::{
-    require_oracle, Action, ActionConfig, CoreError, Environment, Episode, GeodesicOracle,
-    Observation, Pose, StepOutcome, Vec3,
+    require_oracle, Action, ActionConfig, CoreError, DepthImage, Environment, Episode,
+    GeodesicOracle, Observation, Pose, StepOutcome, Vec3,
 };
 
 /// Wraps an environment for one episode.
@@ -99,10 +99,74 @@ impl Environment for Recorder<'_> {
     fn observe_parts(&mut self, panorama: bool, lidar: bool) -> Result<Observation, CoreError> {
         self.inner.observe_parts(panorama, lidar)
     }
+    // Delegated, not left to the trait's default: that one renders a whole panorama.
+    fn front_depth(&mut self, size_px: usize) -> Result<DepthImage, CoreError> {
+        self.inner.front_depth(size_px)
+    }
     fn action_config(&self) -> ActionConfig {
         self.inner.action_config()
     }
     fn oracle(&mut self) -> Option<&mut dyn GeodesicOracle> {
         self.inner.oracle()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An environment whose panorama is an error: only its own front view may be used.
+    struct FrontOnly;
+    impl Environment for FrontOnly {
+        fn reset(&mut self, _e: &Episode) -> Result<(), CoreError> {
+            Ok(())
+        }
+        fn step(&mut self, _a: Action) -> Result<StepOutcome, CoreError> {
+            Ok(StepOutcome {
+                pose: self.pose(),
+                collided: false,
+            })
+        }
+        fn pose(&self) -> Pose {
+            Pose::new(Vec3::ZERO, 0.0)
+        }
+        fn observe(&mut self) -> Result<Observation, CoreError> {
+            Err(CoreError::Sensor {
+                sensor: "panorama".into(),
+                reason: "rendered".into(),
+            })
+        }
+        fn front_depth(&mut self, size_px: usize) -> Result<DepthImage, CoreError> {
+            let mut d = DepthImage::new(size_px, size_px);
+            d.data_m.fill(7.0);
+            Ok(d)
+        }
+        fn action_config(&self) -> ActionConfig {
+            ActionConfig::default()
+        }
+    }
+
+    #[test]
+    fn the_front_depth_view_passes_through_without_a_panorama() {
+        let episode = Episode {
+            episode_id: 1,
+            trajectory_id: 1,
+            scene_id: "s".into(),
+            start_position: [0.0; 3],
+            start_rotation: [0.0, 0.0, 0.0, 1.0],
+            info: None,
+            goals: Vec::new(),
+            instruction: clash_core::Instruction {
+                instruction_text: String::new(),
+                instruction_tokens: Vec::new(),
+            },
+            reference_path: None,
+        };
+        let mut env = FrontOnly;
+        let mut r = Recorder::start(&mut env, &episode, 10).expect("start");
+        let d = r
+            .front_depth(8)
+            .expect("the wrapped environment's own front view");
+        assert_eq!((d.width, d.at(3, 3)), (8, 7.0));
     }
 }

@@ -85,8 +85,8 @@ fn train_ddppo_resumes_and_its_checkpoint_drives_eval_pointnav_and_eval() {
     }
     assert_eq!(v["all"].as_array().expect("all").len(), 4);
     // The same goals for every controller, and the chosen one is reported.
-    let t: Value = serde_json::from_str(&ok(pointnav(&["--json", "--controller", "tryout"])))
-        .expect("json");
+    let t: Value =
+        serde_json::from_str(&ok(pointnav(&["--json", "--controller", "tryout"]))).expect("json");
     assert_eq!(t["controller"], "tryout");
     assert_eq!(t["all"].as_array().expect("all").len(), 1);
     assert_eq!(t["goals"], 6);
