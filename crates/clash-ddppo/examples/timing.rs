@@ -1,3 +1,6 @@
+//! Times one PPO minibatch of the policy (64 steps × 8 environments = 512 depth images):
+//! the encoder alone and the whole network with the GRU unrolled, forward and backward.
+//! `cargo run --release -p clash-ddppo --example timing`
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use clash_ddppo::model::{DdppoConfig, DdppoNet, PolicyInput};
