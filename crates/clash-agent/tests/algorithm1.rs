@@ -81,7 +81,10 @@ struct Run {
 
 /// Three episodes (start poses) with the CLASH policy at `tau`.
 fn run(tau: f64, script: Vec<Option<(usize, f64)>>) -> Run {
-    let planner = load_planner(&clash_agent::default_rsmp_checkpoint()).expect("shipped planner");
+    let planner = load_planner(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/rsmp-tiny"),
+    )
+    .expect("shipped planner");
     let reasoner = Arc::new(Scripted {
         script,
         asked: Mutex::new(Vec::new()),

@@ -36,7 +36,10 @@ impl GeodesicOracle for Euclid {
 }
 
 fn planner() -> Arc<clash_rsmp::Planner> {
-    clash_agent::load_planner(&clash_agent::default_rsmp_checkpoint()).expect("shipped planner")
+    clash_agent::load_planner(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/rsmp-tiny"),
+    )
+    .expect("shipped planner")
 }
 
 fn episode_with_goal(goal: Vec3) -> Episode {

@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 #[test]
 fn low_resolution_training_renders_give_the_eval_features() {
-    let dir = clash_agent::default_rsmp_checkpoint();
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/rsmp-tiny");
     let cnn = clash_rsmp::checkpoint::load_module(&dir.join(clash_rsmp::PlannerFiles::CNN), |vb| {
         clash_rsmp::visual::ViewCnn::new(clash_train::rsmp::labels::visual_config(), vb)
     })

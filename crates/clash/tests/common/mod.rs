@@ -6,10 +6,18 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-/// The binary under test, logging warnings only.
+/// The binary under test, logging warnings only, with the source tree's shipped models (the
+/// binary finds them beside itself only when the target folder is inside the tree; a
+/// `CARGO_TARGET_DIR` elsewhere would hide them). A caller's own `CLASH_MODELS_DIR` wins.
 pub fn bin() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_clash"));
     c.env("CLASH_LOG", "warn");
+    if std::env::var_os("CLASH_MODELS_DIR").is_none() {
+        c.env(
+            "CLASH_MODELS_DIR",
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models"),
+        );
+    }
     c
 }
 
