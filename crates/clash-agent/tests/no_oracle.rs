@@ -11,6 +11,9 @@ fn run(kind: AgentKind) -> Result<(), AgentError> {
     let (mut env, episode) = setup(1);
     let mut spec = AgentSpec::new(kind);
     spec.waypoints = WaypointKind::Lidar;
+    // The source tree's shipped planner, wherever the target folder is.
+    spec.checkpoint =
+        Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/rsmp-tiny"));
     // Ask the (simulated, privileged) reasoner at every step.
     spec.rlmr.strategy = clash_ucm::Strategy::RlmrDirect;
     // The agents that read the goal get one; the error must then be about the oracle.
