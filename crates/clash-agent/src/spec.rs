@@ -6,8 +6,9 @@ use crate::{rsmp, ucm, Agent, AgentError, HandcraftedAgent, OracleAgent, RandomA
 use clash_control::ControllerKind;
 use clash_ucm::Strategy;
 use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 
 /// The agents `clash eval --agent` knows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -259,21 +260,35 @@ pub fn default_ddppo_checkpoint() -> PathBuf {
     shipped_model_dir("ddppo-tiny")
 }
 
+/// Models loaded once per process, by canonical folder: `Arc`s shared by every agent
+/// (evaluation builds one agent per worker).
+type ModelCache<T> = OnceLock<Mutex<HashMap<PathBuf, Arc<T>>>>;
+
+/// The model of `dir` from `cache`, loading it with `load` the first time; `what` names the
+/// cache in the error a poisoned lock gives.
+fn load_cached<T>(
+    cache: &'static ModelCache<T>,
+    what: &'static str,
+    dir: &Path,
+    load: impl FnOnce() -> Result<T, AgentError>,
+) -> Result<Arc<T>, AgentError> {
+    let key = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf());
+    let mut map = cache
+        .get_or_init(|| Mutex::new(HashMap::new()))
+        .lock()
+        .map_err(|_| AgentError::poisoned(what))?;
+    if let Some(m) = map.get(&key) {
+        return Ok(m.clone());
+    }
+    let m = Arc::new(load()?);
+    map.insert(key, m.clone());
+    Ok(m)
+}
+
 /// Point-goal policies loaded once per process and shared by every controller.
 pub fn load_ddppo(dir: &Path) -> Result<Arc<clash_ddppo::DdppoPolicy>, AgentError> {
-    use std::collections::HashMap;
-    use std::sync::OnceLock;
-    type Cache = Mutex<HashMap<PathBuf, Arc<clash_ddppo::DdppoPolicy>>>;
-    static CACHE: OnceLock<Cache> = OnceLock::new();
-    let key = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf());
-    let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
-    let mut map = cache
-        .lock()
-        .map_err(|_| AgentError::poisoned("the point-goal policy cache"))?;
-    if let Some(p) = map.get(&key) {
-        return Ok(p.clone());
-    }
-    let p = Arc::new(
+    static CACHE: ModelCache<clash_ddppo::DdppoPolicy> = OnceLock::new();
+    load_cached(&CACHE, "the point-goal policy cache", dir, || {
         clash_ddppo::DdppoPolicy::load(dir).map_err(|e| AgentError::Load {
             what: "point-goal policy (DD-PPO) checkpoint".into(),
             path: dir.to_path_buf(),
@@ -281,10 +296,8 @@ pub fn load_ddppo(dir: &Path) -> Result<Arc<clash_ddppo::DdppoPolicy>, AgentErro
                 "train one with `clash train ddppo`, or pass --controller-checkpoint".into()
             }),
             source: Box::new(e),
-        })?,
-    );
-    map.insert(key, p.clone());
-    Ok(p)
+        })
+    })
 }
 
 /// A controller of `kind`: the rule-based ones built, the learned one loaded from
@@ -307,31 +320,17 @@ pub fn make_controller(
 /// Planners loaded once per process and shared by every agent (evaluation builds one agent
 /// per worker).
 pub fn load_planner(dir: &Path) -> Result<Arc<clash_rsmp::Planner>, AgentError> {
-    use std::collections::HashMap;
-    use std::sync::OnceLock;
-    type Cache = Mutex<HashMap<PathBuf, Arc<clash_rsmp::Planner>>>;
-    static CACHE: OnceLock<Cache> = OnceLock::new();
-    let key = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf());
-    let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
-    let mut map = cache
-        .lock()
-        .map_err(|_| AgentError::poisoned("the planner cache"))?;
-    if let Some(p) = map.get(&key) {
-        return Ok(p.clone());
-    }
-    let p =
-        Arc::new(
-            clash_rsmp::Planner::load(dir).map_err(|e| AgentError::Load {
-                what: "RSMP checkpoint".into(),
-                path: dir.to_path_buf(),
-                hint: missing_shipped_model_hint(dir).unwrap_or_else(|| {
-                    "train one with `clash train rsmp`, or pass --checkpoint".into()
-                }),
-                source: Box::new(e),
-            })?,
-        );
-    map.insert(key, p.clone());
-    Ok(p)
+    static CACHE: ModelCache<clash_rsmp::Planner> = OnceLock::new();
+    load_cached(&CACHE, "the planner cache", dir, || {
+        clash_rsmp::Planner::load(dir).map_err(|e| AgentError::Load {
+            what: "RSMP checkpoint".into(),
+            path: dir.to_path_buf(),
+            hint: missing_shipped_model_hint(dir).unwrap_or_else(|| {
+                "train one with `clash train rsmp`, or pass --checkpoint".into()
+            }),
+            source: Box::new(e),
+        })
+    })
 }
 
 /// Make a waypoint predictor.

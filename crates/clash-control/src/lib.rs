@@ -43,8 +43,9 @@ pub trait Controller: Send {
     ) -> Result<ControlOutcome, CoreError>;
 }
 
-/// Take one action, counting it. `Ok(false)` when the episode is over.
-pub(crate) fn act(
+/// Take one action, counting it (and its collision) in `out`. `Ok(false)` when the episode is
+/// over. For controllers in other crates too (the learned one).
+pub fn act(
     env: &mut dyn Environment,
     a: Action,
     out: &mut ControlOutcome,
@@ -113,7 +114,8 @@ pub(crate) fn face(
     turn_deg(env, err, out)
 }
 
-pub(crate) fn horizontal_distance(a: Vec3, b: Vec3) -> f64 {
+/// Distance between two points on the floor plane (x, z).
+pub fn horizontal_distance(a: Vec3, b: Vec3) -> f64 {
     ((a.x - b.x).powi(2) + (a.z - b.z).powi(2)).sqrt()
 }
 

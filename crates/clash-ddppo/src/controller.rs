@@ -177,24 +177,13 @@ impl Controller for DdppoController {
             if action == Action::Stop {
                 break;
             }
-            match env.step(action) {
-                Ok(o) => {
-                    out.steps += 1;
-                    if o.collided {
-                        out.collisions += 1;
-                    }
-                }
-                Err(CoreError::EpisodeOver) => {
-                    out.episode_over = true;
-                    return Ok(out);
-                }
-                Err(e) => return Err(e),
+            if !clash_control::act(env, action, &mut out)? {
+                return Ok(out);
             }
             prev = a;
         }
-        let p = env.pose().position;
         out.reached =
-            ((p.x - target.x).powi(2) + (p.z - target.z).powi(2)).sqrt() < self.success_radius_m;
+            clash_control::horizontal_distance(env.pose().position, target) < self.success_radius_m;
         Ok(out)
     }
 }

@@ -4,9 +4,9 @@
 //! (`PointNavResNetNet`: visual encoder → fc, point goal as (ρ, cos φ, sin φ) through a
 //! linear embedding, previous action through an embedding, concatenated into the recurrent
 //! state encoder; `CategoricalNet` actor and linear critic on its output). Here: three
-//! stride-2 3×3 convolutions on one depth view, a linear layer to `visual`, a linear point-goal
-//! embedding, a linear embedding of the one-hot previous action (index 4 = none, at the start),
-//! a GRU cell, and the two heads.
+//! convolutions on one depth view, a linear layer to `visual`, a linear point-goal embedding,
+//! a linear embedding of the one-hot previous action (index 4 = none, at the start), a GRU
+//! cell, and the two heads.
 //!
 //! The convolutions have kernel = stride (4, 2, 2: non-overlapping patches, as a ViT's patch
 //! embedding), computed as reshape + matmul on channels-last tensors. candle 0.11's CPU
@@ -238,19 +238,6 @@ impl DdppoNet {
         config.validate().map_err(candle_core::Error::msg)?;
         let [a, b, c] = config.channels;
         let h = config.hidden;
-        // The actor starts near uniform (habitat: orthogonal init, gain 0.01); a fresh
-        // network's STOP bias is set by `set_initial_stop_bias`.
-        let aw = vb.pp("actor").get_with_hints(
-            (ACTIONS, h),
-            "weight",
-            candle_nn::Init::Randn {
-                mean: 0.0,
-                stdev: 0.01,
-            },
-        )?;
-        let ab = vb
-            .pp("actor")
-            .get_with_hints(ACTIONS, "bias", candle_nn::Init::Const(0.0))?;
         Ok(Self {
             config,
             c1: PatchConv::new(1, a, 4, vb.pp("c1"))?,
@@ -260,7 +247,9 @@ impl DdppoNet {
             goal_fc: linear(3, config.goal_embed, vb.pp("goal_fc"))?,
             action_fc: linear(ACTIONS + 1, config.action_embed, vb.pp("action_fc"))?,
             gru: GruCell::new(config.core_input(), h, vb.pp("gru"))?,
-            actor: Linear::new(aw, Some(ab)),
+            // A fresh network's values come from `initialise` (the actor near uniform, STOP
+            // lowered); candle's initialisers here only give the shapes.
+            actor: linear(h, ACTIONS, vb.pp("actor"))?,
             critic: linear(h, 1, vb.pp("critic"))?,
         })
     }

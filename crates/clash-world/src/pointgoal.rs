@@ -26,7 +26,7 @@ pub struct PointGoalSampling {
     /// Goals whose geodesic exceeds this multiple of the straight-line distance are redrawn
     /// (a waypoint the map offers is seen from the node; long detours are not waypoints).
     pub max_geodesic_ratio: f64,
-    /// Goals tried per start before a new start is drawn.
+    /// Starts tried around one goal before a new goal is drawn.
     pub tries_per_start: usize,
 }
 

@@ -82,7 +82,15 @@ pub fn run(c: Command) -> Result<()> {
     }
 }
 
-fn world(seconds: f64) -> Result<()> {
+/// The benchmarks' house (seed 7) and a navigable start in its first room.
+pub(crate) struct BenchScene {
+    pub lib: Arc<SceneLibrary>,
+    pub name: String,
+    pub world: Arc<clash_world::World>,
+    pub start: Pose,
+}
+
+pub(crate) fn bench_scene() -> Result<BenchScene> {
     let scene = generate_house("bench-000", 7, &HouseConfig::default());
     let name = scene.name.clone();
     let lib = Arc::new(SceneLibrary::from_scenes(vec![scene], Default::default()));
@@ -92,7 +100,22 @@ fn world(seconds: f64) -> Result<()> {
         clash_world::geodesic::nearest_free_cell(&world.nav, glam::DVec2::new(c[0], c[1]), 5.0)
             .context("no navigable point")?;
     let p = world.nav.grid.centre(i, j);
-    let start = Pose::new(Vec3::new(p.x, 0.0, p.y), 0.0);
+    Ok(BenchScene {
+        lib,
+        name,
+        world,
+        start: Pose::new(Vec3::new(p.x, 0.0, p.y), 0.0),
+    })
+}
+
+fn world(seconds: f64) -> Result<()> {
+    let BenchScene {
+        lib,
+        name,
+        world,
+        start,
+    } = bench_scene()?;
+    let c = world.scene.rooms[0].rect.center();
     let mut rows: Vec<(String, f64, usize)> = Vec::new();
 
     let mut env = WorldEnv::new(

@@ -7,29 +7,21 @@
 use super::bench_rsmp::time_ms;
 use anyhow::{Context, Result};
 use candle_core::{DType, Device, Tensor};
-use clash_core::{Action, ActionConfig, Environment, Pose, SensorConfig, Vec3};
+use clash_core::{Action, ActionConfig, Environment, SensorConfig, Vec3};
 use clash_ddppo::controller::{point_goal, push_normalised_depth};
 use clash_ddppo::model::{PolicyInput, NO_ACTION};
-use clash_world::house::{generate_house, HouseConfig};
-use clash_world::{SceneLibrary, WorldEnv};
+use clash_world::WorldEnv;
 use std::path::PathBuf;
-use std::sync::Arc;
 
 pub fn run(iters: usize, checkpoint: Option<PathBuf>, json: bool) -> Result<()> {
     let dir = checkpoint.unwrap_or_else(clash_agent::default_ddppo_checkpoint);
     let policy = clash_agent::load_ddppo(&dir)?;
     let cfg = policy.net.config;
-    let scene = generate_house("bench-000", 7, &HouseConfig::default());
-    let name = scene.name.clone();
-    let lib = Arc::new(SceneLibrary::from_scenes(vec![scene], Default::default()));
-    let world = lib.get(&name)?;
-    let c = world.scene.rooms[0].rect.center();
-    let (i, j) =
-        clash_world::geodesic::nearest_free_cell(&world.nav, glam::DVec2::new(c[0], c[1]), 5.0)
-            .context("no navigable point")?;
-    let p = world.nav.grid.centre(i, j);
-    let start = Pose::new(Vec3::new(p.x, 0.0, p.y), 0.0);
-    let goal = Vec3::new(p.x + 1.0, 0.0, p.y + 1.0);
+    let super::bench::BenchScene {
+        lib, name, start, ..
+    } = super::bench::bench_scene()?;
+    let p = start.position;
+    let goal = Vec3::new(p.x + 1.0, 0.0, p.z + 1.0);
     let one = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
