@@ -17,7 +17,7 @@
 
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::VarBuilder;
-use clash_nn::{linear, Linear};
+use clash_nn::{linear, Linear, PatchConv};
 use serde::{Deserialize, Serialize};
 
 /// Index of "no previous action" in the one-hot previous-action input.
@@ -137,34 +137,6 @@ impl PolicyInput {
             goal: Tensor::from_vec(goal, (b, 3), dev)?,
             prev_action: Tensor::from_vec(onehot, (b, ACTIONS + 1), dev)?,
         })
-    }
-}
-
-/// A convolution whose kernel equals its stride (no overlap, no padding) on a channels-last
-/// input `[N, H, W, C]`: each `k × k × C` patch through one linear layer, then ReLU.
-#[derive(Debug, Clone)]
-pub struct PatchConv {
-    lin: Linear,
-    k: usize,
-}
-
-impl PatchConv {
-    pub fn new(c_in: usize, c_out: usize, k: usize, vb: VarBuilder) -> candle_core::Result<Self> {
-        Ok(Self {
-            lin: linear(k * k * c_in, c_out, vb)?,
-            k,
-        })
-    }
-    pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let (n, h, w, c) = x.dims4()?;
-        let k = self.k;
-        let (ho, wo) = (h / k, w / k);
-        let patches = x
-            .reshape((n, ho, k, wo, k * c))?
-            .transpose(2, 3)?
-            .contiguous()?
-            .reshape((n * ho * wo, k * k * c))?;
-        self.lin.forward(&patches)?.relu()?.reshape((n, ho, wo, ()))
     }
 }
 

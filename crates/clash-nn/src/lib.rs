@@ -215,3 +215,34 @@ mod tests {
         Ok(())
     }
 }
+
+/// A convolution whose kernel equals its stride (no overlap, no padding) on a channels-last
+/// input `[N, H, W, C]`: each `k × k × C` patch through one linear layer, then ReLU. All of
+/// it is one reshape and one matmul, so it trains at gemm speed where candle 0.11's CPU
+/// `conv2d` backward ran a dot product per output element (the DD-PPO policy's and the
+/// planner's view CNN's layers).
+#[derive(Debug, Clone)]
+pub struct PatchConv {
+    lin: Linear,
+    k: usize,
+}
+
+impl PatchConv {
+    pub fn new(c_in: usize, c_out: usize, k: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            lin: linear(k * k * c_in, c_out, vb)?,
+            k,
+        })
+    }
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (n, h, w, c) = x.dims4()?;
+        let k = self.k;
+        let (ho, wo) = (h / k, w / k);
+        let patches = x
+            .reshape((n, ho, k, wo, k * c))?
+            .transpose(2, 3)?
+            .contiguous()?
+            .reshape((n * ho * wo, k * k * c))?;
+        self.lin.forward(&patches)?.relu()?.reshape((n, ho, wo, ()))
+    }
+}

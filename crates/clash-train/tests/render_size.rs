@@ -1,5 +1,5 @@
 //! Training renders its panoramas at a lower resolution than evaluation (the view CNN reads
-//! 32×32 area averages): the planner's view features must stay close to the ones the eval's
+//! small area averages): the planner's view features must stay close to the ones the eval's
 //! full-size renders give.
 
 use clash_core::{ActionConfig, Environment, Episode, Instruction, SensorConfig};
@@ -10,8 +10,11 @@ use std::sync::Arc;
 #[test]
 fn low_resolution_training_renders_give_the_eval_features() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/rsmp-tiny");
+    let visual = clash_rsmp::checkpoint::read_config(&dir)
+        .expect("shipped planner config")
+        .visual;
     let cnn = clash_rsmp::checkpoint::load_module(&dir.join(clash_rsmp::PlannerFiles::CNN), |vb| {
-        clash_rsmp::visual::ViewCnn::new(clash_train::rsmp::labels::visual_config(), vb)
+        clash_rsmp::visual::ViewCnn::new(visual, vb)
     })
     .expect("shipped view CNN");
     let scene =

@@ -6,7 +6,7 @@ use std::process::Output;
 use std::sync::OnceLock;
 
 mod common;
-use common::{bin, generate, ok};
+use common::{bin, copy_dir, generate, ok};
 
 const SMALL: &str = r#"{
   "scene_sets": [["train", 4], ["val_unseen", 2], ["test", 1]],
@@ -1269,4 +1269,71 @@ fn clash_agent_against_a_real_llama_cpp_server() {
     assert_eq!(s4["episodes"], 2);
     let t = &s4["agent_totals"];
     assert_eq!(t["fallback_transport"], t["rlmr_requests"], "{t}");
+}
+
+/// The view CNN stage alone (`--cnn-only`, text encoder copied from the shipped planner so no
+/// download is needed): it reports held-out room and object scores, writes a CNN that loads
+/// as the recipe asked for, and stops before DAgger; renders smaller than the CNN's input
+/// are refused before anything is rendered.
+#[test]
+fn train_rsmp_cnn_only_reports_the_view_cnn_and_stops() {
+    let f = fixture();
+    let out = f.root.join("cnn-only");
+    copy_dir(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/rsmp-tiny/text"),
+        &out.join("text"),
+    );
+    let train_cnn = |extra: &[&str]| {
+        bin()
+            .args(["train", "rsmp", "--cnn-only", "--view-cnn", "patch64"])
+            .args(extra)
+            .arg("--data")
+            .arg(&f.data)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .expect("run")
+    };
+    let bad = train_cnn(&["--render-rgb-px", "48"]);
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        err.contains("render_rgb_px 48 must be at least the view CNN's 64 px"),
+        "{err}"
+    );
+    assert!(!out.join("cnn.safetensors").exists());
+
+    let report = ok(train_cnn(&[
+        "--render-rgb-px",
+        "64",
+        "--cnn-panoramas",
+        "12",
+        "--cnn-steps",
+        "3",
+        "--calibration-scenes",
+        "1",
+    ]));
+    assert!(
+        report.contains("val_unseen room accuracy")
+            && report.contains("category+colour recall")
+            && report.contains("at 64 px"),
+        "{report}"
+    );
+    assert!(report.contains("stopping there"), "{report}");
+    assert!(out.join("cnn.safetensors").is_file());
+    assert!(
+        !out.join("rsmp.safetensors").exists() && !out.join("dictionaries.safetensors").exists()
+    );
+    let visual = clash_train::rsmp::labels::ViewCnnRecipe::Patch64.visual();
+    clash_rsmp::checkpoint::load_module(&out.join("cnn.safetensors"), |vb| {
+        clash_rsmp::visual::ViewCnn::new(visual, vb)
+    })
+    .expect("the patch CNN loads at 64 px with the colour labels");
+    // The shipped recipe's CNN has another shape: the file is not that one.
+    assert!(
+        clash_rsmp::checkpoint::load_module(&out.join("cnn.safetensors"), |vb| {
+            clash_rsmp::visual::ViewCnn::new(clash_train::rsmp::labels::visual_config(), vb)
+        })
+        .is_err()
+    );
 }

@@ -10,7 +10,7 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
 use clash_core::{ActionConfig, SensorConfig};
 use clash_rsmp::checkpoint::PlannerFiles;
-use clash_rsmp::visual::{bce_with_logits, downsample_rgb, ViewCnn, VisualConfig, CNN_PX};
+use clash_rsmp::visual::{bce_with_logits, downsample_rgb, ViewCnn, VisualConfig};
 use clash_world::{SceneLibrary, WorldEnv};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -27,14 +27,13 @@ pub type ViewsForDicts = (Vec<f32>, Vec<usize>);
 /// Render `n` random panoramas of `names` with their labels.
 fn render(
     lib: &Arc<SceneLibrary>,
-    visual: VisualConfig,
+    (sensors, visual): (SensorConfig, VisualConfig),
     names: &[String],
     n: usize,
     seed: u64,
     what: &str,
     progress: &dyn Progress,
 ) -> Result<Vec<ViewRow>, TrainError> {
-    let sensors = SensorConfig::default();
     progress.begin(what, n);
     let out: Vec<Result<Vec<ViewRow>, TrainError>> = (0..n)
         .into_par_iter()
@@ -61,10 +60,16 @@ fn render(
                         scene: name.clone(),
                     });
                 };
-                let (room, cats) =
-                    view_labels(&world.scene, &pose, v.heading_rad, sensors.hfov_deg, d);
+                let (room, cats) = view_labels(
+                    &world.scene,
+                    &pose,
+                    v.heading_rad,
+                    sensors.hfov_deg,
+                    d,
+                    visual.categories,
+                );
                 rows.push((
-                    downsample_rgb(rgb)?,
+                    downsample_rgb(rgb, visual.input_px)?,
                     cats,
                     room,
                     depth[i * g2..(i + 1) * g2].to_vec(),
@@ -83,6 +88,38 @@ fn render(
         .collect())
 }
 
+/// Recall and precision of the present labels among `labels`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Detection {
+    pub recall: f64,
+    pub precision: f64,
+}
+
+/// Micro-averaged recall and precision of the 1s of `truth` over the columns `labels`
+/// (0 when there is nothing to count).
+pub fn detection_scores(
+    pred: &[Vec<f32>],
+    truth: &[Vec<f32>],
+    labels: std::ops::Range<usize>,
+) -> Detection {
+    let (mut tp, mut fp, mut fneg) = (0usize, 0usize, 0usize);
+    for (p, t) in pred.iter().zip(truth) {
+        for k in labels.clone() {
+            match (p.get(k) > Some(&0.5), t.get(k) > Some(&0.5)) {
+                (true, true) => tp += 1,
+                (true, false) => fp += 1,
+                (false, true) => fneg += 1,
+                (false, false) => {}
+            }
+        }
+    }
+    let ratio = |a: usize, b: usize| if b == 0 { 0.0 } else { a as f64 / b as f64 };
+    Detection {
+        recall: ratio(tp, tp + fneg),
+        precision: ratio(tp, tp + fp),
+    }
+}
+
 /// Train the view CNN, write `OUT/cnn.safetensors`, report its held-out accuracy, and return
 /// it with the raw view features of its training renders (for the visual dictionaries).
 pub fn train_cnn(
@@ -95,9 +132,17 @@ pub fn train_cnn(
 ) -> Result<(ViewCnn, ViewsForDicts), TrainError> {
     let scenes = scene_names(data, "train-")?;
     let val_scenes = scene_names(data, "val_unseen-")?;
+    // The patch CNN learns from the training rollouts' renders (what it sees there); the
+    // shipped recipe rendered at the eval's size.
+    let sensors = if cfg.view_cnn.renders_like_training() {
+        super::training_sensors(cfg)
+    } else {
+        SensorConfig::default()
+    };
+    let t_render = std::time::Instant::now();
     let train_rows = render(
         lib,
-        visual,
+        (sensors, visual),
         &scenes,
         cfg.cnn_panoramas,
         cfg.seed,
@@ -106,7 +151,7 @@ pub fn train_cnn(
     )?;
     let val_rows = render(
         lib,
-        visual,
+        (sensors, visual),
         &val_scenes,
         (cfg.cnn_panoramas / 10).max(20),
         cfg.seed ^ 0xBEEF,
@@ -132,11 +177,13 @@ pub fn train_cnn(
         let c: Vec<f32> = rows.iter().flat_map(|r| r.1.iter().copied()).collect();
         let room: Vec<u32> = rows.iter().map(|r| r.2 as u32).collect();
         Ok((
-            Tensor::from_vec(x, (n, 3, CNN_PX, CNN_PX), &dev)?,
+            Tensor::from_vec(x, (n, 3, visual.input_px, visual.input_px), &dev)?,
             Tensor::from_vec(c, (n, ncat), &dev)?,
             Tensor::from_vec(room, n, &dev)?,
         ))
     };
+    let render_s = t_render.elapsed().as_secs_f64();
+    let t_train = std::time::Instant::now();
     progress.begin("view cnn", cfg.cnn_steps);
     let mut ema: Option<f32> = None;
     for step in 0..cfg.cnn_steps {
@@ -146,8 +193,8 @@ pub fn train_cnn(
         let (x, c, room) = tensors(&rows)?;
         let f = cnn.forward(&x)?;
         let (rl, cl) = cnn.heads(&f)?;
-        let loss =
-            (candle_nn::loss::cross_entropy(&rl, &room)? + (bce_with_logits(&cl, &c)? * 4.0)?)?;
+        let loss = (candle_nn::loss::cross_entropy(&rl, &room)?
+            + (bce_with_logits(&cl, &c)? * cfg.view_cnn.object_loss_scale())?)?;
         opt.backward_step(&loss)?;
         let l = loss.to_scalar::<f32>()?;
         let e = ema.map_or(l, |e| 0.98 * e + 0.02 * l);
@@ -177,20 +224,18 @@ pub fn train_cnn(
         .map(|c| c.0)
         .unwrap_or(0) as u32;
     let base = truth.iter().filter(|&&t| t == major).count() as f64 / truth.len().max(1) as f64;
-    let cat_pred = cl.ge(0.0)?.to_dtype(DType::F32)?;
-    let cat_acc = cat_pred
-        .eq(&c)?
-        .to_dtype(DType::F32)?
-        .mean_all()?
-        .to_scalar::<f32>()?;
-    let cat_base = c
-        .eq(0.0)?
-        .to_dtype(DType::F32)?
-        .mean_all()?
-        .to_scalar::<f32>()?;
+    let pred = cl.ge(0.0)?.to_dtype(DType::F32)?.to_vec2::<f32>()?;
+    let truth = c.to_vec2::<f32>()?;
+    let ncat = clash_world::scene::Category::ALL.len();
+    let cats = detection_scores(&pred, &truth, 0..ncat);
+    let pairs = detection_scores(&pred, &truth, ncat..visual.categories);
     progress.report(&format!(
-        "view cnn: {} train views; val_unseen room accuracy {acc:.3} (majority class {base:.3}), category accuracy {cat_acc:.3} (all-absent {cat_base:.3})",
-        train_rows.len()
+        "view cnn: {} train views at {} px rendered in {render_s:.0} s, {} steps of 128 in {:.0} s; val_unseen room accuracy {acc:.3} (majority class {base:.3}); objects in view: category recall {:.3} precision {:.3}, category+colour recall {:.3} precision {:.3}",
+        train_rows.len(),
+        visual.input_px,
+        cfg.cnn_steps,
+        t_train.elapsed().as_secs_f64(),
+        cats.recall, cats.precision, pairs.recall, pairs.precision
     ));
     varmap.save(out.join(PlannerFiles::CNN))?;
     // Raw view features of the training renders, for the visual dictionaries.
@@ -207,4 +252,22 @@ pub fn train_cnn(
         }
     }
     Ok((cnn, (feats, rooms)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn detection_scores_count_present_labels_only() {
+        let truth = vec![vec![1.0, 0.0, 1.0], vec![0.0, 0.0, 1.0]];
+        let pred = vec![vec![1.0, 1.0, 0.0], vec![0.0, 0.0, 1.0]];
+        // Columns 0..3: tp 2 (0 of row 0, 2 of row 1), fp 1, fn 1.
+        let d = detection_scores(&pred, &truth, 0..3);
+        assert_eq!((d.recall, d.precision), (2.0 / 3.0, 2.0 / 3.0));
+        // All-absent predictions recall nothing, however accurate they look.
+        let none = vec![vec![0.0; 3]; 2];
+        assert_eq!(detection_scores(&none, &truth, 0..3).recall, 0.0);
+        assert_eq!(detection_scores(&pred, &truth, 1..2).recall, 0.0);
+    }
 }

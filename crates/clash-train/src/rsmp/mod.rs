@@ -59,6 +59,10 @@ pub struct RsmpTrainConfig {
     /// Panoramas rendered for the view CNN (12 views each).
     pub cnn_panoramas: usize,
     pub cnn_steps: usize,
+    /// How the view CNN is built and trained.
+    pub view_cnn: labels::ViewCnnRecipe,
+    /// Stop after the view CNN (its accuracy report), before dictionaries and DAgger.
+    pub cnn_only: bool,
     /// Train episodes rolled out per DAgger round.
     pub episodes_per_round: usize,
     /// DAgger rounds (round 0 is the teacher alone).
@@ -90,8 +94,8 @@ pub struct RsmpTrainConfig {
     /// The local branch (off: the ablation).
     pub local_branch: bool,
     pub seed: u64,
-    /// Side of the RGB views rendered for training rollouts (the view CNN reads 32×32 area
-    /// averages; evaluation renders 224): 4× fewer rays per pixel of the CNN's input, with
+    /// Side of the RGB views rendered for training rollouts (and the patch64 CNN's renders;
+    /// the view CNN reads 32² or 64² area averages; evaluation renders 224): 4× fewer rays per pixel of the CNN's input, with
     /// features within a few per cent of the full-size ones (`tests/render_size.rs`).
     pub render_rgb_px: usize,
     /// Side of the depth views rendered for training rollouts (pooled to a 4×4 grid).
@@ -120,6 +124,8 @@ impl RsmpTrainConfig {
         vocab_from: Vec::new(),
         cnn_panoramas: 1500,
         cnn_steps: 800,
+        view_cnn: labels::ViewCnnRecipe::Conv32,
+        cnn_only: false,
         episodes_per_round: 400,
         rounds: 4,
         steps_per_round: 950,
@@ -154,6 +160,9 @@ impl RsmpTrainConfig {
             " --render-rgb-px {} --render-depth-px {}",
             self.render_rgb_px, self.render_depth_px
         ));
+        if self.view_cnn != labels::ViewCnnRecipe::default() {
+            s.push_str(" --view-cnn patch64");
+        }
         for v in &self.vocab_from {
             s.push_str(&format!(" --vocab-from {}", v.display()));
         }
@@ -178,10 +187,11 @@ impl RsmpTrainConfig {
                 "sample_ratio and teacher_weight must lie in [0, 1]".into(),
             ));
         }
-        if self.render_rgb_px < clash_rsmp::visual::CNN_PX || self.render_depth_px < 4 {
+        let cnn_px = self.view_cnn.visual().input_px;
+        if self.render_rgb_px < cnn_px || self.render_depth_px < 4 {
             return Err(TrainError::Setting(format!(
-                "render_rgb_px must be at least the CNN's {} px and render_depth_px at least 4",
-                clash_rsmp::visual::CNN_PX
+                "render_rgb_px {} must be at least the view CNN's {cnn_px} px and render_depth_px at least 4",
+                self.render_rgb_px
             )));
         }
         let pos = |v: f64| v.is_finite() && v > 0.0;
@@ -300,14 +310,27 @@ pub fn train_rsmp(
 
     // 2. View CNN (+ a sample of view features for the dictionaries, which need the trained
     // CNN).
-    let visual = labels::visual_config();
     let cnn_path = out.join(PlannerFiles::CNN);
-    let (cnn, views_for_dicts) = if cnn_path.is_file() && out.join(PlannerFiles::DICTS).is_file() {
+    let reuse_cnn = cnn_path.is_file() && out.join(PlannerFiles::DICTS).is_file();
+    // A CNN already in the folder (resume, or one copied in) keeps the head size it was
+    // trained with; its config says which.
+    let visual = match reuse_cnn.then(|| clash_rsmp::checkpoint::read_config(out)) {
+        Some(Ok(existing)) => existing.visual,
+        _ => cfg.view_cnn.visual(),
+    };
+    let (cnn, views_for_dicts) = if reuse_cnn {
         (load_module(&cnn_path, |vb| ViewCnn::new(visual, vb))?, None)
     } else {
         let (cnn, feats) = cnn::train_cnn(cfg, data, out, &lib, visual, progress)?;
         (cnn, Some(feats))
     };
+    if cfg.cnn_only {
+        progress.report(&format!(
+            "view CNN in {}; stopping there (cnn_only)",
+            cnn_path.display()
+        ));
+        return Ok(TrainState::default());
+    }
 
     let mut rcfg = RsmpConfig::tiny(visual.view_dim(), text.hidden());
     if !cfg.causal {

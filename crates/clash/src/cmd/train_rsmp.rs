@@ -30,6 +30,13 @@ pub struct RsmpArgs {
     cnn_panoramas: usize,
     #[arg(long, default_value_t = D.cnn_steps)]
     cnn_steps: usize,
+    /// How the view CNN is built and trained: conv32 (the shipped checkpoint's) or patch64
+    /// (64 px patch convolutions with colour labels; give --render-rgb-px 128).
+    #[arg(long, value_enum, default_value_t = D.view_cnn)]
+    view_cnn: clash_train::rsmp::labels::ViewCnnRecipe,
+    /// Train and report the view CNN, then stop (no dictionaries, no DAgger).
+    #[arg(long)]
+    cnn_only: bool,
     /// Train episodes rolled out per DAgger round.
     #[arg(long, default_value_t = D.episodes_per_round)]
     episodes_per_round: usize,
@@ -70,8 +77,8 @@ pub struct RsmpArgs {
     eval_every: usize,
     #[arg(long, default_value_t = D.checkpoint_every)]
     checkpoint_every: usize,
-    /// Side of the RGB views of training rollouts (evaluation renders 224; the view CNN reads
-    /// 32×32 area averages).
+    /// Side of the RGB views of training rollouts and of the patch64 CNN's renders
+    /// (evaluation renders 224; the view CNN reads 32×32 or 64×64 area averages).
     #[arg(long, default_value_t = D.render_rgb_px)]
     render_rgb_px: usize,
     /// Side of the depth views of training rollouts.
@@ -94,6 +101,8 @@ impl RsmpArgs {
             vocab_from: self.vocab_from.clone(),
             cnn_panoramas: self.cnn_panoramas,
             cnn_steps: self.cnn_steps,
+            view_cnn: self.view_cnn,
+            cnn_only: self.cnn_only,
             episodes_per_round: self.episodes_per_round,
             rounds: self.rounds,
             steps_per_round: self.steps_per_round,
