@@ -1,9 +1,10 @@
 //! The visual encoder of the built-in default (paper Sec. RSMP b, `F_V`): a small CNN over
 //! each view's RGB, area-averaged to `input_px`² (32 for the shipped checkpoint, which leaves
-//! a lamp across the room two pixels wide; 64 for the patch CNN), trained on the built-in world's renders with the
-//! labels the world gives for free — the room type seen at the view's centre and the object
-//! categories in view (computed by `clash-train`, which knows the world; this crate does not). Its 64-d output plus the view's depth pooled to 4×4 is the raw view
-//! feature RSMP reads. For real data a CLIP-class encoder (user-supplied weights) or
+//! a lamp across the room two pixels wide; 64 for the patch CNN), trained on the built-in
+//! world's renders with the labels the world gives for free — the room type seen at the
+//! view's centre and the object categories in view (computed by `clash-train`, which knows
+//! the world; this crate does not). Its 64-d output plus the view's depth pooled to 4×4 is the
+//! raw view feature RSMP reads. For real data a CLIP-class encoder (user-supplied weights) or
 //! precomputed feature files take its place through the same `view_dim`-wide features.
 
 use crate::RsmpError;

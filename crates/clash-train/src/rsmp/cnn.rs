@@ -27,7 +27,7 @@ pub type ViewsForDicts = (Vec<f32>, Vec<usize>);
 /// Render `n` random panoramas of `names` with their labels.
 fn render(
     lib: &Arc<SceneLibrary>,
-    (sensors, visual): (SensorConfig, VisualConfig),
+    (sensors, visual, colours): (SensorConfig, VisualConfig, bool),
     names: &[String],
     n: usize,
     seed: u64,
@@ -66,7 +66,7 @@ fn render(
                     v.heading_rad,
                     sensors.hfov_deg,
                     d,
-                    visual.categories,
+                    colours,
                 );
                 rows.push((
                     downsample_rgb(rgb, visual.input_px)?,
@@ -142,7 +142,7 @@ pub fn train_cnn(
     let t_render = std::time::Instant::now();
     let train_rows = render(
         lib,
-        (sensors, visual),
+        (sensors, visual, cfg.view_cnn.colour_labels()),
         &scenes,
         cfg.cnn_panoramas,
         cfg.seed,
@@ -151,7 +151,7 @@ pub fn train_cnn(
     )?;
     let val_rows = render(
         lib,
-        (sensors, visual),
+        (sensors, visual, cfg.view_cnn.colour_labels()),
         &val_scenes,
         (cfg.cnn_panoramas / 10).max(20),
         cfg.seed ^ 0xBEEF,

@@ -28,8 +28,8 @@ pub enum ViewCnnRecipe {
     Conv32,
     /// Patch convolutions on 64×64 (`--render-rgb-px` ≥ 64, 128 for an even 2× average),
     /// category and (category, colour) labels, the object loss a sum over categories, renders
-    /// as the training rollouts render them: room accuracy 0.96 against 0.63, trained in a
-    /// third of the time (docs/rsmp.md).
+    /// as the training rollouts render them: room accuracy 0.96 against 0.63, its CNN stage
+    /// 6 min against ~15 on the same panoramas (docs/rsmp.md).
     Patch64,
 }
 
@@ -56,6 +56,11 @@ impl ViewCnnRecipe {
         }
     }
 
+    /// Whether the object head also has the (category, colour) outputs.
+    pub fn colour_labels(self) -> bool {
+        matches!(self, ViewCnnRecipe::Patch64)
+    }
+
     /// Whether the CNN learns from the training rollouts' renders (else the eval's).
     pub fn renders_like_training(self) -> bool {
         matches!(self, ViewCnnRecipe::Patch64)
@@ -77,19 +82,18 @@ fn colour_label(category: usize, color: NamedColor) -> usize {
 }
 
 /// Free labels of one rendered view: the room class at the point the view's centre ray hits
-/// (pulled back 0.1 m so it stays on the near side of the wall), and `outputs` object labels:
-/// the categories whose centre lies within the horizontal field of view, closer than 6 m and
-/// not behind what the centre row's depth shows at that column, and, when `outputs` is
-/// [`OBJECT_LABELS`], each such object's (category, colour) too.
+/// (pulled back 0.1 m so it stays on the near side of the wall), and the object labels: the
+/// categories whose centre lies within the horizontal field of view, closer than 6 m and not
+/// behind what the centre row's depth shows at that column, and with `colours` each such
+/// object's (category, colour) too ([`OBJECT_LABELS`] outputs, else one per category).
 pub fn view_labels(
     scene: &Scene,
     pose: &Pose,
     view_heading_rad: f64,
     hfov_deg: f64,
     depth: &clash_core::DepthImage,
-    outputs: usize,
+    colours: bool,
 ) -> (usize, Vec<f32>) {
-    let colours = outputs == OBJECT_LABELS;
     let row = depth.height / 2;
     let center = depth.at(depth.width / 2, row) as f64;
     let dir = clash_core::geometry::forward_from_heading(view_heading_rad);
@@ -108,7 +112,14 @@ pub fn view_labels(
                 .unwrap_or(8)
         })
         .unwrap_or(8);
-    let mut cats = vec![0f32; outputs.max(Category::ALL.len())];
+    let mut cats = vec![
+        0f32;
+        if colours {
+            OBJECT_LABELS
+        } else {
+            Category::ALL.len()
+        }
+    ];
     let half = (hfov_deg / 2.0).to_radians();
     for o in &scene.objects {
         let c = o.center();

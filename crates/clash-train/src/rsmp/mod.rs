@@ -94,9 +94,10 @@ pub struct RsmpTrainConfig {
     /// The local branch (off: the ablation).
     pub local_branch: bool,
     pub seed: u64,
-    /// Side of the RGB views rendered for training rollouts (and the patch64 CNN's renders;
-    /// the view CNN reads 32² or 64² area averages; evaluation renders 224): 4× fewer rays per pixel of the CNN's input, with
-    /// features within a few per cent of the full-size ones (`tests/render_size.rs`).
+    /// Side of the RGB views rendered for training rollouts and for the patch64 CNN's
+    /// renders (the view CNN reads 32² or 64² area averages; evaluation renders 224): far
+    /// fewer rays, with features within a few per cent of the full-size ones
+    /// (`tests/render_size.rs`).
     pub render_rgb_px: usize,
     /// Side of the depth views rendered for training rollouts (pooled to a 4×4 grid).
     pub render_depth_px: usize,
@@ -160,8 +161,9 @@ impl RsmpTrainConfig {
             " --render-rgb-px {} --render-depth-px {}",
             self.render_rgb_px, self.render_depth_px
         ));
-        if self.view_cnn != labels::ViewCnnRecipe::default() {
-            s.push_str(" --view-cnn patch64");
+        match self.view_cnn {
+            labels::ViewCnnRecipe::Conv32 => {}
+            labels::ViewCnnRecipe::Patch64 => s.push_str(" --view-cnn patch64"),
         }
         for v in &self.vocab_from {
             s.push_str(&format!(" --vocab-from {}", v.display()));
@@ -312,11 +314,12 @@ pub fn train_rsmp(
     // CNN).
     let cnn_path = out.join(PlannerFiles::CNN);
     let reuse_cnn = cnn_path.is_file() && out.join(PlannerFiles::DICTS).is_file();
-    // A CNN already in the folder (resume, or one copied in) keeps the head size it was
-    // trained with; its config says which.
-    let visual = match reuse_cnn.then(|| clash_rsmp::checkpoint::read_config(out)) {
-        Some(Ok(existing)) => existing.visual,
-        _ => cfg.view_cnn.visual(),
+    // A CNN already in the folder keeps the sizes it was trained with: a resumed run's
+    // config says which; a CNN copied in without a config is taken as the recipe's.
+    let visual = if reuse_cnn && out.join(PlannerFiles::CONFIG).is_file() {
+        clash_rsmp::checkpoint::read_config(out)?.visual
+    } else {
+        cfg.view_cnn.visual()
     };
     let (cnn, views_for_dicts) = if reuse_cnn {
         (load_module(&cnn_path, |vb| ViewCnn::new(visual, vb))?, None)
