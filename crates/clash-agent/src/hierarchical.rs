@@ -193,6 +193,12 @@ pub struct HierarchicalStats {
     pub controller_failures: usize,
 }
 
+/// Sees every decision as it is made (a robot bridge publishes the map and the candidates
+/// for the operator and records the decisions; nothing it does changes the episode).
+pub trait DecisionObserver: Send {
+    fn decided(&mut self, input: &DecisionInput, decision: &Decision);
+}
+
 /// The hierarchical agent.
 pub struct HierarchicalAgent {
     pub label: String,
@@ -202,6 +208,7 @@ pub struct HierarchicalAgent {
     pub config: HierarchicalConfig,
     pub last_map: Option<TopoMap>,
     pub stats: HierarchicalStats,
+    pub observer: Option<Box<dyn DecisionObserver>>,
 }
 
 impl HierarchicalAgent {
@@ -219,7 +226,14 @@ impl HierarchicalAgent {
             config: HierarchicalConfig::default(),
             last_map: None,
             stats: HierarchicalStats::default(),
+            observer: None,
         }
+    }
+
+    /// The same agent with `observer` told of every decision.
+    pub fn with_observer(mut self, observer: Box<dyn DecisionObserver>) -> Self {
+        self.observer = Some(observer);
+        self
     }
 
     /// Walk along visited nodes `path` (the first is where we are). `Ok(false)` if the episode ended.
@@ -322,6 +336,9 @@ impl crate::Agent for HierarchicalAgent {
             }
             let decision = self.policy.decide(&input, env.oracle())?;
             self.stats.decisions += 1;
+            if let Some(o) = self.observer.as_mut() {
+                o.decided(&input, &decision);
+            }
             map.set_stop_score(&cur, decision.stop_score);
             let ghost = match decision.choice {
                 Choice::Stop => break,

@@ -15,6 +15,7 @@ pub use baselines::{HandcraftedAgent, OracleAgent, RandomAgent};
 pub use clash_core::{act, is_episode_over, Agent, AgentError};
 pub use spec::{
     default_cwp_checkpoint, default_ddppo_checkpoint, default_rsmp_checkpoint, load_ddppo,
-    load_planner, make_agent, make_controller, make_predictor, missing_shipped_model_hint,
-    shipped_model_candidates, shipped_model_dir, AgentKind, AgentSpec, RlmrSpec, WaypointKind,
+    load_planner, make_agent, make_controller, make_planner_agent, make_predictor,
+    missing_shipped_model_hint, shipped_model_candidates, shipped_model_dir, AgentKind, AgentSpec,
+    RlmrSpec, WaypointKind,
 };

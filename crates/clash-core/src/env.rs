@@ -1,6 +1,8 @@
 //! The seam between agents and worlds, and the privileged queries some worlds can answer.
 
-use crate::{Action, ActionConfig, CoreError, DepthImage, Episode, Observation, Pose, Vec3};
+use crate::{
+    Action, ActionConfig, CoreError, DepthImage, Episode, Observation, Pose, RgbImage, Vec3,
+};
 
 /// What one low-level action did.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -59,6 +61,17 @@ pub trait Environment {
                 reason: "the panorama has no depth image in view 0".into(),
             })?;
         Ok(resample_depth(depth, size_px))
+    }
+    /// An equirectangular RGB panorama `width × height` at the camera (centre column = the
+    /// agent's heading, left half = its left, rows +90° to −90° elevation), as a panoramic
+    /// camera (the paper's robot carries an Insta360) exports it. The default says this
+    /// environment has no such camera; the built-in world renders one.
+    fn equirect_rgb(&mut self, width: usize, height: usize) -> Result<RgbImage, CoreError> {
+        let _ = (width, height);
+        Err(CoreError::Sensor {
+            sensor: "equirectangular camera".into(),
+            reason: "this environment has none".into(),
+        })
     }
     /// Sizes of the low-level actions.
     fn action_config(&self) -> ActionConfig;

@@ -19,6 +19,7 @@ pub mod episode;
 pub mod error;
 pub mod follower;
 pub mod geometry;
+pub mod lidar_depth;
 pub mod observation;
 
 pub use action::{Action, ActionConfig};

@@ -15,4 +15,7 @@ pub use error::EvalError;
 pub use measures::{dtw, registry, EpisodeTrace, Measure, MeasureInput};
 pub use recorder::Recorder;
 pub use report::{markdown_table, Summary};
-pub use runner::{merge_runs, run_eval, EpisodeRecord, EvalSpec, RunManifest};
+pub use runner::{
+    merge_runs, read_records, record_from_trace, run_eval, write_outputs, EpisodeRecord, EvalSpec,
+    RunManifest, TrajectoryPoint,
+};

@@ -4,7 +4,7 @@
 use crate::measures::EpisodeTrace;
 use clash_core::{
     require_oracle, Action, ActionConfig, CoreError, DepthImage, Environment, Episode,
-    GeodesicOracle, Observation, Pose, StepOutcome, Vec3,
+    GeodesicOracle, Observation, Pose, RgbImage, StepOutcome, Vec3,
 };
 
 /// Wraps an environment for one episode.
@@ -102,6 +102,9 @@ impl Environment for Recorder<'_> {
     // Delegated, not left to the trait's default: that one renders a whole panorama.
     fn front_depth(&mut self, size_px: usize) -> Result<DepthImage, CoreError> {
         self.inner.front_depth(size_px)
+    }
+    fn equirect_rgb(&mut self, width: usize, height: usize) -> Result<RgbImage, CoreError> {
+        self.inner.equirect_rgb(width, height)
     }
     fn action_config(&self) -> ActionConfig {
         self.inner.action_config()

@@ -227,16 +227,38 @@ pub fn run_episode(
         seed_for(manifest.seed, episode.episode_id),
     )?;
     let trace = rec.finish();
+    Ok(record_from_trace(
+        episode,
+        gt,
+        manifest.success_distance,
+        &trace,
+        t0.elapsed().as_secs_f64(),
+        agent.stats(),
+    ))
+}
+
+/// Measure a finished episode's trace into its record: every registered measure, d0 (the
+/// episode's geodesic start distance, else the trace's first distance) and the trajectory.
+/// The runner uses it, and so does anything that records episodes outside it (the ROS
+/// robot-sim, which moves the agent for a remote planner).
+pub fn record_from_trace(
+    episode: &Episode,
+    gt: Option<&GroundTruthPath>,
+    success_distance: f64,
+    trace: &crate::measures::EpisodeTrace,
+    wall_time_s: f64,
+    agent_stats: BTreeMap<String, f64>,
+) -> EpisodeRecord {
     let d0 = episode
         .info
         .as_ref()
         .map(|i| i.geodesic_distance)
         .or_else(|| trace.distances.first().copied());
     let input = MeasureInput {
-        trace: &trace,
+        trace,
         gt_locations: gt.map(|g| g.locations.as_slice()),
         d0,
-        success_distance: manifest.success_distance,
+        success_distance,
     };
     let measures = registry()
         .iter()
@@ -254,7 +276,7 @@ pub fn run_episode(
             stop: k + 1 == n,
         })
         .collect();
-    Ok(EpisodeRecord {
+    EpisodeRecord {
         episode_id: episode.episode_id,
         trajectory_id: episode.trajectory_id,
         scene_id: episode.scene_id.clone(),
@@ -262,9 +284,9 @@ pub fn run_episode(
         d0,
         stopped: trace.stopped,
         trajectory,
-        wall_time_s: t0.elapsed().as_secs_f64(),
-        agent_stats: agent.stats(),
-    })
+        wall_time_s,
+        agent_stats,
+    }
 }
 
 /// Outcome of [`run_eval`].

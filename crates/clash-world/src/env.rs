@@ -244,6 +244,18 @@ impl Environment for WorldEnv {
     }
 
     /// Renders only the front view's depth, at `size_px` (no panorama, no RGB).
+    fn equirect_rgb(
+        &mut self,
+        width: usize,
+        height: usize,
+    ) -> Result<clash_core::RgbImage, CoreError> {
+        let world = self.world()?;
+        let (rgb, _) =
+            world
+                .renderer
+                .render_equirect(self.eye(world), self.pose.heading_rad, width, height);
+        Ok(rgb)
+    }
     fn front_depth(&mut self, size_px: usize) -> Result<DepthImage, CoreError> {
         let world = self.world()?;
         let s = &self.sensors;

@@ -34,6 +34,16 @@ pub struct EvalJob {
     pub max_steps: usize,
     pub seed: u64,
     pub sliding: bool,
+    pub depth: DepthSource,
+}
+
+/// Where the planner's depth input comes from (`--depth`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DepthSource {
+    /// The panorama's depth camera.
+    Camera,
+    /// The LiDAR scan extruded between floor and ceiling (`clash_core::lidar_depth`).
+    Lidar,
 }
 
 /// What one evaluation did.
@@ -97,6 +107,9 @@ impl EvalJob {
         }
         if !self.sliding {
             o.insert("sliding".to_string(), "off".to_string());
+        }
+        if self.depth == DepthSource::Lidar {
+            o.insert("depth".to_string(), "lidar".to_string());
         }
         if a.kind == clash_agent::AgentKind::Clash {
             o.extend(self.reasoner_options.clone());
@@ -274,7 +287,20 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
         indicatif::ProgressBar::hidden()
     };
     let make_env = || -> Result<Box<dyn Environment>, CoreError> {
-        Ok(Box::new(WorldEnv::new(library.clone(), sensors, actions)))
+        let env = WorldEnv::new(library.clone(), sensors, actions);
+        Ok(match job.depth {
+            DepthSource::Camera => Box::new(env),
+            DepthSource::Lidar => Box::new(clash_core::lidar_depth::DepthFromLidar {
+                inner: env,
+                config: clash_core::lidar_depth::ScanDepthConfig {
+                    camera_height_m: sensors.camera_height_m,
+                    hfov_deg: sensors.hfov_deg,
+                    depth_min_m: sensors.depth_min_m,
+                    depth_max_m: sensors.depth_max_m,
+                    ..Default::default()
+                },
+            }),
+        })
     };
     let outcome = run_eval(&spec, &make_env, &|| make_agent(&agent_spec), &|done, _| {
         pb.set_position(done as u64)

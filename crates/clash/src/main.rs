@@ -56,6 +56,12 @@ enum Command {
         #[command(subcommand)]
         command: cmd::study::Command,
     },
+    /// The agent as a ROS 1 node: scan, pose and panorama in, move_base goals out; records
+    /// the run in `clash eval`'s layout.
+    Robot(Box<cmd::robot::RobotArgs>),
+    /// The built-in world as a ROS 1 robot: a split's episodes served over the topics
+    /// `clash robot` reads, with a move_base action server; scores each episode.
+    RobotSim(cmd::robot::SimArgs),
     /// Benchmarks that print a table.
     Bench {
         #[command(subcommand)]
@@ -66,8 +72,9 @@ enum Command {
 fn main() {
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("CLASH_LOG")
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+            tracing_subscriber::EnvFilter::try_from_env("CLASH_LOG").unwrap_or_else(|_| {
+                tracing_subscriber::EnvFilter::new("info,roslibrust_ros1=warn")
+            }),
         )
         .with_writer(std::io::stderr)
         .with_target(false)
@@ -78,6 +85,8 @@ fn main() {
         Command::Gen(a) => cmd::gen::run(a),
         Command::Data { command } => cmd::data::run(command),
         Command::Eval(a) => cmd::eval::run(*a),
+        Command::Robot(a) => cmd::robot::robot(*a),
+        Command::RobotSim(a) => cmd::robot::robot_sim(a),
         Command::Merge(a) => cmd::eval::merge(a),
         Command::Render(a) => cmd::render::run(a),
         Command::Bench { command } => cmd::bench::run(command),

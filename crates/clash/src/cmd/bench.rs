@@ -38,6 +38,20 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// The on-robot decision latency over a real ROS master (start `roscore` first): scan in →
+    /// move_base goal out (median, p99), split into waiting, conversion and planning, on
+    /// built-in val_unseen episodes served by an in-process robot-sim.
+    Robot {
+        /// ROS master (default: $ROS_MASTER_URI, else http://localhost:11311).
+        #[arg(long)]
+        ros_master: Option<String>,
+        /// Episodes to run.
+        #[arg(long, default_value_t = 10, value_parser = crate::cmd::numeric::at_least_one)]
+        episodes: usize,
+        /// Print one JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
     /// The learned point-goal controller (DD-PPO) per low-level step: its front depth view,
     /// its forward pass, a whole step; the panorama-cut depth view as the baseline.
     Ddppo {
@@ -74,6 +88,11 @@ pub fn run(c: Command) -> Result<()> {
             no_python,
         } => super::bench_waypoints::waypoints(json, scans, no_python),
         Command::Rsmp { iters, json } => super::bench_rsmp::run(iters, json),
+        Command::Robot {
+            ros_master,
+            episodes,
+            json,
+        } => super::bench_robot::run(ros_master, episodes, json),
         Command::Ddppo {
             iters,
             checkpoint,

@@ -56,6 +56,11 @@ pub struct Args {
     /// Turn off sliding along obstacles (R2R-CE slides; ETPNav ran Tryout with sliding off).
     #[arg(long)]
     pub(crate) no_sliding: bool,
+    /// Where the planner's depth comes from: the depth camera, or the LiDAR scan extruded
+    /// into walls between floor and ceiling (a robot without a depth camera, as `clash
+    /// robot` runs).
+    #[arg(long, value_enum, default_value_t = crate::job::DepthSource::Camera)]
+    pub(crate) depth: crate::job::DepthSource,
     /// Worker threads (default: all cores).
     #[arg(long, value_parser = crate::cmd::numeric::at_least_one)]
     pub(crate) threads: Option<usize>,
@@ -132,6 +137,7 @@ impl Args {
             max_steps: self.max_steps,
             seed: self.seed,
             sliding: !self.no_sliding,
+            depth: self.depth,
         })
     }
 }

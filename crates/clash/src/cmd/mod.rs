@@ -1,5 +1,6 @@
 pub mod bench;
 pub mod bench_ddppo;
+pub mod bench_robot;
 pub mod bench_rsmp;
 pub mod bench_waypoints;
 pub mod calibrate;
@@ -13,6 +14,7 @@ pub mod render;
 pub mod render_pvp;
 pub mod render_topomap;
 pub mod rlmr_args;
+pub mod robot;
 pub mod study;
 pub mod study_plan;
 pub mod study_table;

@@ -161,5 +161,6 @@ pub(crate) fn job(a: &UcmArgs, p: &Planned) -> Result<EvalJob> {
         max_steps: 500,
         seed: a.seed,
         sliding: true,
+        depth: crate::job::DepthSource::Camera,
     })
 }

@@ -1,0 +1,3 @@
+# An accel with reference coordinate frame and timestamp
+Header header
+Accel accel

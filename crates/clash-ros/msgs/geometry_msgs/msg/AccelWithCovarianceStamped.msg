@@ -1,0 +1,3 @@
+# This represents an estimated accel with reference coordinate frame and timestamp.
+Header header
+AccelWithCovariance accel

@@ -1,0 +1,3 @@
+# This represents a Polygon with reference coordinate frame and timestamp
+Header header
+Polygon polygon

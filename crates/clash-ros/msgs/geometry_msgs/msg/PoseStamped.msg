@@ -1,0 +1,3 @@
+# A Pose with reference coordinate frame and timestamp
+Header header
+Pose pose

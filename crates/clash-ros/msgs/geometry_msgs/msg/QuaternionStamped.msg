@@ -1,0 +1,4 @@
+# This represents an orientation with reference coordinate frame and timestamp.
+
+Header header
+Quaternion quaternion

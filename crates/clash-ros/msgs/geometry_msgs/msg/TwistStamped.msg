@@ -1,0 +1,3 @@
+# A twist with reference coordinate frame and timestamp
+Header header
+Twist twist

@@ -1,0 +1,3 @@
+# This represents an estimated twist with reference coordinate frame and timestamp.
+Header header
+TwistWithCovariance twist

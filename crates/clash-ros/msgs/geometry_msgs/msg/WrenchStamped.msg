@@ -1,0 +1,3 @@
+# A wrench with reference coordinate frame and timestamp
+Header header
+Wrench wrench

@@ -1,0 +1,10 @@
+<?xml version="1.0"?>
+<!-- Vendored from Debian's ros-geometry-msgs 1.13.1 (/usr/share/geometry_msgs/msg), which ships the .msg files
+     without a package.xml; roslibrust's code generator needs one to find the package. -->
+<package format="2">
+  <name>geometry_msgs</name>
+  <version>1.13.1</version>
+  <description>ROS 1 geometry_msgs message definitions (vendored, unchanged)</description>
+  <maintainer email="none@example.invalid">clash</maintainer>
+  <license>BSD</license>
+</package>

@@ -1,0 +1,2 @@
+# This message publishes values for multiple feedback at once. 
+JoyFeedback[] array

@@ -1,0 +1,10 @@
+<?xml version="1.0"?>
+<!-- Vendored from Debian's ros-visualization-msgs 1.13.1 (/usr/share/visualization_msgs/msg), which ships the .msg files
+     without a package.xml; roslibrust's code generator needs one to find the package. -->
+<package format="2">
+  <name>visualization_msgs</name>
+  <version>1.13.1</version>
+  <description>ROS 1 visualization_msgs message definitions (vendored, unchanged)</description>
+  <maintainer email="none@example.invalid">clash</maintainer>
+  <license>BSD</license>
+</package>

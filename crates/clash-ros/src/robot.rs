@@ -1,0 +1,1445 @@
+//! `clash robot`: the hierarchical agent of `clash eval` as a ROS 1 node.
+//!
+//! Per episode: the instruction (from the robot-sim's announcement, `/clash/instruction`, or
+//! `--instruction`) → at each decision the latest scan, pose and panorama newer than the last
+//! goal → LiDAR waypoints → topological map → RSMP (UCM + RLMR for `clash`) → the chosen
+//! waypoint as a `move_base` goal on `<move_base>/goal`, waiting for its `result` → … → STOP,
+//! reported on `episode_done`. [`RobotEnvironment`] is the `Environment` (sensors only: it
+//! takes no low-level action but STOP, and has no oracle); [`MoveBaseController`] is the
+//! `Controller`. An aborted, rejected or timed-out goal leaves that ghost consumed (the map
+//! drops a ghost when the agent sets out for it), so the agent decides again from where the
+//! robot stands. Every fault is logged and counted in the episode's `agent_stats`.
+//!
+//! The planner's depth comes from the scan ([`clash_core::lidar_depth`]): the robot has no
+//! depth camera.
+
+use crate::convert::{
+    self, cut_views, from_image, from_laser_scan, header, now_s, yaw_of, ViewCut,
+};
+use crate::msgs::{
+    actionlib_msgs, geometry_msgs, move_base_msgs, nav_msgs, sensor_msgs, std_msgs, tf2_msgs,
+    visualization_msgs,
+};
+use crate::node::{
+    connect, master_state, publish_json, Announcement, EpisodeDone, Frames, MasterState, RosError,
+    Topics,
+};
+use clash_agent::hierarchical::{Choice, Decision, DecisionInput, DecisionObserver};
+use clash_control::{ControlOutcome, Controller};
+use clash_core::{
+    Action, ActionConfig, Agent, CoreError, Environment, Episode, Instruction, Observation, Pose,
+    StepOutcome, Vec3,
+};
+use clash_eval::{EpisodeRecord, RunManifest, TrajectoryPoint};
+use roslibrust::ros1::{NodeHandle, Publisher};
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, VecDeque};
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Where the robot's pose comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "kebab-case")]
+pub enum PoseSource {
+    /// `map → odom → base_link` (or `map → base_link`) from `/tf`.
+    Tf,
+    /// `nav_msgs/Odometry` on the odometry topic (its frame taken as the map).
+    Odom,
+}
+
+/// Settings of the robot node.
+#[derive(Debug, Clone)]
+pub struct RobotConfig {
+    pub master: String,
+    pub node_name: String,
+    pub topics: Topics,
+    pub frames: Frames,
+    pub pose_source: PoseSource,
+    /// How the panorama becomes the planner's views (sizes, depth from the scan).
+    pub cut: ViewCut,
+    /// Rays of the full-circle scan the waypoint predictor reads.
+    pub scan_rays: usize,
+    /// Hold this long for a scan, image or pose newer than the last goal, then give up.
+    pub sensor_timeout_s: f64,
+    /// A TF or odometry pose older than this is stale (waited for, counted).
+    pub pose_stale_s: f64,
+    /// Cancel a goal that has no result after this long, and decide again.
+    pub goal_timeout_s: f64,
+    /// Wait this long after an episode for the robot-sim's score (none on a real robot).
+    pub score_wait_s: f64,
+    /// Wait this long for the next episode's announcement or instruction.
+    pub episode_wait_s: f64,
+    /// Run one episode with this instruction instead of waiting for one.
+    pub instruction: Option<String>,
+    pub limit: Option<usize>,
+    pub out: PathBuf,
+    pub seed: u64,
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        Self {
+            master: crate::node::resolve_master(None),
+            node_name: "clash_robot".into(),
+            topics: Topics::default(),
+            frames: Frames::default(),
+            pose_source: PoseSource::Tf,
+            cut: ViewCut::default(),
+            scan_rays: 360,
+            sensor_timeout_s: 10.0,
+            pose_stale_s: 2.0,
+            goal_timeout_s: 120.0,
+            score_wait_s: 10.0,
+            episode_wait_s: 120.0,
+            instruction: None,
+            limit: None,
+            out: PathBuf::from("runs/robot"),
+            seed: 0,
+        }
+    }
+}
+
+/// Counters of faults and work, per episode (written into the record's `agent_stats`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RobotCounters {
+    pub goals_sent: usize,
+    pub goals_succeeded: usize,
+    pub goals_aborted: usize,
+    pub goals_rejected: usize,
+    pub goals_timed_out: usize,
+    pub sensor_waits: usize,
+    pub stale_pose_waits: usize,
+    pub scan_invalid_rays: usize,
+    pub scan_unseen_rays: usize,
+    pub master_reconnects: usize,
+}
+
+impl RobotCounters {
+    fn into_stats(self) -> BTreeMap<String, f64> {
+        let v = serde_json::to_value(self).unwrap_or_default();
+        v.as_object()
+            .map(|m| {
+                m.iter()
+                    .map(|(k, v)| (format!("robot_{k}"), v.as_f64().unwrap_or(0.0)))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+}
+
+#[derive(Default)]
+struct Latest {
+    scan: Option<(Instant, sensor_msgs::LaserScan)>,
+    image: Option<(Instant, sensor_msgs::Image)>,
+    odom: Option<(Instant, geometry_msgs::Pose)>,
+    /// The latest transform of each (parent, child) frame pair seen on `/tf`.
+    tf: BTreeMap<(String, String), (Instant, geometry_msgs::Transform)>,
+    announcements: VecDeque<Announcement>,
+    instructions: VecDeque<String>,
+    sim_results: BTreeMap<u64, String>,
+    goal_results: BTreeMap<String, (u8, String)>,
+}
+
+struct Link {
+    _nh: NodeHandle,
+    goal: Publisher<move_base_msgs::MoveBaseActionGoal>,
+    cancel: Publisher<actionlib_msgs::GoalID>,
+    done: Publisher<std_msgs::String>,
+    status: Publisher<std_msgs::String>,
+    map_markers: Publisher<visualization_msgs::MarkerArray>,
+    waypoint_markers: Publisher<visualization_msgs::MarkerArray>,
+    visual_prompt: Publisher<sensor_msgs::Image>,
+}
+
+/// What the environment, the controller and the observer share: the node, the latest
+/// messages, the counters.
+pub struct Bridge {
+    rt: tokio::runtime::Runtime,
+    cfg: RobotConfig,
+    latest: Arc<Mutex<Latest>>,
+    link: Mutex<Link>,
+    counters: Mutex<RobotCounters>,
+    interrupt: Arc<AtomicBool>,
+    /// Readings received before this instant are stale (the robot has moved since).
+    fresh_after: Mutex<Instant>,
+    /// Poses the robot was seen at during the episode (its own trajectory).
+    trajectory: Mutex<Vec<Pose>>,
+    goal_seq: Mutex<usize>,
+    /// The observation of the decision in progress: (scan in, readings complete, converted).
+    pending: Mutex<Option<(Instant, Instant, Instant)>>,
+    latencies: Mutex<Vec<DecisionLatency>>,
+}
+
+macro_rules! sub {
+    ($nh:expr, $t:ty, $topic:expr, $latest:expr, |$l:ident, $m:ident| $body:block) => {{
+        let topic: String = $topic.clone();
+        let mut s = $nh
+            .subscribe::<$t>(&topic, 4)
+            .await
+            .map_err(|e| RosError::topic("subscribing", &topic, e))?;
+        let latest = $latest.clone();
+        tokio::spawn(async move {
+            while let Some(m) = s.next().await {
+                match m {
+                    Ok($m) => {
+                        if let Ok(mut $l) = latest.lock() {
+                            $body
+                        }
+                    }
+                    Err(e) => tracing::warn!("{topic}: a message that does not decode: {e}"),
+                }
+            }
+        });
+    }};
+}
+
+macro_rules! advertise {
+    ($nh:expr, $t:ty, $topic:expr, $latch:expr) => {
+        $nh.advertise::<$t>(&$topic, 4, $latch)
+            .await
+            .map_err(|e| RosError::topic("advertising", &$topic, e))?
+    };
+}
+
+async fn build_link(cfg: &RobotConfig, latest: &Arc<Mutex<Latest>>) -> Result<Link, RosError> {
+    let nh = connect(&cfg.master, &cfg.node_name, Duration::from_secs(10)).await?;
+    let t = &cfg.topics;
+    sub!(nh, sensor_msgs::LaserScan, t.scan, latest, |l, m| {
+        l.scan = Some((Instant::now(), m));
+    });
+    sub!(nh, sensor_msgs::Image, t.panorama, latest, |l, m| {
+        l.image = Some((Instant::now(), m));
+    });
+    sub!(nh, nav_msgs::Odometry, t.odom, latest, |l, m| {
+        l.odom = Some((Instant::now(), m.pose.pose));
+    });
+    sub!(nh, tf2_msgs::TFMessage, t.tf, latest, |l, m| {
+        for tr in m.transforms {
+            let key = (
+                tr.header.frame_id.trim_start_matches('/').to_string(),
+                tr.child_frame_id.trim_start_matches('/').to_string(),
+            );
+            l.tf.insert(key, (Instant::now(), tr.transform));
+        }
+    });
+    sub!(nh, std_msgs::String, t.episode, latest, |l, m| {
+        match serde_json::from_str::<Announcement>(&m.data) {
+            Ok(a) => {
+                if !l
+                    .announcements
+                    .iter()
+                    .any(|b| b.episode_id == a.episode_id && b.end == a.end && b.index == a.index)
+                {
+                    l.announcements.push_back(a);
+                }
+            }
+            Err(e) => tracing::warn!("episode announcement that is not JSON of an episode: {e}"),
+        }
+    });
+    sub!(nh, std_msgs::String, t.instruction, latest, |l, m| {
+        l.instructions.push_back(m.data);
+    });
+    sub!(nh, std_msgs::String, t.sim_result, latest, |l, m| {
+        if let Ok(v) = serde_json::from_str::<serde_json::Value>(&m.data) {
+            if let Some(id) = v.get("episode_id").and_then(|x| x.as_u64()) {
+                l.sim_results.insert(id, m.data);
+            }
+        }
+    });
+    sub!(
+        nh,
+        move_base_msgs::MoveBaseActionResult,
+        t.move_base("result"),
+        latest,
+        |l, m| {
+            l.goal_results.insert(
+                m.status.goal_id.id.clone(),
+                (m.status.status, m.status.text),
+            );
+        }
+    );
+    Ok(Link {
+        goal: advertise!(
+            nh,
+            move_base_msgs::MoveBaseActionGoal,
+            t.move_base("goal"),
+            false
+        ),
+        cancel: advertise!(nh, actionlib_msgs::GoalID, t.move_base("cancel"), false),
+        done: advertise!(nh, std_msgs::String, t.episode_done, false),
+        status: advertise!(nh, std_msgs::String, t.status, true),
+        map_markers: advertise!(nh, visualization_msgs::MarkerArray, t.map_markers, true),
+        waypoint_markers: advertise!(
+            nh,
+            visualization_msgs::MarkerArray,
+            t.waypoint_markers,
+            true
+        ),
+        visual_prompt: advertise!(nh, sensor_msgs::Image, t.visual_prompt, true),
+        _nh: nh,
+    })
+}
+
+impl Bridge {
+    /// Connect to the master, subscribe and advertise. Errors name the master when it cannot
+    /// be reached.
+    pub fn connect(cfg: RobotConfig, interrupt: Arc<AtomicBool>) -> Result<Arc<Bridge>, RosError> {
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .map_err(RosError::Runtime)?;
+        let latest = Arc::new(Mutex::new(Latest::default()));
+        let link = rt.block_on(build_link(&cfg, &latest))?;
+        let flag = interrupt.clone();
+        rt.spawn(async move {
+            if tokio::signal::ctrl_c().await.is_ok() {
+                flag.store(true, Ordering::Relaxed);
+            }
+        });
+        Ok(Arc::new(Bridge {
+            rt,
+            cfg,
+            latest,
+            link: Mutex::new(link),
+            counters: Mutex::new(RobotCounters::default()),
+            interrupt,
+            fresh_after: Mutex::new(Instant::now()),
+            trajectory: Mutex::new(Vec::new()),
+            goal_seq: Mutex::new(0),
+            pending: Mutex::new(None),
+            latencies: Mutex::new(Vec::new()),
+        }))
+    }
+
+    fn count(&self, f: impl FnOnce(&mut RobotCounters)) {
+        if let Ok(mut c) = self.counters.lock() {
+            f(&mut c);
+        }
+    }
+
+    fn interrupted(&self) -> Result<(), RosError> {
+        if self.interrupt.load(Ordering::Relaxed) {
+            Err(RosError::Interrupted)
+        } else {
+            Ok(())
+        }
+    }
+
+    /// If the master restarted (it no longer lists this node), register again, with
+    /// back-off while it is down; `Err` after `sensor_timeout_s` without a master.
+    fn check_master(&self) -> Result<(), RosError> {
+        let probe = self.cfg.topics.move_base("goal");
+        let mut wait = Duration::from_millis(250);
+        let t0 = Instant::now();
+        loop {
+            match self
+                .rt
+                .block_on(master_state(&self.cfg.master, &self.cfg.node_name, &probe))
+            {
+                MasterState::Registered => return Ok(()),
+                MasterState::Restarted => {
+                    tracing::warn!(
+                        "ROS master at {} was restarted; registering again",
+                        self.cfg.master
+                    );
+                    let link = self.rt.block_on(build_link(&self.cfg, &self.latest))?;
+                    if let Ok(mut l) = self.link.lock() {
+                        *l = link;
+                    }
+                    self.count(|c| c.master_reconnects += 1);
+                    return Ok(());
+                }
+                MasterState::Down => {
+                    self.interrupted()?;
+                    if t0.elapsed().as_secs_f64() > self.cfg.sensor_timeout_s.max(30.0) {
+                        return Err(RosError::MasterGone {
+                            master: self.cfg.master.clone(),
+                            what: format!("no answer for {:.0} s", t0.elapsed().as_secs_f64()),
+                        });
+                    }
+                    tracing::warn!(
+                        "ROS master at {} does not answer; retrying in {:.1} s",
+                        self.cfg.master,
+                        wait.as_secs_f64()
+                    );
+                    std::thread::sleep(wait);
+                    wait = (wait * 2).min(Duration::from_secs(4));
+                }
+            }
+        }
+    }
+
+    /// Publish the operator's status line.
+    pub fn status(&self, text: &str) {
+        let msg = std_msgs::String {
+            data: text.to_string(),
+        };
+        if let Ok(l) = self.link.lock() {
+            if let Err(e) = self.rt.block_on(l.status.publish(&msg)) {
+                tracing::warn!("{}: {e}", self.cfg.topics.status);
+            }
+        }
+        tracing::info!("{text}");
+    }
+
+    /// The robot's pose now, from TF or odometry; `None` when there is none or it is stale.
+    fn pose_now(&self) -> Option<Pose> {
+        let l = self.latest.lock().ok()?;
+        let stale = Duration::from_secs_f64(self.cfg.pose_stale_s);
+        let f = &self.cfg.frames;
+        let ros = match self.cfg.pose_source {
+            PoseSource::Odom => {
+                let (t, p) = l.odom.as_ref()?;
+                (t.elapsed() <= stale).then(|| p.clone())?
+            }
+            PoseSource::Tf => {
+                let get = |a: &str, b: &str| {
+                    l.tf.get(&(a.to_string(), b.to_string()))
+                        .filter(|(t, _)| t.elapsed() <= stale)
+                        .map(|(_, tr)| tr.clone())
+                };
+                let direct = get(&f.map, &f.base);
+                match direct {
+                    Some(tr) => transform_pose(&identity(), &tr),
+                    None => {
+                        let mo = get(&f.map, &f.odom)?;
+                        let ob = get(&f.odom, &f.base)?;
+                        transform_pose(&transform_pose(&identity(), &mo), &ob)
+                    }
+                }
+            }
+        };
+        convert::from_ros_pose(&ros)
+    }
+
+    /// Wait for a pose (holding while it is stale) up to the sensor timeout.
+    fn wait_pose(&self) -> Result<Pose, RosError> {
+        let t0 = Instant::now();
+        let mut counted = false;
+        loop {
+            if let Some(p) = self.pose_now() {
+                return Ok(p);
+            }
+            self.interrupted()?;
+            if !counted {
+                self.count(|c| c.stale_pose_waits += 1);
+                counted = true;
+            }
+            if t0.elapsed().as_secs_f64() > self.cfg.sensor_timeout_s {
+                let topic = match self.cfg.pose_source {
+                    PoseSource::Tf => format!(
+                        "{} ({} → {})",
+                        self.cfg.topics.tf, self.cfg.frames.map, self.cfg.frames.base
+                    ),
+                    PoseSource::Odom => self.cfg.topics.odom.clone(),
+                };
+                return Err(RosError::Timeout {
+                    what: "current pose".into(),
+                    topic,
+                    waited_s: t0.elapsed().as_secs_f64(),
+                });
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Wait for a scan and (if `image`) a panorama received after the robot last moved.
+    #[allow(clippy::type_complexity)]
+    fn wait_readings(
+        &self,
+        image: bool,
+    ) -> Result<(Instant, sensor_msgs::LaserScan, Option<sensor_msgs::Image>), RosError> {
+        let t0 = Instant::now();
+        let since = self
+            .fresh_after
+            .lock()
+            .map(|t| *t)
+            .unwrap_or_else(|_| Instant::now());
+        let mut counted = false;
+        let mut checked_master = Instant::now();
+        loop {
+            {
+                let l = self.latest.lock().map_err(|_| RosError::BadMessage {
+                    topic: "latest readings".into(),
+                    reason: "lock poisoned".into(),
+                })?;
+                let scan = l
+                    .scan
+                    .as_ref()
+                    .filter(|(t, _)| *t >= since)
+                    .map(|(t, s)| (*t, s.clone()));
+                let img = l
+                    .image
+                    .as_ref()
+                    .filter(|(t, _)| *t >= since)
+                    .map(|(_, s)| s.clone());
+                if let Some((rx, s)) = scan {
+                    if !image || img.is_some() {
+                        return Ok((rx.max(t0), s, img));
+                    }
+                }
+            }
+            self.interrupted()?;
+            if !counted && t0.elapsed() > Duration::from_millis(500) {
+                self.count(|c| c.sensor_waits += 1);
+                counted = true;
+                tracing::warn!(
+                    "holding: no fresh scan{} yet",
+                    if image { " or panorama" } else { "" }
+                );
+                self.status("holding: waiting for fresh sensor readings");
+            }
+            if checked_master.elapsed() > Duration::from_secs(2) {
+                checked_master = Instant::now();
+                self.check_master()?;
+            }
+            if t0.elapsed().as_secs_f64() > self.cfg.sensor_timeout_s {
+                let l = self.latest.lock().ok();
+                let has_scan = l
+                    .as_ref()
+                    .is_some_and(|l| l.scan.as_ref().is_some_and(|(t, _)| *t >= since));
+                let (what, topic) = if !has_scan {
+                    ("LaserScan", self.cfg.topics.scan.clone())
+                } else {
+                    ("panorama image", self.cfg.topics.panorama.clone())
+                };
+                return Err(RosError::Timeout {
+                    what: format!("{what} newer than the robot's last move"),
+                    topic,
+                    waited_s: t0.elapsed().as_secs_f64(),
+                });
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    fn record_pose(&self, p: Pose) {
+        if let Ok(mut t) = self.trajectory.lock() {
+            if t.last().map_or(true, |q| {
+                (q.position - p.position).length() > 1e-6
+                    || (q.heading_rad - p.heading_rad).abs() > 1e-9
+            }) {
+                t.push(p);
+            }
+        }
+    }
+
+    /// Send a `move_base` goal at `target` (facing along the way there) and wait for its
+    /// result; cancel it after the goal timeout.
+    fn send_goal(&self, target: Vec3) -> Result<ControlOutcome, RosError> {
+        let from = self.wait_pose()?;
+        let d = target - from.position;
+        let heading = if d.x.abs() + d.z.abs() > 1e-9 {
+            clash_core::geometry::heading_from_direction(d)
+        } else {
+            from.heading_rad
+        };
+        let id = {
+            let mut s = self.goal_seq.lock().map_err(|_| RosError::BadMessage {
+                topic: "goal counter".into(),
+                reason: "lock poisoned".into(),
+            })?;
+            *s += 1;
+            format!(
+                "{}-{}-{}",
+                self.cfg.node_name.trim_start_matches('/'),
+                std::process::id(),
+                *s
+            )
+        };
+        let t = now_s();
+        let goal_id = actionlib_msgs::GoalID {
+            stamp: convert::ros_time(t),
+            id: id.clone(),
+        };
+        let msg = move_base_msgs::MoveBaseActionGoal {
+            header: header(&self.cfg.frames.map, t),
+            goal_id: goal_id.clone(),
+            goal: move_base_msgs::MoveBaseGoal {
+                target_pose: geometry_msgs::PoseStamped {
+                    header: header(&self.cfg.frames.map, t),
+                    pose: convert::to_ros_pose(&Pose::new(target, heading)),
+                },
+            },
+        };
+        if let Ok(mut f) = self.fresh_after.lock() {
+            *f = Instant::now();
+        }
+        let topic = self.cfg.topics.move_base("goal");
+        {
+            let l = self.link.lock().map_err(|_| RosError::BadMessage {
+                topic: topic.clone(),
+                reason: "lock poisoned".into(),
+            })?;
+            self.rt
+                .block_on(l.goal.publish(&msg))
+                .map_err(|e| RosError::topic("publishing", &topic, e))?;
+        }
+        self.count(|c| c.goals_sent += 1);
+        let sent = Instant::now();
+        // The first goal after an observation is that decision's answer (the others walk
+        // a path over visited nodes).
+        if let Some((scan_in, ready, converted)) =
+            self.pending.lock().ok().and_then(|mut p| p.take())
+        {
+            let ms = |a: Instant, b: Instant| b.saturating_duration_since(a).as_secs_f64() * 1e3;
+            if let Ok(mut l) = self.latencies.lock() {
+                l.push(DecisionLatency {
+                    total_ms: ms(scan_in, sent),
+                    wait_ms: ms(scan_in, ready),
+                    convert_ms: ms(ready, converted),
+                    plan_ms: ms(converted, sent),
+                });
+            }
+        }
+        let t0 = Instant::now();
+        let mut checked_master = Instant::now();
+        let mut out = ControlOutcome::default();
+        loop {
+            let res = self
+                .latest
+                .lock()
+                .ok()
+                .and_then(|mut l| l.goal_results.remove(&id));
+            if let Some((status, text)) = res {
+                if let Ok(p) = self.wait_pose() {
+                    self.record_pose(p);
+                }
+                match status {
+                    actionlib_msgs::GoalStatus::SUCCEEDED => {
+                        self.count(|c| c.goals_succeeded += 1);
+                        out.reached = true;
+                    }
+                    actionlib_msgs::GoalStatus::REJECTED => {
+                        self.count(|c| c.goals_rejected += 1);
+                        tracing::warn!("goal {id} rejected: {text}");
+                    }
+                    _ => {
+                        self.count(|c| c.goals_aborted += 1);
+                        tracing::warn!("goal {id} ended with status {status}: {text}");
+                        // The robot-sim says so when its step limit ends the episode.
+                        if text.starts_with("episode over") {
+                            out.episode_over = true;
+                        }
+                    }
+                }
+                return Ok(out);
+            }
+            let cancel = |why: &str| -> Result<(), RosError> {
+                tracing::warn!("cancelling goal {id}: {why}");
+                let topic = self.cfg.topics.move_base("cancel");
+                let l = self.link.lock().map_err(|_| RosError::BadMessage {
+                    topic: topic.clone(),
+                    reason: "lock poisoned".into(),
+                })?;
+                self.rt
+                    .block_on(l.cancel.publish(&goal_id))
+                    .map_err(|e| RosError::topic("publishing", &topic, e))
+            };
+            if self.interrupt.load(Ordering::Relaxed) {
+                cancel("interrupted")?;
+                return Err(RosError::Interrupted);
+            }
+            if t0.elapsed().as_secs_f64() > self.cfg.goal_timeout_s {
+                cancel("no result within the goal timeout")?;
+                self.count(|c| c.goals_timed_out += 1);
+                return Ok(out);
+            }
+            if checked_master.elapsed() > Duration::from_secs(2) {
+                checked_master = Instant::now();
+                let before = self
+                    .counters
+                    .lock()
+                    .map(|c| c.master_reconnects)
+                    .unwrap_or(0);
+                self.check_master()?;
+                let after = self
+                    .counters
+                    .lock()
+                    .map(|c| c.master_reconnects)
+                    .unwrap_or(0);
+                if after > before {
+                    // The goal went to a master that no longer exists: send it again.
+                    let l = self.link.lock().map_err(|_| RosError::BadMessage {
+                        topic: topic.clone(),
+                        reason: "lock poisoned".into(),
+                    })?;
+                    self.rt
+                        .block_on(l.goal.publish(&msg))
+                        .map_err(|e| RosError::topic("publishing", &topic, e))?;
+                }
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
+
+fn identity() -> geometry_msgs::Pose {
+    geometry_msgs::Pose {
+        position: Default::default(),
+        orientation: geometry_msgs::Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            w: 1.0,
+        },
+    }
+}
+
+/// `parent ∘ tr` in the plane (yaw only; a ground robot).
+fn transform_pose(
+    parent: &geometry_msgs::Pose,
+    tr: &geometry_msgs::Transform,
+) -> geometry_msgs::Pose {
+    let yaw_p = yaw_of(&parent.orientation);
+    let (s, c) = yaw_p.sin_cos();
+    let t = &tr.translation;
+    let yaw = yaw_p + yaw_of(&tr.rotation);
+    geometry_msgs::Pose {
+        position: geometry_msgs::Point {
+            x: parent.position.x + c * t.x - s * t.y,
+            y: parent.position.y + s * t.x + c * t.y,
+            z: parent.position.z + t.z,
+        },
+        orientation: convert::yaw_quaternion(yaw),
+    }
+}
+
+/// The robot as an `Environment`: sensors from the topics, STOP as the only low-level action.
+pub struct RobotEnvironment {
+    bridge: Arc<Bridge>,
+}
+
+impl RobotEnvironment {
+    pub fn new(bridge: Arc<Bridge>) -> Self {
+        Self { bridge }
+    }
+}
+
+fn backend(e: RosError) -> CoreError {
+    CoreError::Backend(Box::new(e))
+}
+
+impl Environment for RobotEnvironment {
+    fn reset(&mut self, _episode: &Episode) -> Result<(), CoreError> {
+        // A robot starts where it stands.
+        let p = self.bridge.wait_pose().map_err(backend)?;
+        if let Ok(mut t) = self.bridge.trajectory.lock() {
+            t.clear();
+        }
+        self.bridge.record_pose(p);
+        Ok(())
+    }
+    fn step(&mut self, action: Action) -> Result<StepOutcome, CoreError> {
+        match action {
+            Action::Stop => Ok(StepOutcome {
+                pose: self.pose(),
+                collided: false,
+            }),
+            other => Err(CoreError::Sensor {
+                sensor: "robot base".into(),
+                reason: format!(
+                    "the ROS bridge moves by move_base goals, not low-level actions ({other:?})"
+                ),
+            }),
+        }
+    }
+    fn pose(&self) -> Pose {
+        match self.bridge.wait_pose() {
+            Ok(p) => p,
+            Err(e) => {
+                tracing::warn!("{e}; using the last recorded pose");
+                self.bridge
+                    .trajectory
+                    .lock()
+                    .ok()
+                    .and_then(|t| t.last().copied())
+                    .unwrap_or_else(|| Pose::new(Vec3::ZERO, 0.0))
+            }
+        }
+    }
+    fn observe(&mut self) -> Result<Observation, CoreError> {
+        self.observe_parts(true, true)
+    }
+    fn observe_parts(&mut self, panorama: bool, _lidar: bool) -> Result<Observation, CoreError> {
+        let b = &self.bridge;
+        // The scan is always read: the planner's depth comes from it.
+        let (scan_in, scan_msg, img) = b.wait_readings(panorama).map_err(backend)?;
+        let pose = b.wait_pose().map_err(backend)?;
+        let ready = Instant::now();
+        b.record_pose(pose);
+        let (scan, rep) =
+            from_laser_scan(&scan_msg, b.cfg.scan_rays).map_err(|reason| CoreError::Sensor {
+                sensor: format!("LaserScan on {}", b.cfg.topics.scan),
+                reason,
+            })?;
+        if rep.invalid > 0 || rep.unseen > 0 {
+            b.count(|c| {
+                c.scan_invalid_rays += rep.invalid;
+                c.scan_unseen_rays += rep.unseen;
+            });
+        }
+        let pano = match img {
+            Some(m) => {
+                let eq = from_image(&m).map_err(|reason| CoreError::Sensor {
+                    sensor: format!("Image on {}", b.cfg.topics.panorama),
+                    reason,
+                })?;
+                cut_views(&eq, Some(&scan), pose.heading_rad, &b.cfg.cut)
+            }
+            None => clash_core::Panorama { views: Vec::new() },
+        };
+        if let Ok(mut p) = b.pending.lock() {
+            *p = Some((scan_in, ready, Instant::now()));
+        }
+        Ok(Observation {
+            pose,
+            panorama: pano,
+            lidar: Some(scan),
+        })
+    }
+    fn action_config(&self) -> ActionConfig {
+        ActionConfig::default()
+    }
+}
+
+/// `move_base` as the point-goal controller.
+pub struct MoveBaseController {
+    bridge: Arc<Bridge>,
+}
+
+impl MoveBaseController {
+    pub fn new(bridge: Arc<Bridge>) -> Self {
+        Self { bridge }
+    }
+}
+
+impl Controller for MoveBaseController {
+    fn name(&self) -> &str {
+        "move_base"
+    }
+    fn go_to(
+        &mut self,
+        _env: &mut dyn Environment,
+        target: Vec3,
+        _rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Result<ControlOutcome, CoreError> {
+        self.bridge.send_goal(target).map_err(backend)
+    }
+}
+
+/// One decision as recorded in `decisions.jsonl`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DecisionRecord {
+    pub episode_id: u64,
+    pub step: usize,
+    pub position: [f64; 3],
+    pub heading: f64,
+    pub waypoints: Vec<[f64; 3]>,
+    pub choice: Choice,
+    pub stop_score: f64,
+    pub probs: Vec<(String, f64)>,
+}
+
+/// Publishes the map, the candidates and the visual prompt, and keeps the decisions.
+struct Operator {
+    bridge: Arc<Bridge>,
+    episode_id: u64,
+    decisions: Arc<Mutex<Vec<DecisionRecord>>>,
+}
+
+impl DecisionObserver for Operator {
+    fn decided(&mut self, input: &DecisionInput, decision: &Decision) {
+        let rec = DecisionRecord {
+            episode_id: self.episode_id,
+            step: input.step,
+            position: input.pose.position.to_array(),
+            heading: input.pose.heading_rad,
+            waypoints: input
+                .waypoints
+                .iter()
+                .map(|w| w.position.to_array())
+                .collect(),
+            choice: decision.choice.clone(),
+            stop_score: decision.stop_score,
+            probs: decision.probs.clone(),
+        };
+        if let Ok(mut d) = self.decisions.lock() {
+            d.push(rec);
+        }
+        let b = &self.bridge;
+        let (map, wps) = markers(input, &b.cfg.frames.map);
+        let prompt = visual_prompt(input);
+        if let Ok(l) = b.link.lock() {
+            let r = b.rt.block_on(async {
+                l.map_markers
+                    .publish(&map)
+                    .await
+                    .map_err(|e| e.to_string())?;
+                l.waypoint_markers
+                    .publish(&wps)
+                    .await
+                    .map_err(|e| e.to_string())?;
+                if let Some(img) = &prompt {
+                    l.visual_prompt
+                        .publish(img)
+                        .await
+                        .map_err(|e| e.to_string())?;
+                }
+                Ok::<(), String>(())
+            });
+            if let Err(e) = r {
+                tracing::warn!("publishing the operator's topics: {e}");
+            }
+        }
+        if decision.choice == Choice::Stop {
+            // No goal answers this decision; the walk to the best stop node that follows is
+            // not a decision.
+            if let Ok(mut p) = b.pending.lock() {
+                *p = None;
+            }
+        }
+        let what = match &decision.choice {
+            Choice::Stop => "STOP".to_string(),
+            Choice::Ghost(g) => format!("ghost {g}"),
+        };
+        b.status(&format!(
+            "episode {} decision {}: {what}",
+            self.episode_id, input.step
+        ));
+    }
+}
+
+fn marker(
+    frame: &str,
+    ns: &str,
+    id: i32,
+    kind: u8,
+    p: Vec3,
+    scale: f64,
+    rgba: [f32; 4],
+) -> visualization_msgs::Marker {
+    visualization_msgs::Marker {
+        header: header(frame, now_s()),
+        ns: ns.into(),
+        id,
+        r#type: kind as i32,
+        action: visualization_msgs::Marker::ADD as i32,
+        pose: geometry_msgs::Pose {
+            position: convert::to_ros_point(p),
+            orientation: geometry_msgs::Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                w: 1.0,
+            },
+        },
+        scale: geometry_msgs::Vector3 {
+            x: scale,
+            y: scale,
+            z: scale,
+        },
+        color: std_msgs::ColorRGBA {
+            r: rgba[0],
+            g: rgba[1],
+            b: rgba[2],
+            a: rgba[3],
+        },
+        ..Default::default()
+    }
+}
+
+/// The topological map (visited nodes blue, ghosts grey, edges as lines) and this step's
+/// waypoints (red).
+fn markers(
+    input: &DecisionInput,
+    frame: &str,
+) -> (
+    visualization_msgs::MarkerArray,
+    visualization_msgs::MarkerArray,
+) {
+    use visualization_msgs::Marker as M;
+    let mut map = vec![M {
+        action: M::DELETEALL as i32,
+        ..Default::default()
+    }];
+    let mut id = 0;
+    for n in input.map.nodes.values() {
+        id += 1;
+        map.push(marker(
+            frame,
+            "visited",
+            id,
+            M::SPHERE,
+            n.position,
+            0.3,
+            [0.1, 0.3, 1.0, 1.0],
+        ));
+    }
+    for g in input.map.ghosts.values() {
+        id += 1;
+        map.push(marker(
+            frame,
+            "ghost",
+            id,
+            M::SPHERE,
+            g.position,
+            0.25,
+            [0.6, 0.6, 0.6, 0.8],
+        ));
+    }
+    let mut lines = marker(
+        frame,
+        "edges",
+        0,
+        M::LINE_LIST,
+        Vec3::ZERO,
+        0.05,
+        [0.1, 0.3, 1.0, 1.0],
+    );
+    lines.pose.position = Default::default();
+    for (a, nbrs) in &input.map.edges {
+        for b in nbrs.keys() {
+            if let (Some(na), Some(nb)) = (input.map.nodes.get(a), input.map.nodes.get(b)) {
+                if a < b {
+                    lines.points.push(convert::to_ros_point(na.position));
+                    lines.points.push(convert::to_ros_point(nb.position));
+                }
+            }
+        }
+    }
+    map.push(lines);
+    let mut wps = vec![M {
+        action: M::DELETEALL as i32,
+        ..Default::default()
+    }];
+    for (i, w) in input.waypoints.iter().enumerate() {
+        wps.push(marker(
+            frame,
+            "waypoints",
+            i as i32 + 1,
+            M::SPHERE,
+            w.position,
+            0.2,
+            [1.0, 0.1, 0.1, 1.0],
+        ));
+    }
+    (
+        visualization_msgs::MarkerArray { markers: map },
+        visualization_msgs::MarkerArray { markers: wps },
+    )
+}
+
+/// The panoramic visual prompt of this step (stitched from the views, the candidates
+/// marked), as the large model is shown it.
+fn visual_prompt(input: &DecisionInput) -> Option<sensor_msgs::Image> {
+    let pano = &input.observation.panorama;
+    let cfg = clash_rlmr::pvp::PvpConfig::default();
+    let eq = clash_rlmr::pvp::stitch(pano, 90.0, cfg.width_px).ok()?;
+    let marks: Vec<_> = input
+        .waypoints
+        .iter()
+        .enumerate()
+        .map(|(i, w)| clash_rlmr::pvp::Marker {
+            id: i.to_string(),
+            heading_rad: w.heading_rad,
+            distance_m: w.distance_m,
+        })
+        .collect();
+    let img = clash_rlmr::pvp::draw_pvp(&eq, &marks, &cfg);
+    Some(convert::to_image(&img, "base_link", now_s()))
+}
+
+/// One decision's latency, from the scan it used arriving to its goal going out.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct DecisionLatency {
+    /// Scan received (or, if it was already there, the robot starting to wait) → goal published.
+    pub total_ms: f64,
+    /// Of which: waiting for the rest of the readings (the panorama, a fresh pose).
+    pub wait_ms: f64,
+    /// Of which: decoding the scan and image, cutting the views, depth from the scan.
+    pub convert_ms: f64,
+    /// Of which: waypoints, map, planner, and publishing the goal.
+    pub plan_ms: f64,
+}
+
+/// What a robot run did.
+#[derive(Debug, Clone, Default)]
+pub struct RobotReport {
+    /// Every decision's latency, in order.
+    pub latencies: Vec<DecisionLatency>,
+    pub episodes: usize,
+    /// Episodes scored by the robot-sim (the rest have the trajectory and decisions only).
+    pub scored: usize,
+    pub interrupted: bool,
+    pub summary: Option<clash_eval::Summary>,
+}
+
+/// Run episodes on the robot with the agent `make_agent` builds around the bridge's
+/// environment and controller; write `episodes.jsonl`, `decisions.jsonl`, `summary.json`
+/// (and `run.json`) into `cfg.out` as `clash eval` does.
+pub fn run(
+    cfg: RobotConfig,
+    agent_label: &str,
+    make_agent: &dyn Fn(
+        Box<dyn Controller>,
+    ) -> Result<
+        clash_agent::hierarchical::HierarchicalAgent,
+        clash_core::AgentError,
+    >,
+    interrupt: Arc<AtomicBool>,
+    progress: &dyn Fn(usize, Option<usize>, &str),
+) -> Result<RobotReport, RosError> {
+    std::fs::create_dir_all(&cfg.out).map_err(|source| RosError::Io {
+        path: cfg.out.clone(),
+        source,
+    })?;
+    let out = cfg.out.clone();
+    let bridge = Bridge::connect(cfg, interrupt)?;
+    let cfg = &bridge.cfg;
+    let jsonl = out.join("episodes.jsonl");
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(true)
+        .write(true)
+        .open(&jsonl)
+        .map_err(|source| RosError::Io {
+            path: jsonl.clone(),
+            source,
+        })?;
+    let dpath = out.join("decisions.jsonl");
+    let mut dfile = std::fs::File::create(&dpath).map_err(|source| RosError::Io {
+        path: dpath.clone(),
+        source,
+    })?;
+    let mut records: Vec<EpisodeRecord> = Vec::new();
+    let mut report = RobotReport::default();
+    let mut split = "robot".to_string();
+    let mut served_ids: Vec<u64> = Vec::new();
+    let mut one_shot = cfg.instruction.clone();
+    loop {
+        if cfg.limit.is_some_and(|n| report.episodes >= n) {
+            break;
+        }
+        // The next episode: the flag's instruction, a robot-sim announcement, or an instruction.
+        let episode = if let Some(text) = one_shot.take() {
+            Some((robot_episode(report.episodes as u64, "robot", &text), None))
+        } else if cfg.instruction.is_some() {
+            None
+        } else {
+            bridge.status("waiting for an episode");
+            wait_episode(&bridge, &served_ids)?
+        };
+        let Some((episode, announce)) = episode else {
+            break;
+        };
+        if let Some(a) = &announce {
+            if !a.split.is_empty() {
+                split = a.split.clone();
+            }
+        }
+        served_ids.push(episode.episode_id);
+        progress(
+            report.episodes,
+            cfg.limit.or(announce.as_ref().map(|a| a.total)),
+            &format!("episode {}", episode.episode_id),
+        );
+        if let Ok(mut c) = bridge.counters.lock() {
+            *c = RobotCounters::default();
+        }
+        let decisions = Arc::new(Mutex::new(Vec::new()));
+        let controller = Box::new(MoveBaseController::new(bridge.clone()));
+        let mut agent = make_agent(controller)?.with_observer(Box::new(Operator {
+            bridge: bridge.clone(),
+            episode_id: episode.episode_id,
+            decisions: decisions.clone(),
+        }));
+        let mut env = RobotEnvironment::new(bridge.clone());
+        let t0 = Instant::now();
+        let result = env
+            .reset(&episode)
+            .map_err(clash_core::AgentError::from)
+            .and_then(|_| agent.run_episode(&mut env, &episode, episode.episode_id ^ cfg.seed));
+        let interrupted = bridge.interrupt.load(Ordering::Relaxed);
+        let stopped = result.is_ok();
+        if let Err(e) = &result {
+            tracing::error!("episode {}: {e}", episode.episode_id);
+        }
+        let done = EpisodeDone {
+            episode_id: episode.episode_id,
+            stopped,
+        };
+        if let Ok(l) = bridge.link.lock() {
+            bridge
+                .rt
+                .block_on(publish_json(&l.done, &cfg.topics.episode_done, &done))?;
+        }
+        // The sim's score, when a robot-sim is serving.
+        let scored = if announce.is_some() {
+            wait_score(&bridge, episode.episode_id)
+        } else {
+            None
+        };
+        let mut stats = agent.stats();
+        stats.extend(
+            bridge
+                .counters
+                .lock()
+                .map(|c| c.clone())
+                .unwrap_or_default()
+                .into_stats(),
+        );
+        if let Err(e) = &result {
+            stats.insert("robot_episode_errors".into(), 1.0);
+            tracing::warn!("episode {} recorded as it stood: {e}", episode.episode_id);
+        }
+        if interrupted {
+            stats.insert("robot_interrupted".into(), 1.0);
+        }
+        let trajectory = bridge
+            .trajectory
+            .lock()
+            .map(|t| t.clone())
+            .unwrap_or_default();
+        let rec = match scored {
+            Some(mut r) => {
+                report.scored += 1;
+                stats.extend(r.agent_stats.clone());
+                r.agent_stats = stats;
+                r.wall_time_s = t0.elapsed().as_secs_f64();
+                r
+            }
+            None => unscored_record(
+                &episode,
+                &trajectory,
+                stopped,
+                stats,
+                t0.elapsed().as_secs_f64(),
+            ),
+        };
+        let mut line = serde_json::to_string(&rec).unwrap_or_default();
+        line.push('\n');
+        file.write_all(line.as_bytes())
+            .and_then(|_| file.flush())
+            .map_err(|source| RosError::Io {
+                path: jsonl.clone(),
+                source,
+            })?;
+        if let Ok(d) = decisions.lock() {
+            for r in d.iter() {
+                let mut l = serde_json::to_string(r).unwrap_or_default();
+                l.push('\n');
+                dfile
+                    .write_all(l.as_bytes())
+                    .map_err(|source| RosError::Io {
+                        path: dpath.clone(),
+                        source,
+                    })?;
+            }
+            dfile.flush().map_err(|source| RosError::Io {
+                path: dpath.clone(),
+                source,
+            })?;
+        }
+        records.push(rec);
+        report.episodes += 1;
+        if interrupted {
+            report.interrupted = true;
+            break;
+        }
+        if let Err(e) = result {
+            // A fault that ends an episode (no sensor, no master) ends the run too: the
+            // robot cannot go on safely. What was recorded is written below.
+            if !matches!(e, clash_core::AgentError::Env(CoreError::EpisodeOver)) {
+                write_summary(&out, cfg, &split, agent_label, &records)?;
+                return Err(RosError::Agent(e));
+            }
+        }
+    }
+    bridge.status("done");
+    report.latencies = bridge
+        .latencies
+        .lock()
+        .map(|l| l.clone())
+        .unwrap_or_default();
+    report.summary = Some(write_summary(&out, cfg, &split, agent_label, &records)?);
+    Ok(report)
+}
+
+fn write_summary(
+    out: &std::path::Path,
+    cfg: &RobotConfig,
+    split: &str,
+    agent: &str,
+    records: &[EpisodeRecord],
+) -> Result<clash_eval::Summary, RosError> {
+    let manifest = RunManifest {
+        split: split.to_string(),
+        agent: agent.to_string(),
+        data: format!("ros:{}", cfg.master),
+        limit: cfg.limit,
+        shard: None,
+        success_distance: 3.0,
+        max_steps: ActionConfig::default().max_steps,
+        seed: cfg.seed,
+        options: BTreeMap::from([
+            ("controller".to_string(), "move_base".to_string()),
+            ("waypoints".to_string(), "lidar".to_string()),
+        ]),
+    };
+    let p = out.join("run.json");
+    std::fs::write(
+        &p,
+        serde_json::to_string_pretty(&manifest).unwrap_or_default(),
+    )
+    .map_err(|source| RosError::Io { path: p, source })?;
+    Ok(clash_eval::write_outputs(
+        out,
+        &manifest,
+        records,
+        records.len(),
+        0,
+    )?)
+}
+
+/// An episode of a real robot: it starts where the robot stands, with no goal.
+fn robot_episode(id: u64, scene: &str, text: &str) -> Episode {
+    Episode {
+        episode_id: id,
+        trajectory_id: id,
+        scene_id: scene.to_string(),
+        start_position: [0.0; 3],
+        start_rotation: [0.0, 0.0, 0.0, 1.0],
+        info: None,
+        goals: Vec::new(),
+        instruction: Instruction {
+            instruction_text: text.to_string(),
+            instruction_tokens: Vec::new(),
+        },
+        reference_path: None,
+    }
+}
+
+/// The next robot-sim announcement (or operator instruction) not served yet; `None` after
+/// the sim's end message or when nothing comes within the wait.
+fn wait_episode(
+    b: &Bridge,
+    served: &[u64],
+) -> Result<Option<(Episode, Option<Announcement>)>, RosError> {
+    let t0 = Instant::now();
+    let mut checked = Instant::now();
+    loop {
+        b.interrupted()?;
+        if let Ok(mut l) = b.latest.lock() {
+            while let Some(a) = l.announcements.pop_front() {
+                if a.end {
+                    return Ok(None);
+                }
+                if !served.contains(&a.episode_id) {
+                    l.instructions.clear();
+                    let ep = robot_episode(a.episode_id, &a.scene_id, &a.instruction);
+                    let ep = Episode {
+                        trajectory_id: a.trajectory_id,
+                        ..ep
+                    };
+                    return Ok(Some((ep, Some(a))));
+                }
+            }
+            // An operator's instruction without a sim: only when no sim announces episodes.
+            if t0.elapsed() > Duration::from_secs(2) {
+                if let Some(text) = l.instructions.pop_front() {
+                    let id = served.len() as u64;
+                    return Ok(Some((robot_episode(id, "robot", &text), None)));
+                }
+            }
+        }
+        if checked.elapsed() > Duration::from_secs(2) {
+            checked = Instant::now();
+            b.check_master()?;
+        }
+        if t0.elapsed().as_secs_f64() > b.cfg.episode_wait_s {
+            return Err(RosError::Timeout {
+                what: "episode announcement or instruction".into(),
+                topic: format!("{} / {}", b.cfg.topics.episode, b.cfg.topics.instruction),
+                waited_s: t0.elapsed().as_secs_f64(),
+            });
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn wait_score(b: &Bridge, id: u64) -> Option<EpisodeRecord> {
+    let t0 = Instant::now();
+    while t0.elapsed().as_secs_f64() < b.cfg.score_wait_s {
+        if let Some(text) = b
+            .latest
+            .lock()
+            .ok()
+            .and_then(|mut l| l.sim_results.remove(&id))
+        {
+            match serde_json::from_str::<EpisodeRecord>(&text) {
+                Ok(r) => return Some(r),
+                Err(e) => {
+                    tracing::warn!(
+                        "{}: the score of episode {id} does not parse: {e}",
+                        b.cfg.topics.sim_result
+                    );
+                    return None;
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    tracing::warn!(
+        "no score for episode {id} on {} within {:.0} s: trajectory and decisions only",
+        b.cfg.topics.sim_result,
+        b.cfg.score_wait_s
+    );
+    None
+}
+
+/// A record without ground truth: the trajectory the robot saw, its length; no distances.
+fn unscored_record(
+    ep: &Episode,
+    traj: &[Pose],
+    stopped: bool,
+    stats: BTreeMap<String, f64>,
+    wall: f64,
+) -> EpisodeRecord {
+    let n = traj.len();
+    // `0.0 +`: an empty float sum is −0.0, which tables print as "-0.00".
+    let tl: f64 = 0.0
+        + traj
+            .windows(2)
+            .map(|w| (w[1].position - w[0].position).length())
+            .sum::<f64>();
+    let mut measures: BTreeMap<String, Option<f64>> = clash_eval::registry()
+        .iter()
+        .map(|m| (m.name().to_string(), None))
+        .collect();
+    measures.insert("tl".into(), Some(tl));
+    EpisodeRecord {
+        episode_id: ep.episode_id,
+        trajectory_id: ep.trajectory_id,
+        scene_id: ep.scene_id.clone(),
+        measures,
+        d0: None,
+        stopped,
+        trajectory: traj
+            .iter()
+            .enumerate()
+            .map(|(k, p)| TrajectoryPoint {
+                position: p.position.to_array(),
+                heading: p.heading_rad,
+                stop: k + 1 == n,
+            })
+            .collect(),
+        wall_time_s: wall,
+        agent_stats: stats,
+    }
+}
