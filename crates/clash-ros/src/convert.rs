@@ -9,6 +9,7 @@
 use crate::msgs::{geometry_msgs, sensor_msgs, std_msgs};
 use clash_core::lidar_depth::{depth_view_from_scan, ScanDepthConfig};
 use clash_core::{LidarScan, Panorama, Pose, RgbImage, Vec3};
+use rayon::prelude::*;
 use roslibrust::codegen::integral_types::Time;
 use std::f64::consts::{PI, TAU};
 
@@ -273,37 +274,134 @@ impl Default for ViewCut {
 /// left, rows from +90° to −90° elevation, as an Insta360 exports) into `cut.num_views`
 /// pinhole views in clash's order (view `i` looks `i · 360°/n` to the right), bilinear; each
 /// view's depth from `scan` ([`depth_view_from_scan`]) when given. `heading_rad` is the
-/// robot's heading, stored on each view.
+/// robot's heading, stored on each view. Builds the sampling table each call; a node that
+/// cuts every frame keeps an [`EquirectCutter`].
 pub fn cut_views(
     equirect: &RgbImage,
     scan: Option<&LidarScan>,
     heading_rad: f64,
     cut: &ViewCut,
 ) -> Panorama {
-    let n = cut.num_views.max(1);
-    let views = (0..n)
-        .map(|i| {
-            let rel = -(i as f64) * TAU / n as f64;
-            let rgb =
-                (cut.rgb_px > 0).then(|| perspective(equirect, rel, cut.hfov_deg, cut.rgb_px));
-            let depth = scan.map(|s| {
-                let cfg = ScanDepthConfig {
-                    hfov_deg: cut.hfov_deg,
-                    ..cut.depth
-                };
-                depth_view_from_scan(s, rel, cut.depth_px, &cfg)
-            });
-            clash_core::observation::View {
-                heading_rad: clash_core::wrap_angle_rad(heading_rad + rel),
-                rgb,
-                depth,
-            }
-        })
-        .collect();
-    Panorama { views }
+    EquirectCutter::new(equirect.width, equirect.height, *cut).cut(equirect, scan, heading_rad)
 }
 
-/// The pinhole view looking `rel` counter-clockwise of the panorama's centre.
+/// One output pixel's bilinear source: the top-left source pixel and the weights.
+#[derive(Debug, Clone, Copy)]
+struct Tap {
+    x0: u32,
+    x1: u32,
+    y0: u32,
+    y1: u32,
+    fx: f32,
+    fy: f32,
+}
+
+/// [`cut_views`] with its sampling table computed once for an image size: the directions of
+/// the views' pixels do not change from frame to frame, so each frame costs only the
+/// bilinear fetches (`clash bench robot` times it).
+#[derive(Debug, Clone)]
+pub struct EquirectCutter {
+    pub width: usize,
+    pub height: usize,
+    pub cut: ViewCut,
+    /// `num_views × rgb_px²` taps, view-major.
+    taps: Vec<Tap>,
+}
+
+impl EquirectCutter {
+    pub fn new(width: usize, height: usize, cut: ViewCut) -> Self {
+        let n = cut.num_views.max(1);
+        let size = cut.rgb_px;
+        let (w, h) = (width.max(1) as f64, height.max(1) as f64);
+        let f = size as f64 / 2.0 / (cut.hfov_deg.to_radians() / 2.0).tan();
+        let mut taps = Vec::with_capacity(n * size * size);
+        for i in 0..n {
+            let rel = -(i as f64) * TAU / n as f64;
+            for v in 0..size {
+                let yc = size as f64 / 2.0 - v as f64 - 0.5;
+                for u in 0..size {
+                    let xc = u as f64 + 0.5 - size as f64 / 2.0;
+                    let hn = (xc * xc + f * f).sqrt();
+                    let az = rel - xc.atan2(f);
+                    let el = yc.atan2(hn);
+                    let x = (PI - az).rem_euclid(TAU) * w / TAU - 0.5;
+                    let y = ((PI / 2.0 - el) * h / PI - 0.5).clamp(0.0, h - 1.0);
+                    let (x0, y0) = (x.floor(), y.floor());
+                    let wrap = |k: f64| (k as i64).rem_euclid(width.max(1) as i64) as u32;
+                    let clampy = |k: f64| (k as i64).clamp(0, height.max(1) as i64 - 1) as u32;
+                    taps.push(Tap {
+                        x0: wrap(x0),
+                        x1: wrap(x0 + 1.0),
+                        y0: clampy(y0),
+                        y1: clampy(y0 + 1.0),
+                        fx: (x - x0) as f32,
+                        fy: (y - y0) as f32,
+                    });
+                }
+            }
+        }
+        Self {
+            width,
+            height,
+            cut,
+            taps,
+        }
+    }
+
+    /// Cut `eq`, which must be `width × height` (else the table is rebuilt for it).
+    pub fn cut(&self, eq: &RgbImage, scan: Option<&LidarScan>, heading_rad: f64) -> Panorama {
+        if eq.width != self.width || eq.height != self.height {
+            return EquirectCutter::new(eq.width, eq.height, self.cut).cut(eq, scan, heading_rad);
+        }
+        let cut = &self.cut;
+        let n = cut.num_views.max(1);
+        let px = cut.rgb_px * cut.rgb_px;
+        let views = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                let rel = -(i as f64) * TAU / n as f64;
+                let rgb = (cut.rgb_px > 0).then(|| {
+                    let mut out = RgbImage::new(cut.rgb_px, cut.rgb_px);
+                    for (k, t) in self.taps[i * px..(i + 1) * px].iter().enumerate() {
+                        let at = |x: u32, y: u32| (y as usize * eq.width + x as usize) * 3;
+                        let (a, b, c, d) = (
+                            at(t.x0, t.y0),
+                            at(t.x1, t.y0),
+                            at(t.x0, t.y1),
+                            at(t.x1, t.y1),
+                        );
+                        for ch in 0..3 {
+                            let top = eq.data[a + ch] as f32 * (1.0 - t.fx)
+                                + eq.data[b + ch] as f32 * t.fx;
+                            let bot = eq.data[c + ch] as f32 * (1.0 - t.fx)
+                                + eq.data[d + ch] as f32 * t.fx;
+                            out.data[k * 3 + ch] =
+                                (top * (1.0 - t.fy) + bot * t.fy).round().clamp(0.0, 255.0) as u8;
+                        }
+                    }
+                    out
+                });
+                let depth = scan.map(|s| {
+                    let cfg = ScanDepthConfig {
+                        hfov_deg: cut.hfov_deg,
+                        ..cut.depth
+                    };
+                    depth_view_from_scan(s, rel, cut.depth_px, &cfg)
+                });
+                clash_core::observation::View {
+                    heading_rad: clash_core::wrap_angle_rad(heading_rad + rel),
+                    rgb,
+                    depth,
+                }
+            })
+            .collect();
+        Panorama { views }
+    }
+}
+
+/// The pinhole view looking `rel` counter-clockwise of the panorama's centre, sampled
+/// directly (the reference [`EquirectCutter`] is tested against).
+#[cfg(test)]
 fn perspective(eq: &RgbImage, rel: f64, hfov_deg: f64, size: usize) -> RgbImage {
     let mut out = RgbImage::new(size, size);
     let (w, h) = (eq.width as f64, eq.height as f64);
@@ -326,6 +424,7 @@ fn perspective(eq: &RgbImage, rel: f64, hfov_deg: f64, size: usize) -> RgbImage 
 }
 
 /// Bilinear sample; x wraps around (the panorama is a full circle), y is clamped.
+#[cfg(test)]
 fn bilinear(img: &RgbImage, x: f64, y: f64) -> [u8; 3] {
     let w = img.width as i64;
     let x0 = x.floor();
@@ -460,5 +559,34 @@ mod tests {
         assert_eq!(centre(3), [255, 0, 0], "view 3 looks 90° to the right");
         assert_eq!(centre(6), [0, 0, 255]);
         assert!((pano.views[3].heading_rad - (0.3 - PI / 2.0)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_cached_cutter_samples_as_the_direct_reprojection() {
+        // A panorama with detail in both directions.
+        let (w, h) = (256, 128);
+        let mut eq = RgbImage::new(w, h);
+        for (k, v) in eq.data.iter_mut().enumerate() {
+            let (p, c) = (k / 3, k % 3);
+            *v = ((p % w) * 7 + (p / w) * 13 + c * 50) as u8;
+        }
+        let cut = ViewCut {
+            rgb_px: 24,
+            ..Default::default()
+        };
+        let pano = EquirectCutter::new(w, h, cut).cut(&eq, None, 0.0);
+        for (i, view) in pano.views.iter().enumerate() {
+            let rel = -(i as f64) * TAU / 12.0;
+            let direct = perspective(&eq, rel, 90.0, 24);
+            let got = view.rgb.as_ref().expect("rgb");
+            let worst = got
+                .data
+                .iter()
+                .zip(&direct.data)
+                .map(|(a, b)| (*a as i32 - *b as i32).abs())
+                .max()
+                .unwrap_or(0);
+            assert!(worst <= 1, "view {i}: off by {worst}");
+        }
     }
 }

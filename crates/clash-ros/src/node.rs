@@ -213,6 +213,10 @@ pub struct Announcement {
     /// True on the message sent after the last episode.
     #[serde(default)]
     pub end: bool,
+    /// When it was sent (seconds since the Unix epoch): sensor readings stamped before it
+    /// belong to the previous episode.
+    #[serde(default)]
+    pub stamp: f64,
 }
 
 /// The agent's end-of-episode report.

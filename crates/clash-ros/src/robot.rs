@@ -13,9 +13,7 @@
 //! The planner's depth comes from the scan ([`clash_core::lidar_depth`]): the robot has no
 //! depth camera.
 
-use crate::convert::{
-    self, cut_views, from_image, from_laser_scan, header, now_s, yaw_of, ViewCut,
-};
+use crate::convert::{self, from_image, from_laser_scan, header, now_s, yaw_of, ViewCut};
 use crate::msgs::{
     actionlib_msgs, geometry_msgs, move_base_msgs, nav_msgs, sensor_msgs, std_msgs, tf2_msgs,
     visualization_msgs,
@@ -133,15 +131,16 @@ impl RobotCounters {
 
 #[derive(Default)]
 struct Latest {
-    scan: Option<(Instant, sensor_msgs::LaserScan)>,
-    image: Option<(Instant, sensor_msgs::Image)>,
-    odom: Option<(Instant, geometry_msgs::Pose)>,
+    // Each with its receipt instant and header stamp (seconds; 0 when the sender left it out).
+    scan: Option<(Instant, f64, sensor_msgs::LaserScan)>,
+    image: Option<(Instant, f64, sensor_msgs::Image)>,
+    odom: Option<(Instant, f64, geometry_msgs::Pose)>,
     /// The latest transform of each (parent, child) frame pair seen on `/tf`.
-    tf: BTreeMap<(String, String), (Instant, geometry_msgs::Transform)>,
+    tf: BTreeMap<(String, String), (Instant, f64, geometry_msgs::Transform)>,
     announcements: VecDeque<Announcement>,
     instructions: VecDeque<String>,
     sim_results: BTreeMap<u64, String>,
-    goal_results: BTreeMap<String, (u8, String)>,
+    goal_results: BTreeMap<String, (u8, String, f64)>,
 }
 
 struct Link {
@@ -155,6 +154,31 @@ struct Link {
     visual_prompt: Publisher<sensor_msgs::Image>,
 }
 
+/// Which readings show the robot where it stands now: those stamped at or after `stamp`
+/// (the last goal's result, or the episode's start), or, when either stamp is missing (0),
+/// received after `rx`.
+#[derive(Debug, Clone, Copy)]
+struct Fresh {
+    rx: Instant,
+    stamp: f64,
+}
+
+impl Fresh {
+    fn now(stamp: f64) -> Self {
+        Self {
+            rx: Instant::now(),
+            stamp,
+        }
+    }
+    fn admits(&self, rx: Instant, stamp: f64) -> bool {
+        if self.stamp > 0.0 && stamp > 0.0 {
+            stamp >= self.stamp
+        } else {
+            rx >= self.rx
+        }
+    }
+}
+
 /// What the environment, the controller and the observer share: the node, the latest
 /// messages, the counters.
 pub struct Bridge {
@@ -164,14 +188,16 @@ pub struct Bridge {
     link: Mutex<Link>,
     counters: Mutex<RobotCounters>,
     interrupt: Arc<AtomicBool>,
-    /// Readings received before this instant are stale (the robot has moved since).
-    fresh_after: Mutex<Instant>,
+    /// Which readings are newer than the robot's last move.
+    fresh_after: Mutex<Fresh>,
     /// Poses the robot was seen at during the episode (its own trajectory).
     trajectory: Mutex<Vec<Pose>>,
     goal_seq: Mutex<usize>,
     /// The observation of the decision in progress: (scan in, readings complete, converted).
     pending: Mutex<Option<(Instant, Instant, Instant)>>,
     latencies: Mutex<Vec<DecisionLatency>>,
+    /// The panorama's sampling table, for the size of the last image.
+    cutter: Mutex<Option<Arc<convert::EquirectCutter>>>,
 }
 
 macro_rules! sub {
@@ -209,13 +235,17 @@ async fn build_link(cfg: &RobotConfig, latest: &Arc<Mutex<Latest>>) -> Result<Li
     let nh = connect(&cfg.master, &cfg.node_name, Duration::from_secs(10)).await?;
     let t = &cfg.topics;
     sub!(nh, sensor_msgs::LaserScan, t.scan, latest, |l, m| {
-        l.scan = Some((Instant::now(), m));
+        l.scan = Some((Instant::now(), convert::seconds(&m.header.stamp), m));
     });
     sub!(nh, sensor_msgs::Image, t.panorama, latest, |l, m| {
-        l.image = Some((Instant::now(), m));
+        l.image = Some((Instant::now(), convert::seconds(&m.header.stamp), m));
     });
     sub!(nh, nav_msgs::Odometry, t.odom, latest, |l, m| {
-        l.odom = Some((Instant::now(), m.pose.pose));
+        l.odom = Some((
+            Instant::now(),
+            convert::seconds(&m.header.stamp),
+            m.pose.pose,
+        ));
     });
     sub!(nh, tf2_msgs::TFMessage, t.tf, latest, |l, m| {
         for tr in m.transforms {
@@ -223,7 +253,14 @@ async fn build_link(cfg: &RobotConfig, latest: &Arc<Mutex<Latest>>) -> Result<Li
                 tr.header.frame_id.trim_start_matches('/').to_string(),
                 tr.child_frame_id.trim_start_matches('/').to_string(),
             );
-            l.tf.insert(key, (Instant::now(), tr.transform));
+            l.tf.insert(
+                key,
+                (
+                    Instant::now(),
+                    convert::seconds(&tr.header.stamp),
+                    tr.transform,
+                ),
+            );
         }
     });
     sub!(nh, std_msgs::String, t.episode, latest, |l, m| {
@@ -258,7 +295,11 @@ async fn build_link(cfg: &RobotConfig, latest: &Arc<Mutex<Latest>>) -> Result<Li
         |l, m| {
             l.goal_results.insert(
                 m.status.goal_id.id.clone(),
-                (m.status.status, m.status.text),
+                (
+                    m.status.status,
+                    m.status.text,
+                    convert::seconds(&m.header.stamp),
+                ),
             );
         }
     );
@@ -308,12 +349,26 @@ impl Bridge {
             link: Mutex::new(link),
             counters: Mutex::new(RobotCounters::default()),
             interrupt,
-            fresh_after: Mutex::new(Instant::now()),
+            fresh_after: Mutex::new(Fresh::now(0.0)),
             trajectory: Mutex::new(Vec::new()),
             goal_seq: Mutex::new(0),
             pending: Mutex::new(None),
             latencies: Mutex::new(Vec::new()),
+            cutter: Mutex::new(None),
         }))
+    }
+
+    fn set_fresh(&self, stamp: f64) {
+        if let Ok(mut f) = self.fresh_after.lock() {
+            *f = Fresh::now(stamp);
+        }
+    }
+
+    fn fresh(&self) -> Fresh {
+        self.fresh_after
+            .lock()
+            .map(|f| *f)
+            .unwrap_or_else(|_| Fresh::now(0.0))
     }
 
     fn count(&self, f: impl FnOnce(&mut RobotCounters)) {
@@ -389,26 +444,30 @@ impl Bridge {
 
     /// The robot's pose now, from TF or odometry; `None` when there is none or it is stale.
     fn pose_now(&self) -> Option<Pose> {
+        let fresh = self.fresh();
         let l = self.latest.lock().ok()?;
         let stale = Duration::from_secs_f64(self.cfg.pose_stale_s);
         let f = &self.cfg.frames;
+        // A pose must be recent, and (the part that moves) no older than the last result.
+        let ok = |t: &Instant, stamp: f64, moving: bool| {
+            t.elapsed() <= stale && (!moving || fresh.admits(*t, stamp))
+        };
         let ros = match self.cfg.pose_source {
             PoseSource::Odom => {
-                let (t, p) = l.odom.as_ref()?;
-                (t.elapsed() <= stale).then(|| p.clone())?
+                let (t, stamp, p) = l.odom.as_ref()?;
+                ok(t, *stamp, true).then(|| p.clone())?
             }
             PoseSource::Tf => {
-                let get = |a: &str, b: &str| {
+                let get = |a: &str, b: &str, moving: bool| {
                     l.tf.get(&(a.to_string(), b.to_string()))
-                        .filter(|(t, _)| t.elapsed() <= stale)
-                        .map(|(_, tr)| tr.clone())
+                        .filter(|(t, stamp, _)| ok(t, *stamp, moving))
+                        .map(|(_, _, tr)| tr.clone())
                 };
-                let direct = get(&f.map, &f.base);
-                match direct {
+                match get(&f.map, &f.base, true) {
                     Some(tr) => transform_pose(&identity(), &tr),
                     None => {
-                        let mo = get(&f.map, &f.odom)?;
-                        let ob = get(&f.odom, &f.base)?;
+                        let mo = get(&f.map, &f.odom, false)?;
+                        let ob = get(&f.odom, &f.base, true)?;
                         transform_pose(&transform_pose(&identity(), &mo), &ob)
                     }
                 }
@@ -455,11 +514,7 @@ impl Bridge {
         image: bool,
     ) -> Result<(Instant, sensor_msgs::LaserScan, Option<sensor_msgs::Image>), RosError> {
         let t0 = Instant::now();
-        let since = self
-            .fresh_after
-            .lock()
-            .map(|t| *t)
-            .unwrap_or_else(|_| Instant::now());
+        let since = self.fresh();
         let mut counted = false;
         let mut checked_master = Instant::now();
         loop {
@@ -471,13 +526,13 @@ impl Bridge {
                 let scan = l
                     .scan
                     .as_ref()
-                    .filter(|(t, _)| *t >= since)
-                    .map(|(t, s)| (*t, s.clone()));
+                    .filter(|(t, stamp, _)| since.admits(*t, *stamp))
+                    .map(|(t, _, s)| (*t, s.clone()));
                 let img = l
                     .image
                     .as_ref()
-                    .filter(|(t, _)| *t >= since)
-                    .map(|(_, s)| s.clone());
+                    .filter(|(t, stamp, _)| since.admits(*t, *stamp))
+                    .map(|(_, _, s)| s.clone());
                 if let Some((rx, s)) = scan {
                     if !image || img.is_some() {
                         return Ok((rx.max(t0), s, img));
@@ -500,9 +555,11 @@ impl Bridge {
             }
             if t0.elapsed().as_secs_f64() > self.cfg.sensor_timeout_s {
                 let l = self.latest.lock().ok();
-                let has_scan = l
-                    .as_ref()
-                    .is_some_and(|l| l.scan.as_ref().is_some_and(|(t, _)| *t >= since));
+                let has_scan = l.as_ref().is_some_and(|l| {
+                    l.scan
+                        .as_ref()
+                        .is_some_and(|(t, stamp, _)| since.admits(*t, *stamp))
+                });
                 let (what, topic) = if !has_scan {
                     ("LaserScan", self.cfg.topics.scan.clone())
                 } else {
@@ -567,9 +624,6 @@ impl Bridge {
                 },
             },
         };
-        if let Ok(mut f) = self.fresh_after.lock() {
-            *f = Instant::now();
-        }
         let topic = self.cfg.topics.move_base("goal");
         {
             let l = self.link.lock().map_err(|_| RosError::BadMessage {
@@ -606,7 +660,11 @@ impl Bridge {
                 .lock()
                 .ok()
                 .and_then(|mut l| l.goal_results.remove(&id));
-            if let Some((status, text)) = res {
+            if let Some((status, text, stamp)) = res {
+                // Readings from before the result may still be in flight (another topic,
+                // another connection): only those stamped at or after it show where the
+                // robot stands now.
+                self.set_fresh(stamp);
                 if let Ok(p) = self.wait_pose() {
                     self.record_pose(p);
                 }
@@ -790,7 +848,23 @@ impl Environment for RobotEnvironment {
                     sensor: format!("Image on {}", b.cfg.topics.panorama),
                     reason,
                 })?;
-                cut_views(&eq, Some(&scan), pose.heading_rad, &b.cfg.cut)
+                let cutter = {
+                    let mut c = b.cutter.lock().map_err(|_| CoreError::Sensor {
+                        sensor: "panorama".into(),
+                        reason: "the view cutter's lock was poisoned".into(),
+                    })?;
+                    match c.as_ref() {
+                        Some(k) if k.width == eq.width && k.height == eq.height => k.clone(),
+                        _ => {
+                            let k = Arc::new(convert::EquirectCutter::new(
+                                eq.width, eq.height, b.cfg.cut,
+                            ));
+                            *c = Some(k.clone());
+                            k
+                        }
+                    }
+                };
+                cutter.cut(&eq, Some(&scan), pose.heading_rad)
             }
             None => clash_core::Panorama { views: Vec::new() },
         };
@@ -1143,6 +1217,9 @@ pub fn run(
                 split = a.split.clone();
             }
         }
+        // Readings of the episode: those the sim sent after announcing it (the robot-sim
+        // puts the agent at the start pose first), or any that arrive from now on.
+        bridge.set_fresh(announce.as_ref().map_or(0.0, |a| a.stamp));
         served_ids.push(episode.episode_id);
         progress(
             report.episodes,

@@ -228,6 +228,7 @@ pub fn serve(
             index,
             total: episodes.len(),
             end: false,
+            stamp: 0.0,
         };
         let mut state = EpisodeState {
             announce,
@@ -236,7 +237,7 @@ pub fn serve(
             goals: 0,
             last_goal: None,
         };
-        rt.block_on(announce_episode(&link, cfg, &state.announce))?;
+        rt.block_on(announce_episode(&link, cfg, &mut state.announce))?;
         publish_sensors(&rt, &link, cfg, &mut rec, &mut state)?;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(ep.episode_id);
         let mut last_watch = Instant::now();
@@ -291,9 +292,6 @@ pub fn serve(
                     if status == actionlib_msgs::GoalStatus::ABORTED {
                         report.goals_aborted += 1;
                     }
-                    // Sensors first, then the result: an agent that waits for readings newer
-                    // than its goal gets them at once.
-                    publish_sensors(&rt, &link, cfg, &mut rec, &mut state)?;
                     let goal_status = actionlib_msgs::GoalStatus {
                         goal_id: g.goal_id.clone(),
                         status,
@@ -308,6 +306,9 @@ pub fn serve(
                         RosError::topic("publishing", &cfg.topics.move_base("result"), e)
                     })?;
                     state.last_goal = Some(goal_status);
+                    // The result first, then the sensors, stamped after it: an agent that
+                    // takes only readings stamped at or after the result sees the new pose.
+                    publish_sensors(&rt, &link, cfg, &mut rec, &mut state)?;
                     tracing::debug!("goal {id}: status {status}");
                 }
                 Ok(Event::Cancel(id)) => {
@@ -355,7 +356,7 @@ pub fn serve(
                         );
                         link = rt.block_on(reconnect(cfg))?;
                         report.reconnects += 1;
-                        rt.block_on(announce_episode(&link, cfg, &state.announce))?;
+                        rt.block_on(announce_episode(&link, cfg, &mut state.announce))?;
                         state.last_sensors = None;
                     }
                 }
@@ -394,6 +395,7 @@ pub fn serve(
         index: episodes.len(),
         total: episodes.len(),
         end: true,
+        stamp: now_s(),
     };
     rt.block_on(publish_json(&link.episode, &cfg.topics.episode, &end))?;
     // Latched messages are re-sent to late subscribers only while the node lives.
