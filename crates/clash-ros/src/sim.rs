@@ -437,8 +437,10 @@ async fn reconnect(cfg: &SimConfig) -> Result<SimLink, RosError> {
 async fn announce_episode(
     link: &SimLink,
     cfg: &SimConfig,
-    a: &Announcement,
+    a: &mut Announcement,
 ) -> Result<(), RosError> {
+    // Readings stamped before this belong to the previous episode (or pose).
+    a.stamp = now_s();
     link.instruction
         .publish(&std_msgs::String {
             data: a.instruction.clone(),
