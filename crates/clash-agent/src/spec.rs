@@ -405,16 +405,12 @@ fn hierarchical_agent(
     )))
 }
 
-/// The hierarchical agent of `spec` (`rsmp` or `clash`) around a controller the caller built
-/// (a robot bridge's `move_base` client), for environments that walk by point goals.
-pub fn make_planner_agent(
-    spec: &AgentSpec,
-    controller: Box<dyn clash_control::Controller>,
-) -> Result<HierarchicalAgent, AgentError> {
-    let (policy, name): (Box<dyn HighLevelPolicy>, String) = match spec.kind {
+/// The high-level policy of a planner agent (`rsmp`, `clash`) and its name in tables.
+fn planner_policy(spec: &AgentSpec) -> Result<(Box<dyn HighLevelPolicy>, String), AgentError> {
+    match spec.kind {
         AgentKind::Rsmp => {
             let (policy, dir) = greedy_rsmp(spec)?;
-            (Box::new(policy), policy_label(&dir))
+            Ok((Box::new(policy), policy_label(&dir)))
         }
         AgentKind::Clash => {
             let (rsmp, _) = greedy_rsmp(spec)?;
@@ -430,18 +426,25 @@ pub fn make_planner_agent(
                 .recorder(spec.rlmr.recorder.clone())
                 .success_distance_m(spec.success_distance_m)
                 .build();
-            (Box::new(policy), name)
+            Ok((Box::new(policy), name))
         }
-        other => {
-            return Err(AgentError::input(
-                "agent",
-                format!(
-                    "`{}` is not a planner agent (rsmp or clash)",
-                    other.as_str()
-                ),
-            ))
-        }
-    };
+        other => Err(AgentError::input(
+            "agent",
+            format!(
+                "`{}` is not a planner agent (rsmp or clash)",
+                other.as_str()
+            ),
+        )),
+    }
+}
+
+/// The hierarchical agent of `spec` (`rsmp` or `clash`) around a controller the caller built
+/// (a robot bridge's `move_base` client), for environments that walk by point goals.
+pub fn make_planner_agent(
+    spec: &AgentSpec,
+    controller: Box<dyn clash_control::Controller>,
+) -> Result<HierarchicalAgent, AgentError> {
+    let (policy, name) = planner_policy(spec)?;
     Ok(HierarchicalAgent::new(
         format!("{name}[{},{}]", spec.waypoints, controller.name()),
         make_predictor(spec.waypoints, spec.waypoint_checkpoint.as_deref())?,
@@ -463,25 +466,9 @@ pub fn make_agent(spec: &AgentSpec) -> Result<Box<dyn Agent>, AgentError> {
                 success_distance_m: spec.success_distance_m,
             }),
         )?,
-        AgentKind::Rsmp => {
-            let (policy, dir) = greedy_rsmp(spec)?;
-            hierarchical_agent(spec, policy_label(&dir), Box::new(policy))?
-        }
-        AgentKind::Clash => {
-            let (rsmp, _) = greedy_rsmp(spec)?;
-            let reasoner = spec.rlmr.reasoner(spec.success_distance_m);
-            let name = format!(
-                "clash[{} + {}]",
-                spec.rlmr.strategy.label(),
-                reasoner.name()
-            );
-            let policy = ucm::UcmPolicy::builder(rsmp, reasoner)
-                .strategy(spec.rlmr.strategy.clone())
-                .trace(spec.rlmr.trace.clone())
-                .recorder(spec.rlmr.recorder.clone())
-                .success_distance_m(spec.success_distance_m)
-                .build();
-            hierarchical_agent(spec, name, Box::new(policy))?
+        AgentKind::Rsmp | AgentKind::Clash => {
+            let (policy, name) = planner_policy(spec)?;
+            hierarchical_agent(spec, name, policy)?
         }
     })
 }

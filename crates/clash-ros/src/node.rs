@@ -62,6 +62,14 @@ pub enum RosError {
 }
 
 impl RosError {
+    /// A lock shared between the node's tasks was poisoned by a panic in one of them.
+    pub(crate) fn poisoned(what: impl Into<String>) -> Self {
+        RosError::BadMessage {
+            topic: what.into(),
+            reason: "lock poisoned by a panic in another task".into(),
+        }
+    }
+
     pub(crate) fn topic(
         what: impl Into<String>,
         topic: &str,
@@ -74,6 +82,16 @@ impl RosError {
         }
     }
 }
+
+/// Advertise `$topic` with type `$t` on node `$nh` (queue 4), or return the error naming it.
+macro_rules! advertise {
+    ($nh:expr, $t:ty, $topic:expr, $latch:expr) => {
+        $nh.advertise::<$t>(&$topic, 4, $latch)
+            .await
+            .map_err(|e| RosError::topic("advertising", &$topic, e))?
+    };
+}
+pub(crate) use advertise;
 
 /// Register a node named `name` with the master at `master`, or say clearly that it cannot
 /// be reached (within `timeout`).

@@ -19,8 +19,8 @@ use crate::msgs::{
     visualization_msgs,
 };
 use crate::node::{
-    connect, master_state, publish_json, Announcement, EpisodeDone, Frames, MasterState, RosError,
-    Topics,
+    advertise, connect, master_state, publish_json, Announcement, EpisodeDone, Frames, MasterState,
+    RosError, Topics,
 };
 use clash_agent::hierarchical::{Choice, Decision, DecisionInput, DecisionObserver};
 use clash_control::{ControlOutcome, Controller};
@@ -223,14 +223,6 @@ macro_rules! sub {
     }};
 }
 
-macro_rules! advertise {
-    ($nh:expr, $t:ty, $topic:expr, $latch:expr) => {
-        $nh.advertise::<$t>(&$topic, 4, $latch)
-            .await
-            .map_err(|e| RosError::topic("advertising", &$topic, e))?
-    };
-}
-
 async fn build_link(cfg: &RobotConfig, latest: &Arc<Mutex<Latest>>) -> Result<Link, RosError> {
     let nh = connect(&cfg.master, &cfg.node_name, Duration::from_secs(10)).await?;
     let t = &cfg.topics;
@@ -356,6 +348,20 @@ impl Bridge {
             latencies: Mutex::new(Vec::new()),
             cutter: Mutex::new(None),
         }))
+    }
+
+    /// Publish `msg` on the link's publisher `pick` chooses (of the current link: a master
+    /// restart replaces it).
+    fn publish<T: roslibrust::RosMessageType>(
+        &self,
+        topic: &str,
+        pick: impl FnOnce(&Link) -> &Publisher<T>,
+        msg: &T,
+    ) -> Result<(), RosError> {
+        let l = self.link.lock().map_err(|_| RosError::poisoned(topic))?;
+        self.rt
+            .block_on(pick(&l).publish(msg))
+            .map_err(|e| RosError::topic("publishing", topic, e))
     }
 
     fn set_fresh(&self, stamp: f64) {
@@ -519,10 +525,10 @@ impl Bridge {
         let mut checked_master = Instant::now();
         loop {
             {
-                let l = self.latest.lock().map_err(|_| RosError::BadMessage {
-                    topic: "latest readings".into(),
-                    reason: "lock poisoned".into(),
-                })?;
+                let l = self
+                    .latest
+                    .lock()
+                    .map_err(|_| RosError::poisoned("latest readings"))?;
                 let scan = l
                     .scan
                     .as_ref()
@@ -597,10 +603,10 @@ impl Bridge {
             from.heading_rad
         };
         let id = {
-            let mut s = self.goal_seq.lock().map_err(|_| RosError::BadMessage {
-                topic: "goal counter".into(),
-                reason: "lock poisoned".into(),
-            })?;
+            let mut s = self
+                .goal_seq
+                .lock()
+                .map_err(|_| RosError::poisoned("goal counter"))?;
             *s += 1;
             format!(
                 "{}-{}-{}",
@@ -625,15 +631,7 @@ impl Bridge {
             },
         };
         let topic = self.cfg.topics.move_base("goal");
-        {
-            let l = self.link.lock().map_err(|_| RosError::BadMessage {
-                topic: topic.clone(),
-                reason: "lock poisoned".into(),
-            })?;
-            self.rt
-                .block_on(l.goal.publish(&msg))
-                .map_err(|e| RosError::topic("publishing", &topic, e))?;
-        }
+        self.publish(&topic, |l| &l.goal, &msg)?;
         self.count(|c| c.goals_sent += 1);
         let sent = Instant::now();
         // The first goal after an observation is that decision's answer (the others walk
@@ -691,13 +689,7 @@ impl Bridge {
             let cancel = |why: &str| -> Result<(), RosError> {
                 tracing::warn!("cancelling goal {id}: {why}");
                 let topic = self.cfg.topics.move_base("cancel");
-                let l = self.link.lock().map_err(|_| RosError::BadMessage {
-                    topic: topic.clone(),
-                    reason: "lock poisoned".into(),
-                })?;
-                self.rt
-                    .block_on(l.cancel.publish(&goal_id))
-                    .map_err(|e| RosError::topic("publishing", &topic, e))
+                self.publish(&topic, |l| &l.cancel, &goal_id)
             };
             if self.interrupt.load(Ordering::Relaxed) {
                 cancel("interrupted")?;
@@ -723,13 +715,7 @@ impl Bridge {
                     .unwrap_or(0);
                 if after > before {
                     // The goal went to a master that no longer exists: send it again.
-                    let l = self.link.lock().map_err(|_| RosError::BadMessage {
-                        topic: topic.clone(),
-                        reason: "lock poisoned".into(),
-                    })?;
-                    self.rt
-                        .block_on(l.goal.publish(&msg))
-                        .map_err(|e| RosError::topic("publishing", &topic, e))?;
+                    self.publish(&topic, |l| &l.goal, &msg)?;
                 }
             }
             std::thread::sleep(Duration::from_millis(5));

@@ -16,8 +16,8 @@ use crate::msgs::{
     actionlib_msgs, geometry_msgs, move_base_msgs, nav_msgs, sensor_msgs, std_msgs, tf2_msgs,
 };
 use crate::node::{
-    connect, master_state, publish_json, Announcement, EpisodeDone, Frames, MasterState, RosError,
-    Topics,
+    advertise, connect, master_state, publish_json, Announcement, EpisodeDone, Frames, MasterState,
+    RosError, Topics,
 };
 use clash_control::ControllerKind;
 use clash_core::{Action, Environment, Episode, GroundTruthPath};
@@ -109,14 +109,6 @@ enum Event {
     Goal(Box<move_base_msgs::MoveBaseActionGoal>),
     Cancel(String),
     Done(String),
-}
-
-macro_rules! advertise {
-    ($nh:expr, $t:ty, $topic:expr, $latch:expr) => {
-        $nh.advertise::<$t>(&$topic, 4, $latch)
-            .await
-            .map_err(|e| RosError::topic("advertising", &$topic, e))?
-    };
 }
 
 async fn build_link(cfg: &SimConfig) -> Result<SimLink, RosError> {
