@@ -421,3 +421,56 @@ fn an_unreachable_master_is_named() {
         );
     }
 }
+
+#[test]
+fn ctrl_c_writes_what_was_recorded_and_exits_130() {
+    let Some(core) = roscore() else { return };
+    let dir = tempfile::tempdir().expect("tempdir");
+    // No scan for a minute: the robot holds in its first episode until interrupted.
+    let sim = spawn(
+        &[
+            "robot-sim",
+            "--split",
+            "val_unseen",
+            "--limit",
+            "1",
+            "--fault-scan-dropout-s",
+            "60",
+            "--episode-timeout-s",
+            "30",
+        ],
+        &core.uri(),
+    );
+    let run = dir.path().join("robot");
+    let robot = bin()
+        .args(["robot", "--out"])
+        .arg(&run)
+        .args([
+            "--limit",
+            "1",
+            "--sensor-timeout-s",
+            "60",
+            "--ros-master",
+            &core.uri(),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("robot");
+    std::thread::sleep(Duration::from_secs(6));
+    let _ = Command::new("kill")
+        .args(["-s", "INT", &robot.id().to_string()])
+        .status();
+    let out = robot.wait_with_output().expect("robot exits");
+    let _ = wait_ok(sim, "robot-sim");
+    assert_eq!(
+        out.status.code(),
+        Some(130),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let recs = records(&run);
+    assert_eq!(recs.len(), 1, "the interrupted episode is written");
+    assert_eq!(stat(&recs[0], "robot_interrupted"), 1.0);
+    assert!(run.join("summary.json").exists());
+}
