@@ -107,6 +107,19 @@ fn roscore() -> Option<Roscore> {
     Some(r)
 }
 
+/// Wait until `clash robot` has connected (it creates `RUN/episodes.jsonl` right after
+/// registering with the master and installing its Ctrl-C handler).
+fn wait_connected(run: &Path) {
+    let t0 = Instant::now();
+    while !run.join("episodes.jsonl").exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "clash robot did not connect"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
 fn spawn(args: &[&str], master: &str) -> Child {
     bin()
         .args(args)
@@ -382,7 +395,8 @@ fn both_sides_register_again_after_a_roscore_restart() {
         ],
         &master,
     );
-    std::thread::sleep(Duration::from_secs(3));
+    wait_connected(&run);
+    std::thread::sleep(Duration::from_secs(2));
     core.stop();
     std::thread::sleep(Duration::from_secs(2));
     core.start();
@@ -457,7 +471,8 @@ fn ctrl_c_writes_what_was_recorded_and_exits_130() {
         .stderr(Stdio::piped())
         .spawn()
         .expect("robot");
-    std::thread::sleep(Duration::from_secs(6));
+    wait_connected(&run);
+    std::thread::sleep(Duration::from_secs(3));
     let _ = Command::new("kill")
         .args(["-s", "INT", &robot.id().to_string()])
         .status();
