@@ -228,6 +228,7 @@ pub fn serve(
             last_sensors: None,
             goals: 0,
             last_goal: None,
+            rendered: None,
         };
         rt.block_on(announce_episode(&link, cfg, &mut state.announce))?;
         publish_sensors(&rt, &link, cfg, &mut rec, &mut state)?;
@@ -407,6 +408,13 @@ struct EpisodeState {
     last_sensors: Option<Instant>,
     goals: usize,
     last_goal: Option<actionlib_msgs::GoalStatus>,
+    /// The last rendered scan and panorama and the pose they were rendered at: the periodic
+    /// re-publication while the agent stands still re-stamps them instead of rendering again.
+    rendered: Option<(
+        clash_core::Pose,
+        Option<clash_core::LidarScan>,
+        clash_core::RgbImage,
+    )>,
 }
 
 /// Register again after a master restart, with back-off while it is still down.
@@ -491,16 +499,22 @@ fn publish_sensors(
             tf(&f.odom, &f.base, &ros_pose),
         ],
     };
+    if state.rendered.as_ref().map(|r| r.0) != Some(pose) {
+        let lidar = env.observe_parts(false, true)?.lidar;
+        let w = cfg.panorama_width.max(2);
+        let pano = env.equirect_rgb(w, w / 2)?;
+        state.rendered = Some((pose, lidar, pano));
+    }
+    let Some((_, lidar, pano)) = state.rendered.as_ref() else {
+        return Ok(());
+    };
     let dropout = state.started.elapsed().as_secs_f64() < cfg.faults.scan_dropout_s;
     let scan = if dropout {
         None
     } else {
-        let o = env.observe_parts(false, true)?;
-        o.lidar.map(|s| to_laser_scan(&s, &f.base, t))
+        lidar.as_ref().map(|s| to_laser_scan(s, &f.base, t))
     };
-    let w = cfg.panorama_width.max(2);
-    let pano = env.equirect_rgb(w, w / 2)?;
-    let img = to_image(&pano, &f.base, t);
+    let img = to_image(pano, &f.base, t);
     let status = actionlib_msgs::GoalStatusArray {
         header: header(&f.map, t),
         status_list: state.last_goal.iter().cloned().collect(),
