@@ -12,7 +12,7 @@ use crate::hierarchical::{Choice, Decision, DecisionInput, HighLevelPolicy, MapF
 use crate::AgentError;
 use clash_core::{need_oracle, Episode, GeodesicOracle, Observation};
 use clash_rsmp::sample::{build_sample, heading_weights, mean_views, mix_views};
-use clash_rsmp::{DecisionSample, Planner, TextStates};
+use clash_rsmp::{DecisionSample, InstructionMemory, Planner, TextStates};
 use clash_waypoints::Waypoint;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -74,6 +74,8 @@ pub struct RsmpPolicy {
     pub sink: Option<Arc<Mutex<Collected>>>,
     pub keep_samples: bool,
     text: Option<Arc<TextStates>>,
+    /// The network's instruction branch for `text`, computed at the episode's first step.
+    memory: Option<InstructionMemory>,
     views: Vec<f32>,
     episode_id: u64,
     rng: ChaCha8Rng,
@@ -95,6 +97,7 @@ impl RsmpPolicy {
             sink: None,
             keep_samples: false,
             text: None,
+            memory: None,
             views: Vec::new(),
             episode_id: 0,
             rng: ChaCha8Rng::seed_from_u64(0),
@@ -133,9 +136,19 @@ impl RsmpPolicy {
         )
         .map_err(|e| AgentError::component("rsmp", e))?;
         let probs = if run_net {
-            self.planner
-                .probabilities_with(&sample, dropout)
-                .map_err(|e| AgentError::component("rsmp forward", e))?
+            let memory = match self.memory.take() {
+                Some(m) => m,
+                None => self
+                    .planner
+                    .instruction_memory(&sample.text, false)
+                    .map_err(|e| AgentError::component("rsmp instruction", e))?,
+            };
+            let p = self
+                .planner
+                .probabilities_in(&sample, &memory, dropout)
+                .map_err(|e| AgentError::component("rsmp forward", e))?;
+            self.memory = Some(memory);
+            p
         } else {
             vec![0.0; sample.slot_ids.len()]
         };
@@ -226,6 +239,7 @@ impl HighLevelPolicy for RsmpPolicy {
         self.episode_id = episode.episode_id;
         self.rng = ChaCha8Rng::seed_from_u64(episode.episode_id ^ 0x5253_4d50);
         self.text = None;
+        self.memory = None;
         // Encoding errors surface at the first decision (reset cannot fail).
         if let Ok(t) = self
             .planner

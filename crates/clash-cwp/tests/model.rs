@@ -86,7 +86,21 @@ fn save_load_round_trip_gives_identical_logits() {
     save_checkpoint(dir.path(), &vm, &ck).expect("save");
     let loaded = LearnedWaypointPredictor::load(dir.path()).expect("load");
     let x = input(&cfg, 3);
-    assert_eq!(run(&m, &x), run(&loaded.model, &x));
+    // Loaded weights are plain tensors (inference path: fused kernels); the same weights as
+    // plain tensors give identical logits, the variables equal ones to float rounding.
+    let plain = clash_nn::plain_tensors(&vm).expect("plain tensors");
+    let same = Cwp::new(
+        cfg,
+        VarBuilder::from_tensors(plain, DType::F32, &Device::Cpu),
+    )
+    .expect("model");
+    assert_eq!(run(&same, &x), run(&loaded.model, &x));
+    let worst = run(&m, &x)
+        .iter()
+        .zip(run(&loaded.model, &x))
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    assert!(worst < 1e-4, "{worst}");
 }
 
 #[test]

@@ -29,6 +29,15 @@ fn fresh(dir: &Path) -> (VarMap, DdppoNet) {
         serde_json::json!({"test": true}),
     )
     .expect("save");
+    // The same weights as plain tensors, as a loaded checkpoint holds them: with variables,
+    // clash-nn's layers take their differentiable paths, equal only to float rounding.
+    drop(net);
+    let plain = clash_nn::plain_tensors(&vm).expect("plain tensors");
+    let net = DdppoNet::new(
+        DdppoConfig::tiny(),
+        VarBuilder::from_tensors(plain, DType::F32, &Device::Cpu),
+    )
+    .expect("net");
     (vm, net)
 }
 

@@ -11,11 +11,16 @@
 //! matmul together. [`Linear`] and [`LayerNorm`] here repeat their vectors over the rows with
 //! a rank-1 matmul instead (`ones[N,1]·v[1,H]`), whose gradient is a matmul too; forward
 //! results and parameter names are candle-nn's.
+//!
+//! At inference nothing needs a gradient: when neither the input nor the parameters track
+//! one ([`Tensor::track_op`]: a checkpoint loaded from a file, not a `VarMap` being trained),
+//! [`Linear`] adds its bias with a broadcast and [`LayerNorm`] and [`softmax_last_dim`] run
+//! candle's fused kernels, which make one pass over the data where the differentiable
+//! versions make eight. Their results agree to float rounding (tested).
 
 use candle_core::{Result, Tensor, D};
 use candle_nn::VarBuilder;
 
-/// `v` (`[H]`) repeated over `n` rows as `[n, H]`, by a matmul (see the crate docs).
 /// How many entries of `t` are NaN or infinite (a checkpoint with any of them loads, and then
 /// every forward pass gives NaN probabilities: loaders refuse it, naming the tensor).
 pub fn non_finite_count(t: &Tensor) -> Result<usize> {
@@ -26,6 +31,25 @@ pub fn non_finite_count(t: &Tensor) -> Result<usize> {
     Ok(v.iter().filter(|x| !x.is_finite()).count())
 }
 
+/// The values of a `VarMap` as plain tensors (no gradient tracking), keyed by name: what a
+/// loaded checkpoint holds, so a model built from them takes the inference paths.
+pub fn plain_tensors(vm: &candle_nn::VarMap) -> Result<std::collections::HashMap<String, Tensor>> {
+    let vars = vm
+        .data()
+        .lock()
+        .map_err(|_| candle_core::Error::Msg("the VarMap's lock is poisoned".into()))?;
+    Ok(vars
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().detach()))
+        .collect())
+}
+
+/// Whether any of `ts` records a gradient graph (training); `false` takes the fused kernels.
+fn tracks_grad(ts: &[&Tensor]) -> bool {
+    ts.iter().any(|t| t.track_op())
+}
+
+/// `v` (`[H]`) repeated over `n` rows as `[n, H]`, by a matmul (see the crate docs).
 pub fn repeat_rows(v: &Tensor, n: usize) -> Result<Tensor> {
     let h = v.dim(0)?;
     let ones = Tensor::ones((n, 1), v.dtype(), v.device())?;
@@ -55,14 +79,18 @@ impl Linear {
             candle_core::bail!("linear: scalar input");
         };
         let n: usize = lead.iter().product();
-        let x2 = x.contiguous()?.reshape((n, k))?;
-        let mut y = x2.matmul(&self.weight.t()?)?;
-        if let Some(b) = &self.bias {
-            y = (y + repeat_rows(b, n)?)?;
-        }
         let out = self.weight.dim(0)?;
         let mut shape = lead.to_vec();
         shape.push(out);
+        let x2 = x.contiguous()?.reshape((n, k))?;
+        let mut y = x2.matmul(&self.weight.t()?)?;
+        if let Some(b) = &self.bias {
+            y = if tracks_grad(&[&y, b]) {
+                (y + repeat_rows(b, n)?)?
+            } else {
+                y.broadcast_add(b)?
+            };
+        }
         y.reshape(shape)
     }
 }
@@ -107,6 +135,14 @@ impl LayerNorm {
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if !tracks_grad(&[x, &self.weight, &self.bias]) {
+            return candle_nn::ops::layer_norm(
+                &x.contiguous()?,
+                &self.weight,
+                &self.bias,
+                self.eps as f32,
+            );
+        }
         let h = x.dim(D::Minus1)? as f64;
         let mean = (x.sum_keepdim(D::Minus1)? / h)?;
         let xc = x.broadcast_sub(&mean)?;
@@ -135,15 +171,18 @@ pub fn layer_norm(dim: usize, eps: f64, vb: VarBuilder) -> Result<LayerNorm> {
     })
 }
 
-/// Softmax over the last dimension, differentiable.
+/// Softmax over the last dimension, differentiable (candle's fused kernel at inference).
 pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
+    if !x.track_op() {
+        return candle_nn::ops::softmax_last_dim(&x.contiguous()?);
+    }
     candle_nn::ops::softmax(x, D::Minus1)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{Device, Var};
+    use candle_core::{DType, Device, Var};
 
     #[test]
     fn linear_matches_candle_nn_in_values_and_gradients() -> Result<()> {
@@ -176,6 +215,62 @@ mod tests {
                 assert!(d < 1e-4, "{d}");
             }
         }
+        Ok(())
+    }
+
+    /// The fused inference path (plain tensors) gives the differentiable path's values.
+    #[test]
+    fn inference_path_matches_training_path() -> Result<()> {
+        let dev = Device::Cpu;
+        let x = Tensor::arange(0f32, 96.0, &dev)?
+            .reshape((2, 3, 16))?
+            .sin()?;
+        let w = Tensor::arange(0f32, 16.0, &dev)?.cos()?;
+        let b = Tensor::arange(0f32, 16.0, &dev)?.affine(0.1, -0.5)?;
+        let wl = Tensor::arange(0f32, 16.0 * 8.0, &dev)?
+            .reshape((8, 16))?
+            .sin()?;
+        let bl = Tensor::arange(0f32, 8.0, &dev)?.affine(0.2, -0.3)?;
+        let (xv, wv, bv, wlv, blv) = (
+            Var::from_tensor(&x)?,
+            Var::from_tensor(&w)?,
+            Var::from_tensor(&b)?,
+            Var::from_tensor(&wl)?,
+            Var::from_tensor(&bl)?,
+        );
+        assert!(!x.track_op() && xv.as_tensor().track_op());
+        let max_diff = |a: &Tensor, c: &Tensor| -> Result<f32> {
+            (a - c)?.abs()?.max_all()?.to_scalar::<f32>()
+        };
+        let fast = LayerNorm::new(w, b, 1e-12).forward(&x)?;
+        let slow = LayerNorm::new(wv.as_tensor().clone(), bv.as_tensor().clone(), 1e-12)
+            .forward(xv.as_tensor())?;
+        assert!(max_diff(&fast, &slow)? < 1e-5);
+        // A transposed (non-contiguous) input takes the fused kernel too.
+        let xt = x.transpose(1, 2)?.transpose(1, 2)?.narrow(2, 0, 16)?;
+        assert!(
+            max_diff(
+                &LayerNorm::new(
+                    Tensor::ones(16, DType::F32, &dev)?,
+                    Tensor::zeros(16, DType::F32, &dev)?,
+                    1e-12
+                )
+                .forward(&xt)?,
+                &candle_nn::ops::layer_norm_slow(
+                    &xt,
+                    &Tensor::ones(16, DType::F32, &dev)?,
+                    &Tensor::zeros(16, DType::F32, &dev)?,
+                    1e-12
+                )?
+            )? < 1e-5
+        );
+        let fast = Linear::new(wl, Some(bl)).forward(&x)?;
+        let slow = Linear::new(wlv.as_tensor().clone(), Some(blv.as_tensor().clone()))
+            .forward(xv.as_tensor())?;
+        assert!(max_diff(&fast, &slow)? < 1e-5);
+        let fast = softmax_last_dim(&x.transpose(1, 2)?)?;
+        let slow = softmax_last_dim(&xv.as_tensor().transpose(1, 2)?)?;
+        assert!(max_diff(&fast, &slow)? < 1e-6);
         Ok(())
     }
 

@@ -8,7 +8,7 @@
 //! text/                     the text encoder (config.json, tokenizer.json, model.safetensors)
 //! ```
 
-use crate::model::{Batch, Dictionaries, Rsmp, RsmpConfig};
+use crate::model::{Batch, Dictionaries, InstructionMemory, Rsmp, RsmpConfig};
 use crate::sample::{collate, DecisionSample, TextStates};
 use crate::text::{load_f32, TextEncoder};
 use crate::visual::{ViewCnn, VisualConfig};
@@ -179,8 +179,61 @@ impl Planner {
         sample: &DecisionSample,
         dropout: bool,
     ) -> Result<Vec<f32>, RsmpError> {
+        let memory = self.instruction_memory(&sample.text, dropout)?;
+        self.probabilities_in(sample, &memory, dropout)
+    }
+
+    /// The network's instruction branch for `text` ([`Rsmp::instruction_memory`]), which an
+    /// agent computes once per episode and passes to [`Planner::probabilities_in`] at each
+    /// step. `dropout` as in [`Planner::probabilities_with`].
+    pub fn instruction_memory(
+        &self,
+        text: &TextStates,
+        dropout: bool,
+    ) -> Result<InstructionMemory, RsmpError> {
+        let c = &self.config.rsmp;
+        if text.dim != c.text_dim || text.data.len() != text.len * text.dim || text.len == 0 {
+            return Err(RsmpError::Observation(format!(
+                "text states are {}-d ({} values for {} tokens), the model reads {}-d",
+                text.dim,
+                text.data.len(),
+                text.len,
+                c.text_dim
+            )));
+        }
+        let dev = Device::Cpu;
+        let states = Tensor::from_slice(&text.data, (1, text.len, text.dim), &dev)?;
+        let mask = Tensor::ones((1, text.len), DType::F32, &dev)?;
+        Ok(self
+            .rsmp
+            .instruction_memory(&states, &mask, &self.dicts, dropout)?)
+    }
+
+    /// Slot probabilities of one decision step whose instruction's memory was computed
+    /// before. With `dropout` and trainable text layers the memory is computed again, since
+    /// dropout must act on it too.
+    pub fn probabilities_in(
+        &self,
+        sample: &DecisionSample,
+        memory: &InstructionMemory,
+        dropout: bool,
+    ) -> Result<Vec<f32>, RsmpError> {
+        if memory.states.dim(1)? != sample.text.len {
+            return Err(RsmpError::Observation(format!(
+                "instruction memory of {} tokens for a step whose instruction has {}",
+                memory.states.dim(1)?,
+                sample.text.len
+            )));
+        }
+        let fresh;
+        let memory = if dropout && self.config.rsmp.text_layers > 0 {
+            fresh = self.instruction_memory(&sample.text, true)?;
+            &fresh
+        } else {
+            memory
+        };
         let batch = self.batch(&[sample])?;
-        let out = self.rsmp.forward(&batch, &self.dicts, dropout)?;
+        let out = self.rsmp.step(&batch, &self.dicts, memory, dropout)?;
         let p = candle_nn::ops::softmax_last_dim(&out.fused)?;
         let p = p.squeeze(0)?.to_vec1::<f32>()?;
         let p = p[..sample.slot_ids.len()].to_vec();

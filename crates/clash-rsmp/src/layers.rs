@@ -49,28 +49,48 @@ impl Attention {
         })
     }
 
+    fn split(&self, t: Tensor) -> Result<Tensor> {
+        let (b, l, h) = t.dims3()?;
+        t.reshape((b, l, self.heads, h / self.heads))?
+            .transpose(1, 2)?
+            .contiguous()
+    }
+
+    /// Keys and values of `kv` (`[B, L, H]`), split into heads: `[B, heads, L, H/heads]`
+    /// each. A cross-attention layer over the instruction computes them once per episode.
+    pub fn project_kv(&self, kv: &Tensor) -> Result<KeysValues> {
+        Ok(KeysValues {
+            k: self.split(self.k.forward(kv)?)?,
+            v: self.split(self.v.forward(kv)?)?,
+        })
+    }
+
     pub fn forward(&self, x: &Tensor, kv: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+        self.forward_kv(x, &self.project_kv(kv)?, bias)
+    }
+
+    /// Attention of `x` over keys and values projected before ([`Attention::project_kv`]).
+    pub fn forward_kv(&self, x: &Tensor, kv: &KeysValues, bias: Option<&Tensor>) -> Result<Tensor> {
         let (b, lq, h) = x.dims3()?;
-        let lk = kv.dim(1)?;
         let dh = h / self.heads;
-        let split = |t: Tensor, l: usize| -> Result<Tensor> {
-            t.reshape((b, l, self.heads, dh))?
-                .transpose(1, 2)?
-                .contiguous()
-        };
-        let q = split(self.q.forward(x)?, lq)?;
-        let k = split(self.k.forward(kv)?, lk)?;
-        let v = split(self.v.forward(kv)?, lk)?;
-        let att = (q.matmul(&k.t()?)? * (1.0 / (dh as f64).sqrt()))?;
+        let q = self.split(self.q.forward(x)?)?;
+        let att = (q.matmul(&kv.k.t()?)? * (1.0 / (dh as f64).sqrt()))?;
         let att = match bias {
             Some(bias) => att.broadcast_add(bias)?,
             None => att,
         };
         // Differentiable: candle-nn's fused `softmax_last_dim` has no backward pass.
         let att = clash_nn::softmax_last_dim(&att)?;
-        let out = att.matmul(&v)?.transpose(1, 2)?.reshape((b, lq, h))?;
+        let out = att.matmul(&kv.v)?.transpose(1, 2)?.reshape((b, lq, h))?;
         self.o.forward(&out)
     }
+}
+
+/// One attention layer's keys and values, split into heads.
+#[derive(Debug, Clone)]
+pub struct KeysValues {
+    pub k: Tensor,
+    pub v: Tensor,
 }
 
 #[derive(Debug, Clone)]
@@ -150,16 +170,21 @@ impl CrossLayer {
             dropout,
         })
     }
+    /// The instruction's keys and values for this layer's cross-attention.
+    pub fn text_kv(&self, text: &Tensor) -> Result<KeysValues> {
+        self.cross.project_kv(text)
+    }
+
     pub fn forward(
         &self,
         x: &Tensor,
-        text: &Tensor,
+        text_kv: &KeysValues,
         text_bias: &Tensor,
         self_bias: &Tensor,
         train: bool,
     ) -> Result<Tensor> {
         let c = maybe_dropout(
-            &self.cross.forward(x, text, Some(text_bias))?,
+            &self.cross.forward_kv(x, text_kv, Some(text_bias))?,
             self.dropout,
             train,
         )?;

@@ -5,7 +5,10 @@
 //!   pruned f16 export for checkpoints;
 //! - [`visual`]: the built-in world's view CNN (`F_V`) and its free labels;
 //! - [`layers`], [`model`]: the network — back-door and front-door adjustment (Eq. 1–2),
-//!   panorama encoder, local and global cross-modal branches, fusion (Eq. 7–8);
+//!   panorama encoder, local and global cross-modal branches, fusion (Eq. 7–8). At
+//!   inference the instruction's part ([`model::InstructionMemory`]: the text branch and
+//!   each cross-attention layer's keys and values) is computed once per episode, where
+//!   DUET projects the keys and values again at every step; the outputs are the same;
 //! - [`sample`]: one decision step built from the topological map, and batching;
 //! - [`checkpoint`]: save / load a whole planner (every weight it needs) in one folder;
 //! - [`dict`]: building the confounder dictionaries (K-means with 24 clusters).
@@ -19,7 +22,9 @@ pub mod text;
 pub mod visual;
 
 pub use checkpoint::{Planner, PlannerFiles};
-pub use model::{Batch, CausalConfig, Dictionaries, Rsmp, RsmpConfig, RsmpOutput};
+pub use model::{
+    Batch, CausalConfig, Dictionaries, InstructionMemory, Rsmp, RsmpConfig, RsmpOutput,
+};
 pub use sample::{DecisionSample, TextStates};
 
 use thiserror::Error;

@@ -14,7 +14,7 @@
 //! local outputs (DUET's three losses).
 
 use crate::layers::{
-    key_bias, ln, BackDoor, CrossLayer, FrontDoor, LayerNorm, ScoreHead, SelfLayer,
+    key_bias, ln, BackDoor, CrossLayer, FrontDoor, KeysValues, LayerNorm, ScoreHead, SelfLayer,
 };
 use candle_core::{DType, Device, Module, Result, Tensor, D};
 use candle_nn::{embedding, Embedding, VarBuilder};
@@ -288,6 +288,19 @@ pub enum NavType {
     Stop = 3,
 }
 
+/// The instruction's part of the network, computed once per episode
+/// ([`Rsmp::instruction_memory`]).
+#[derive(Debug, Clone)]
+pub struct InstructionMemory {
+    /// `[B, Lt, H]`: the instruction states after the back-door and front-door modules.
+    pub states: Tensor,
+    /// `[B, 1, 1, Lt]`: the additive attention bias of the padding.
+    pub bias: Tensor,
+    /// Keys and values of each local, then global, cross-modal layer.
+    local_kv: Vec<KeysValues>,
+    global_kv: Vec<KeysValues>,
+}
+
 /// What a forward pass returns.
 #[derive(Debug, Clone)]
 pub struct RsmpOutput {
@@ -412,13 +425,29 @@ impl Rsmp {
         })
     }
 
+    /// One forward pass: the instruction branch ([`Rsmp::instruction_memory`]) and then the
+    /// decision step ([`Rsmp::step`]), as in training.
     pub fn forward(&self, b: &Batch, dicts: &Dictionaries, train: bool) -> Result<RsmpOutput> {
+        let memory = self.instruction_memory(&b.text, &b.text_mask, dicts, train)?;
+        self.step(b, dicts, &memory, train)
+    }
+
+    /// Everything that depends on the instruction alone: its states after the projection and
+    /// the causal modules, the attention bias of its padding, and each cross-modal layer's
+    /// keys and values over it. Constant within an episode, so the agent computes it once
+    /// per episode (DUET encodes the instruction once too, but projects its keys and values
+    /// again in every cross-attention layer at every step).
+    pub fn instruction_memory(
+        &self,
+        text: &Tensor,
+        text_mask: &Tensor,
+        dicts: &Dictionaries,
+        train: bool,
+    ) -> Result<InstructionMemory> {
         let c = &self.config;
-        let bsz = b.text.dim(0)?;
-        let h = c.hidden;
         // a. Language: Q_s, then G_s = LN[ψ_s(BA(Q_s, Z_k))], then R_s = FA(G_s, Z_us).
-        let text_bias = key_bias(&b.text_mask)?;
-        let mut t = self.text_ln.forward(&self.text_proj.forward(&b.text)?)?;
+        let text_bias = key_bias(text_mask)?;
+        let mut t = self.text_ln.forward(&self.text_proj.forward(text)?)?;
         for l in &self.text_layers {
             t = l.forward(&t, Some(&text_bias), train)?;
         }
@@ -429,6 +458,50 @@ impl Rsmp {
             t = self
                 .fd_text
                 .forward(&t, &dicts.text_frontdoor, Some(&text_bias))?;
+        }
+        let kv = |layers: &[CrossLayer], on: bool| -> Result<Vec<KeysValues>> {
+            if !on {
+                return Ok(Vec::new());
+            }
+            layers.iter().map(|l| l.text_kv(&t)).collect()
+        };
+        Ok(InstructionMemory {
+            local_kv: kv(&self.local_layers, c.local_branch)?,
+            global_kv: kv(&self.global_layers, c.global_branch)?,
+            states: t,
+            bias: text_bias,
+        })
+    }
+
+    /// One decision step given its instruction's memory (`b.text` is not read).
+    pub fn step(
+        &self,
+        b: &Batch,
+        dicts: &Dictionaries,
+        memory: &InstructionMemory,
+        train: bool,
+    ) -> Result<RsmpOutput> {
+        let c = &self.config;
+        let bsz = b.views.dim(0)?;
+        let h = c.hidden;
+        let text_bias = &memory.bias;
+        if memory.states.dim(0)? != bsz {
+            candle_core::bail!(
+                "instruction memory holds {} instructions for a batch of {bsz}",
+                memory.states.dim(0)?
+            );
+        }
+        let layers = |on: bool, n: usize| if on { n } else { 0 };
+        if memory.local_kv.len() != layers(c.local_branch, self.local_layers.len())
+            || memory.global_kv.len() != layers(c.global_branch, self.global_layers.len())
+        {
+            candle_core::bail!(
+                "instruction memory has keys/values for {} local and {} global layers, this network {} and {}: it was made by another network",
+                memory.local_kv.len(),
+                memory.global_kv.len(),
+                self.local_layers.len(),
+                self.global_layers.len()
+            );
         }
         // b. Panorama: Q_v = F_SA(ψ_v(F_V(E)) + φ_d(γ)), then Q̃_v = LN[ψ_r(BA(Q_v, Z_r))].
         // ETPNav's env_dropout acts on the view features wherever they enter: the panorama
@@ -478,8 +551,8 @@ impl Rsmp {
                     .fd_view
                     .forward(&x, &dicts.view_frontdoor, Some(&bias))?;
             }
-            for l in &self.local_layers {
-                x = l.forward(&x, &t, &text_bias, &bias, train)?;
+            for (l, kv) in self.local_layers.iter().zip(&memory.local_kv) {
+                x = l.forward(&x, kv, text_bias, &bias, train)?;
             }
             let logits = self.local_head.forward(&x)?;
             (
@@ -519,8 +592,8 @@ impl Rsmp {
                 .squeeze(D::Minus1)?
                 .unsqueeze(1)?;
             let bias = gb.broadcast_add(&kb)?;
-            for l in &self.global_layers {
-                g = l.forward(&g, &t, &text_bias, &bias, train)?;
+            for (l, kv) in self.global_layers.iter().zip(&memory.global_kv) {
+                g = l.forward(&g, kv, text_bias, &bias, train)?;
             }
             (
                 Some(self.global_head.forward(&g)?),

@@ -384,7 +384,16 @@ fn save_load_round_trip_gives_identical_logits() {
     let path = dir.path().join("rsmp.safetensors");
     vm.save(&path).expect("save");
     let loaded = load_module(&path, |vb| Rsmp::new(&cfg, vb)).expect("load");
-    assert_eq!(logits(&m, &d, &[&s]), logits(&loaded, &d, &[&s]));
+    // The loaded weights are plain tensors (the inference path, fused kernels): compare with
+    // the same weights as plain tensors, exactly, and with the variables to float rounding.
+    let plain = clash_nn::plain_tensors(&vm).expect("plain tensors");
+    let same = Rsmp::new(
+        &cfg,
+        VarBuilder::from_tensors(plain, DType::F32, &Device::Cpu),
+    )
+    .expect("model");
+    assert_eq!(logits(&same, &d, &[&s]), logits(&loaded, &d, &[&s]));
+    assert!(max_abs_diff(&logits(&m, &d, &[&s]), &logits(&loaded, &d, &[&s])) < 1e-4);
 }
 
 #[test]
@@ -543,4 +552,43 @@ fn every_parameter_receives_a_gradient() {
         .collect();
     without.sort();
     assert!(without.is_empty(), "no gradient reaches {without:?}");
+}
+
+/// What the agent runs — the instruction memory computed once and reused over the episode's
+/// steps, on plain (non-variable) weights, so through candle's fused kernels — gives the
+/// logits of training's whole forward pass on variables.
+#[test]
+fn the_cached_inference_path_gives_the_training_paths_logits() {
+    let cfg = small_config();
+    let (vm, trained) = model(&cfg);
+    let d = dicts(&cfg, 4);
+    let plain = clash_nn::plain_tensors(&vm).expect("plain tensors");
+    let inference = Rsmp::new(
+        &cfg,
+        VarBuilder::from_tensors(plain, DType::F32, &Device::Cpu),
+    )
+    .expect("model");
+    let first = sample(11, 2, 3, 9);
+    // A later step of the same episode: same instruction, another map.
+    let mut later = sample(12, 3, 4, 9);
+    later.text = first.text.clone();
+    let b = collate(&[&first], 12, VIEW_DIM, TEXT_DIM).expect("collate");
+    let memory = inference
+        .instruction_memory(&b.text, &b.text_mask, &d, false)
+        .expect("memory");
+    for s in [&first, &later] {
+        let b = collate(&[s], 12, VIEW_DIM, TEXT_DIM).expect("collate");
+        let cached = inference
+            .step(&b, &d, &memory, false)
+            .expect("step")
+            .fused
+            .to_vec2::<f32>()
+            .expect("vec");
+        let whole = logits(&trained, &d, &[s]);
+        let diff = max_abs_diff(&cached, &whole);
+        assert!(diff < 1e-4, "cached inference differs by {diff}");
+    }
+    // A memory of another batch size is refused, not broadcast.
+    let two = collate(&[&first, &later], 12, VIEW_DIM, TEXT_DIM).expect("collate");
+    assert!(inference.step(&two, &d, &memory, false).is_err());
 }

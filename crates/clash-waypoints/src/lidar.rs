@@ -340,6 +340,11 @@ fn edt_1d(f: &[f64], d: &mut [f64]) {
 }
 
 /// Lloyd's K-means with k-means++ seeding. Returns centres and the cluster of every point.
+///
+/// The assignment pass, where the time goes, runs several points at once in SIMD lanes
+/// ([`Assign`]); its arithmetic (`dx·dx + dy·dy`, no fused multiply-add), the order of the
+/// comparisons and their strict `<` (ties go to the lower centre) are the scalar loop's, so
+/// the result is bit for bit the same (`tests::kmeans_matches_the_per_point_reference`).
 pub fn kmeans(
     points: &[(f64, f64)],
     k: usize,
@@ -373,23 +378,20 @@ pub fn kmeans(
             nearest[i] = nearest[i].min(d2(*p, points[pick]));
         }
     }
-    let mut assign = vec![0usize; points.len()];
+    let xs: Vec<f64> = points.iter().map(|p| p.0).collect();
+    let ys: Vec<f64> = points.iter().map(|p| p.1).collect();
+    let mut assign = vec![0u64; points.len()];
+    let arch = pulp::Arch::new();
     for _ in 0..max_iter.max(1) {
-        for (i, p) in points.iter().enumerate() {
-            let mut best = 0;
-            let mut bd = f64::INFINITY;
-            for (c, cen) in centres.iter().enumerate() {
-                let d = d2(*p, *cen);
-                if d < bd {
-                    bd = d;
-                    best = c;
-                }
-            }
-            assign[i] = best;
-        }
+        arch.dispatch(Assign {
+            xs: &xs,
+            ys: &ys,
+            centres: &centres,
+            assign: &mut assign,
+        });
         let mut sums = vec![(0.0, 0.0, 0usize); centres.len()];
         for (i, p) in points.iter().enumerate() {
-            let s = &mut sums[assign[i]];
+            let s = &mut sums[assign[i] as usize];
             s.0 += p.0;
             s.1 += p.1;
             s.2 += 1;
@@ -406,7 +408,58 @@ pub fn kmeans(
             break;
         }
     }
-    (centres, assign)
+    (centres, assign.into_iter().map(|a| a as usize).collect())
+}
+
+/// One assignment pass: each point's nearest centre (the first of equals), lanes of points
+/// at a time, chosen for this CPU at run time (AVX2 on x86-64 where present, NEON on
+/// aarch64, scalar otherwise).
+struct Assign<'a> {
+    xs: &'a [f64],
+    ys: &'a [f64],
+    centres: &'a [(f64, f64)],
+    assign: &'a mut [u64],
+}
+
+impl pulp::WithSimd for Assign<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        let Assign {
+            xs,
+            ys,
+            centres,
+            assign,
+        } = self;
+        let (xh, xt) = S::as_simd_f64s(xs);
+        let (yh, yt) = S::as_simd_f64s(ys);
+        let (ah, at) = S::as_mut_simd_u64s(assign);
+        for ((x, y), a) in xh.iter().zip(yh).zip(ah.iter_mut()) {
+            let mut best = simd.splat_f64s(f64::INFINITY);
+            let mut arg = simd.splat_u64s(0);
+            for (c, cen) in centres.iter().enumerate() {
+                let dx = simd.sub_f64s(*x, simd.splat_f64s(cen.0));
+                let dy = simd.sub_f64s(*y, simd.splat_f64s(cen.1));
+                let d = simd.add_f64s(simd.mul_f64s(dx, dx), simd.mul_f64s(dy, dy));
+                let closer = simd.less_than_f64s(d, best);
+                best = simd.select_f64s(closer, d, best);
+                arg = simd.select_u64s(closer, simd.splat_u64s(c as u64), arg);
+            }
+            *a = arg;
+        }
+        for ((x, y), a) in xt.iter().zip(yt).zip(at.iter_mut()) {
+            let mut best = f64::INFINITY;
+            for (c, cen) in centres.iter().enumerate() {
+                let (dx, dy) = (x - cen.0, y - cen.1);
+                let d = dx * dx + dy * dy;
+                if d < best {
+                    best = d;
+                    *a = c as u64;
+                }
+            }
+        }
+    }
 }
 
 impl crate::WaypointPredictor for LidarWaypointPredictor {
@@ -431,6 +484,116 @@ impl crate::WaypointPredictor for LidarWaypointPredictor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The per-point K-means before the SIMD assignment pass: the reference.
+    fn kmeans_reference(
+        points: &[(f64, f64)],
+        k: usize,
+        max_iter: usize,
+        tol: f64,
+        seed: u64,
+    ) -> (Vec<(f64, f64)>, Vec<usize>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let k = k.min(points.len()).max(1);
+        let d2 = |a: (f64, f64), b: (f64, f64)| (a.0 - b.0).powi(2) + (a.1 - b.1).powi(2);
+        let mut centres = vec![points[rng.gen_range(0..points.len())]];
+        let mut nearest: Vec<f64> = points.iter().map(|p| d2(*p, centres[0])).collect();
+        while centres.len() < k {
+            let total: f64 = nearest.iter().sum();
+            let pick = if total > 0.0 {
+                let mut t = rng.gen::<f64>() * total;
+                let mut idx = points.len() - 1;
+                for (i, w) in nearest.iter().enumerate() {
+                    if t < *w {
+                        idx = i;
+                        break;
+                    }
+                    t -= w;
+                }
+                idx
+            } else {
+                rng.gen_range(0..points.len())
+            };
+            centres.push(points[pick]);
+            for (i, p) in points.iter().enumerate() {
+                nearest[i] = nearest[i].min(d2(*p, points[pick]));
+            }
+        }
+        let mut assign = vec![0usize; points.len()];
+        for _ in 0..max_iter.max(1) {
+            for (i, p) in points.iter().enumerate() {
+                let mut best = 0;
+                let mut bd = f64::INFINITY;
+                for (c, cen) in centres.iter().enumerate() {
+                    let d = d2(*p, *cen);
+                    if d < bd {
+                        bd = d;
+                        best = c;
+                    }
+                }
+                assign[i] = best;
+            }
+            let mut sums = vec![(0.0, 0.0, 0usize); centres.len()];
+            for (i, p) in points.iter().enumerate() {
+                let s = &mut sums[assign[i]];
+                s.0 += p.0;
+                s.1 += p.1;
+                s.2 += 1;
+            }
+            let mut shift: f64 = 0.0;
+            for (c, s) in sums.iter().enumerate() {
+                if s.2 > 0 {
+                    let n = (s.0 / s.2 as f64, s.1 / s.2 as f64);
+                    shift = shift.max(d2(n, centres[c]).sqrt());
+                    centres[c] = n;
+                }
+            }
+            if shift < tol {
+                break;
+            }
+        }
+        (centres, assign)
+    }
+
+    /// Bit-identical centres and assignments on cell-centre grids (exact ties included) and
+    /// on random clouds, over seeds and cluster counts, lane tails included.
+    #[test]
+    fn kmeans_matches_the_per_point_reference() {
+        let mut sets: Vec<Vec<(f64, f64)>> = Vec::new();
+        for w in [3usize, 17, 60] {
+            sets.push(
+                (0..w * w)
+                    .map(|i| {
+                        (
+                            ((i % w) as f64 + 0.5) * 0.05 - 3.0,
+                            ((i / w) as f64 + 0.5) * 0.05 - 3.0,
+                        )
+                    })
+                    .collect(),
+            );
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for n in [1usize, 5, 999, 4001] {
+            sets.push(
+                (0..n)
+                    .map(|_| (rng.gen_range(-3.0..3.0), rng.gen_range(-3.0..3.0)))
+                    .collect(),
+            );
+        }
+        for pts in &sets {
+            for (k, seed) in [(1usize, 0u64), (10, 0), (10, 7), (24, 3)] {
+                let a = kmeans(pts, k, 50, 1e-3, seed);
+                let b = kmeans_reference(pts, k, 50, 1e-3, seed);
+                assert_eq!(a.1, b.1, "assignments, {} points, k {k}", pts.len());
+                for (p, q) in a.0.iter().zip(&b.0) {
+                    assert_eq!(
+                        (p.0.to_bits(), p.1.to_bits()),
+                        (q.0.to_bits(), q.1.to_bits())
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn distance_transform_matches_brute_force() {

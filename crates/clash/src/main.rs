@@ -70,6 +70,17 @@ enum Command {
 }
 
 fn main() {
+    // candle 0.11 sizes each CPU matmul with `num_cpus::get_physical()`, which parses
+    // /proc/cpuinfo, unless RAYON_NUM_THREADS is set: ~8 % of a planner step under perf.
+    // Setting it once to candle's own count (physical cores) keeps the threads and drops
+    // the file reads; rayon's pool takes the same count. Done first, while the process has
+    // one thread (`--threads` sets it again before any pool starts).
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var(
+            "RAYON_NUM_THREADS",
+            candle_core::utils::get_num_threads().to_string(),
+        );
+    }
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_env("CLASH_LOG").unwrap_or_else(|_| {

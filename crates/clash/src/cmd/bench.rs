@@ -34,9 +34,12 @@ pub enum Command {
         /// Forward passes to time per row.
         #[arg(long, default_value_t = 100, value_parser = crate::cmd::numeric::at_least_one)]
         iters: usize,
-        /// Print one JSON object instead of the table.
+        /// Print the rows as JSON instead of the table.
         #[arg(long)]
         json: bool,
+        /// Skip the PyTorch comparison (benches/duet_torch.py).
+        #[arg(long)]
+        no_python: bool,
     },
     /// The on-robot decision latency over a real ROS master (start `roscore` first): scan in →
     /// move_base goal out (median, p99), split into waiting, conversion and planning, on
@@ -87,7 +90,11 @@ pub fn run(c: Command) -> Result<()> {
             scans,
             no_python,
         } => super::bench_waypoints::waypoints(json, scans, no_python),
-        Command::Rsmp { iters, json } => super::bench_rsmp::run(iters, json),
+        Command::Rsmp {
+            iters,
+            json,
+            no_python,
+        } => super::bench_rsmp::run(iters, json, no_python),
         Command::Robot {
             ros_master,
             episodes,
@@ -236,4 +243,60 @@ fn world(seconds: f64) -> Result<()> {
 
 pub(crate) fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[((q * sorted.len() as f64) as usize).min(sorted.len().saturating_sub(1))]
+}
+
+/// A script shipped in `benches/`, from the working directory or the source tree.
+pub(crate) fn find_script(name: &str) -> Option<std::path::PathBuf> {
+    [
+        std::path::PathBuf::from("benches").join(name),
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../benches")
+            .join(name),
+    ]
+    .into_iter()
+    .find(|p| p.is_file())
+}
+
+/// Run `python3 benches/<name> <arg>` and return its stdout; `None` (with the reason on
+/// stderr, naming `what`) when the script, python3 or a package it needs is missing, or it
+/// fails. A comparison column is optional; the bench's own rows are not.
+pub(crate) fn run_script(name: &str, arg: &std::path::Path, what: &str) -> Option<Vec<u8>> {
+    let Some(script) = find_script(name) else {
+        tracing::warn!("{what} comparison skipped: benches/{name} not found");
+        return None;
+    };
+    match std::process::Command::new("python3")
+        .arg(&script)
+        .arg(arg)
+        .output()
+    {
+        Ok(o) if o.status.success() => Some(o.stdout),
+        Ok(o) => {
+            tracing::warn!(
+                "{what} comparison skipped: {} failed: {}",
+                script.display(),
+                String::from_utf8_lossy(&o.stderr)
+                    .lines()
+                    .last()
+                    .unwrap_or("")
+            );
+            None
+        }
+        Err(e) => {
+            tracing::warn!("{what} comparison skipped: python3 not runnable ({e})");
+            None
+        }
+    }
+}
+
+/// The largest of `diffs`, NaN if any is NaN (`f32::max` would drop it and hide a broken
+/// baseline).
+pub(crate) fn worst(diffs: impl Iterator<Item = f32>) -> f32 {
+    diffs.fold(0f32, |m, d| {
+        if d.is_nan() || m.is_nan() {
+            f32::NAN
+        } else {
+            m.max(d)
+        }
+    })
 }

@@ -1,12 +1,22 @@
-//! `clash bench rsmp`: how long RSMP takes per decision step on this CPU.
+//! `clash bench rsmp`: how long RSMP takes per decision step on this CPU, against the same
+//! network in PyTorch (`benches/duet_torch.py`) when `python3` has torch.
+//!
+//! A decision step is what the agent runs per step: collate the sample, the network over
+//! the panorama, the local and the global branch given the episode's instruction memory
+//! (computed once per episode, its own row), the softmax. The PyTorch script reads the same
+//! weights and the same collated step, and its fused logits are checked against clash's
+//! before any ratio is printed.
 
 use super::bench::percentile;
-use anyhow::Result;
-use candle_core::{DType, Device};
+use anyhow::{bail, Context, Result};
+use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use clash_rsmp::sample::{collate, heading_weights, CandSlot, NodeSlot};
-use clash_rsmp::{DecisionSample, Dictionaries, Rsmp, RsmpConfig, TextStates};
+use clash_rsmp::{
+    Batch, DecisionSample, Dictionaries, InstructionMemory, Rsmp, RsmpConfig, TextStates,
+};
 use rand::{Rng, SeedableRng};
+use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -65,42 +75,303 @@ pub(crate) fn time_ms(iters: usize, mut f: impl FnMut() -> Result<()>) -> Result
     Ok((percentile(&t, 0.5), percentile(&t, 0.99)))
 }
 
+#[derive(serde::Serialize)]
 struct Row {
+    /// Stable name of the row for scripts.
+    id: String,
     what: String,
     params: usize,
     median_ms: f64,
     p99_ms: f64,
+    /// clash's median over PyTorch's, measured in the same run: on a clash row against the
+    /// `baseline` row, on a PyTorch row the `baseline` clash row against this one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    ratio: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    baseline: Option<String>,
 }
 
-pub fn run(iters: usize, json: bool) -> Result<()> {
+impl Row {
+    fn new(id: &str, what: String, params: usize, (median_ms, p99_ms): (f64, f64)) -> Self {
+        Self {
+            id: id.into(),
+            what,
+            params,
+            median_ms,
+            p99_ms,
+            ratio: None,
+            baseline: None,
+        }
+    }
+}
+
+/// A model with random weights held as plain tensors, as a loaded checkpoint holds them (a
+/// `VarMap`'s variables would make every op record a gradient graph).
+fn random_model(cfg: &RsmpConfig) -> Result<(Rsmp, HashMap<String, Tensor>, usize)> {
+    let vm = VarMap::new();
+    Rsmp::new(cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu))?;
+    let weights = clash_nn::plain_tensors(&vm)?;
+    let params = weights.values().map(|t| t.elem_count()).sum();
+    let model = Rsmp::new(
+        cfg,
+        VarBuilder::from_tensors(weights.clone(), DType::F32, &Device::Cpu),
+    )?;
+    Ok((model, weights, params))
+}
+
+/// The step as the agent runs it: collate, the network given the memory, the softmax.
+fn step_probs(
+    model: &Rsmp,
+    dicts: &Dictionaries,
+    memory: &InstructionMemory,
+    s: &DecisionSample,
+) -> Result<Vec<f32>> {
+    let cfg = &model.config;
+    let b = collate(&[s], cfg.views, cfg.view_dim, cfg.text_dim)?;
+    let out = model.step(&b, dicts, memory, false)?;
+    Ok(candle_nn::ops::softmax_last_dim(&out.fused)?
+        .flatten_all()?
+        .to_vec1()?)
+}
+
+/// What `benches/duet_torch.py` reported.
+#[derive(serde::Deserialize)]
+struct TorchReport {
+    torch_version: String,
+    threads: usize,
+    rows: Vec<TorchRow>,
+    fused_logits: Vec<f32>,
+}
+
+#[derive(serde::Deserialize)]
+struct TorchRow {
+    what: String,
+    median_ms: f64,
+    p99_ms: f64,
+}
+
+/// Run the PyTorch script on `model`'s weights and one collated step; `Ok(None)` when
+/// python3, torch or the script is missing (said on stderr). Its logits must match ours.
+fn torch_baseline(
+    weights: &HashMap<String, Tensor>,
+    dicts: &Dictionaries,
+    batch: &Batch,
+    ours: &Tensor,
+    cfg: &RsmpConfig,
+    iters: usize,
+) -> Result<Option<TorchReport>> {
+    let dir = tempfile::tempdir().context("temporary folder for the PyTorch comparison")?;
+    candle_core::safetensors::save(weights, dir.path().join("weights.safetensors"))?;
+    let mut inputs: HashMap<String, Tensor> = [
+        ("text", &batch.text),
+        ("text_mask", &batch.text_mask),
+        ("views", &batch.views),
+        ("view_dir", &batch.view_dir),
+        ("cand_interp", &batch.cand_interp),
+        ("cand_pos", &batch.cand_pos),
+        ("cand_mask", &batch.cand_mask),
+        ("cand_type", &batch.cand_type),
+        ("cand_to_node", &batch.cand_to_node),
+        ("start_pos", &batch.start_pos),
+        ("node_feat", &batch.node_feat),
+        ("node_pos", &batch.node_pos),
+        ("node_step", &batch.node_step),
+        ("node_type", &batch.node_type),
+        ("node_mask", &batch.node_mask),
+        ("pair_dist", &batch.pair_dist),
+        ("nav_mask", &batch.nav_mask),
+    ]
+    .into_iter()
+    .map(|(k, t)| Ok((k.to_string(), t.to_dtype(DType::F32)?)))
+    .collect::<Result<_>>()?;
+    for (k, t) in dicts.to_map() {
+        inputs.insert(format!("dict.{k}"), t);
+    }
+    candle_core::safetensors::save(&inputs, dir.path().join("inputs.safetensors"))?;
+    let spec = serde_json::json!({
+        "config": cfg,
+        "iters": iters,
+        "threads": rayon::current_num_threads(),
+    });
+    std::fs::write(dir.path().join("spec.json"), spec.to_string())?;
+    let script = "benches/duet_torch.py";
+    let Some(out) = super::bench::run_script("duet_torch.py", dir.path(), "PyTorch") else {
+        return Ok(None);
+    };
+    let report: TorchReport =
+        serde_json::from_slice(&out).with_context(|| format!("reading the output of {script}"))?;
+    let ours: Vec<f32> = ours.flatten_all()?.to_vec1()?;
+    if ours.len() != report.fused_logits.len() {
+        bail!(
+            "{script} gave {} fused logits, clash {}",
+            report.fused_logits.len(),
+            ours.len()
+        );
+    }
+    // Masked slots sit near −1e9 on both sides; compare the selectable ones.
+    let worst = super::bench::worst(
+        ours.iter()
+            .zip(&report.fused_logits)
+            .filter(|(a, _)| **a > -1e8)
+            .map(|(a, b)| (a - b).abs() / a.abs().max(1.0)),
+    );
+    if worst.is_nan() || worst >= 1e-3 {
+        bail!(
+            "PyTorch and clash disagree on the same network and inputs (fused logits differ by {worst:.2e} relative): {script} is not the same computation"
+        );
+    }
+    eprintln!("PyTorch's fused logits match clash's (largest relative difference {worst:.1e})");
+    Ok(Some(report))
+}
+
+/// PyTorch's version, its threads, (median, p99) in ms.
+type TorchTiming = (String, usize, (f64, f64));
+
+/// `benches/minilm_torch.py` on the planner's text encoder folder: (torch version, threads,
+/// (median, p99)); `Ok(None)` when Python, torch or transformers is missing. Its token states
+/// must match clash's.
+fn torch_text_encoder(
+    planner: &clash_rsmp::Planner,
+    text: &str,
+    iters: usize,
+) -> Result<Option<TorchTiming>> {
+    let dir = tempfile::tempdir().context("temporary folder for the PyTorch comparison")?;
+    let spec = dir.path().join("spec.json");
+    let text_dir = planner.dir.join(clash_rsmp::PlannerFiles::TEXT);
+    std::fs::write(
+        &spec,
+        serde_json::json!({
+            "dir": text_dir,
+            "text": text,
+            "iters": iters,
+            "threads": rayon::current_num_threads(),
+            "max_len": planner.config.rsmp.max_text_len,
+        })
+        .to_string(),
+    )?;
+    let script = "benches/minilm_torch.py";
+    let Some(out) = super::bench::run_script("minilm_torch.py", &spec, "PyTorch text-encoder")
+    else {
+        return Ok(None);
+    };
+    #[derive(serde::Deserialize)]
+    struct Report {
+        torch_version: String,
+        threads: usize,
+        median_ms: f64,
+        p99_ms: f64,
+        states: Vec<Vec<f32>>,
+    }
+    let r: Report =
+        serde_json::from_slice(&out).with_context(|| format!("reading the output of {script}"))?;
+    let ours = planner.encode_text(text)?;
+    let theirs: Vec<f32> = r.states.iter().flatten().copied().collect();
+    if theirs.len() != ours.data.len() {
+        bail!(
+            "{script} gave {} token states of {} values, clash {} of {}",
+            r.states.len(),
+            theirs.len(),
+            ours.len,
+            ours.data.len()
+        );
+    }
+    let worst = super::bench::worst(ours.data.iter().zip(&theirs).map(|(a, b)| (a - b).abs()));
+    if worst.is_nan() || worst >= 1e-3 {
+        bail!(
+            "PyTorch and clash encode the instruction differently (token states differ by {worst:.2e}): {script} is not the same computation"
+        );
+    }
+    eprintln!("PyTorch's token states match clash's (largest difference {worst:.1e})");
+    Ok(Some((r.torch_version, r.threads, (r.median_ms, r.p99_ms))))
+}
+
+fn torch_label(what: &str) -> &str {
+    match what {
+        "duet" => "DUET's way: instruction once per episode, its keys/values every step",
+        "duet_kv_cached" => "the same algorithm as clash: keys/values once per episode too",
+        "duet_no_causal" => "DUET's way without the causal modules (DUET itself)",
+        "instruction_memory" => "its instruction memory (once per episode)",
+        other => other,
+    }
+}
+
+pub fn run(iters: usize, json: bool, no_python: bool) -> Result<()> {
     let mut rows = Vec::new();
     // CLIP-H/14 features (1024-d, as CLASH) + 4×4 depth for `base`; the shipped CNN for `tiny`.
     for (name, cfg) in [
         ("tiny", RsmpConfig::tiny(80, 384)),
         ("base", RsmpConfig::base(1024 + 16)),
     ] {
-        let vm = VarMap::new();
-        let model = Rsmp::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu))?;
+        let (model, weights, params) = random_model(&cfg)?;
         let dicts = Dictionaries::zeros(&cfg, &Device::Cpu)?;
-        let params: usize = vm.all_vars().iter().map(|v| v.elem_count()).sum();
         let s = synthetic(&cfg, 1);
-        let (median_ms, p99_ms) = time_ms(iters, || {
-            let b = collate(&[&s], cfg.views, cfg.view_dim, cfg.text_dim)?;
-            let out = model.forward(&b, &dicts, false)?;
-            let _p: Vec<f32> = candle_nn::ops::softmax_last_dim(&out.fused)?
-                .flatten_all()?
-                .to_vec1()?;
-            Ok(())
-        })?;
-        rows.push(Row {
-            what: format!(
-                "RSMP forward, {name} (hidden {}, random weights)",
+        let b = collate(&[&s], cfg.views, cfg.view_dim, cfg.text_dim)?;
+        let memory = model.instruction_memory(&b.text, &b.text_mask, &dicts, false)?;
+        let step = time_ms(iters, || step_probs(&model, &dicts, &memory, &s).map(drop))?;
+        let mut step_row = Row::new(
+            &format!("{name}_step"),
+            format!(
+                "RSMP decision step, {name} (hidden {}, random weights)",
                 cfg.hidden
             ),
             params,
-            median_ms,
-            p99_ms,
-        });
+            step,
+        );
+        let mem = time_ms(iters.div_ceil(4), || {
+            model.instruction_memory(&b.text, &b.text_mask, &dicts, false)?;
+            Ok(())
+        })?;
+        let full = time_ms(iters.div_ceil(4), || {
+            let b = collate(&[&s], cfg.views, cfg.view_dim, cfg.text_dim)?;
+            model.forward(&b, &dicts, false)?;
+            Ok(())
+        })?;
+        let mut extra = vec![
+            Row::new(
+                &format!("{name}_instruction_memory"),
+                "  its instruction memory (once per episode: text branch, cross-attention keys/values)".into(),
+                0,
+                mem,
+            ),
+            Row::new(
+                &format!("{name}_full_forward"),
+                "  its whole forward pass, instruction branch included (training's path)".into(),
+                0,
+                full,
+            ),
+        ];
+        if name == "base" && !no_python {
+            let ours = model.step(&b, &dicts, &memory, false)?.fused;
+            if let Some(t) = torch_baseline(&weights, &dicts, &b, &ours, &cfg, iters)? {
+                for r in &t.rows {
+                    let mut row = Row::new(
+                        &format!("torch_base_{}", r.what),
+                        format!(
+                            "  PyTorch {} ({} threads), base: {}",
+                            t.torch_version,
+                            t.threads,
+                            torch_label(&r.what)
+                        ),
+                        0,
+                        (r.median_ms, r.p99_ms),
+                    );
+                    if r.what == "duet_kv_cached" {
+                        step_row.ratio = Some(step.0 / r.median_ms);
+                        step_row.baseline = Some(row.id.clone());
+                    }
+                    if r.what == "instruction_memory" {
+                        extra[0].ratio = Some(mem.0 / r.median_ms);
+                        extra[0].baseline = Some(row.id.clone());
+                    } else if r.what != "duet_kv_cached" {
+                        row.ratio = Some(step.0 / r.median_ms);
+                        row.baseline = Some(step_row.id.clone());
+                    }
+                    extra.push(row);
+                }
+            }
+        }
+        rows.push(step_row);
+        rows.extend(extra);
     }
     // The shipped planner: view features of a rendered panorama, and an instruction.
     let dir = clash_agent::default_rsmp_checkpoint();
@@ -129,61 +400,82 @@ pub fn run(iters: usize, json: bool) -> Result<()> {
                 planner.view_features(&pano)?;
                 Ok(())
             })?;
-            rows.push(Row {
-                what: "view CNN + depth pooling, 12 views (shipped)".into(),
-                params: 0,
-                median_ms,
-                p99_ms,
-            });
+            rows.push(Row::new(
+                "shipped_view_cnn",
+                "view CNN + depth pooling, 12 views (shipped)".into(),
+                0,
+                (median_ms, p99_ms),
+            ));
             let cfg = planner.config.rsmp.clone();
             let s = synthetic(&cfg, 2);
-            let (median_ms, p99_ms) = time_ms(iters, || {
-                planner.probabilities(&s)?;
+            let memory = planner.instruction_memory(&s.text, false)?;
+            let step = time_ms(iters, || {
+                planner.probabilities_in(&s, &memory, false)?;
                 Ok(())
             })?;
-            rows.push(Row {
-                what: "RSMP forward, shipped checkpoint".into(),
-                params: 0,
-                median_ms,
-                p99_ms,
-            });
+            rows.push(Row::new(
+                "shipped_step",
+                "RSMP decision step, shipped checkpoint".into(),
+                0,
+                step,
+            ));
             let text = "Walk out of the bedroom, turn left into the hallway and stop next to the red sofa in the living room.";
             let (median_ms, p99_ms) = time_ms(iters.min(30), || {
                 planner.encode_text(text)?;
                 Ok(())
             })?;
-            rows.push(Row {
-                what: "instruction encoding (once per episode, shipped MiniLM)".into(),
-                params: 0,
-                median_ms,
-                p99_ms,
-            });
+            let mut row = Row::new(
+                "shipped_text_encoder",
+                "instruction encoding (once per episode, shipped MiniLM)".into(),
+                0,
+                (median_ms, p99_ms),
+            );
+            let torch = if no_python {
+                None
+            } else {
+                torch_text_encoder(&planner, text, iters.min(30))?
+            };
+            if let Some((version, threads, t)) = torch {
+                row.ratio = Some(median_ms / t.0);
+                row.baseline = Some("torch_text_encoder".into());
+                rows.push(row);
+                rows.push(Row::new(
+                    "torch_text_encoder",
+                    format!("  PyTorch {version} ({threads} threads), transformers BertModel: the same folder and text"),
+                    0,
+                    t,
+                ));
+            } else {
+                rows.push(row);
+            }
         }
         Err(e) => eprintln!("shipped planner not measured: {e}"),
     }
     if json {
-        let v: Vec<serde_json::Value> = rows
-            .iter()
-            .map(|r| serde_json::json!({"what": r.what, "params": r.params, "median_ms": r.median_ms, "p99_ms": r.p99_ms}))
-            .collect();
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        println!("{}", serde_json::to_string_pretty(&rows)?);
         return Ok(());
     }
     println!(
         "Sizes: {TOKENS} tokens, {CANDS} candidates, {VISITED} visited + {GHOSTS} ghost nodes; one thread pool of {} threads.\n",
         rayon::current_num_threads()
     );
-    println!("| what | parameters | median (ms) | p99 (ms) |\n|---|---:|---:|---:|");
-    for r in rows {
+    println!("| what | parameters | median (ms) | p99 (ms) | clash ÷ PyTorch |\n|---|---:|---:|---:|---:|");
+    for r in &rows {
         let p = if r.params > 0 {
             format!("{:.2} M", r.params as f64 / 1e6)
         } else {
             "".into()
         };
+        let ratio = match (&r.ratio, &r.baseline) {
+            (Some(x), Some(b)) if r.id.starts_with("torch") => format!("{b} ÷ this: {x:.2}"),
+            (Some(x), Some(b)) => format!("this ÷ {b}: {x:.2}"),
+            _ => String::new(),
+        };
         println!(
-            "| {} | {p} | {:.2} | {:.2} |",
+            "| {} | {p} | {:.2} | {:.2} | {ratio} |",
             r.what, r.median_ms, r.p99_ms
         );
     }
+    println!("\nclash ÷ PyTorch: clash's median over PyTorch's, both measured in this run on the same weights and inputs (below 1: clash is faster).");
     Ok(())
 }

@@ -116,35 +116,13 @@ pub(crate) fn waypoints(json: bool, scans: usize, no_python: bool) -> Result<()>
 
 /// Run `benches/kmeans_sklearn.py` on the point sets; `None` when Python or sklearn is missing.
 fn sklearn_kmeans(sets: &[Vec<[f64; 2]>], k: usize, max_iter: usize) -> Option<serde_json::Value> {
-    let script = [
-        std::path::PathBuf::from("benches/kmeans_sklearn.py"),
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../benches/kmeans_sklearn.py"),
-    ]
-    .into_iter()
-    .find(|p| p.is_file())?;
-    let dir = std::env::temp_dir().join(format!("clash-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).ok()?;
-    let input = dir.join("points.json");
+    let dir = tempfile::tempdir().ok()?;
+    let input = dir.path().join("points.json");
     std::fs::write(
         &input,
         serde_json::json!({"k": k, "max_iter": max_iter, "point_sets": sets}).to_string(),
     )
     .ok()?;
-    let out = std::process::Command::new("python3")
-        .arg(&script)
-        .arg(&input)
-        .output();
-    let _ = std::fs::remove_dir_all(&dir);
-    let out = out.ok()?;
-    if !out.status.success() {
-        tracing::warn!(
-            "scikit-learn comparison skipped: {}",
-            String::from_utf8_lossy(&out.stderr)
-                .lines()
-                .last()
-                .unwrap_or("")
-        );
-        return None;
-    }
-    serde_json::from_slice(&out.stdout).ok()
+    let out = super::bench::run_script("kmeans_sklearn.py", &input, "scikit-learn")?;
+    serde_json::from_slice(&out).ok()
 }

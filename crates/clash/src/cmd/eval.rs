@@ -102,6 +102,8 @@ pub fn run(a: Args) -> Result<()> {
 /// Size the global thread pool once per process (`None`: all cores).
 pub(crate) fn set_threads(threads: Option<usize>) -> Result<()> {
     if let Some(t) = threads {
+        // candle's matmuls read this at every call (see main); still one thread here.
+        std::env::set_var("RAYON_NUM_THREADS", t.max(1).to_string());
         rayon::ThreadPoolBuilder::new()
             .num_threads(t)
             .build_global()
