@@ -2,13 +2,18 @@
 //!
 //! 1. A robot-centred cost map (default 120 × 120 cells at 0.05 m) from the scan alone: cells
 //!    a ray passes through are observed free, ray end points are occupied, the rest unknown;
-//!    the distance to the nearest occupied cell (exact Euclidean distance transform) gives
-//!    the cost, and cells closer than the robot radius plus a margin are not navigable.
+//!    cells within the robot radius plus a margin of an occupied cell (Euclidean, exact: a
+//!    disc stamped around each occupied cell, the same cells as thresholding the exact
+//!    distance transform, [`distance_transform`]) are not navigable.
 //! 2. Navigable cells reachable from the robot (flood fill).
 //! 3. K-means (k-means++ seeding, seeded ChaCha RNG) over the reachable cells.
 //! 4. Centres snapped to their cluster's nearest member (a centroid of a bent cluster can lie in
-//!    an obstacle), then filtered: too close to obstacles, too close to the robot, or too close
-//!    to a bigger cluster's centre.
+//!    an obstacle), then filtered: too close to obstacles (the exact distance to the nearest
+//!    occupied cell), too close to the robot, or too close to a bigger cluster's centre.
+//!
+//! Waypoints are bit for bit those of the first, per-cell implementation (kept as the
+//! reference in `tests/lidar_reference.rs`, compared on the 300 `clash bench waypoints`
+//! scans); [`LidarWaypointPredictor::predict_profiled`] times each stage.
 //! 5. Output in the robot frame (distance, heading) and the world frame.
 //!
 //! It uses no map knowledge, so the same code runs on a robot's `LaserScan`.
@@ -78,7 +83,8 @@ pub struct LidarPrediction {
     pub points: Vec<(f64, f64)>,
 }
 
-/// The predictor with its scratch buffers (reused between scans).
+/// The predictor. (Its buffers are allocated per scan: a dozen allocations of at most
+/// 14 400 cells, microseconds against the stages `clash bench waypoints` prints.)
 #[derive(Debug, Clone)]
 pub struct LidarWaypointPredictor {
     pub config: LidarConfig,
@@ -90,10 +96,12 @@ impl LidarWaypointPredictor {
             || !config.resolution_m.is_finite()
             || config.resolution_m <= 0.0
             || config.clusters == 0
+            || !(config.robot_radius_m + config.inflation_margin_m).is_finite()
+            || config.robot_radius_m + config.inflation_margin_m < 0.0
         {
             return Err(WaypointError::Config(format!(
-                "grid_cells {} / resolution {} / clusters {} are not usable",
-                config.grid_cells, config.resolution_m, config.clusters
+                "grid_cells {} / resolution {} / clusters {} / robot radius {} + inflation margin {} are not usable",
+                config.grid_cells, config.resolution_m, config.clusters, config.robot_radius_m, config.inflation_margin_m
             )));
         }
         Ok(Self { config })
@@ -101,6 +109,27 @@ impl LidarWaypointPredictor {
 
     /// Predict waypoints from one scan taken at `pose`.
     pub fn predict(&self, scan: &LidarScan, pose: &Pose) -> Result<LidarPrediction, WaypointError> {
+        self.run(scan, pose, None)
+    }
+
+    /// [`Self::predict`], also returning how long each stage took (for `clash bench
+    /// waypoints`: where the time goes).
+    pub fn predict_profiled(
+        &self,
+        scan: &LidarScan,
+        pose: &Pose,
+    ) -> Result<(LidarPrediction, StageTimes), WaypointError> {
+        let mut times = StageTimes::default();
+        let out = self.run(scan, pose, Some(&mut times))?;
+        Ok((out, times))
+    }
+
+    fn run(
+        &self,
+        scan: &LidarScan,
+        pose: &Pose,
+        mut times: Option<&mut StageTimes>,
+    ) -> Result<LidarPrediction, WaypointError> {
         let c = &self.config;
         if scan.ranges_m.is_empty() {
             return Err(WaypointError::EmptyScan);
@@ -108,73 +137,38 @@ impl LidarWaypointPredictor {
         if !(scan.angle_increment_rad.is_finite() && scan.angle_increment_rad > 0.0) {
             return Err(WaypointError::BadIncrement(scan.angle_increment_rad));
         }
+        let mut clock = Stopwatch::new(times.is_some());
         let n = c.grid_cells;
         let res = c.resolution_m;
         let half = n as f64 * res / 2.0;
-        // Robot frame: u = forward, v = left. Cell (a, b) has centre (u, v) =
-        // (−half + (a + ½)·res, −half + (b + ½)·res).
-        let cell = |u: f64, v: f64| -> Option<usize> {
-            let a = ((u + half) / res).floor();
-            let b = ((v + half) / res).floor();
-            (a >= 0.0 && b >= 0.0 && (a as usize) < n && (b as usize) < n)
-                .then(|| b as usize * n + a as usize)
-        };
-        const UNKNOWN: u8 = 0;
-        const FREE: u8 = 1;
-        const OCCUPIED: u8 = 2;
-        let mut state = vec![UNKNOWN; n * n];
-        let mut hits: Vec<usize> = Vec::new();
-        let mut invalid = 0;
-        let reach = half * std::f64::consts::SQRT_2;
-        for (k, &r) in scan.ranges_m.iter().enumerate() {
-            let r = r as f64;
-            if r.is_nan() || r < 0.0 {
-                invalid += 1;
-                continue;
-            }
-            let a = k as f64 * scan.angle_increment_rad;
-            let (du, dv) = (a.cos(), a.sin());
-            // Infinite = no return within range: free as far as the map reaches.
-            let free_to = if r.is_finite() {
-                r.min(reach)
-            } else {
-                reach.min(scan.range_max_m.max(0.0))
-            };
-            let steps = (free_to / (res * 0.5)).ceil() as usize;
-            for s in 0..steps {
-                let t = s as f64 * res * 0.5;
-                if let Some(i) = cell(du * t, dv * t) {
-                    if state[i] == UNKNOWN {
-                        state[i] = FREE;
-                    }
-                }
-            }
-            if r.is_finite() && r <= scan.range_max_m {
-                if let Some(i) = cell(du * r, dv * r) {
-                    hits.push(i);
-                }
-            }
-        }
+        let (state, occupied, invalid) = self.cost_map(scan);
         if invalid == scan.ranges_m.len() {
             return Err(WaypointError::NoValidRays { rays: invalid });
         }
-        for &i in &hits {
-            state[i] = OCCUPIED;
-        }
-        let dist = distance_transform(&state.iter().map(|s| *s == OCCUPIED).collect::<Vec<_>>(), n);
+        let rays_ms = clock.lap();
         let inflate_cells = (c.robot_radius_m + c.inflation_margin_m) / res;
-        let navigable: Vec<bool> = (0..n * n)
-            .map(|i| state[i] == FREE && dist[i] > inflate_cells)
+        let blocked = inflated(&occupied, n, inflate_cells);
+        let distance_ms = clock.lap();
+        let navigable: Vec<bool> = state
+            .iter()
+            .zip(&blocked)
+            .map(|(s, b)| *s == FREE && !*b)
             .collect();
-        let centre = |i: usize| ((i % n) as f64 + 0.5) * res - half;
-        let centre_v = |i: usize| ((i / n) as f64 + 0.5) * res - half;
-        // Flood fill from navigable cells near the robot.
+        let centre = |a: usize| (a as f64 + 0.5) * res - half;
+        // Flood fill from navigable cells near the robot. Only cells inside the seed disc's
+        // bounding box (one cell of slack either side) can be seeds.
         let mut reachable = vec![false; n * n];
-        let mut stack: Vec<usize> = (0..n * n)
-            .filter(|&i| navigable[i] && centre(i).hypot(centre_v(i)) <= c.seed_radius_m)
-            .collect();
-        for &i in &stack {
-            reachable[i] = true;
+        let lo = (((half - c.seed_radius_m) / res - 1.5).floor().max(0.0) as usize).min(n);
+        let hi = ((((half + c.seed_radius_m) / res + 0.5).ceil().max(0.0)) as usize).min(n);
+        let mut stack: Vec<usize> = Vec::with_capacity(n * n);
+        for b in lo..hi {
+            for a in lo..hi {
+                let i = b * n + a;
+                if navigable[i] && centre(a).hypot(centre(b)) <= c.seed_radius_m {
+                    reachable[i] = true;
+                    stack.push(i);
+                }
+            }
         }
         while let Some(i) = stack.pop() {
             let (a, b) = (i % n, i / n);
@@ -197,12 +191,20 @@ impl LidarWaypointPredictor {
                 visit(i + n);
             }
         }
-        let points: Vec<(f64, f64, usize)> = (0..n * n)
-            .filter(|&i| reachable[i])
-            .map(|i| (centre(i), centre_v(i), i))
-            .collect();
-        let reachable_cells = points.len();
-        if points.is_empty() {
+        let cells: Vec<usize> = (0..n * n).filter(|&i| reachable[i]).collect();
+        let xs: Vec<f64> = cells.iter().map(|&i| centre(i % n)).collect();
+        let ys: Vec<f64> = cells.iter().map(|&i| centre(i / n)).collect();
+        let flood_ms = clock.lap();
+        let reachable_cells = cells.len();
+        if cells.is_empty() {
+            if let Some(t) = times.as_deref_mut() {
+                *t = StageTimes {
+                    rays_ms,
+                    distance_ms,
+                    flood_ms,
+                    ..StageTimes::default()
+                };
+            }
             return Ok(LidarPrediction {
                 waypoints: Vec::new(),
                 invalid_rays: invalid,
@@ -210,34 +212,40 @@ impl LidarWaypointPredictor {
                 points: Vec::new(),
             });
         }
-        let xy: Vec<(f64, f64)> = points.iter().map(|p| (p.0, p.1)).collect();
-        let (centres, assign) = kmeans(&xy, c.clusters, c.max_iterations, c.tolerance_m, c.seed);
-        // Snap each centre to its nearest member and score it by cluster size.
-        let mut cands: Vec<(f64, f64, f64, usize)> = Vec::new(); // (u, v, share, cell)
-        for (k, &(cu, cv)) in centres.iter().enumerate() {
-            let members: Vec<usize> = (0..xy.len()).filter(|&p| assign[p] == k).collect();
-            if members.is_empty() {
-                continue;
+        let fit = kmeans_soa(
+            &xs,
+            &ys,
+            c.clusters,
+            c.max_iterations,
+            c.tolerance_m,
+            c.seed,
+        );
+        let kmeans_ms = clock.lap();
+        // Snap each centre to its nearest member (the first of equals, in cell order) and
+        // score it by cluster size: one pass over the points.
+        let k = fit.centres.len();
+        let mut size = vec![0usize; k];
+        let mut best = vec![(f64::INFINITY, usize::MAX); k];
+        for (p, &a) in fit.assign.iter().enumerate() {
+            let a = a as usize;
+            size[a] += 1;
+            let (cu, cv) = fit.centres[a];
+            let d = (xs[p] - cu).powi(2) + (ys[p] - cv).powi(2);
+            if d < best[a].0 {
+                best[a] = (d, p);
             }
-            let best = members
-                .iter()
-                .copied()
-                .min_by(|&a, &b| {
-                    ((xy[a].0 - cu).powi(2) + (xy[a].1 - cv).powi(2))
-                        .total_cmp(&((xy[b].0 - cu).powi(2) + (xy[b].1 - cv).powi(2)))
-                })
-                .unwrap_or(members[0]);
-            cands.push((
-                xy[best].0,
-                xy[best].1,
-                members.len() as f64 / xy.len() as f64,
-                points[best].2,
-            ));
         }
+        let mut cands: Vec<(f64, f64, f64, usize)> = (0..k) // (u, v, share, cell)
+            .filter(|&a| size[a] > 0)
+            .map(|a| {
+                let p = best[a].1;
+                (xs[p], ys[p], size[a] as f64 / cells.len() as f64, cells[p])
+            })
+            .collect();
         cands.sort_by(|a, b| b.2.total_cmp(&a.2).then(a.3.cmp(&b.3)));
         let mut kept: Vec<(f64, f64, f64)> = Vec::new();
         for (u, v, share, i) in cands {
-            let clearance = dist[i] * res;
+            let clearance = clearance_cells(&occupied, n, i) * res;
             if clearance < c.min_obstacle_distance_m || u.hypot(v) < c.min_robot_distance_m {
                 continue;
             }
@@ -253,39 +261,243 @@ impl LidarWaypointPredictor {
             .into_iter()
             .map(|(u, v, share)| Waypoint::from_polar(pose, u.hypot(v), v.atan2(u), share))
             .collect();
+        if let Some(t) = times {
+            *t = StageTimes {
+                rays_ms,
+                distance_ms,
+                flood_ms,
+                kmeans_ms,
+                select_ms: clock.lap(),
+                points: reachable_cells,
+                kmeans_iterations: fit.iterations,
+            };
+        }
         Ok(LidarPrediction {
             waypoints,
             invalid_rays: invalid,
             reachable_cells,
-            points: xy,
+            points: xs.into_iter().zip(ys).collect(),
         })
+    }
+
+    /// Step 1: the cell states from the rays, and the number of invalid rays. A ray marks the
+    /// cells of samples every half cell free up to its return (or the map's reach), and the
+    /// cell of its return occupied.
+    fn cost_map(&self, scan: &LidarScan) -> (Vec<u8>, Vec<usize>, usize) {
+        let c = &self.config;
+        let n = c.grid_cells;
+        let res = c.resolution_m;
+        let half = n as f64 * res / 2.0;
+        // Robot frame: u = forward, v = left. Cell (a, b) has centre (u, v) =
+        // (−half + (a + ½)·res, −half + (b + ½)·res).
+        // `floor(x) >= 0` exactly when `x >= 0`, and then `x as usize` truncates to the same
+        // integer: no call to `floor`, which is a library call on baseline x86-64 (no SSE4.1).
+        let cell = |u: f64, v: f64| -> Option<usize> {
+            let a = (u + half) / res;
+            let b = (v + half) / res;
+            (a >= 0.0 && b >= 0.0 && (a as usize) < n && (b as usize) < n)
+                .then(|| b as usize * n + a as usize)
+        };
+        let mut state = vec![UNKNOWN; n * n];
+        let mut hits: Vec<usize> = Vec::with_capacity(scan.ranges_m.len());
+        let mut invalid = 0;
+        let reach = half * std::f64::consts::SQRT_2;
+        // Sample distances along a ray (every half cell up to the reach), and buffers for the
+        // samples' cell coordinates.
+        let ts: Vec<f64> = (0..(reach / (res * 0.5)).ceil() as usize + 1)
+            .map(|s| s as f64 * res * 0.5)
+            .collect();
+        let (mut xa, mut xb) = (vec![0.0; ts.len()], vec![0.0; ts.len()]);
+        for (k, &r) in scan.ranges_m.iter().enumerate() {
+            let r = r as f64;
+            if r.is_nan() || r < 0.0 {
+                invalid += 1;
+                continue;
+            }
+            let a = k as f64 * scan.angle_increment_rad;
+            let (du, dv) = (a.cos(), a.sin());
+            // Infinite = no return within range: free as far as the map reaches.
+            let free_to = if r.is_finite() {
+                r.min(reach)
+            } else {
+                reach.min(scan.range_max_m.max(0.0))
+            };
+            // The cell index along a ray is monotone in t and the map is convex, so once a
+            // sample leaves the map every later one is outside too: no sample needs computing
+            // past the map's edge (two of slack; the loop below still stops at the first
+            // outside sample).
+            let exit = half / du.abs().max(dv.abs()) / (res * 0.5);
+            let steps = ((free_to / (res * 0.5)).ceil() as usize)
+                .min(exit as usize + 2)
+                .min(ts.len());
+            // Sample coordinates in cells, a loop the compiler vectorises (the same
+            // arithmetic as `cell`, so the same cells).
+            for ((t, x), y) in ts[..steps]
+                .iter()
+                .zip(&mut xa[..steps])
+                .zip(&mut xb[..steps])
+            {
+                *x = (du * t + half) / res;
+                *y = (dv * t + half) / res;
+            }
+            for (&x, &y) in xa[..steps].iter().zip(&xb[..steps]) {
+                if !(x >= 0.0 && y >= 0.0 && (x as usize) < n && (y as usize) < n) {
+                    break;
+                }
+                let i = y as usize * n + x as usize;
+                if state[i] == UNKNOWN {
+                    state[i] = FREE;
+                }
+            }
+            if r.is_finite() && r <= scan.range_max_m {
+                if let Some(i) = cell(du * r, dv * r) {
+                    hits.push(i);
+                }
+            }
+        }
+        let mut occupied = Vec::with_capacity(hits.len());
+        for &i in &hits {
+            if state[i] != OCCUPIED {
+                state[i] = OCCUPIED;
+                occupied.push(i);
+            }
+        }
+        (state, occupied, invalid)
+    }
+}
+
+/// Cells within `radius_cells` of an occupied cell (Euclidean, centre to centre): a disc
+/// stamped around each occupied cell, row span by row span. The disc holds exactly the
+/// integer offsets whose `sqrt(da² + db²)` is at most the radius, so a cell is marked exactly
+/// when `distance_transform(..)` there is `<= radius_cells` (the square root is monotone and
+/// squared distances are integers); [`clearance_cells`] gives the distance itself where it is
+/// needed. Costs the occupied cells times the disc, not the whole grid.
+fn inflated(occupied: &[usize], n: usize, radius_cells: f64) -> Vec<bool> {
+    let mut blocked = vec![false; n * n];
+    if radius_cells.is_nan() || radius_cells < 0.0 {
+        return blocked;
+    }
+    let r = (radius_cells.min(n as f64) as usize).min(n);
+    // Half-width of the disc in each row offset db = 0..=r.
+    let spans: Vec<Option<usize>> = (0..=r)
+        .map(|db| {
+            (0..=r)
+                .rev()
+                .find(|&da| (((da * da + db * db) as f64).sqrt()) <= radius_cells)
+        })
+        .collect();
+    for &i in occupied {
+        let (a0, b0) = (i % n, i / n);
+        for (db, w) in spans.iter().enumerate() {
+            let Some(w) = *w else { continue };
+            let (lo, hi) = (a0.saturating_sub(w), (a0 + w).min(n - 1));
+            for b in [b0.checked_sub(db), (db > 0).then_some(b0 + db)]
+                .into_iter()
+                .flatten()
+                .filter(|&b| b < n)
+            {
+                blocked[b * n + lo..=b * n + hi].fill(true);
+            }
+        }
+    }
+    blocked
+}
+
+/// Distance in cells from cell `i` to the nearest occupied cell (infinite when there is
+/// none): the same number as [`distance_transform`] gives there.
+fn clearance_cells(occupied: &[usize], n: usize, i: usize) -> f64 {
+    let (a, b) = ((i % n) as i64, (i / n) as i64);
+    occupied
+        .iter()
+        .map(|&j| {
+            let (da, db) = ((j % n) as i64 - a, (j / n) as i64 - b);
+            da * da + db * db
+        })
+        .min()
+        .map_or(f64::INFINITY, |d2| (d2 as f64).sqrt())
+}
+
+const UNKNOWN: u8 = 0;
+const FREE: u8 = 1;
+const OCCUPIED: u8 = 2;
+
+/// Milliseconds per stage of one prediction ([`LidarWaypointPredictor::predict_profiled`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct StageTimes {
+    /// Ray casting into the cost map.
+    pub rays_ms: f64,
+    /// The Euclidean distance transform.
+    pub distance_ms: f64,
+    /// Navigability, the flood fill and the point list.
+    pub flood_ms: f64,
+    pub kmeans_ms: f64,
+    /// Snapping, scoring and filtering the centres.
+    pub select_ms: f64,
+    /// Points clustered.
+    pub points: usize,
+    /// Lloyd iterations K-means ran.
+    pub kmeans_iterations: usize,
+}
+
+/// Laps of a clock that only reads the time when asked to.
+struct Stopwatch(Option<std::time::Instant>);
+
+impl Stopwatch {
+    fn new(on: bool) -> Self {
+        Self(on.then(std::time::Instant::now))
+    }
+    fn lap(&mut self) -> f64 {
+        match self.0.as_mut() {
+            Some(t) => {
+                let ms = t.elapsed().as_secs_f64() * 1000.0;
+                *t = std::time::Instant::now();
+                ms
+            }
+            None => 0.0,
+        }
     }
 }
 
 /// Exact Euclidean distance (in cells) from every cell to the nearest `true` cell
 /// (Felzenszwalb & Huttenlocher's separable transform). Infinite where there is none.
+///
+/// The column pass on a binary image is the distance to the nearest occupied cell in the
+/// column, found by two linear scans; the row pass is the lower envelope of parabolas. All
+/// squared distances are integers, exact in `f64`, so any exact transform gives the same
+/// numbers.
 pub fn distance_transform(occupied: &[bool], n: usize) -> Vec<f64> {
     let inf = 1e20;
-    let mut f: Vec<f64> = occupied
-        .iter()
-        .map(|&o| if o { 0.0 } else { inf })
-        .collect();
-    let mut buf = vec![0.0; n];
-    let mut out = vec![0.0; n];
-    // Columns then rows, on squared distances.
+    let mut f = vec![inf; n * n];
     for a in 0..n {
+        // Down the column: cells since the last occupied one; then up, keeping the smaller.
+        let mut last: Option<usize> = None;
         for b in 0..n {
-            buf[b] = f[b * n + a];
+            if occupied[b * n + a] {
+                last = Some(b);
+            }
+            if let Some(l) = last {
+                f[b * n + a] = ((b - l) * (b - l)) as f64;
+            }
         }
-        edt_1d(&buf, &mut out);
-        for b in 0..n {
-            f[b * n + a] = out[b];
+        let mut last: Option<usize> = None;
+        for b in (0..n).rev() {
+            if occupied[b * n + a] {
+                last = Some(b);
+            }
+            if let Some(l) = last {
+                let d = ((l - b) * (l - b)) as f64;
+                if d < f[b * n + a] {
+                    f[b * n + a] = d;
+                }
+            }
         }
     }
+    let mut scratch = Envelope::new(n);
+    let mut out = vec![0.0; n];
     for b in 0..n {
-        buf.copy_from_slice(&f[b * n..(b + 1) * n]);
-        edt_1d(&buf, &mut out);
-        f[b * n..(b + 1) * n].copy_from_slice(&out);
+        let row = &mut f[b * n..(b + 1) * n];
+        scratch.transform(row, &mut out);
+        row.copy_from_slice(&out);
     }
     f.into_iter()
         .map(|d| {
@@ -298,44 +510,59 @@ pub fn distance_transform(occupied: &[bool], n: usize) -> Vec<f64> {
         .collect()
 }
 
-/// 1-D squared distance transform of a sampled function (lower envelope of parabolas).
-fn edt_1d(f: &[f64], d: &mut [f64]) {
-    let n = f.len();
-    let mut v = vec![0usize; n];
-    let mut z = vec![0.0f64; n + 1];
-    let mut k = 0;
-    z[0] = f64::NEG_INFINITY;
-    z[1] = f64::INFINITY;
-    for q in 1..n {
-        loop {
-            let p = v[k];
-            let s = ((f[q] + (q * q) as f64) - (f[p] + (p * p) as f64))
-                / (2.0 * q as f64 - 2.0 * p as f64);
-            if s <= z[k] && k > 0 {
-                k -= 1;
-                continue;
-            }
-            if s <= z[k] {
-                // k == 0 and the new parabola dominates everywhere.
-                v[0] = q;
-                z[0] = f64::NEG_INFINITY;
-                z[1] = f64::INFINITY;
-                break;
-            }
-            k += 1;
-            v[k] = q;
-            z[k] = s;
-            z[k + 1] = f64::INFINITY;
-            break;
+/// Buffers of the 1-D transform, allocated once per image.
+struct Envelope {
+    v: Vec<usize>,
+    z: Vec<f64>,
+}
+
+impl Envelope {
+    fn new(n: usize) -> Self {
+        Self {
+            v: vec![0; n],
+            z: vec![0.0; n + 1],
         }
     }
-    k = 0;
-    for (q, dq) in d.iter_mut().enumerate().take(n) {
-        while z[k + 1] < q as f64 {
-            k += 1;
+
+    /// 1-D squared distance transform of a sampled function (lower envelope of parabolas).
+    fn transform(&mut self, f: &[f64], d: &mut [f64]) {
+        let n = f.len();
+        let (v, z) = (&mut self.v, &mut self.z);
+        let mut k = 0;
+        v[0] = 0;
+        z[0] = f64::NEG_INFINITY;
+        z[1] = f64::INFINITY;
+        for q in 1..n {
+            loop {
+                let p = v[k];
+                let s = ((f[q] + (q * q) as f64) - (f[p] + (p * p) as f64))
+                    / (2.0 * q as f64 - 2.0 * p as f64);
+                if s <= z[k] && k > 0 {
+                    k -= 1;
+                    continue;
+                }
+                if s <= z[k] {
+                    // k == 0 and the new parabola dominates everywhere.
+                    v[0] = q;
+                    z[0] = f64::NEG_INFINITY;
+                    z[1] = f64::INFINITY;
+                    break;
+                }
+                k += 1;
+                v[k] = q;
+                z[k] = s;
+                z[k + 1] = f64::INFINITY;
+                break;
+            }
         }
-        let p = v[k];
-        *dq = (q as f64 - p as f64).powi(2) + f[p];
+        k = 0;
+        for (q, dq) in d.iter_mut().enumerate().take(n) {
+            while z[k + 1] < q as f64 {
+                k += 1;
+            }
+            let p = v[k];
+            *dq = (q as f64 - p as f64).powi(2) + f[p];
+        }
     }
 }
 
@@ -352,48 +579,64 @@ pub fn kmeans(
     tol: f64,
     seed: u64,
 ) -> (Vec<(f64, f64)>, Vec<usize>) {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let k = k.min(points.len()).max(1);
-    let d2 = |a: (f64, f64), b: (f64, f64)| (a.0 - b.0).powi(2) + (a.1 - b.1).powi(2);
-    let mut centres = vec![points[rng.gen_range(0..points.len())]];
-    let mut nearest: Vec<f64> = points.iter().map(|p| d2(*p, centres[0])).collect();
-    while centres.len() < k {
-        let total: f64 = nearest.iter().sum();
-        let pick = if total > 0.0 {
-            let mut t = rng.gen::<f64>() * total;
-            let mut idx = points.len() - 1;
-            for (i, w) in nearest.iter().enumerate() {
-                if t < *w {
-                    idx = i;
-                    break;
-                }
-                t -= w;
-            }
-            idx
-        } else {
-            rng.gen_range(0..points.len())
-        };
-        centres.push(points[pick]);
-        for (i, p) in points.iter().enumerate() {
-            nearest[i] = nearest[i].min(d2(*p, points[pick]));
-        }
-    }
     let xs: Vec<f64> = points.iter().map(|p| p.0).collect();
     let ys: Vec<f64> = points.iter().map(|p| p.1).collect();
-    let mut assign = vec![0u64; points.len()];
+    let fit = kmeans_soa(&xs, &ys, k, max_iter, tol, seed);
+    (
+        fit.centres,
+        fit.assign.into_iter().map(|a| a as usize).collect(),
+    )
+}
+
+/// What [`kmeans_soa`] found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KMeansFit {
+    pub centres: Vec<(f64, f64)>,
+    /// The cluster of every point.
+    pub assign: Vec<u64>,
+    /// Lloyd iterations run (at most the cap).
+    pub iterations: usize,
+}
+
+/// [`kmeans`] on points given as separate x and y slices (what the predictor holds).
+pub fn kmeans_soa(
+    xs: &[f64],
+    ys: &[f64],
+    k: usize,
+    max_iter: usize,
+    tol: f64,
+    seed: u64,
+) -> KMeansFit {
+    let len = xs.len().min(ys.len());
+    let (xs, ys) = (&xs[..len], &ys[..len]);
+    if len == 0 {
+        return KMeansFit {
+            centres: Vec::new(),
+            assign: Vec::new(),
+            iterations: 0,
+        };
+    }
+    let d2 = |a: (f64, f64), b: (f64, f64)| (a.0 - b.0).powi(2) + (a.1 - b.1).powi(2);
+    let mut centres: Vec<(f64, f64)> = seed_plus_plus(xs, ys, k, seed)
+        .into_iter()
+        .map(|i| (xs[i], ys[i]))
+        .collect();
+    let mut assign = vec![0u64; len];
     let arch = pulp::Arch::new();
+    let mut iterations = 0;
     for _ in 0..max_iter.max(1) {
+        iterations += 1;
         arch.dispatch(Assign {
-            xs: &xs,
-            ys: &ys,
+            xs,
+            ys,
             centres: &centres,
             assign: &mut assign,
         });
         let mut sums = vec![(0.0, 0.0, 0usize); centres.len()];
-        for (i, p) in points.iter().enumerate() {
+        for i in 0..len {
             let s = &mut sums[assign[i] as usize];
-            s.0 += p.0;
-            s.1 += p.1;
+            s.0 += xs[i];
+            s.1 += ys[i];
             s.2 += 1;
         }
         let mut shift: f64 = 0.0;
@@ -408,7 +651,48 @@ pub fn kmeans(
             break;
         }
     }
-    (centres, assign.into_iter().map(|a| a as usize).collect())
+    KMeansFit {
+        centres,
+        assign,
+        iterations,
+    }
+}
+
+/// k-means++ seeding (seeded ChaCha8): the first centre uniformly, each next one with
+/// probability proportional to the squared distance to the nearest centre so far. Returns
+/// the indices of the points picked.
+fn seed_plus_plus(xs: &[f64], ys: &[f64], k: usize, seed: u64) -> Vec<usize> {
+    let len = xs.len();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let k = k.min(len).max(1);
+    let d2 = |a: (f64, f64), b: (f64, f64)| (a.0 - b.0).powi(2) + (a.1 - b.1).powi(2);
+    let point = |i: usize| (xs[i], ys[i]);
+    let first = rng.gen_range(0..len);
+    let mut picks = vec![first];
+    let mut nearest: Vec<f64> = (0..len).map(|i| d2(point(i), point(first))).collect();
+    while picks.len() < k {
+        let total: f64 = nearest.iter().sum();
+        let pick = if total > 0.0 {
+            let mut t = rng.gen::<f64>() * total;
+            let mut idx = len - 1;
+            for (i, w) in nearest.iter().enumerate() {
+                if t < *w {
+                    idx = i;
+                    break;
+                }
+                t -= w;
+            }
+            idx
+        } else {
+            rng.gen_range(0..len)
+        };
+        picks.push(pick);
+        let c = point(pick);
+        for (i, w) in nearest.iter_mut().enumerate() {
+            *w = w.min(d2(point(i), c));
+        }
+    }
+    picks
 }
 
 /// One assignment pass: each point's nearest centre (the first of equals), lanes of points
@@ -636,5 +920,39 @@ mod tests {
             (c[0].0 - 0.245).abs() < 1e-9 && (c[1].0 - 10.245).abs() < 1e-9,
             "{c:?}"
         );
+    }
+
+    /// The stamped discs mark exactly the cells the full transform puts within the radius,
+    /// and the clearance is the transform's number, on random sparse grids and radii
+    /// (integer, fractional, and the default 0.25 m / 0.05 m).
+    #[test]
+    fn inflation_and_clearance_match_the_distance_transform() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for case in 0..30 {
+            let n = [7usize, 31, 120][case % 3];
+            let mut occ = vec![false; n * n];
+            for _ in 0..rng.gen_range(0..(n * n / 20 + 2)) {
+                occ[rng.gen_range(0..n * n)] = true;
+            }
+            let occupied: Vec<usize> = (0..n * n).filter(|&i| occ[i]).collect();
+            let dist = distance_transform(&occ, n);
+            let radius = [0.0, 1.0, 2.5, 5.0, (0.1 + 0.15) / 0.05, 7.3][case % 6];
+            let blocked = inflated(&occupied, n, radius);
+            for i in 0..n * n {
+                assert_eq!(
+                    blocked[i],
+                    dist[i] <= radius,
+                    "case {case}: cell {i}, distance {}, radius {radius}",
+                    dist[i]
+                );
+                if i % 7 == 0 {
+                    assert_eq!(
+                        clearance_cells(&occupied, n, i),
+                        dist[i],
+                        "case {case}: cell {i}"
+                    );
+                }
+            }
+        }
     }
 }

@@ -10,7 +10,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 pub(crate) fn waypoints(json: bool, scans: usize, no_python: bool) -> Result<()> {
-    use clash_waypoints::lidar::{kmeans, LidarConfig, LidarWaypointPredictor};
+    use clash_waypoints::lidar::{kmeans_soa, LidarConfig, LidarWaypointPredictor, StageTimes};
     let cfg = LidarConfig::default();
     let pred = LidarWaypointPredictor::new(cfg)?;
     let houses: Vec<_> = (0..5)
@@ -21,6 +21,7 @@ pub(crate) fn waypoints(json: bool, scans: usize, no_python: bool) -> Result<()>
     let mut full = Vec::new();
     let mut km = Vec::new();
     let mut km_same = Vec::new();
+    let mut stages: Vec<StageTimes> = Vec::new();
     let mut sets: Vec<Vec<[f64; 2]>> = Vec::new();
     let mut k: u64 = 1;
     let mut rnd = || {
@@ -51,10 +52,14 @@ pub(crate) fn waypoints(json: bool, scans: usize, no_python: bool) -> Result<()>
         let t = Instant::now();
         let out = pred.predict(&scan, &pose)?;
         full.push(t.elapsed().as_secs_f64() * 1000.0);
+        stages.push(pred.predict_profiled(&scan, &pose)?.1);
         if !out.points.is_empty() {
+            let xs: Vec<f64> = out.points.iter().map(|p| p.0).collect();
+            let ys: Vec<f64> = out.points.iter().map(|p| p.1).collect();
             let t = Instant::now();
-            let _ = kmeans(
-                &out.points,
+            let _ = kmeans_soa(
+                &xs,
+                &ys,
                 cfg.clusters,
                 cfg.max_iterations,
                 cfg.tolerance_m,
@@ -75,7 +80,46 @@ pub(crate) fn waypoints(json: bool, scans: usize, no_python: bool) -> Result<()>
     } else {
         sklearn_kmeans(&sets, cfg.clusters, cfg.max_iterations)
     };
+    let stage = |f: fn(&StageTimes) -> f64| {
+        let mut v: Vec<f64> = stages.iter().map(f).collect();
+        v.sort_by(f64::total_cmp);
+        percentile(&v, 0.5)
+    };
+    let stage_rows: [(&str, &str, f64); 7] = [
+        (
+            "rays_ms",
+            "ray casting into the cost map",
+            stage(|s| s.rays_ms),
+        ),
+        (
+            "distance_ms",
+            "distance transform",
+            stage(|s| s.distance_ms),
+        ),
+        (
+            "flood_ms",
+            "navigability, flood fill, point list",
+            stage(|s| s.flood_ms),
+        ),
+        ("kmeans_ms", "K-means", stage(|s| s.kmeans_ms)),
+        (
+            "select_ms",
+            "snap, score, filter centres",
+            stage(|s| s.select_ms),
+        ),
+        (
+            "points",
+            "points clustered (count)",
+            stage(|s| s.points as f64),
+        ),
+        (
+            "kmeans_iterations",
+            "Lloyd iterations (count)",
+            stage(|s| s.kmeans_iterations as f64),
+        ),
+    ];
     let report = serde_json::json!({
+        "stages_median": stage_rows.iter().map(|(k, _, v)| (k.to_string(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(),
         "scans": full.len(),
         "lidar_median_ms": percentile(&full, 0.5),
         "lidar_p99_ms": percentile(&full, 0.99),
@@ -84,6 +128,9 @@ pub(crate) fn waypoints(json: bool, scans: usize, no_python: bool) -> Result<()>
         "sklearn_kmeans_median_ms": sklearn.as_ref().and_then(|s| s.get("sklearn_kmeans_median_ms").cloned()),
         "sklearn_kmeans_p99_ms": sklearn.as_ref().and_then(|s| s.get("sklearn_kmeans_p99_ms").cloned()),
         "sklearn_version": sklearn.as_ref().and_then(|s| s.get("sklearn_version").cloned()),
+        "opencv_kmeans_median_ms": sklearn.as_ref().and_then(|s| s.get("opencv_kmeans_median_ms").cloned()),
+        "opencv_kmeans_p99_ms": sklearn.as_ref().and_then(|s| s.get("opencv_kmeans_p99_ms").cloned()),
+        "opencv_version": sklearn.as_ref().and_then(|s| s.get("opencv_version").cloned()),
         "sklearn_sets": sets.len(),
         "kmeans_same_sets_median_ms": percentile(&km_same, 0.5),
     });
@@ -102,14 +149,39 @@ pub(crate) fn waypoints(json: bool, scans: usize, no_python: bool) -> Result<()>
         percentile(&km, 0.5),
         percentile(&km, 0.99)
     );
-    match (report["sklearn_kmeans_median_ms"].as_f64(), report["sklearn_kmeans_p99_ms"].as_f64()) {
-        (Some(m), Some(p)) => {
-            println!("| scikit-learn {} KMeans on the same points ({} sets) | {m:.3} | {p:.3} |", report["sklearn_version"].as_str().unwrap_or("?"), sets.len());
-            let ours = percentile(&km_same, 0.5);
-            println!("| clash K-means on those same sets | {ours:.3} | {:.3} |", percentile(&km_same, 0.99));
-            println!("\nK-means speed-up over scikit-learn on the same sets (median): {:.1}×", m / ours.max(1e-9));
+    println!("\n| stage (median over scans) | value |\n|---|---:|");
+    for (_, what, v) in &stage_rows {
+        println!("| {what} | {v:.3} |");
+    }
+    println!();
+    let ours = percentile(&km_same, 0.5);
+    let mut ratios = Vec::new();
+    for (lib, key) in [("scikit-learn", "sklearn"), ("OpenCV", "opencv")] {
+        match (
+            report[format!("{key}_kmeans_median_ms")].as_f64(),
+            report[format!("{key}_kmeans_p99_ms")].as_f64(),
+        ) {
+            (Some(m), Some(p)) => {
+                println!(
+                    "| {lib} {} K-means on the same points ({} sets, one thread) | {m:.3} | {p:.3} |",
+                    report[format!("{key}_version")].as_str().unwrap_or("?"),
+                    sets.len()
+                );
+                ratios.push((lib, m / ours.max(1e-9)));
+            }
+            _ => println!(
+                "| {lib} K-means | not run (python3 with it not found, or --no-python) | |"
+            ),
         }
-        _ => println!("| scikit-learn KMeans | not run (python3 with scikit-learn not found, or --no-python) | |"),
+    }
+    if !ratios.is_empty() {
+        println!(
+            "| clash K-means on those same sets | {ours:.3} | {:.3} |",
+            percentile(&km_same, 0.99)
+        );
+        for (lib, r) in ratios {
+            println!("\nK-means speed-up over {lib} on the same sets (median): {r:.1}×");
+        }
     }
     Ok(())
 }
