@@ -633,11 +633,20 @@ pub fn kmeans_soa(
             assign: &mut assign,
         });
         let mut sums = vec![(0.0, 0.0, 0usize); centres.len()];
-        for i in 0..len {
-            let s = &mut sums[assign[i] as usize];
-            s.0 += xs[i];
-            s.1 += ys[i];
-            s.2 += 1;
+        // Neighbouring cells mostly share a cluster: add each run of equal clusters in
+        // registers and store once, instead of a load-add-store per point. Each cluster's
+        // sum still adds its points in point order, so the rounding is the same.
+        let mut i = 0;
+        while i < len {
+            let c = assign[i];
+            let s = &mut sums[c as usize];
+            let (mut sx, mut sy, start) = (s.0, s.1, i);
+            while i < len && assign[i] == c {
+                sx += xs[i];
+                sy += ys[i];
+                i += 1;
+            }
+            *s = (sx, sy, s.2 + (i - start));
         }
         let mut shift: f64 = 0.0;
         for (c, s) in sums.iter().enumerate() {
