@@ -57,6 +57,14 @@ pub struct TraceStep {
     pub alpha: f64,
     pub fused_probs: Vec<f64>,
     pub choice: String,
+    /// The agent's pose at the decision, (x, z, heading in radians); `None` in traces
+    /// written before it was recorded (`clash report` draws it).
+    #[serde(default)]
+    pub pose: Option<[f64; 3]>,
+    /// World (x, z) of each candidate (a ghost, or the current node for STOP), in the order
+    /// of `candidates`; empty in older traces.
+    #[serde(default)]
+    pub candidate_positions: Vec<Option<[f64; 2]>>,
 }
 
 /// CLASH's high-level policy; build it with [`UcmPolicy::builder`].
@@ -265,6 +273,19 @@ impl HighLevelPolicy for UcmPolicy {
             alpha: 0.0,
             fused_probs: p.clone(),
             choice: ids[rsmp_best].clone(),
+            pose: Some([
+                input.pose.position.x,
+                input.pose.position.z,
+                input.pose.heading_rad,
+            ]),
+            candidate_positions: ids
+                .iter()
+                .map(|id| {
+                    let g = input.map.ghosts.get(id).map(|g| g.position);
+                    g.or_else(|| input.map.nodes.get(id).map(|n| n.position))
+                        .map(|p| [p.x, p.z])
+                })
+                .collect(),
         };
         let mut chosen = rsmp_best;
         if let Some(set) = set {

@@ -33,6 +33,9 @@ enum Command {
     Merge(cmd::eval::MergeArgs),
     /// Write pictures of a scene: panorama, views, depth, LiDAR, top-down map.
     Render(cmd::render::Args),
+    /// A run as a static site (index with metrics, sweep plot and a sortable episode table;
+    /// one page per episode with the map and a step slider through the decisions).
+    Report(cmd::report::Args),
     /// Train models on the built-in world.
     Train {
         #[command(subcommand)]
@@ -100,6 +103,7 @@ fn main() {
         Command::RobotSim(a) => cmd::robot::robot_sim(a),
         Command::Merge(a) => cmd::eval::merge(a),
         Command::Render(a) => cmd::render::run(a),
+        Command::Report(a) => cmd::report::run(a),
         Command::Bench { command } => cmd::bench::run(command),
         Command::Calibrate(a) => cmd::calibrate::run(a),
         Command::Study { command } => cmd::study::run(command),

@@ -13,6 +13,7 @@ pub mod numeric;
 pub mod render;
 pub mod render_pvp;
 pub mod render_topomap;
+pub mod report;
 pub mod rlmr_args;
 pub mod robot;
 pub mod study;
