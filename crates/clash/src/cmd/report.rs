@@ -31,7 +31,8 @@ const MAP_PX_PER_M: f64 = 30.0;
 #[derive(clap::Args)]
 pub struct Args {
     /// The run directory (`clash eval --out`): run.json, summary.json, episodes.jsonl and,
-    /// for the clash agent, trace.jsonl.
+    /// for the clash agent, trace.jsonl. Or a `clash study` folder (study.json): its table,
+    /// SR and LLM call rate against τ, and a report of each row's run.
     run: PathBuf,
     /// Where to write the site (default: RUN/report).
     #[arg(long)]
@@ -249,13 +250,14 @@ pub(crate) fn line_plot(title: &str, x_label: &str, series: &[(&str, Vec<(f64, f
             py = py(y)
         );
     }
-    let mut ticks = xs.clone();
-    ticks.sort_by(f64::total_cmp);
-    ticks.dedup();
-    for x in ticks {
+    // Five evenly spaced ticks, with as many decimals as their spacing needs.
+    let step = (x1 - x0) / 4.0;
+    let decimals = (-step.log10()).ceil().clamp(0.0, 4.0) as usize;
+    for k in 0..=4 {
+        let x = x0 + step * k as f64;
         let _ = write!(
             s,
-            "<text x=\"{}\" y=\"{}\" class=\"tick\" text-anchor=\"middle\">{x}</text>",
+            "<text x=\"{}\" y=\"{}\" class=\"tick\" text-anchor=\"middle\">{x:.decimals$}</text>",
             px(x),
             h - b + 16.0,
         );
@@ -809,7 +811,94 @@ fn write_gif(data: &RunData, data_dir: Option<&Path>, id: u64, path: &Path) -> R
     Ok(frames.len())
 }
 
+/// `clash report STUDY` (a `clash study` folder: study.json and one run per row): an index
+/// with the study's table, SR and the LLM call rate against τ for the rows that have one,
+/// and each row's run report under `rows/`.
+fn study_site(dir: &Path, study: &Value, out: &Path, data: Option<&Path>) -> Result<()> {
+    let rows = study["rows"]
+        .as_array()
+        .with_context(|| format!("{}: no `rows`", dir.join("study.json").display()))?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::write(out.join("report.js"), REPORT_JS)?;
+    std::fs::write(out.join("report.css"), REPORT_CSS)?;
+    let mut b = format!(
+        "<h1>clash study on {} ({} episodes)</h1>",
+        esc(study["split"].as_str().unwrap_or("?")),
+        study["episodes"]
+    );
+    if study["reasoner_privileged"].as_bool() == Some(true) {
+        let _ = write!(
+            b,
+            "<div class=\"lacks\">The large reasoner here is <b>{}</b>, a simulated stand-in that reads the simulator's geodesic distances (privileged): rows that use it measure the collaboration mechanism, not a real model.</div>",
+            esc(study["reasoner"].as_str().unwrap_or("?"))
+        );
+    }
+    let mut sr_tau = Vec::new();
+    let mut rate_tau = Vec::new();
+    b.push_str("<table class=\"kv\"><tr><th>#</th><th>method</th><th>reasoner</th><th>τ</th><th>SR</th><th>SPL</th><th>LLM call rate</th><th>report</th></tr>");
+    for (i, r) in rows.iter().enumerate() {
+        let pct = |k: &str| {
+            r[k].as_f64()
+                .map_or("—".to_string(), |v| format!("{:.1}", 100.0 * v))
+        };
+        let tau = r["tau"].as_f64();
+        if let (Some(t), Some(sr), Some(rate)) =
+            (tau, r["sr"].as_f64(), r["rlmr_call_rate"].as_f64())
+        {
+            sr_tau.push((t, sr));
+            rate_tau.push((t, rate));
+        }
+        let run = r["run"].as_str().map(PathBuf::from);
+        let link = match run.as_deref().map(load_run) {
+            Some(Ok(d)) => {
+                let rel = format!("rows/{}", i + 1);
+                let dd = data
+                    .map(Path::to_path_buf)
+                    .or_else(|| d.run["data"].as_str().map(PathBuf::from));
+                write_site(&d, dd.as_deref(), &out.join(&rel))?;
+                format!("<a href=\"{rel}/index.html\">run</a>")
+            }
+            Some(Err(e)) => format!("run not readable: {}", esc(&format!("{e:#}"))),
+            None => "—".into(),
+        };
+        let _ = write!(
+            b,
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{link}</td></tr>",
+            i + 1,
+            esc(r["method"].as_str().unwrap_or("?")),
+            esc(r["reasoner"].as_str().unwrap_or("?")),
+            tau.map_or("—".to_string(), |t| format!("{t:.3}")),
+            pct("sr"),
+            pct("spl"),
+            pct("rlmr_call_rate"),
+        );
+    }
+    b.push_str("</table>");
+    sr_tau.sort_by(|a, b| a.0.total_cmp(&b.0));
+    rate_tau.sort_by(|a, b| a.0.total_cmp(&b.0));
+    if sr_tau.len() >= 2 {
+        b.push_str(&line_plot(
+            "SR and LLM call rate vs τ",
+            "τ",
+            &[("SR", sr_tau), ("LLM call rate", rate_tau)],
+        ));
+    }
+    std::fs::write(out.join("index.html"), page("clash study", "", &b))?;
+    println!(
+        "wrote {} ({} rows): open {}",
+        out.display(),
+        rows.len(),
+        out.join("index.html").display()
+    );
+    Ok(())
+}
+
 pub fn run(a: Args) -> Result<()> {
+    let study = a.run.join("study.json");
+    if study.is_file() && !a.run.join("summary.json").is_file() {
+        let out = a.out.clone().unwrap_or_else(|| a.run.join("report"));
+        return study_site(&a.run, &read_json(&study)?, &out, a.data.as_deref());
+    }
     let data = load_run(&a.run)?;
     if let (Some(id), Some(gif)) = (a.episode, &a.gif) {
         let dir = a
@@ -961,5 +1050,34 @@ mod tests {
     fn line_plot_maps_values_to_the_axes() {
         let svg = line_plot("t", "x", &[("a", vec![(1.0, 0.0), (3.0, 1.0)])]);
         assert!(svg.contains("points=\"48.0,220.0 370.0,28.0\""), "{svg}");
+    }
+
+    /// A study folder: its table, the SR and call-rate plot over the rows with a τ, and a
+    /// row whose run folder is gone is said, not fatal.
+    #[test]
+    fn a_study_gets_a_table_and_a_tau_plot() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let study = serde_json::json!({
+            "split": "val_unseen", "episodes": 3, "reasoner": "simulated-oracle(p=0.8)",
+            "reasoner_privileged": true,
+            "rows": [
+                {"method": "RSMP alone", "reasoner": "–", "tau": null, "sr": 0.3, "spl": 0.2, "rlmr_call_rate": 0.0},
+                {"method": "UCM (CP, τ = 0.9)", "reasoner": "sim", "tau": 0.9, "sr": 0.5, "spl": 0.4, "rlmr_call_rate": 0.6, "run": dir.path().join("gone").display().to_string()},
+                {"method": "UCM (CP, τ = 0.99)", "reasoner": "sim", "tau": 0.99, "sr": 0.7, "spl": 0.6, "rlmr_call_rate": 0.9}
+            ]
+        });
+        let out = dir.path().join("site");
+        study_site(dir.path(), &study, &out, None).expect("site");
+        let index = std::fs::read_to_string(out.join("index.html")).expect("index");
+        assert!(index.contains("SR and LLM call rate vs τ"), "no plot");
+        assert!(
+            index.contains("run not readable"),
+            "the missing run is not said"
+        );
+        assert!(
+            index.contains("simulated stand-in"),
+            "the privileged reasoner is not said"
+        );
+        assert_eq!(index.matches("<tr>").count(), 4, "header + 3 rows");
     }
 }
