@@ -226,6 +226,12 @@ fn report_sites_as_files_then_in_a_browser() {
     };
     let first = shown(&b);
     assert_eq!(first.0, "1");
+    let facts = b.js("return document.querySelector('#step table.kv').innerText;");
+    let facts = facts.as_str().expect("facts");
+    assert!(
+        facts.contains("until the next decision") && facts.contains(" actions)"),
+        "decision 1's low-level actions are not shown: {facts}"
+    );
     b.js("const s = document.getElementById('slider'); s.value = '1'; s.dispatchEvent(new Event('input')); return 0;");
     let second = shown(&b);
     assert_eq!(second.0, "2", "the slider moved to decision 2");

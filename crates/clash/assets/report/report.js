@@ -61,6 +61,17 @@ function setupSteps() {
   const slider = document.getElementById("slider");
   if (!data || !slider) return;
   const steps = JSON.parse(data.textContent);
+  const actionsEl = document.getElementById("actions");
+  const actions = actionsEl ? JSON.parse(actionsEl.textContent) : [];
+  // "FORWARD ×3, LEFT ×2": runs of equal actions.
+  function runs(list) {
+    const out = [];
+    for (const a of list) {
+      if (out.length && out[out.length - 1][0] === a) out[out.length - 1][1] += 1;
+      else out.push([a, 1]);
+    }
+    return out.map(([a, n]) => (n > 1 ? a + " ×" + n : a)).join(", ");
+  }
   const out = document.getElementById("step");
   const number = document.getElementById("step-no");
   const overlay = document.getElementById("overlay");
@@ -115,6 +126,8 @@ function setupSteps() {
     }
     fact("α", s.alpha.toFixed(2));
     fact("choice", s.choice);
+    const acts = actions[i];
+    fact("then, until the next decision", acts === null || acts === undefined ? "unknown (no pose in the trace)" : acts.length ? runs(acts) + " (" + acts.length + " actions)" : "none");
     out.appendChild(facts);
     if (s.asked && s.rlmr_text) {
       out.appendChild(el("h3", {}, "The large model's answer"));

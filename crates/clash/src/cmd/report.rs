@@ -8,8 +8,9 @@
 //!   goal and its success radius; for runs with a decision trace (`--agent clash`), a slider
 //!   (and the arrow keys) through the decisions, each with RSMP's probabilities over the
 //!   candidates, the conformal set, whether the large model was asked and its answer,
-//!   α, the fused probabilities and the choice; where the trace records them, the agent's
-//!   pose and the candidates' positions on the map.
+//!   α, the fused probabilities, the choice and the low-level actions until the next
+//!   decision (read off the trajectory at the decision's pose); where the trace records
+//!   them, the agent's pose and the candidates' positions on the map.
 //!
 //! What a run lacks (no trace for baseline agents, no dataset to draw the map from) is said
 //! on the page and printed, not an error. The JavaScript and CSS are this project's own
@@ -75,6 +76,54 @@ pub(crate) struct EpisodeLine {
 #[derive(Debug, Clone, Deserialize)]
 pub(crate) struct TrajectoryPoint {
     pub position: [f64; 3],
+    #[serde(default)]
+    pub heading: f64,
+    #[serde(default)]
+    pub stop: bool,
+}
+
+/// The trajectory index of each decision (the first point at or after the previous
+/// decision's within 1 cm of its recorded pose), `None` where the trace has no pose.
+pub(crate) fn decision_indices(e: &EpisodeLine, steps: &[TraceStep]) -> Vec<Option<usize>> {
+    let n = e.trajectory.len();
+    let mut from = 0;
+    steps
+        .iter()
+        .map(|d| {
+            let p = d.pose?;
+            let k = (from..n).find(|&k| {
+                let q = e.trajectory[k].position;
+                (q[0] - p[0]).hypot(q[2] - p[1]) < 0.01
+            })?;
+            from = k;
+            Some(k)
+        })
+        .collect()
+}
+
+/// The low-level actions between trajectory points `from` and `to`, read off the
+/// trajectory: a turn changes the heading (left = counter-clockwise), FORWARD the position
+/// (a FORWARD that moved nothing was blocked), STOP is flagged.
+pub(crate) fn actions_between(t: &[TrajectoryPoint], from: usize, to: usize) -> Vec<&'static str> {
+    let to = to.min(t.len().saturating_sub(1));
+    (from..to)
+        .map(|k| {
+            let (a, b) = (&t[k], &t[k + 1]);
+            let turn = clash_core::wrap_angle_rad(b.heading - a.heading);
+            let moved = (b.position[0] - a.position[0]).hypot(b.position[2] - a.position[2]);
+            if b.stop {
+                "STOP"
+            } else if turn > 1e-6 {
+                "LEFT"
+            } else if turn < -1e-6 {
+                "RIGHT"
+            } else if moved > 1e-6 {
+                "FORWARD"
+            } else {
+                "FORWARD (blocked)"
+            }
+        })
+        .collect()
 }
 
 /// Everything the site is made from.
@@ -520,7 +569,7 @@ fn episode_html(
                 .into(),
         );
     }
-    lacks.push("panoramic visual prompts, the topological map's nodes and edges, and the low-level actions per decision (not recorded by runs yet)".into());
+    lacks.push("panoramic visual prompts and the topological map's nodes and edges per decision (not recorded by runs yet)".into());
     b.push_str("<div class=\"lacks\"><b>Not shown, because the run lacks:</b><ul>");
     for l in &lacks {
         let _ = write!(b, "<li>{}</li>", esc(l));
@@ -573,10 +622,12 @@ fn episode_html(
                 b,
                 "<h2>Decisions</h2><p><input type=\"range\" id=\"slider\" min=\"0\" max=\"{}\" value=\"0\" aria-label=\"decision\"> \
                  decision <b id=\"step-no\">1</b> of {} (← → keys)</p><div id=\"step\"></div>\
-                 <script type=\"application/json\" id=\"decisions\">{}</script>",
+                 <script type=\"application/json\" id=\"decisions\">{}</script>\
+                 <script type=\"application/json\" id=\"actions\">{}</script>",
                 s.len() - 1,
                 s.len(),
-                script_json(&serde_json::to_value(s).unwrap_or(Value::Null))
+                script_json(&serde_json::to_value(s).unwrap_or(Value::Null)),
+                script_json(&decision_actions(e, s))
             );
         }
         Some(_) => b.push_str("<p>The trace has no decisions for this episode.</p>"),
@@ -584,6 +635,25 @@ fn episode_html(
     }
     b.push_str("</div></div>");
     page(&format!("episode {}", e.episode_id), "../", &b)
+}
+
+/// Per decision, the low-level actions until the next decision (or the episode's end);
+/// `null` where the decision's pose is unknown.
+fn decision_actions(e: &EpisodeLine, steps: &[TraceStep]) -> Value {
+    let idx = decision_indices(e, steps);
+    let end = e.trajectory.len().saturating_sub(1);
+    Value::Array(
+        idx.iter()
+            .enumerate()
+            .map(|(i, k)| match k {
+                Some(k) => {
+                    let next = idx[i + 1..].iter().flatten().next().copied().unwrap_or(end);
+                    serde_json::json!(actions_between(&e.trajectory, *k, next))
+                }
+                None => Value::Null,
+            })
+            .collect(),
+    )
 }
 
 /// Dataset pieces per episode: instruction, goal, gt path, and the scene's map (drawn once).
@@ -732,23 +802,10 @@ pub(crate) fn gif_frames(e: &EpisodeLine, steps: Option<&Vec<TraceStep>>) -> Vec
     if n == 0 {
         return Vec::new();
     }
-    // A decision's pose is a trajectory point: the first at or after the previous frame that
-    // is within 1 cm of it.
-    let mut frames = Vec::new();
-    if let Some(steps) = steps.filter(|s| s.iter().any(|d| d.pose.is_some())) {
-        let mut from = 0;
-        for p in steps.iter().filter_map(|d| d.pose) {
-            if let Some(k) = (from..n).find(|&k| {
-                let q = e.trajectory[k].position;
-                (q[0] - p[0]).hypot(q[2] - p[1]) < 0.01
-            }) {
-                frames.push(k);
-                from = k;
-            }
-        }
-    } else {
-        frames.extend((0..n).step_by(4));
-    }
+    let mut frames: Vec<usize> = match steps.filter(|s| s.iter().any(|d| d.pose.is_some())) {
+        Some(steps) => decision_indices(e, steps).into_iter().flatten().collect(),
+        None => (0..n).step_by(4).collect(),
+    };
     if frames.last() != Some(&(n - 1)) {
         frames.push(n - 1);
     }
@@ -974,6 +1031,8 @@ mod tests {
                 .iter()
                 .map(|p| TrajectoryPoint {
                     position: [p[0], 0.0, p[1]],
+                    heading: 0.0,
+                    stop: false,
                 })
                 .collect(),
         }
@@ -1079,5 +1138,31 @@ mod tests {
             "the privileged reasoner is not said"
         );
         assert_eq!(index.matches("<tr>").count(), 4, "header + 3 rows");
+    }
+
+    /// Actions read off the trajectory: turns by the sign of the heading change, FORWARD by
+    /// motion, a FORWARD into a wall, STOP.
+    #[test]
+    fn actions_are_read_off_the_trajectory() {
+        let p = |x: f64, h: f64, stop: bool| TrajectoryPoint {
+            position: [x, 0.0, 0.0],
+            heading: h,
+            stop,
+        };
+        let t = vec![
+            p(0.0, 0.0, false),
+            p(0.25, 0.0, false),
+            p(0.25, 0.26, false),
+            p(0.25, 0.0, false),
+            p(0.25, 0.0, false),
+            p(0.25, 0.0, true),
+        ];
+        assert_eq!(
+            actions_between(&t, 0, 5),
+            vec!["FORWARD", "LEFT", "RIGHT", "FORWARD (blocked)", "STOP"]
+        );
+        // Across ±π a left turn stays a left turn.
+        let w = vec![p(0.0, 3.1, false), p(0.0, -3.0, false)];
+        assert_eq!(actions_between(&w, 0, 1), vec!["LEFT"]);
     }
 }
