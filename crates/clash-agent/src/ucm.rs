@@ -65,6 +65,53 @@ pub struct TraceStep {
     /// of `candidates`; empty in older traces.
     #[serde(default)]
     pub candidate_positions: Vec<Option<[f64; 2]>>,
+    /// The topological map at the decision (`clash report` draws it); `None` in older traces.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub map: Option<MapSnapshot>,
+}
+
+/// A topological map as `clash report` draws it: positions in world (x, z) and the edges.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MapSnapshot {
+    /// Visited nodes.
+    pub nodes: Vec<(String, [f64; 2])>,
+    pub ghosts: Vec<(String, [f64; 2])>,
+    /// Edges between visited nodes (each once).
+    pub edges: Vec<(String, String)>,
+    /// Each ghost to the visited nodes it was seen from.
+    pub ghost_edges: Vec<(String, String)>,
+}
+
+impl MapSnapshot {
+    pub fn of(map: &clash_map::TopoMap) -> Self {
+        let xz = |p: clash_core::Vec3| [p.x, p.z];
+        Self {
+            nodes: map
+                .nodes
+                .iter()
+                .map(|(id, n)| (id.clone(), xz(n.position)))
+                .collect(),
+            ghosts: map
+                .ghosts
+                .iter()
+                .map(|(id, g)| (id.clone(), xz(g.position)))
+                .collect(),
+            edges: map
+                .edges
+                .iter()
+                .flat_map(|(a, to)| {
+                    to.keys()
+                        .filter(move |b| a < *b)
+                        .map(move |b| (a.clone(), b.clone()))
+                })
+                .collect(),
+            ghost_edges: map
+                .ghosts
+                .iter()
+                .flat_map(|(id, g)| g.fronts.iter().map(move |f| (id.clone(), f.clone())))
+                .collect(),
+        }
+    }
 }
 
 /// CLASH's high-level policy; build it with [`UcmPolicy::builder`].
@@ -286,6 +333,7 @@ impl HighLevelPolicy for UcmPolicy {
                         .map(|p| [p.x, p.z])
                 })
                 .collect(),
+            map: Some(MapSnapshot::of(input.map)),
         };
         let mut chosen = rsmp_best;
         if let Some(set) = set {

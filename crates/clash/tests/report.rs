@@ -255,6 +255,18 @@ fn report_sites_as_files_then_in_a_browser() {
         marks >= 2,
         "the decision's robot and candidates are not drawn ({marks})"
     );
+    // Decision 2's topological map: at least two visited nodes with an edge, and ghosts.
+    let drawn = b.js("return ['circle.node', 'circle.ghost', 'line.edge'].map(c => document.querySelectorAll('#step-marks ' + c).length);");
+    let drawn: Vec<u64> = drawn
+        .as_array()
+        .expect("counts")
+        .iter()
+        .map(|v| v.as_u64().expect("n"))
+        .collect();
+    assert!(
+        drawn[0] >= 2 && drawn[1] >= 1 && drawn[2] >= 1,
+        "topological map not drawn (nodes, ghosts, edges = {drawn:?})"
+    );
     b.assert_no_console_errors("the episode page");
     // The baseline's index loads cleanly too.
     b.go(&bsite.join("index.html"));

@@ -135,6 +135,37 @@ function setupSteps() {
     }
     if (marks && overlay) {
       marks.replaceChildren();
+      // The topological map at this decision: edges, visited nodes, ghosts.
+      if (s.map) {
+        const at = {};
+        for (const [id, p] of s.map.nodes.concat(s.map.ghosts)) at[id] = toPx(p);
+        function edge(a, b, cls) {
+          if (!at[a] || !at[b]) return;
+          const l = document.createElementNS(svgNs, "line");
+          l.setAttribute("x1", at[a][0].toFixed(1));
+          l.setAttribute("y1", at[a][1].toFixed(1));
+          l.setAttribute("x2", at[b][0].toFixed(1));
+          l.setAttribute("y2", at[b][1].toFixed(1));
+          l.setAttribute("class", cls);
+          marks.appendChild(l);
+        }
+        for (const [a, b] of s.map.edges) edge(a, b, "edge");
+        for (const [a, b] of s.map.ghost_edges) edge(a, b, "ghost-edge");
+        for (const [kind, list] of [["node", s.map.nodes], ["ghost", s.map.ghosts]]) {
+          for (const [id, p] of list) {
+            const [x, y] = toPx(p);
+            const c = document.createElementNS(svgNs, "circle");
+            c.setAttribute("cx", x.toFixed(1));
+            c.setAttribute("cy", y.toFixed(1));
+            c.setAttribute("r", kind === "node" ? "3.5" : "3");
+            c.setAttribute("class", kind);
+            const t = document.createElementNS(svgNs, "title");
+            t.textContent = id;
+            c.appendChild(t);
+            marks.appendChild(c);
+          }
+        }
+      }
       (s.candidate_positions || []).forEach((p, k) => {
         if (!p) return;
         const [x, y] = toPx(p);

@@ -10,7 +10,8 @@
 //!   candidates, the conformal set, whether the large model was asked and its answer,
 //!   α, the fused probabilities, the choice and the low-level actions until the next
 //!   decision (read off the trajectory at the decision's pose); where the trace records
-//!   them, the agent's pose and the candidates' positions on the map.
+//!   them, the agent's pose, the candidates and the topological map (visited nodes, ghosts,
+//!   edges) on the map.
 //!
 //! What a run lacks (no trace for baseline agents, no dataset to draw the map from) is said
 //! on the page and printed, not an error. The JavaScript and CSS are this project's own
@@ -569,7 +570,10 @@ fn episode_html(
                 .into(),
         );
     }
-    lacks.push("panoramic visual prompts and the topological map's nodes and edges per decision (not recorded by runs yet)".into());
+    if steps.is_some_and(|s| s.iter().all(|d| d.map.is_none())) {
+        lacks.push("the topological map per decision (a trace from before it was recorded)".into());
+    }
+    lacks.push("panoramic visual prompts per decision (not recorded by runs yet)".into());
     b.push_str("<div class=\"lacks\"><b>Not shown, because the run lacks:</b><ul>");
     for l in &lacks {
         let _ = write!(b, "<li>{}</li>", esc(l));
@@ -613,7 +617,7 @@ fn episode_html(
             );
         }
         b.push_str("<g id=\"step-marks\"></g></svg></div>");
-        b.push_str("<p class=\"legend\"><span class=\"k gt\"></span>ground truth <span class=\"k traj\"></span>agent <span class=\"k goal\"></span>goal and success radius <span class=\"k robot\"></span>pose at the decision <span class=\"k cand\"></span>candidates (size: fused p)</p></div>");
+        b.push_str("<p class=\"legend\"><span class=\"k gt\"></span>ground truth <span class=\"k traj\"></span>agent <span class=\"k goal\"></span>goal and success radius <span class=\"k robot\"></span>pose at the decision <span class=\"k cand\"></span>candidates (size: fused p) <span class=\"k map\"></span>topological map: visited nodes (filled), ghosts (open), edges (dashed: ghost to where it was seen from)</p></div>");
     }
     b.push_str("<div class=\"steps\">");
     match steps {
@@ -1012,6 +1016,7 @@ mod tests {
             choice: "g1".into(),
             pose,
             candidate_positions: Vec::new(),
+            map: None,
         }
     }
 
