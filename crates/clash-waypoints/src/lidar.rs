@@ -3,8 +3,9 @@
 //! 1. A robot-centred cost map (default 120 × 120 cells at 0.05 m) from the scan alone: cells
 //!    a ray passes through are observed free, ray end points are occupied, the rest unknown;
 //!    cells within the robot radius plus a margin of an occupied cell (Euclidean, exact: a
-//!    disc stamped around each occupied cell, the same cells as thresholding the exact
-//!    distance transform, [`distance_transform`]) are not navigable.
+//!    disc stamped around each occupied cell, the same cells as thresholding an exact
+//!    distance transform, which the first implementation computed over the whole grid) are
+//!    not navigable.
 //! 2. Navigable cells reachable from the robot (flood fill).
 //! 3. K-means (k-means++ seeding, seeded ChaCha RNG) over the reachable cells.
 //! 4. Centres snapped to their cluster's nearest member (a centroid of a bent cluster can lie in
@@ -369,9 +370,9 @@ impl LidarWaypointPredictor {
 /// Cells within `radius_cells` of an occupied cell (Euclidean, centre to centre): a disc
 /// stamped around each occupied cell, row span by row span. The disc holds exactly the
 /// integer offsets whose `sqrt(da² + db²)` is at most the radius, so a cell is marked exactly
-/// when `distance_transform(..)` there is `<= radius_cells` (the square root is monotone and
-/// squared distances are integers); [`clearance_cells`] gives the distance itself where it is
-/// needed. Costs the occupied cells times the disc, not the whole grid.
+/// when its exact Euclidean distance to the nearest occupied cell is `<= radius_cells` (the
+/// square root is monotone and squared distances are integers); [`clearance_cells`] gives the
+/// distance itself where it is needed. Costs the occupied cells times the disc, not the whole grid.
 fn inflated(occupied: &[usize], n: usize, radius_cells: f64) -> Vec<bool> {
     let mut blocked = vec![false; n * n];
     if radius_cells.is_nan() || radius_cells < 0.0 {
@@ -404,7 +405,7 @@ fn inflated(occupied: &[usize], n: usize, radius_cells: f64) -> Vec<bool> {
 }
 
 /// Distance in cells from cell `i` to the nearest occupied cell (infinite when there is
-/// none): the same number as [`distance_transform`] gives there.
+/// none): the same number an exact distance transform gives there.
 fn clearance_cells(occupied: &[usize], n: usize, i: usize) -> f64 {
     let (a, b) = ((i % n) as i64, (i / n) as i64);
     occupied
@@ -454,114 +455,6 @@ impl Stopwatch {
                 ms
             }
             None => 0.0,
-        }
-    }
-}
-
-/// Exact Euclidean distance (in cells) from every cell to the nearest `true` cell
-/// (Felzenszwalb & Huttenlocher's separable transform). Infinite where there is none.
-///
-/// The column pass on a binary image is the distance to the nearest occupied cell in the
-/// column, found by two linear scans; the row pass is the lower envelope of parabolas. All
-/// squared distances are integers, exact in `f64`, so any exact transform gives the same
-/// numbers.
-pub fn distance_transform(occupied: &[bool], n: usize) -> Vec<f64> {
-    let inf = 1e20;
-    let mut f = vec![inf; n * n];
-    for a in 0..n {
-        // Down the column: cells since the last occupied one; then up, keeping the smaller.
-        let mut last: Option<usize> = None;
-        for b in 0..n {
-            if occupied[b * n + a] {
-                last = Some(b);
-            }
-            if let Some(l) = last {
-                f[b * n + a] = ((b - l) * (b - l)) as f64;
-            }
-        }
-        let mut last: Option<usize> = None;
-        for b in (0..n).rev() {
-            if occupied[b * n + a] {
-                last = Some(b);
-            }
-            if let Some(l) = last {
-                let d = ((l - b) * (l - b)) as f64;
-                if d < f[b * n + a] {
-                    f[b * n + a] = d;
-                }
-            }
-        }
-    }
-    let mut scratch = Envelope::new(n);
-    let mut out = vec![0.0; n];
-    for b in 0..n {
-        let row = &mut f[b * n..(b + 1) * n];
-        scratch.transform(row, &mut out);
-        row.copy_from_slice(&out);
-    }
-    f.into_iter()
-        .map(|d| {
-            if d >= inf / 2.0 {
-                f64::INFINITY
-            } else {
-                d.sqrt()
-            }
-        })
-        .collect()
-}
-
-/// Buffers of the 1-D transform, allocated once per image.
-struct Envelope {
-    v: Vec<usize>,
-    z: Vec<f64>,
-}
-
-impl Envelope {
-    fn new(n: usize) -> Self {
-        Self {
-            v: vec![0; n],
-            z: vec![0.0; n + 1],
-        }
-    }
-
-    /// 1-D squared distance transform of a sampled function (lower envelope of parabolas).
-    fn transform(&mut self, f: &[f64], d: &mut [f64]) {
-        let n = f.len();
-        let (v, z) = (&mut self.v, &mut self.z);
-        let mut k = 0;
-        v[0] = 0;
-        z[0] = f64::NEG_INFINITY;
-        z[1] = f64::INFINITY;
-        for q in 1..n {
-            loop {
-                let p = v[k];
-                let s = ((f[q] + (q * q) as f64) - (f[p] + (p * p) as f64))
-                    / (2.0 * q as f64 - 2.0 * p as f64);
-                if s <= z[k] && k > 0 {
-                    k -= 1;
-                    continue;
-                }
-                if s <= z[k] {
-                    // k == 0 and the new parabola dominates everywhere.
-                    v[0] = q;
-                    z[0] = f64::NEG_INFINITY;
-                    z[1] = f64::INFINITY;
-                    break;
-                }
-                k += 1;
-                v[k] = q;
-                z[k] = s;
-                z[k + 1] = f64::INFINITY;
-                break;
-            }
-        }
-        k = 0;
-        for (q, dq) in d.iter_mut().enumerate().take(n) {
-            while z[k + 1] < q as f64 {
-                k += 1;
-            }
-            let p = v[k];
-            *dq = (q as f64 - p as f64).powi(2) + f[p];
         }
     }
 }
@@ -778,140 +671,23 @@ impl crate::WaypointPredictor for LidarWaypointPredictor {
 mod tests {
     use super::*;
 
-    /// The per-point K-means before the SIMD assignment pass: the reference.
-    fn kmeans_reference(
-        points: &[(f64, f64)],
-        k: usize,
-        max_iter: usize,
-        tol: f64,
-        seed: u64,
-    ) -> (Vec<(f64, f64)>, Vec<usize>) {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let k = k.min(points.len()).max(1);
-        let d2 = |a: (f64, f64), b: (f64, f64)| (a.0 - b.0).powi(2) + (a.1 - b.1).powi(2);
-        let mut centres = vec![points[rng.gen_range(0..points.len())]];
-        let mut nearest: Vec<f64> = points.iter().map(|p| d2(*p, centres[0])).collect();
-        while centres.len() < k {
-            let total: f64 = nearest.iter().sum();
-            let pick = if total > 0.0 {
-                let mut t = rng.gen::<f64>() * total;
-                let mut idx = points.len() - 1;
-                for (i, w) in nearest.iter().enumerate() {
-                    if t < *w {
-                        idx = i;
-                        break;
-                    }
-                    t -= w;
-                }
-                idx
-            } else {
-                rng.gen_range(0..points.len())
-            };
-            centres.push(points[pick]);
-            for (i, p) in points.iter().enumerate() {
-                nearest[i] = nearest[i].min(d2(*p, points[pick]));
-            }
-        }
-        let mut assign = vec![0usize; points.len()];
-        for _ in 0..max_iter.max(1) {
-            for (i, p) in points.iter().enumerate() {
-                let mut best = 0;
-                let mut bd = f64::INFINITY;
-                for (c, cen) in centres.iter().enumerate() {
-                    let d = d2(*p, *cen);
-                    if d < bd {
-                        bd = d;
-                        best = c;
-                    }
-                }
-                assign[i] = best;
-            }
-            let mut sums = vec![(0.0, 0.0, 0usize); centres.len()];
-            for (i, p) in points.iter().enumerate() {
-                let s = &mut sums[assign[i]];
-                s.0 += p.0;
-                s.1 += p.1;
-                s.2 += 1;
-            }
-            let mut shift: f64 = 0.0;
-            for (c, s) in sums.iter().enumerate() {
-                if s.2 > 0 {
-                    let n = (s.0 / s.2 as f64, s.1 / s.2 as f64);
-                    shift = shift.max(d2(n, centres[c]).sqrt());
-                    centres[c] = n;
-                }
-            }
-            if shift < tol {
-                break;
-            }
-        }
-        (centres, assign)
-    }
-
-    /// Bit-identical centres and assignments on cell-centre grids (exact ties included) and
-    /// on random clouds, over seeds and cluster counts, lane tails included.
-    #[test]
-    fn kmeans_matches_the_per_point_reference() {
-        let mut sets: Vec<Vec<(f64, f64)>> = Vec::new();
-        for w in [3usize, 17, 60] {
-            sets.push(
-                (0..w * w)
-                    .map(|i| {
-                        (
-                            ((i % w) as f64 + 0.5) * 0.05 - 3.0,
-                            ((i / w) as f64 + 0.5) * 0.05 - 3.0,
-                        )
+    /// Exact distance in cells from every cell to the nearest occupied one, by brute force
+    /// (infinite where there is none).
+    fn brute_distance(occ: &[bool], n: usize) -> Vec<f64> {
+        let occupied: Vec<usize> = (0..n * n).filter(|&i| occ[i]).collect();
+        (0..n * n)
+            .map(|i| {
+                let (a, b) = ((i % n) as i64, (i / n) as i64);
+                occupied
+                    .iter()
+                    .map(|&j| {
+                        let (da, db) = ((j % n) as i64 - a, (j / n) as i64 - b);
+                        da * da + db * db
                     })
-                    .collect(),
-            );
-        }
-        let mut rng = ChaCha8Rng::seed_from_u64(9);
-        for n in [1usize, 5, 999, 4001] {
-            sets.push(
-                (0..n)
-                    .map(|_| (rng.gen_range(-3.0..3.0), rng.gen_range(-3.0..3.0)))
-                    .collect(),
-            );
-        }
-        for pts in &sets {
-            for (k, seed) in [(1usize, 0u64), (10, 0), (10, 7), (24, 3)] {
-                let a = kmeans(pts, k, 50, 1e-3, seed);
-                let b = kmeans_reference(pts, k, 50, 1e-3, seed);
-                assert_eq!(a.1, b.1, "assignments, {} points, k {k}", pts.len());
-                for (p, q) in a.0.iter().zip(&b.0) {
-                    assert_eq!(
-                        (p.0.to_bits(), p.1.to_bits()),
-                        (q.0.to_bits(), q.1.to_bits())
-                    );
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn distance_transform_matches_brute_force() {
-        let n = 17;
-        let mut occ = vec![false; n * n];
-        for &(a, b) in &[(3usize, 4usize), (10, 12), (16, 0), (8, 8)] {
-            occ[b * n + a] = true;
-        }
-        let d = distance_transform(&occ, n);
-        for b in 0..n {
-            for a in 0..n {
-                let brute = (0..n * n)
-                    .filter(|&i| occ[i])
-                    .map(|i| {
-                        (((i % n) as f64 - a as f64).powi(2) + ((i / n) as f64 - b as f64).powi(2))
-                            .sqrt()
-                    })
-                    .fold(f64::INFINITY, f64::min);
-                assert!(
-                    (d[b * n + a] - brute).abs() < 1e-9,
-                    "({a},{b}): {} vs {brute}",
-                    d[b * n + a]
-                );
-            }
-        }
+                    .min()
+                    .map_or(f64::INFINITY, |d2| (d2 as f64).sqrt())
+            })
+            .collect()
     }
 
     #[test]
@@ -931,11 +707,11 @@ mod tests {
         );
     }
 
-    /// The stamped discs mark exactly the cells the full transform puts within the radius,
-    /// and the clearance is the transform's number, on random sparse grids and radii
+    /// The stamped discs mark exactly the cells within the radius of an occupied cell, and
+    /// the clearance is the exact distance, on random sparse grids and radii
     /// (integer, fractional, and the default 0.25 m / 0.05 m).
     #[test]
-    fn inflation_and_clearance_match_the_distance_transform() {
+    fn inflation_and_clearance_match_brute_force_distances() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         for case in 0..30 {
             let n = [7usize, 31, 120][case % 3];
@@ -944,7 +720,7 @@ mod tests {
                 occ[rng.gen_range(0..n * n)] = true;
             }
             let occupied: Vec<usize> = (0..n * n).filter(|&i| occ[i]).collect();
-            let dist = distance_transform(&occ, n);
+            let dist = brute_distance(&occ, n);
             let radius = [0.0, 1.0, 2.5, 5.0, (0.1 + 0.15) / 0.05, 7.3][case % 6];
             let blocked = inflated(&occupied, n, radius);
             for i in 0..n * n {

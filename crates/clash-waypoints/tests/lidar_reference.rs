@@ -4,7 +4,7 @@
 //! `clash bench waypoints` times: the same five generated houses, the same poses.
 
 use clash_core::{ActionConfig, LidarScan, Pose, SensorConfig, Vec3};
-use clash_waypoints::lidar::{LidarConfig, LidarWaypointPredictor};
+use clash_waypoints::lidar::{kmeans, LidarConfig, LidarWaypointPredictor};
 use clash_waypoints::Waypoint;
 use clash_world::house::{generate_house, HouseConfig};
 use clash_world::{SceneLibrary, WorldEnv};
@@ -371,4 +371,45 @@ fn waypoints_match_the_reference_on_the_bench_scans() {
         waypoints += want.len();
     }
     assert!(waypoints > 300, "the scans gave only {waypoints} waypoints");
+}
+
+/// The library's K-means (SIMD assignment, run-wise sums) gives bit-identical centres and
+/// assignments to the per-point reference, on cell-centre grids (exact ties included) and
+/// on random clouds, over seeds and cluster counts, lane tails included.
+#[test]
+fn kmeans_matches_the_per_point_reference() {
+    let mut sets: Vec<Vec<(f64, f64)>> = Vec::new();
+    for w in [3usize, 17, 60] {
+        sets.push(
+            (0..w * w)
+                .map(|i| {
+                    (
+                        ((i % w) as f64 + 0.5) * 0.05 - 3.0,
+                        ((i / w) as f64 + 0.5) * 0.05 - 3.0,
+                    )
+                })
+                .collect(),
+        );
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    for n in [1usize, 5, 999, 4001] {
+        sets.push(
+            (0..n)
+                .map(|_| (rng.gen_range(-3.0..3.0), rng.gen_range(-3.0..3.0)))
+                .collect(),
+        );
+    }
+    for pts in &sets {
+        for (k, seed) in [(1usize, 0u64), (10, 0), (10, 7), (24, 3)] {
+            let a = kmeans(pts, k, 50, 1e-3, seed);
+            let b = reference_kmeans(pts, k, 50, 1e-3, seed);
+            assert_eq!(a.1, b.1, "assignments, {} points, k {k}", pts.len());
+            for (p, q) in a.0.iter().zip(&b.0) {
+                assert_eq!(
+                    (p.0.to_bits(), p.1.to_bits()),
+                    (q.0.to_bits(), q.1.to_bits())
+                );
+            }
+        }
+    }
 }

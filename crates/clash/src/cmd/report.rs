@@ -19,7 +19,7 @@
 
 use anyhow::{bail, Context, Result};
 use clash_agent::ucm::TraceStep;
-use serde::Deserialize;
+use clash_eval::runner::{read_records, EpisodeRecord, TrajectoryPoint};
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -52,35 +52,40 @@ pub struct Args {
     gif: Option<PathBuf>,
 }
 
-/// One line of episodes.jsonl, the fields the report shows.
-#[derive(Debug, Clone, Deserialize)]
+/// An episode of episodes.jsonl ([`EpisodeRecord`], read by the runner's own reader) as the
+/// report shows it: the measures it tabulates (NaN where the record has none).
+#[derive(Debug, Clone)]
 pub(crate) struct EpisodeLine {
     pub episode_id: u64,
-    #[serde(default)]
     pub scene_id: String,
     pub sr: f64,
     pub spl: f64,
     pub ne: f64,
-    #[serde(default)]
     pub osr: f64,
-    #[serde(default)]
     pub ndtw: f64,
-    #[serde(default)]
     pub tl: f64,
     pub steps: f64,
-    #[serde(default)]
     pub collisions: f64,
-    #[serde(default)]
     pub trajectory: Vec<TrajectoryPoint>,
 }
 
-#[derive(Debug, Clone, Deserialize)]
-pub(crate) struct TrajectoryPoint {
-    pub position: [f64; 3],
-    #[serde(default)]
-    pub heading: f64,
-    #[serde(default)]
-    pub stop: bool,
+impl From<EpisodeRecord> for EpisodeLine {
+    fn from(r: EpisodeRecord) -> Self {
+        let m = |k: &str| r.measures.get(k).copied().flatten().unwrap_or(f64::NAN);
+        Self {
+            episode_id: r.episode_id,
+            sr: m("sr"),
+            spl: m("spl"),
+            ne: m("ne"),
+            osr: m("osr"),
+            ndtw: m("ndtw"),
+            tl: m("tl"),
+            steps: m("steps"),
+            collisions: m("collisions"),
+            scene_id: r.scene_id,
+            trajectory: r.trajectory,
+        }
+    }
 }
 
 /// The trajectory index of each decision (the first point at or after the previous
@@ -175,17 +180,13 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
     };
     let summary = read_json(&dir.join("summary.json"))?;
     let path = dir.join("episodes.jsonl");
-    let text =
-        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let mut episodes = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        if line.trim().is_empty() {
-            continue;
-        }
-        let e: EpisodeLine = serde_json::from_str(line)
-            .with_context(|| format!("{} line {}: not an episode record", path.display(), i + 1))?;
-        episodes.push(e);
+    if !path.is_file() {
+        bail!("{} not found: not a finished run", path.display());
     }
+    let mut episodes: Vec<EpisodeLine> = read_records(&path, false)?
+        .into_iter()
+        .map(EpisodeLine::from)
+        .collect();
     episodes.sort_by_key(|e| e.episode_id);
     let path = dir.join("trace.jsonl");
     let trace = if path.is_file() {
@@ -1077,16 +1078,16 @@ mod tests {
         std::fs::write(dir.path().join("summary.json"), "{}").expect("w");
         std::fs::write(
             dir.path().join("episodes.jsonl"),
-            "{\"episode_id\":1,\"sr\":1,\"spl\":1,\"ne\":0,\"steps\":3}\n{\"episode_id\":2}\n",
+            "{\"episode_id\":1,\"trajectory_id\":1,\"scene_id\":\"s\",\"sr\":1,\"spl\":1,\"ne\":0,\"steps\":3,\"d0\":1.0,\"stopped\":true,\"trajectory\":[],\"wall_time_s\":0.1}\n{\"episode_id\":2}\n",
         )
         .expect("w");
         let e = load_run(dir.path()).err().expect("an error");
         let msg = format!("{e:#}");
-        assert!(msg.contains("episodes.jsonl line 2"), "{msg}");
+        assert!(msg.contains("episodes.jsonl: line 2"), "{msg}");
         // No run.json and no trace: listed, not an error.
         std::fs::write(
             dir.path().join("episodes.jsonl"),
-            "{\"episode_id\":1,\"sr\":1,\"spl\":1,\"ne\":0,\"steps\":3}\n",
+            "{\"episode_id\":1,\"trajectory_id\":1,\"scene_id\":\"s\",\"sr\":1,\"spl\":1,\"ne\":0,\"steps\":3,\"d0\":1.0,\"stopped\":true,\"trajectory\":[],\"wall_time_s\":0.1}\n",
         )
         .expect("w");
         let d = load_run(dir.path()).expect("loads");
