@@ -104,6 +104,9 @@ pub struct RlmrSpec {
     pub templates: clash_rlmr::prompt::Templates,
     /// Records every call with its prompt, image and answer (`--rlmr-record`).
     pub recorder: Option<Arc<clash_rlmr::record::CallRecorder>>,
+    /// The run directory under which each decision's visual prompt is written
+    /// (`--trace-pvp`; see [`ucm::UcmPolicyBuilder::trace_pvp`]).
+    pub trace_pvp: Option<std::path::PathBuf>,
 }
 
 impl Default for RlmrSpec {
@@ -117,6 +120,7 @@ impl Default for RlmrSpec {
             trace: None,
             templates: Default::default(),
             recorder: None,
+            trace_pvp: None,
         }
     }
 }
@@ -424,6 +428,7 @@ fn planner_policy(spec: &AgentSpec) -> Result<(Box<dyn HighLevelPolicy>, String)
                 .strategy(spec.rlmr.strategy.clone())
                 .trace(spec.rlmr.trace.clone())
                 .recorder(spec.rlmr.recorder.clone())
+                .trace_pvp(spec.rlmr.trace_pvp.clone())
                 .success_distance_m(spec.success_distance_m)
                 .build();
             Ok((Box::new(policy), name))

@@ -15,6 +15,7 @@ use clash_ucm::ConformalChoice;
 use clash_waypoints::Waypoint;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
 pub use clash_ucm::Strategy;
@@ -68,7 +69,16 @@ pub struct TraceStep {
     /// The topological map at the decision (`clash report` draws it); `None` in older traces.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub map: Option<MapSnapshot>,
+    /// The decision's panoramic visual prompt, a PNG relative to the run directory
+    /// (`pvp/EPISODE/STEP.png`), written with `clash eval --trace-pvp`: when the large model
+    /// was asked, the image it was sent (the set's visible candidates marked); otherwise the
+    /// same drawing with every visible candidate marked. `None` when not recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pvp: Option<String>,
 }
+
+/// The folder of a run where `--trace-pvp` writes the decisions' visual prompts.
+pub const TRACE_PVP_DIR: &str = "pvp";
 
 /// A topological map as `clash report` draws it: positions in world (x, z) and the edges.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -125,6 +135,9 @@ pub struct UcmPolicy {
     trace: Option<Arc<Mutex<Vec<TraceStep>>>>,
     /// Every call to the large model with its prompt, image and answer (`--rlmr-record`).
     recorder: Option<Arc<CallRecorder>>,
+    /// The run directory under which each decision's visual prompt is written
+    /// (`--trace-pvp`).
+    trace_pvp: Option<PathBuf>,
     /// The evaluation's success distance (labels `stop` as right in recorded calls).
     success_distance_m: f64,
     history: Vec<HistoryStep>,
@@ -150,6 +163,13 @@ impl UcmPolicyBuilder {
     /// Records every call with its prompt, image and answer.
     pub fn recorder(mut self, recorder: Option<Arc<CallRecorder>>) -> Self {
         self.policy.recorder = recorder;
+        self
+    }
+    /// Write each decision's panoramic visual prompt to `RUN/pvp/EPISODE/STEP.png` and name it
+    /// in the trace step (`None`: not written). Costs a stitch, a drawing and a PNG encoding
+    /// per decision.
+    pub fn trace_pvp(mut self, run_dir: Option<PathBuf>) -> Self {
+        self.policy.trace_pvp = run_dir;
         self
     }
     pub fn success_distance_m(mut self, d: f64) -> Self {
@@ -183,6 +203,7 @@ impl UcmPolicy {
                 stats: UcmStats::default(),
                 trace: None,
                 recorder: None,
+                trace_pvp: None,
                 success_distance_m: 3.0,
                 history: Vec::new(),
                 episode_id: 0,
@@ -240,6 +261,12 @@ impl HighLevelPolicy for UcmPolicy {
         self.history.clear();
         self.episode_id = episode.episode_id;
         self.stats = UcmStats::default();
+        if let Some(run) = &self.trace_pvp {
+            // Images a killed run left for this episode: it runs again from the start.
+            let _ = std::fs::remove_dir_all(
+                run.join(TRACE_PVP_DIR).join(episode.episode_id.to_string()),
+            );
+        }
     }
 
     fn needs_panorama(&self) -> bool {
@@ -334,12 +361,15 @@ impl HighLevelPolicy for UcmPolicy {
                 })
                 .collect(),
             map: Some(MapSnapshot::of(input.map)),
+            pvp: None,
         };
         let mut chosen = rsmp_best;
-        if let Some(set) = set {
+        // The image sent to the large model at this decision (for `--trace-pvp`).
+        let mut sent_png: Option<Vec<u8>> = None;
+        if let Some(set) = set.as_ref() {
             self.stats.rlmr_calls += 1;
             let set_ids: Vec<String> = set.iter().map(|&i| ids[i].clone()).collect();
-            let reply = self.ask(
+            let (reply, png) = self.ask(
                 reborrow(&mut oracle),
                 input,
                 &set_ids,
@@ -348,6 +378,7 @@ impl HighLevelPolicy for UcmPolicy {
                 rsmp_best,
                 CallKind::Decide,
             )?;
+            sent_png = png;
             trace.prompt_hash = Some(reply.prompt_hash.clone());
             trace.rlmr_text = reply.text.clone();
             match reply.outcome {
@@ -369,7 +400,7 @@ impl HighLevelPolicy for UcmPolicy {
                             // RLMR's choices (the paper's "additional VLM decides").
                             let pair_ids =
                                 vec![ids[rsmp_best.min(k)].clone(), ids[rsmp_best.max(k)].clone()];
-                            let r2 = self.ask(
+                            let (r2, _) = self.ask(
                                 reborrow(&mut oracle),
                                 input,
                                 &pair_ids,
@@ -418,6 +449,9 @@ impl HighLevelPolicy for UcmPolicy {
         // one when the episode ends) is the final distribution's, so a stop the large model
         // asked for is honoured there.
         let final_p = trace.fused_probs.clone();
+        if let Some(run) = &self.trace_pvp {
+            trace.pvp = Some(self.write_trace_pvp(run, input, &ids, sent_png)?);
+        }
         if let Some(t) = &self.trace {
             t.lock()
                 .map_err(|_| AgentError::poisoned("the UCM trace sink"))?
@@ -473,7 +507,7 @@ impl UcmPolicy {
         p: &[f64],
         rsmp_best: usize,
         kind: CallKind,
-    ) -> Result<Reply, AgentError> {
+    ) -> Result<(Reply, Option<Vec<u8>>), AgentError> {
         self.stats.rlmr_requests += 1;
         let (query, png, distances) =
             self.query(oracle, input, set_ids, ids, p, rsmp_best, kind)?;
@@ -501,7 +535,7 @@ impl UcmPolicy {
             )
             .map_err(|e| AgentError::component("RLMR call recorder", e))?;
         }
-        Ok(reply)
+        Ok((reply, png))
     }
 
     /// The query, the prompt image (also when the reasoner reads none but a recorder is
@@ -519,17 +553,8 @@ impl UcmPolicy {
         kind: CallKind,
     ) -> Result<(Query, Option<Vec<u8>>, Option<Vec<f64>>), AgentError> {
         let pose = input.pose;
-        let visible: std::collections::BTreeSet<&str> = input
-            .map
-            .last_assignment
-            .iter()
-            .filter_map(|a| match a {
-                clash_map::Assigned::Ghost(g) => Some(g.as_str()),
-                clash_map::Assigned::Node(_) => None,
-            })
-            .collect();
+        let visible = visible_ghosts(input);
         let mut candidates = Vec::new();
-        let mut markers = Vec::new();
         for id in set_ids.iter().filter(|s| *s != "stop") {
             let Some(g) = input.map.ghosts.get(id) else {
                 continue;
@@ -552,29 +577,14 @@ impl UcmPolicy {
                 path_m: path,
                 visible: vis,
             });
-            if vis {
-                markers.push(Marker {
-                    id: id.clone(),
-                    heading_rad: heading,
-                    distance_m: dist,
-                });
-            }
         }
-        let png = if self.reasoner.wants_image() || self.recorder.is_some() {
-            let pano = stitch(
-                &input.observation.panorama,
-                self.hfov_deg,
-                self.pvp.width_px,
-            )
-            .map_err(|e| AgentError::component("panoramic visual prompt", e))?;
-            let img = draw_pvp(&pano, &markers, &self.pvp);
-            Some(
-                clash_rlmr::pvp::encode_png(&img)
-                    .map_err(|e| AgentError::component("panoramic visual prompt", e))?,
-            )
-        } else {
-            None
-        };
+        let markers = self.visible_markers(input, set_ids);
+        let png =
+            if self.reasoner.wants_image() || self.recorder.is_some() || self.trace_pvp.is_some() {
+                Some(self.pvp_png(input, &markers)?)
+            } else {
+                None
+            };
         // Recorded calls are labelled when the environment can tell the right answer; a
         // privileged reasoner cannot answer without it.
         let wants_labels =
@@ -626,6 +636,86 @@ impl UcmPolicy {
         };
         Ok((query, png, oracle))
     }
+}
+
+impl UcmPolicy {
+    /// The panoramic visual prompt of this decision with `markers` drawn, as PNG.
+    fn pvp_png(&self, input: &DecisionInput, markers: &[Marker]) -> Result<Vec<u8>, AgentError> {
+        let pano = stitch(
+            &input.observation.panorama,
+            self.hfov_deg,
+            self.pvp.width_px,
+        )
+        .map_err(|e| AgentError::component("panoramic visual prompt", e))?;
+        let img = draw_pvp(&pano, markers, &self.pvp);
+        clash_rlmr::pvp::encode_png(&img)
+            .map_err(|e| AgentError::component("panoramic visual prompt", e))
+    }
+
+    /// Every candidate ghost the current panorama sees, as a marker (the drawing of a
+    /// decision where the large model was not asked).
+    fn visible_markers(&self, input: &DecisionInput, ids: &[String]) -> Vec<Marker> {
+        let pose = input.pose;
+        let visible = visible_ghosts(input);
+        ids.iter()
+            .filter(|id| visible.contains(id.as_str()))
+            .filter_map(|id| {
+                let g = input.map.ghosts.get(id)?;
+                let d = g.position - pose.position;
+                Some(Marker {
+                    id: id.clone(),
+                    heading_rad: clash_core::wrap_angle_rad(
+                        clash_core::geometry::heading_from_direction(d) - pose.heading_rad,
+                    ),
+                    distance_m: (d.x * d.x + d.z * d.z).sqrt(),
+                })
+            })
+            .collect()
+    }
+
+    /// `--trace-pvp`: write this decision's visual prompt (the one made for the large model
+    /// if it was asked) and return its path relative to the run directory. Written to a
+    /// temporary name first, so a killed run leaves no truncated PNG under the final name.
+    fn write_trace_pvp(
+        &self,
+        run: &std::path::Path,
+        input: &DecisionInput,
+        ids: &[String],
+        sent: Option<Vec<u8>>,
+    ) -> Result<String, AgentError> {
+        let png = match sent {
+            Some(p) => p,
+            None => self.pvp_png(input, &self.visible_markers(input, ids))?,
+        };
+        let rel = format!("{TRACE_PVP_DIR}/{}/{:04}.png", self.episode_id, input.step);
+        let path = run.join(&rel);
+        let tmp = path.with_extension("png.tmp");
+        let io = |e: std::io::Error| {
+            AgentError::component(
+                "--trace-pvp",
+                std::io::Error::new(e.kind(), format!("{}: {e}", path.display())),
+            )
+        };
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(io)?;
+        }
+        std::fs::write(&tmp, &png).map_err(io)?;
+        std::fs::rename(&tmp, &path).map_err(io)?;
+        Ok(rel)
+    }
+}
+
+/// The ghosts the current panorama's waypoints were assigned to (what the image shows).
+fn visible_ghosts<'a>(input: &DecisionInput<'a>) -> std::collections::BTreeSet<&'a str> {
+    input
+        .map
+        .last_assignment
+        .iter()
+        .filter_map(|a| match a {
+            clash_map::Assigned::Ghost(g) => Some(g.as_str()),
+            clash_map::Assigned::Node(_) => None,
+        })
+        .collect()
 }
 
 /// A shorter-lived copy of an optional oracle, to pass it to more than one call.

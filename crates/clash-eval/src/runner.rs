@@ -140,6 +140,11 @@ pub struct EvalSpec<'a> {
     pub out_dir: PathBuf,
     pub episodes: &'a [Episode],
     pub gt: Option<&'a BTreeMap<String, GroundTruthPath>>,
+    /// Called with an episode's id after it ran and before its record is written, one call
+    /// at a time: what it writes (the clash agent's trace lines) is on disk before the
+    /// episode counts as done, so a killed run loses none of it. An error fails the episode
+    /// (not written; a rerun retries it).
+    pub before_record: Option<&'a (dyn Fn(u64) -> Result<(), String> + Sync)>,
 }
 
 /// The slice `i` of `n` near-equal contiguous slices.
@@ -366,6 +371,18 @@ pub fn run_eval(
                     let mut line = serde_json::to_string(&rec).unwrap_or_default();
                     line.push('\n');
                     if let Ok(mut f) = writer.lock() {
+                        if let Some(hook) = spec.before_record {
+                            if let Err(e) = hook(ep.episode_id) {
+                                if let Ok(mut fl) = failed.lock() {
+                                    fl.push((ep.episode_id, e));
+                                }
+                                progress(
+                                    finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
+                                    total,
+                                );
+                                return;
+                            }
+                        }
                         // One write + flush per episode: a crash loses at most the line being written.
                         if let Err(e) = f.write_all(line.as_bytes()).and_then(|_| f.flush()) {
                             if let Ok(mut w) = write_err.lock() {

@@ -26,6 +26,8 @@ pub struct EvalJob {
     pub reasoner_options: BTreeMap<String, String>,
     /// Record every large-model call for `clash export sft`.
     pub record_calls: bool,
+    /// Write each decision's panoramic visual prompt under `out/pvp/` (`--trace-pvp`).
+    pub trace_pvp: bool,
     /// Only the first N episodes of the split, in file order.
     pub limit: Option<usize>,
     /// Slice `i` of `n` of the (limited) episode list.
@@ -209,6 +211,9 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
             retain_episode_lines(&job.out.join(name), &done)?;
         }
         agent_spec.rlmr.trace = Some(trace.clone());
+        if job.trace_pvp {
+            agent_spec.rlmr.trace_pvp = Some(job.out.clone());
+        }
         if job.record_calls {
             std::fs::create_dir_all(&job.out)
                 .with_context(|| format!("creating {}", job.out.display()))?;
@@ -275,11 +280,18 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
         seed: job.seed,
         options: job.options()?,
     };
+    // The clash agent's trace lines go out with their episode, before its record.
+    let trace_path = job.out.join("trace.jsonl");
+    let flush_trace = |episode_id: u64| -> Result<(), String> {
+        crate::cmd::rlmr_args::append_trace(&trace_path, &trace, episode_id)
+            .map_err(|e| format!("{e:#}"))
+    };
     let spec = EvalSpec {
         manifest,
         out_dir: job.out.clone(),
         episodes: &episodes,
         gt: gt.as_ref(),
+        before_record: if is_clash { Some(&flush_trace) } else { None },
     };
     let pb = if progress {
         bar(episodes.len(), "episodes")
@@ -306,14 +318,6 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
         pb.set_position(done as u64)
     })?;
     pb.finish_and_clear();
-    if is_clash {
-        // Only the steps of episodes that were written (a failed episode reruns later).
-        let done = done_episodes(&job.out)?;
-        if let Ok(mut steps) = trace.lock() {
-            steps.retain(|s| done.contains(&s.episode_id));
-        }
-        crate::cmd::rlmr_args::append_trace(&job.out.join("trace.jsonl"), &trace)?;
-    }
     Ok(Evaluated {
         already_done: episodes.len() - outcome.ran - outcome.failed.len(),
         summary: outcome.summary,

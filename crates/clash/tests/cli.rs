@@ -465,6 +465,88 @@ fn a_run_killed_with_sigkill_resumes_to_the_same_summary() {
     assert_eq!(lines.lines().count(), 360, "episodes lost or repeated");
 }
 
+/// A clash run with `--trace-pvp` killed mid-run and resumed: trace.jsonl ends up with the
+/// same decision lines as an uninterrupted run (each episode's lines are on disk before its
+/// record), and every decision's visual prompt is a whole PNG at the path its line names.
+#[test]
+fn a_killed_clash_run_resumes_with_its_whole_trace_and_prompts() {
+    let f = fixture();
+    let args = [
+        "--split",
+        "val_unseen",
+        "--agent",
+        "clash",
+        "--limit",
+        "6",
+        "--threads",
+        "1",
+        "--trace-pvp",
+    ];
+    let full = f.root.join("clash-full");
+    ok(eval(&args, &full));
+    let killed = f.root.join("clash-killed");
+    let mut child = bin()
+        .arg("eval")
+        .arg("--data")
+        .arg(&f.data)
+        .args(args)
+        .arg("--out")
+        .arg(&killed)
+        .spawn()
+        .expect("spawn");
+    let records = killed.join("episodes.jsonl");
+    let t0 = std::time::Instant::now();
+    loop {
+        let n = std::fs::read_to_string(&records)
+            .map(|s| s.lines().count())
+            .unwrap_or(0);
+        if n >= 2 || t0.elapsed().as_secs() > 120 {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().expect("SIGKILL");
+    assert!(
+        !child.wait().expect("wait").success(),
+        "the run finished before it could be killed"
+    );
+    let done = std::fs::read_to_string(&records)
+        .map(|s| s.lines().count())
+        .unwrap_or(0);
+    assert!(
+        (1..6).contains(&done),
+        "{done} episodes were done at the kill"
+    );
+    // What the killed run wrote covers its finished episodes.
+    let written: std::collections::BTreeSet<u64> = jsonl(&killed.join("trace.jsonl"))
+        .iter()
+        .map(|t| t["episode_id"].as_u64().expect("id"))
+        .collect();
+    for r in jsonl(&records) {
+        let id = r["episode_id"].as_u64().expect("id");
+        assert!(
+            written.contains(&id),
+            "episode {id} is done but has no trace lines"
+        );
+    }
+    ok(eval(&args, &killed));
+    let sorted = |dir: &Path| {
+        let mut v = jsonl(&dir.join("trace.jsonl"));
+        v.sort_by_key(|t| (t["episode_id"].as_u64(), t["step"].as_u64()));
+        v
+    };
+    let (a, b) = (sorted(&full), sorted(&killed));
+    assert_eq!(a.len(), b.len(), "decision lines lost or repeated");
+    assert_eq!(a, b, "the resumed trace differs from the uninterrupted one");
+    for t in &b {
+        let rel = t["pvp"].as_str().unwrap_or_else(|| panic!("no pvp in {t}"));
+        let img = image::open(killed.join(rel)).unwrap_or_else(|e| panic!("{rel}: {e}"));
+        assert_eq!(img.width(), 1024, "{rel}");
+    }
+    let pngs = files_under(&killed.join("pvp"));
+    assert_eq!(pngs.len(), b.len(), "stray or missing images: {pngs:?}");
+}
+
 #[test]
 fn a_cut_last_line_is_repaired_on_resume() {
     let f = fixture();

@@ -32,6 +32,11 @@ fn runs() -> Runs {
     let data = generate(root.path(), SMALL, 5);
     let eval = |agent: &str| {
         let out = root.path().join(format!("run-{agent}"));
+        let pvp: &[&str] = if agent == "clash" {
+            &["--trace-pvp"]
+        } else {
+            &[]
+        };
         ok(bin()
             .args([
                 "eval",
@@ -42,6 +47,7 @@ fn runs() -> Runs {
                 "--limit",
                 "6",
             ])
+            .args(pvp)
             .arg("--data")
             .arg(&data)
             .arg("--out")
@@ -106,6 +112,13 @@ fn report_sites_as_files_then_in_a_browser() {
         assert!(page.contains("../maps/"), "episode {id} has no map");
     }
     assert!(index.contains("SR, OSR, SPL vs success distance"));
+    // Every decision's visual prompt (--trace-pvp) is in the site, under the trace's name.
+    let trace = std::fs::read_to_string(r.clash.join("trace.jsonl")).expect("trace");
+    for line in trace.lines() {
+        let t: Value = serde_json::from_str(line).expect("json");
+        let rel = t["pvp"].as_str().unwrap_or_else(|| panic!("no pvp in {t}"));
+        assert!(site.join(rel).is_file(), "{rel} is not in the site");
+    }
     let maps = std::fs::read_dir(site.join("maps")).expect("maps").count();
     assert!((1..=2).contains(&maps), "{maps} maps for two scenes");
     // The baseline run: no trace, said on the page and printed, not an error.
@@ -243,7 +256,39 @@ fn report_sites_as_files_then_in_a_browser() {
             second.1
         );
     }
+    // Each decision shows its own panoramic visual prompt, loaded from the site.
+    let pvp = |b: &Session| -> (String, u64) {
+        let v = b.js("const i = document.getElementById('pvp'); return i ? [i.getAttribute('src'), i.complete ? i.naturalWidth : -1] : ['', 0];");
+        (
+            v[0].as_str().expect("src").to_string(),
+            v[1].as_i64().expect("width").max(0) as u64,
+        )
+    };
+    let wait_loaded = |b: &Session| {
+        let t = Instant::now();
+        loop {
+            let (src, w) = pvp(b);
+            if w > 0 || t.elapsed() > Duration::from_secs(10) {
+                return (src, w);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    let (src2, w2) = wait_loaded(&b);
+    assert!(
+        src2.starts_with("../pvp/"),
+        "decision 2 shows no visual prompt: {src2:?}"
+    );
+    assert_eq!(w2, 1024, "decision 2's visual prompt did not load");
+    assert!(
+        b.js("return document.querySelector('#step table.kv').innerText;")
+            .as_str()
+            .is_some_and(|t| t.contains("τ =")),
+        "τ is not shown"
+    );
     b.key("\u{E012}"); // ArrowLeft
+    let (src1, _) = wait_loaded(&b);
+    assert_ne!(src1, src2, "decisions 1 and 2 show the same image");
     assert_eq!(shown(&b), first, "ArrowLeft went back to decision 1");
     b.key("\u{E014}"); // ArrowRight
     assert_eq!(shown(&b).0, "2");

@@ -88,6 +88,15 @@ function setupSteps() {
     slider.value = String(i);
     number.textContent = String(i + 1);
     out.replaceChildren();
+    // The panoramic visual prompt: only this decision's image is fetched (on show).
+    if (s.pvp) {
+      const fig = el("figure", { class: "pvp" });
+      fig.appendChild(el("img", { src: "../" + s.pvp, alt: "panoramic visual prompt, decision " + (i + 1), id: "pvp" }));
+      fig.appendChild(el("figcaption", {}, s.asked ? "The panoramic visual prompt of the question to the large model (the set's visible candidates marked)." : "The panorama as the visual prompt draws it, every visible candidate marked (the large model was not asked)."));
+      out.appendChild(fig);
+    } else {
+      out.appendChild(el("p", { class: "nopvp" }, "No visual prompt recorded for this decision (clash eval --trace-pvp)."));
+    }
     const t = el("table", { class: "probs" });
     const head = el("tr");
     for (const h of ["candidate", "RSMP p", "", "in set", "fused p", ""]) head.appendChild(el("th", {}, h));
@@ -117,7 +126,8 @@ function setupSteps() {
       r.appendChild(el("td", {}, v));
       facts.appendChild(r);
     }
-    fact("conformal set", "{" + s.set.join(", ") + "} (size " + s.set.length + ")");
+    const tau = out.dataset.tau;
+    fact("conformal set", "{" + s.set.join(", ") + "} (size " + s.set.length + (tau ? ", τ = " + parseFloat(tau).toFixed(3) : "") + ")");
     fact("large model asked", s.asked ? "yes" : "no (singleton set)");
     if (s.asked) {
       fact("its decision", s.rlmr_decision === null ? "none" : s.rlmr_decision);

@@ -133,6 +133,7 @@ impl Args {
             agent,
             reasoner_options,
             record_calls: self.rlmr.reasoner.rlmr_record,
+            trace_pvp: self.rlmr.reasoner.trace_pvp,
             limit: self.limit,
             shard: self.shard.as_deref().map(parse_shard).transpose()?,
             out: self.out.clone(),

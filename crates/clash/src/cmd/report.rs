@@ -11,7 +11,8 @@
 //!   α, the fused probabilities, the choice and the low-level actions until the next
 //!   decision (read off the trajectory at the decision's pose); where the trace records
 //!   them, the agent's pose, the candidates and the topological map (visited nodes, ghosts,
-//!   edges) on the map.
+//!   edges) on the map, and the decision's panoramic visual prompt (`--trace-pvp` runs:
+//!   hard-linked, or copied, into `pvp/` and loaded only when its decision is shown).
 //!
 //! What a run lacks (no trace for baseline agents, no dataset to draw the map from) is said
 //! on the page and printed, not an error. The JavaScript and CSS are this project's own
@@ -21,7 +22,7 @@ use anyhow::{bail, Context, Result};
 use clash_agent::ucm::TraceStep;
 use clash_eval::runner::{read_records, EpisodeRecord, TrajectoryPoint};
 use serde_json::Value;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -134,6 +135,8 @@ pub(crate) fn actions_between(t: &[TrajectoryPoint], from: usize, to: usize) -> 
 
 /// Everything the site is made from.
 pub(crate) struct RunData {
+    /// The run directory (the decisions' visual prompts are read from under it).
+    pub dir: PathBuf,
     pub run: Value,
     pub summary: Value,
     pub episodes: Vec<EpisodeLine>,
@@ -214,6 +217,7 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
         None
     };
     Ok(RunData {
+        dir: dir.to_path_buf(),
         run,
         summary,
         episodes,
@@ -534,6 +538,7 @@ fn episode_html(
     extras: &EpisodeExtras,
     prev: Option<u64>,
     next: Option<u64>,
+    pvps: &BTreeSet<String>,
 ) -> String {
     let mut b = String::new();
     let _ = write!(
@@ -560,7 +565,21 @@ fn episode_html(
          <tr><td>{:.0}</td><td>{:.0}</td><td>{:.3}</td><td>{:.2}</td><td>{:.3}</td><td>{:.2}</td><td>{:.0}</td><td>{:.0}</td></tr></table>",
         e.sr, e.osr, e.spl, e.ne, e.ndtw, e.tl, e.steps, e.collisions
     );
-    let steps = data.trace.as_ref().and_then(|t| t.get(&e.episode_id));
+    // Visual prompts named in the trace but not in the run folder are not linked.
+    let steps: Option<Vec<TraceStep>> =
+        data.trace
+            .as_ref()
+            .and_then(|t| t.get(&e.episode_id))
+            .map(|s| {
+                s.iter()
+                    .cloned()
+                    .map(|mut d| {
+                        d.pvp = d.pvp.filter(|p| pvps.contains(p));
+                        d
+                    })
+                    .collect()
+            });
+    let steps = steps.as_ref();
     let mut lacks: Vec<String> = data.lacks.clone();
     if extras.map.is_none() {
         lacks.push("a map: the run's dataset or scene was not found".into());
@@ -574,12 +593,20 @@ fn episode_html(
     if steps.is_some_and(|s| s.iter().all(|d| d.map.is_none())) {
         lacks.push("the topological map per decision (a trace from before it was recorded)".into());
     }
-    lacks.push("panoramic visual prompts per decision (not recorded by runs yet)".into());
-    b.push_str("<div class=\"lacks\"><b>Not shown, because the run lacks:</b><ul>");
-    for l in &lacks {
-        let _ = write!(b, "<li>{}</li>", esc(l));
+    if steps.is_some_and(|s| s.iter().all(|d| d.pvp.is_none())) {
+        lacks.push(
+            "the panoramic visual prompt per decision (record it with `clash eval --agent clash --trace-pvp`)"
+                .into(),
+        );
     }
-    b.push_str("</ul></div><div class=\"episode\">");
+    if !lacks.is_empty() {
+        b.push_str("<div class=\"lacks\"><b>Not shown, because the run lacks:</b><ul>");
+        for l in &lacks {
+            let _ = write!(b, "<li>{}</li>", esc(l));
+        }
+        b.push_str("</ul></div>");
+    }
+    b.push_str("<div class=\"episode\">");
     if let Some(m) = &extras.map {
         let traj: Vec<[f64; 2]> = e
             .trajectory
@@ -626,11 +653,12 @@ fn episode_html(
             let _ = write!(
                 b,
                 "<h2>Decisions</h2><p><input type=\"range\" id=\"slider\" min=\"0\" max=\"{}\" value=\"0\" aria-label=\"decision\"> \
-                 decision <b id=\"step-no\">1</b> of {} (← → keys)</p><div id=\"step\"></div>\
+                 decision <b id=\"step-no\">1</b> of {} (← → keys)</p><div id=\"step\" data-tau=\"{}\"></div>\
                  <script type=\"application/json\" id=\"decisions\">{}</script>\
                  <script type=\"application/json\" id=\"actions\">{}</script>",
                 s.len() - 1,
                 s.len(),
+                conformal_tau(&data.run).map_or(String::new(), |t| format!("{t}")),
                 script_json(&serde_json::to_value(s).unwrap_or(Value::Null)),
                 script_json(&decision_actions(e, s))
             );
@@ -640,6 +668,81 @@ fn episode_html(
     }
     b.push_str("</div></div>");
     page(&format!("episode {}", e.episode_id), "../", &b)
+}
+
+/// τ of a conformal run, from run.json's `strategy_spec`.
+pub(crate) fn conformal_tau(run: &Value) -> Option<f64> {
+    let spec = run["options"]["strategy_spec"].as_str()?;
+    match serde_json::from_str::<clash_ucm::Strategy>(spec).ok()? {
+        clash_ucm::Strategy::Conformal { tau } => Some(tau),
+        _ => None,
+    }
+}
+
+/// Link (or, across file systems, copy) the decisions' visual prompts of the reported
+/// episodes into `out/pvp/`; returns the trace paths now in the site and notes on the
+/// missing ones.
+fn copy_pvps(data: &RunData, out: &Path) -> (BTreeSet<String>, Vec<String>) {
+    let mut ok = BTreeSet::new();
+    let mut missing = 0usize;
+    let mut first_err = None;
+    let wanted: BTreeSet<u64> = data.episodes.iter().map(|e| e.episode_id).collect();
+    for (id, steps) in data.trace.iter().flatten() {
+        if !wanted.contains(id) {
+            continue;
+        }
+        for rel in steps.iter().filter_map(|s| s.pvp.as_ref()) {
+            // Trace paths are relative and inside the run; anything else is not followed.
+            let safe = Path::new(rel)
+                .components()
+                .all(|c| matches!(c, std::path::Component::Normal(_)));
+            let (src, dst) = (data.dir.join(rel), out.join(rel));
+            let res = if !safe {
+                Err(anyhow::anyhow!("not a relative path inside the run"))
+            } else {
+                link_or_copy(&src, &dst)
+            };
+            match res {
+                Ok(()) => {
+                    ok.insert(rel.clone());
+                }
+                Err(e) => {
+                    missing += 1;
+                    first_err.get_or_insert(format!("{}: {e:#}", src.display()));
+                }
+            }
+        }
+    }
+    let notes = first_err
+        .map(|e| {
+            vec![format!(
+                "{missing} visual prompts named in trace.jsonl could not be put in the report (first: {e})"
+            )]
+        })
+        .unwrap_or_default();
+    (ok, notes)
+}
+
+fn link_or_copy(src: &Path, dst: &Path) -> Result<()> {
+    if !src.is_file() {
+        bail!("not found");
+    }
+    if let Some(d) = dst.parent() {
+        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+    }
+    if let (Ok(a), Ok(b)) = (std::fs::canonicalize(src), std::fs::canonicalize(dst)) {
+        if a == b {
+            // The site is written into the run itself: the file is already there.
+            return Ok(());
+        }
+    }
+    if dst.exists() {
+        std::fs::remove_file(dst).with_context(|| format!("replacing {}", dst.display()))?;
+    }
+    if std::fs::hard_link(src, dst).is_err() {
+        std::fs::copy(src, dst).with_context(|| format!("copying to {}", dst.display()))?;
+    }
+    Ok(())
 }
 
 /// Per decision, the low-level actions until the next decision (or the episode's end);
@@ -767,7 +870,9 @@ pub(crate) fn write_site(
     };
     write("report.js", REPORT_JS)?;
     write("report.css", REPORT_CSS)?;
-    let (extras, notes) = episode_extras(data, data_dir, out);
+    let (extras, mut notes) = episode_extras(data, data_dir, out);
+    let (pvps, pvp_notes) = copy_pvps(data, out);
+    notes.extend(pvp_notes);
     write("index.html", &index_html(data, &episode_rows(data), &notes))?;
     let none = EpisodeExtras {
         instruction: None,
@@ -781,16 +886,19 @@ pub(crate) fn write_site(
         let x = extras.get(&e.episode_id).unwrap_or(&none);
         write(
             &format!("episodes/{}.html", e.episode_id),
-            &episode_html(data, e, x, prev, next),
+            &episode_html(data, e, x, prev, next, &pvps),
         )?;
     }
     let (mut files, mut bytes) = (0usize, 0u64);
-    for dir in [out.to_path_buf(), out.join("episodes"), out.join("maps")] {
+    let mut dirs = vec![out.to_path_buf()];
+    while let Some(dir) = dirs.pop() {
         for entry in std::fs::read_dir(&dir)?.flatten() {
             if let Ok(m) = entry.metadata() {
                 if m.is_file() {
                     files += 1;
                     bytes += m.len();
+                } else if m.is_dir() {
+                    dirs.push(entry.path());
                 }
             }
         }
@@ -1018,6 +1126,7 @@ mod tests {
             pose,
             candidate_positions: Vec::new(),
             map: None,
+            pvp: None,
         }
     }
 
@@ -1058,6 +1167,7 @@ mod tests {
             ],
         );
         let mut data = RunData {
+            dir: PathBuf::new(),
             run: Value::Null,
             summary: Value::Null,
             episodes: vec![episode(7, 1.0, &[]), episode(9, 0.0, &[])],

@@ -65,6 +65,10 @@ pub struct ReasonerArgs {
     /// RUN/rlmr_calls.jsonl and RUN/rlmr_images/, for `clash export sft`.
     #[arg(long)]
     pub rlmr_record: bool,
+    /// Write each decision's panoramic visual prompt to RUN/pvp/EPISODE/STEP.png (named in
+    /// trace.jsonl; `clash report` shows it per decision). About 0.1–0.3 MB a decision.
+    #[arg(long)]
+    pub trace_pvp: bool,
 }
 
 /// When to ask, and on which candidates.
@@ -206,6 +210,7 @@ impl ReasonerArgs {
             trace: None,
             templates,
             recorder: None,
+            trace_pvp: None,
         })
     }
 
@@ -244,14 +249,24 @@ impl ReasonerArgs {
     }
 }
 
-/// Append the collected trace steps (sorted by episode and step) to `path`.
-pub fn append_trace(path: &Path, trace: &Arc<Mutex<Vec<TraceStep>>>) -> Result<()> {
-    let mut steps = std::mem::take(
-        &mut *trace
+/// Take episode `episode_id`'s steps out of the collected trace and append them, in step
+/// order, to `path` (the other episodes' steps stay: their episodes are still running).
+pub fn append_trace(
+    path: &Path,
+    trace: &Arc<Mutex<Vec<TraceStep>>>,
+    episode_id: u64,
+) -> Result<()> {
+    let mut steps: Vec<TraceStep> = {
+        let mut all = trace
             .lock()
-            .map_err(|_| anyhow::anyhow!("trace sink poisoned"))?,
-    );
-    steps.sort_by_key(|s| (s.episode_id, s.step));
+            .map_err(|_| anyhow::anyhow!("trace sink poisoned"))?;
+        let (mine, rest) = std::mem::take(&mut *all)
+            .into_iter()
+            .partition(|s| s.episode_id == episode_id);
+        *all = rest;
+        mine
+    };
+    steps.sort_by_key(|s| s.step);
     let mut f = std::io::BufWriter::new(
         std::fs::OpenOptions::new()
             .create(true)

@@ -155,6 +155,7 @@ pub(crate) fn job(a: &UcmArgs, p: &Planned) -> Result<EvalJob> {
         agent,
         reasoner_options,
         record_calls: a.reasoner.rlmr_record,
+        trace_pvp: a.reasoner.trace_pvp,
         limit: Some(a.limit),
         shard: None,
         out: a.out.join(&p.slug),
