@@ -624,6 +624,7 @@ impl UcmPolicy {
                 stop_allowed: set_ids.iter().any(|s| s == "stop"),
                 suggestion: ids[rsmp_best].clone(),
                 suggestion_prob: p[rsmp_best],
+                style: input.episode.style(),
             },
             png: png.clone().filter(|_| self.reasoner.wants_image()),
             candidates: set_ids.to_vec(),

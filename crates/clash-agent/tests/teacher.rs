@@ -59,6 +59,9 @@ fn episode_with_goal(goal: Vec3) -> Episode {
             instruction_tokens: Vec::new(),
         },
         reference_path: None,
+        obj_id: None,
+        object_category: None,
+        object_position: None,
     }
 }
 

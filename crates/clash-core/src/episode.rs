@@ -23,6 +23,26 @@ pub struct Episode {
     /// Absent on the test split.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reference_path: Option<Vec<[f64; 3]>>,
+    /// Object-goal (REVERIE-style) episodes: the target object's id, unique within its scene
+    /// (REVERIE's `objId`); absent on R2R episodes.
+    #[serde(rename = "objId", default, skip_serializing_if = "Option::is_none")]
+    pub obj_id: Option<u64>,
+    /// The target object's category (`"lamp"`; habitat's ObjectNav field name).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub object_category: Option<String>,
+    /// The target object's centre, in the episode's frame (`[x, y, z]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub object_position: Option<[f64; 3]>,
+}
+
+/// The kind of instruction an episode has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TaskStyle {
+    /// R2R: a route, step by step.
+    R2r,
+    /// REVERIE: a short, high-level instruction naming a remote target object; no route.
+    Reverie,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -48,6 +68,14 @@ pub struct Instruction {
 }
 
 impl Episode {
+    /// REVERIE-style when the episode names a target object, R2R otherwise.
+    pub fn style(&self) -> TaskStyle {
+        if self.obj_id.is_some() || self.object_category.is_some() {
+            TaskStyle::Reverie
+        } else {
+            TaskStyle::R2r
+        }
+    }
     /// The (first) goal position, if the split has goals.
     pub fn goal_position(&self) -> Option<crate::Vec3> {
         self.goals

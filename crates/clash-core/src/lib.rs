@@ -25,7 +25,7 @@ pub mod observation;
 pub use action::{Action, ActionConfig};
 pub use agent::{act, is_episode_over, Agent, AgentError, BoxError};
 pub use env::{need_oracle, require_oracle, Environment, GeodesicOracle, StepOutcome};
-pub use episode::{Episode, EpisodeInfo, Goal, GroundTruthPath, Instruction};
+pub use episode::{Episode, EpisodeInfo, Goal, GroundTruthPath, Instruction, TaskStyle};
 pub use error::CoreError;
 pub use follower::GeodesicFollower;
 pub use geometry::{heading_from_quat, quat_from_heading, wrap_angle_rad, Pose};

@@ -4,6 +4,7 @@
 
 pub mod error;
 pub mod r2r;
+pub mod reverie_ce;
 pub mod vocab;
 
 pub use error::DataError;
@@ -11,4 +12,5 @@ pub use r2r::{
     check_gt_matches, read_gt, read_split, split_paths, write_gt, write_split, Dataset, GtFile,
     SplitFile,
 };
+pub use reverie_ce::{read_reverie_ce_gt, read_reverie_ce_split, ReverieCeSplit};
 pub use vocab::Vocab;

@@ -31,7 +31,7 @@ pub fn split_paths(dir: &Path, split: &str) -> (PathBuf, PathBuf) {
     )
 }
 
-fn read_json(path: &Path) -> Result<Value, DataError> {
+pub(crate) fn read_json(path: &Path) -> Result<Value, DataError> {
     let bytes = std::fs::read(path).map_err(|source| DataError::Io {
         path: path.into(),
         source,
@@ -261,7 +261,7 @@ fn finite(v: &[f64]) -> bool {
     v.iter().all(|x| x.is_finite())
 }
 
-fn validate_episode(ep: &Episode) -> Result<(), (String, String)> {
+pub(crate) fn validate_episode(ep: &Episode) -> Result<(), (String, String)> {
     if !finite(&ep.start_position) {
         return Err(("start_position".into(), "not finite".into()));
     }
@@ -302,6 +302,35 @@ fn validate_episode(ep: &Episode) -> Result<(), (String, String)> {
     }
     if ep.instruction.instruction_text.trim().is_empty() {
         return Err(("instruction.instruction_text".into(), "empty".into()));
+    }
+    // Object-goal (REVERIE-style) fields come together: an id, a category and a position.
+    let present = [
+        ep.obj_id.is_some(),
+        ep.object_category.is_some(),
+        ep.object_position.is_some(),
+    ];
+    if present.iter().any(|&p| p) && !present.iter().all(|&p| p) {
+        let missing = ["objId", "object_category", "object_position"]
+            .iter()
+            .zip(present)
+            .filter(|(_, p)| !p)
+            .map(|(n, _)| *n)
+            .collect::<Vec<_>>()
+            .join(", ");
+        return Err((
+            missing.clone(),
+            format!("missing: an object-goal episode needs objId, object_category and object_position (lacks {missing})"),
+        ));
+    }
+    if let Some(c) = &ep.object_category {
+        if c.trim().is_empty() {
+            return Err(("object_category".into(), "empty".into()));
+        }
+    }
+    if let Some(p) = &ep.object_position {
+        if !finite(p) {
+            return Err(("object_position".into(), "not finite".into()));
+        }
     }
     Ok(())
 }
@@ -401,12 +430,33 @@ impl Dataset {
     pub fn new(dir: impl Into<PathBuf>) -> Self {
         Self { dir: dir.into() }
     }
+    /// The split in the R2R-CE layout, or, where the directory has no such file but holds
+    /// REVERIE-CE's (`reverie_{split}_data.json`, `reverie_training_data/`), that split
+    /// ([`crate::reverie_ce`]; its vocabulary built from its instructions).
     pub fn split(&self, split: &str) -> Result<SplitFile, DataError> {
-        read_split(&split_paths(&self.dir, split).0)
+        let p = split_paths(&self.dir, split).0;
+        if !p.exists() && crate::reverie_ce::is_reverie_ce(&self.dir, split) {
+            let s = crate::reverie_ce::read_reverie_ce_split(&self.dir, split)?;
+            let instruction_vocab = Vocab::build(
+                s.episodes
+                    .iter()
+                    .map(|e| e.instruction.instruction_text.as_str()),
+            );
+            return Ok(SplitFile {
+                episodes: s.episodes,
+                instruction_vocab,
+            });
+        }
+        read_split(&p)
     }
     /// The split's ground truth, or `None` when the split has no gt file.
     pub fn gt(&self, split: &str) -> Result<Option<GtFile>, DataError> {
         let p = split_paths(&self.dir, split).1;
+        if !split_paths(&self.dir, split).0.exists()
+            && crate::reverie_ce::is_reverie_ce(&self.dir, split)
+        {
+            return crate::reverie_ce::read_reverie_ce_gt(&self.dir, split);
+        }
         if p.is_file() {
             read_gt(&p).map(Some)
         } else {

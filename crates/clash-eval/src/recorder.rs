@@ -164,6 +164,9 @@ mod tests {
                 instruction_tokens: Vec::new(),
             },
             reference_path: None,
+            obj_id: None,
+            object_category: None,
+            object_position: None,
         };
         let mut env = FrontOnly;
         let mut r = Recorder::start(&mut env, &episode, 10).expect("start");

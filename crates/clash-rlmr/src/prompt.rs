@@ -10,11 +10,26 @@ use std::path::Path;
 
 pub const SYSTEM_TEMPLATE: &str = include_str!("../assets/prompts/system.txt");
 pub const USER_TEMPLATE: &str = include_str!("../assets/prompts/user.txt");
+/// Object-goal (REVERIE-style) episodes: no route to track, a target to find.
+pub const OBJECT_SYSTEM_TEMPLATE: &str = include_str!("../assets/prompts/system_object.txt");
+pub const OBJECT_USER_TEMPLATE: &str = include_str!("../assets/prompts/user_object.txt");
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Templates {
     pub system: String,
     pub user: String,
+    /// For object-goal episodes ([`clash_core::TaskStyle::Reverie`]).
+    #[serde(default = "object_system")]
+    pub object_system: String,
+    #[serde(default = "object_user")]
+    pub object_user: String,
+}
+
+fn object_system() -> String {
+    OBJECT_SYSTEM_TEMPLATE.to_string()
+}
+fn object_user() -> String {
+    OBJECT_USER_TEMPLATE.to_string()
 }
 
 impl Default for Templates {
@@ -22,6 +37,8 @@ impl Default for Templates {
         Self {
             system: SYSTEM_TEMPLATE.to_string(),
             user: USER_TEMPLATE.to_string(),
+            object_system: object_system(),
+            object_user: object_user(),
         }
     }
 }
@@ -35,30 +52,43 @@ pub enum TemplateError {
         #[source]
         source: std::io::Error,
     },
-    #[error("{dir}: user.txt lacks the {slot} slot")]
+    #[error("{file} lacks the {slot} slot")]
     MissingSlot {
-        dir: std::path::PathBuf,
+        file: std::path::PathBuf,
         slot: &'static str,
     },
 }
 
 impl Templates {
-    /// `system.txt` and `user.txt` from `dir`; the user template must keep every slot.
+    /// `system.txt` and `user.txt` from `dir`, and for object-goal episodes
+    /// `system_object.txt` and `user_object.txt` (the shipped ones where the folder has
+    /// none); each user template must keep every slot.
     pub fn load(dir: &Path) -> Result<Self, TemplateError> {
         let read = |name: &str| {
             let p = dir.join(name);
             std::fs::read_to_string(&p).map_err(|e| TemplateError::Io { path: p, source: e })
         };
+        let read_or = |name: &str, default: fn() -> String| {
+            if dir.join(name).exists() {
+                read(name)
+            } else {
+                Ok(default())
+            }
+        };
         let t = Self {
             system: read("system.txt")?,
             user: read("user.txt")?,
+            object_system: read_or("system_object.txt", object_system)?,
+            object_user: read_or("user_object.txt", object_user)?,
         };
-        for slot in ["{instruction}", "{history}", "{candidates}", "{suggestion}"] {
-            if !t.user.contains(slot) {
-                return Err(TemplateError::MissingSlot {
-                    dir: dir.to_path_buf(),
-                    slot,
-                });
+        for (file, user) in [("user.txt", &t.user), ("user_object.txt", &t.object_user)] {
+            for slot in ["{instruction}", "{history}", "{candidates}", "{suggestion}"] {
+                if !user.contains(slot) {
+                    return Err(TemplateError::MissingSlot {
+                        file: dir.join(file),
+                        slot,
+                    });
+                }
             }
         }
         Ok(t)
@@ -130,6 +160,16 @@ pub struct PromptInput {
     pub stop_allowed: bool,
     pub suggestion: String,
     pub suggestion_prob: f64,
+    /// Route instructions (R2R) or an object to find (REVERIE): picks the templates.
+    #[serde(default = "r2r", skip_serializing_if = "is_r2r")]
+    pub style: clash_core::TaskStyle,
+}
+
+fn r2r() -> clash_core::TaskStyle {
+    clash_core::TaskStyle::R2r
+}
+fn is_r2r(s: &clash_core::TaskStyle) -> bool {
+    *s == clash_core::TaskStyle::R2r
 }
 
 fn fill(t: &str, slots: &[(&str, String)]) -> String {
@@ -181,8 +221,12 @@ pub fn render(t: &Templates, p: &PromptInput) -> (String, String) {
         cands.push("- stop: the goal is here, end the episode".into());
     }
     let suggestion = format!("{} (probability {:.2})", p.suggestion, p.suggestion_prob);
+    let (system, user_t) = match p.style {
+        clash_core::TaskStyle::R2r => (&t.system, &t.user),
+        clash_core::TaskStyle::Reverie => (&t.object_system, &t.object_user),
+    };
     let user = fill(
-        &t.user,
+        user_t,
         &[
             ("{instruction}", p.instruction.clone()),
             ("{history}", history),
@@ -190,7 +234,7 @@ pub fn render(t: &Templates, p: &PromptInput) -> (String, String) {
             ("{suggestion}", suggestion),
         ],
     );
-    (t.system.clone(), user)
+    (system.clone(), user)
 }
 
 #[cfg(test)]
@@ -226,9 +270,21 @@ mod tests {
             stop_allowed: true,
             suggestion: "g10".into(),
             suggestion_prob: 0.56,
+            style: clash_core::TaskStyle::R2r,
         };
         let (system, user) = render(&Templates::default(), &p);
         assert!(system.contains("reasoner"));
+        // An object-goal episode gets the object templates: a target to find, no route.
+        let object = PromptInput {
+            instruction: "Go to the bedroom and bring me the lamp next to the bed.".into(),
+            style: clash_core::TaskStyle::Reverie,
+            ..p.clone()
+        };
+        let (osys, ouser) = render(&Templates::default(), &object);
+        assert!(osys.contains("no route to track"), "{osys}");
+        assert!(ouser.contains("Search status") && ouser.contains("lamp next to the bed"));
+        assert!(!ouser.contains("Trajectory status"), "{ouser}");
+        assert!(ouser.contains("- g8: to the right, 1.8 m away"));
         for want in [
             "red sofa",
             "step 0: went to g2 (to the left, 2.4 m away)",

@@ -1385,6 +1385,9 @@ fn robot_episode(id: u64, scene: &str, text: &str) -> Episode {
             instruction_tokens: Vec::new(),
         },
         reference_path: None,
+        obj_id: None,
+        object_category: None,
+        object_position: None,
     }
 }
 

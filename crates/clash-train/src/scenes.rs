@@ -72,6 +72,9 @@ mod tests {
                     instruction_tokens: Vec::new(),
                 },
                 reference_path: None,
+                obj_id: None,
+                object_category: None,
+                object_position: None,
             })
             .collect();
         let held = held_out_scenes(&eps, 3);

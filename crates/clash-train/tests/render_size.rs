@@ -40,6 +40,9 @@ fn low_resolution_training_renders_give_the_eval_features() {
                 instruction_tokens: Vec::new(),
             },
             reference_path: None,
+            obj_id: None,
+            object_category: None,
+            object_position: None,
         };
         let feats = |sensors: SensorConfig| {
             let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());

@@ -9,7 +9,7 @@ use crate::world::{scene_id, SceneLibrary, World};
 use clash_core::geometry::{heading_from_direction, wrap_angle_rad};
 use clash_core::{
     Action, ActionConfig, Environment, Episode, EpisodeInfo, GeodesicFollower, Goal,
-    GroundTruthPath, Instruction, Pose, SensorConfig, Vec3,
+    GroundTruthPath, Instruction, Pose, SensorConfig, TaskStyle, Vec3,
 };
 use glam::DVec2;
 use rand::seq::SliceRandom;
@@ -48,6 +48,8 @@ pub struct DatasetConfig {
     /// Spacing of reference nodes along the path (R2R's nav-graph nodes are ~2 m apart).
     pub node_spacing_m: f64,
     pub goal_radius_m: f64,
+    /// R2R routes (default) or REVERIE-style object goals (`clash gen --style reverie`).
+    pub style: TaskStyle,
 }
 
 impl Default for DatasetConfig {
@@ -79,6 +81,7 @@ impl Default for DatasetConfig {
             max_reference_nodes: 7,
             node_spacing_m: 2.2,
             goal_radius_m: 3.0,
+            style: TaskStyle::R2r,
         }
     }
 }
@@ -137,6 +140,17 @@ pub struct SampledPath {
     pub reference: Vec<Vec3>,
     pub gt: GroundTruthPath,
     pub events: Vec<Event>,
+    /// REVERIE-style paths: the target object.
+    pub target: Option<SampledTarget>,
+}
+
+/// The target object of a REVERIE-style path.
+#[derive(Debug, Clone)]
+pub struct SampledTarget {
+    /// The object's id in its scene.
+    pub object_id: u64,
+    pub position: [f64; 3],
+    pub description: crate::reverie::TargetDescription,
 }
 
 /// Sample `count` paths in one scene. Deterministic in `seed`.
@@ -204,7 +218,21 @@ fn sample_one(
     let goal_room = obj.room;
     let fp = obj.footprint();
     let mut goal = None;
+    let mut target = None;
+    if cfg.style == TaskStyle::Reverie {
+        // A target the instruction can name unambiguously; the goal is where one stands
+        // nearest to it.
+        target = Some(SampledTarget {
+            object_id: obj.id as u64,
+            position: crate::reverie::object_position(obj),
+            description: crate::reverie::describe_uniquely(scene, landmark, rng)?,
+        });
+        goal = Some(crate::reverie::nearest_standing_point(world, landmark)?);
+    }
     for _ in 0..40 {
+        if goal.is_some() {
+            break;
+        }
         let p = DVec2::new(
             rng.gen_range(fp.min[0] - 1.0..fp.max[0] + 1.0),
             rng.gen_range(fp.min[1] - 1.0..fp.max[1] + 1.0),
@@ -278,6 +306,7 @@ fn sample_one(
             actions,
         },
         events,
+        target,
     })
 }
 
@@ -460,6 +489,9 @@ fn push_turn(timed: &mut Vec<(f64, Event)>, s: f64, d: f64) {
 
 /// Write the instructions of a path: `n` of them, with decreasing detail.
 pub fn instructions_for(path: &SampledPath, n: usize, rng: &mut impl Rng) -> Vec<String> {
+    if let Some(t) = &path.target {
+        return crate::reverie::instructions(&t.description, n, rng);
+    }
     (0..n)
         .map(|i| {
             speak(
@@ -559,6 +591,12 @@ pub fn generate_dataset(
                     },
                     reference_path: (!sp.hide_goals)
                         .then(|| p.reference.iter().map(|v| v.to_array()).collect()),
+                    obj_id: p.target.as_ref().map(|t| t.object_id),
+                    object_category: p
+                        .target
+                        .as_ref()
+                        .map(|t| t.description.category.words().to_string()),
+                    object_position: p.target.as_ref().map(|t| t.position),
                 };
                 split.gt.insert(episode_id, p.gt.clone());
                 split.episodes.push(ep);

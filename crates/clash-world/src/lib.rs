@@ -17,6 +17,7 @@ pub mod image_io;
 pub mod nav;
 pub mod pointgoal;
 pub mod render;
+pub mod reverie;
 pub mod scene;
 pub mod speaker;
 pub mod world;

@@ -52,6 +52,9 @@ pub fn setup(seed: u64) -> (NoOracle, Episode) {
             instruction_tokens: Vec::new(),
         },
         reference_path: None,
+        obj_id: None,
+        object_category: None,
+        object_position: None,
     };
     let env = WorldEnv::new(lib, SensorConfig::default(), ActionConfig::default());
     (NoOracle(env), episode)

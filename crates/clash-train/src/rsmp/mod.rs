@@ -101,6 +101,48 @@ pub struct RsmpTrainConfig {
     pub render_rgb_px: usize,
     /// Side of the depth views rendered for training rollouts (pooled to a 4×4 grid).
     pub render_depth_px: usize,
+    /// Fine-tune from this planner folder (CLASH fine-tunes REVERIE-CE from the best R2R-CE
+    /// checkpoint): its text encoder, view CNN, dictionaries and network configuration are
+    /// copied into the output folder and its weights start the optimisation (the DAgger
+    /// rounds then run as for a fresh model). `None`: train from scratch.
+    pub init: Option<PathBuf>,
+}
+
+/// Copy a planner folder's text encoder, view CNN, dictionaries and configuration into `out`
+/// (files already there are kept: a resumed fine-tuning run) and return its configuration.
+fn copy_init(init: &Path, out: &Path) -> Result<PlannerConfig, TrainError> {
+    let config = clash_rsmp::checkpoint::read_config(init)?;
+    std::fs::create_dir_all(out).map_err(TrainError::io(out))?;
+    let copy = |rel: &str| -> Result<(), TrainError> {
+        let (src, dst) = (init.join(rel), out.join(rel));
+        if dst.exists() {
+            return Ok(());
+        }
+        if src.is_dir() {
+            std::fs::create_dir_all(&dst).map_err(TrainError::io(&dst))?;
+            for e in std::fs::read_dir(&src).map_err(TrainError::io(&src))? {
+                let e = e.map_err(TrainError::io(&src))?;
+                if e.path().is_file() {
+                    let to = dst.join(e.file_name());
+                    std::fs::copy(e.path(), &to).map_err(TrainError::io(&to))?;
+                }
+            }
+            Ok(())
+        } else {
+            std::fs::copy(&src, &dst)
+                .map(|_| ())
+                .map_err(TrainError::io(&src))
+        }
+    };
+    for rel in [
+        PlannerFiles::TEXT,
+        PlannerFiles::CNN,
+        PlannerFiles::DICTS,
+        PlannerFiles::CONFIG,
+    ] {
+        copy(rel)?;
+    }
+    Ok(config)
 }
 
 /// The sensors of training rollouts: the eval's, with views at `render_*_px`.
@@ -138,6 +180,7 @@ impl RsmpTrainConfig {
         teacher_stop_distance: 1.5,
         success_distance: 3.0,
         calibration_scenes: 10,
+        init: None,
         eval_episodes: 200,
         eval_every: 0,
         checkpoint_every: 500,
@@ -173,6 +216,9 @@ impl RsmpTrainConfig {
         }
         if !self.local_branch {
             s.push_str(" --no-local");
+        }
+        if let Some(i) = &self.init {
+            s.push_str(&format!(" --init {}", i.display()));
         }
         s
     }
@@ -286,6 +332,12 @@ pub fn train_rsmp(
     std::fs::create_dir_all(out).map_err(TrainError::io(out))?;
     let lib = Arc::new(SceneLibrary::new(data.join("scenes"), Default::default()));
 
+    // 0. Fine-tuning: the starting planner's fixed parts (text encoder, view CNN,
+    // dictionaries, configuration) become this folder's, so the stages below reuse them.
+    let init_cfg = match &cfg.init {
+        Some(init) => Some(copy_init(init, out)?),
+        None => None,
+    };
     // 1. Text encoder.
     let text_dir = out.join(PlannerFiles::TEXT);
     if !text_dir.join("model.safetensors").is_file() {
@@ -340,6 +392,10 @@ pub fn train_rsmp(
         rcfg.causal = clash_rsmp::CausalConfig::all(false);
     }
     rcfg.local_branch = cfg.local_branch;
+    if let Some(c) = &init_cfg {
+        // The weights must fit: the network is the starting planner's.
+        rcfg = c.rsmp.clone();
+    }
     let dev = Device::Cpu;
     let varmap = VarMap::new();
     let rsmp = Rsmp::new(&rcfg, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
@@ -376,6 +432,11 @@ pub fn train_rsmp(
         let mut vm = varmap.clone();
         vm.load(&rsmp_path)?;
         progress.report(&format!("resuming at step {}", state.step));
+    } else if let Some(init) = &cfg.init {
+        let mut vm = varmap.clone();
+        let from = init.join(PlannerFiles::RSMP);
+        vm.load(&from)?;
+        progress.report(&format!("fine-tuning from {}", from.display()));
     }
 
     let sensors = training_sensors(cfg);

@@ -14,6 +14,18 @@ pub struct Args {
     /// A JSON file with a DatasetConfig (scene counts, paths per scene, …); defaults otherwise.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Instruction style: `r2r` (routes, step by step) or `reverie` (short instructions that
+    /// name the goal room and a target object, without the route; the episodes also carry
+    /// the object's `objId`, `object_category` and `object_position`). Overrides the config's.
+    #[arg(long, value_enum)]
+    style: Option<Style>,
+}
+
+/// `clash gen --style`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Style {
+    R2r,
+    Reverie,
 }
 
 pub fn run(a: Args) -> Result<()> {
@@ -25,6 +37,12 @@ pub fn run(a: Args) -> Result<()> {
         None => DatasetConfig::default(),
     };
     cfg.seed = a.seed;
+    if let Some(style) = a.style {
+        cfg.style = match style {
+            Style::R2r => clash_core::TaskStyle::R2r,
+            Style::Reverie => clash_core::TaskStyle::Reverie,
+        };
+    }
     let t = std::time::Instant::now();
     write_dataset(&a.out, &cfg)?;
     let manifest: serde_json::Value =

@@ -92,6 +92,11 @@ pub struct RsmpArgs {
     no_local: bool,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Fine-tune from this planner folder (e.g. `models/rsmp-tiny` on REVERIE-style data):
+    /// its text encoder, view CNN, dictionaries and network are copied into --out, and its
+    /// weights start the DAgger rounds.
+    #[arg(long)]
+    init: Option<PathBuf>,
 }
 
 impl RsmpArgs {
@@ -122,6 +127,7 @@ impl RsmpArgs {
             seed: self.seed,
             render_rgb_px: self.render_rgb_px,
             render_depth_px: self.render_depth_px,
+            init: self.init.clone(),
         }
     }
 }
