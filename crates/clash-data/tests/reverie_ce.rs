@@ -12,7 +12,7 @@ fn ep(id: Value, scan: &str, extra: Value) -> Value {
         "episode_id": id,
         "scene_id": format!("mp3d/{scan}/{scan}.glb"),
         "start_position": [1.0, 0.17, -2.0],
-        "start_rotation": [0.0, 0.7071068, 0.0, 0.7071068],
+        "start_rotation": [0.0, 0.6, 0.0, 0.8],
         "info": {"geodesic_distance": 9.5},
         "goals": [{"position": [4.5, 0.17, 1.2], "radius": 3.0}],
         "instruction": {"instruction_text": "Go to the laundry room and bring me the blue cushion"},

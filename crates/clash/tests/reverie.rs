@@ -39,6 +39,30 @@ fn episodes(dir: &Path, split: &str) -> Vec<Value> {
     v["episodes"].as_array().expect("episodes").clone()
 }
 
+/// `clash eval` of the first `limit` val_unseen episodes into `out`; its summary.json.
+fn eval_summary(
+    data: &Path,
+    agent: &str,
+    limit: usize,
+    planner: Option<&Path>,
+    out: &Path,
+) -> Value {
+    let mut c = bin();
+    c.args(["eval", "--split", "val_unseen", "--agent", agent])
+        .args(["--limit", &limit.to_string()]);
+    if let Some(p) = planner {
+        c.arg("--checkpoint").arg(p);
+    }
+    ok(c.arg("--data")
+        .arg(data)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("eval"));
+    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
+        .expect("json")
+}
+
 #[test]
 fn reverie_style_data_generates_checks_and_evaluates() {
     let tmp = tempfile::tempdir().expect("tmp");
@@ -116,24 +140,7 @@ fn reverie_style_data_generates_checks_and_evaluates() {
         let run = tmp
             .path()
             .join(format!("run-{agent}-{}", data.display().to_string().len()));
-        ok(bin()
-            .args([
-                "eval",
-                "--split",
-                "val_unseen",
-                "--agent",
-                agent,
-                "--limit",
-                "2",
-                "--data",
-            ])
-            .arg(data)
-            .arg("--out")
-            .arg(&run)
-            .output()
-            .expect("eval"));
-        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).expect("summary"))
-            .expect("json")
+        eval_summary(data, agent, 2, None, &run)
     };
     let keys = |v: &Value| -> BTreeSet<String> {
         v.as_object().expect("object").keys().cloned().collect()
@@ -149,4 +156,94 @@ fn reverie_style_data_generates_checks_and_evaluates() {
             base.difference(&k).collect::<Vec<_>>()
         );
     }
+}
+
+/// `clash train rsmp --init`: the starting planner's fixed parts are copied, its weights start
+/// the optimisation (and move), and the result loads and runs.
+#[test]
+fn train_rsmp_init_fine_tunes_the_shipped_planner() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let data = gen(tmp.path(), "data", "reverie");
+    let init = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/rsmp-tiny");
+    let out = tmp.path().join("ft");
+    let stdout = ok(bin()
+        .args([
+            "train",
+            "rsmp",
+            "--rounds",
+            "1",
+            "--episodes-per-round",
+            "2",
+        ])
+        .args([
+            "--steps-per-round",
+            "3",
+            "--warmup-steps",
+            "1",
+            "--eval-episodes",
+            "1",
+        ])
+        .args([
+            "--calibration-scenes",
+            "0",
+            "--checkpoint-every",
+            "3",
+            "--init",
+        ])
+        .arg(&init)
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("train"));
+    assert!(stdout.contains("fine-tuning from"), "{stdout}");
+    for f in [
+        "cnn.safetensors",
+        "dictionaries.safetensors",
+        "text/model.safetensors",
+    ] {
+        assert_eq!(
+            std::fs::read(init.join(f)).expect("init"),
+            std::fs::read(out.join(f)).expect("out"),
+            "{f} is not the starting planner's"
+        );
+    }
+    assert_ne!(
+        std::fs::read(init.join("rsmp.safetensors")).expect("init"),
+        std::fs::read(out.join("rsmp.safetensors")).expect("out"),
+        "the weights did not move"
+    );
+    let cfg: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("config.json")).expect("config"))
+            .expect("json");
+    assert!(cfg["provenance"]["command"]
+        .as_str()
+        .is_some_and(|c| c.contains("--init")));
+    let s = eval_summary(&data, "rsmp", 1, Some(&out), &tmp.path().join("run"));
+    assert_eq!(s["episodes"], 1);
+    // A starting folder that is not a planner is named.
+    let bad = bin()
+        .args([
+            "train",
+            "rsmp",
+            "--rounds",
+            "1",
+            "--calibration-scenes",
+            "0",
+            "--init",
+        ])
+        .arg(tmp.path().join("nowhere"))
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(tmp.path().join("ft2"))
+        .output()
+        .expect("train");
+    assert!(!bad.status.success());
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("nowhere"),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
 }
