@@ -579,12 +579,13 @@ impl UcmPolicy {
             });
         }
         let markers = self.visible_markers(input, set_ids);
-        let png =
-            if self.reasoner.wants_image() || self.recorder.is_some() || self.trace_pvp.is_some() {
-                Some(self.pvp_png(input, &markers)?)
-            } else {
-                None
-            };
+        // `--trace-pvp` keeps the image of the decision's question, not the arbiter's.
+        let for_trace = self.trace_pvp.is_some() && kind == CallKind::Decide;
+        let png = if self.reasoner.wants_image() || self.recorder.is_some() || for_trace {
+            Some(self.pvp_png(input, &markers)?)
+        } else {
+            None
+        };
         // Recorded calls are labelled when the environment can tell the right answer; a
         // privileged reasoner cannot answer without it.
         let wants_labels =

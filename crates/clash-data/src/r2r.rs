@@ -84,7 +84,7 @@ fn field_of<E: std::fmt::Display>(err: &serde_path_to_error::Error<E>) -> (Strin
     (path, msg)
 }
 
-fn field_err(
+pub(crate) fn field_err(
     path: &Path,
     location: String,
     field: impl Into<String>,
@@ -435,8 +435,11 @@ impl Dataset {
     /// ([`crate::reverie_ce`]; its vocabulary built from its instructions).
     pub fn split(&self, split: &str) -> Result<SplitFile, DataError> {
         let p = split_paths(&self.dir, split).0;
-        if !p.exists() && crate::reverie_ce::is_reverie_ce(&self.dir, split) {
-            let s = crate::reverie_ce::read_reverie_ce_split(&self.dir, split)?;
+        let reverie = (!p.exists())
+            .then(|| crate::reverie_ce::reverie_ce_paths(&self.dir, split))
+            .flatten();
+        if let Some((files, _)) = reverie {
+            let s = crate::reverie_ce::read_reverie_ce_files(&files)?;
             let instruction_vocab = Vocab::build(
                 s.episodes
                     .iter()
@@ -451,11 +454,11 @@ impl Dataset {
     }
     /// The split's ground truth, or `None` when the split has no gt file.
     pub fn gt(&self, split: &str) -> Result<Option<GtFile>, DataError> {
-        let p = split_paths(&self.dir, split).1;
-        if !split_paths(&self.dir, split).0.exists()
-            && crate::reverie_ce::is_reverie_ce(&self.dir, split)
-        {
-            return crate::reverie_ce::read_reverie_ce_gt(&self.dir, split);
+        let (split_file, p) = split_paths(&self.dir, split);
+        if !split_file.exists() {
+            if let Some((_, gt)) = crate::reverie_ce::reverie_ce_paths(&self.dir, split) {
+                return gt.map(|g| read_gt(&g)).transpose();
+            }
         }
         if p.is_file() {
             read_gt(&p).map(Some)

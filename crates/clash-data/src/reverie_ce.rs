@@ -22,7 +22,7 @@
 //! public; it follows the released data.
 
 use crate::error::DataError;
-use crate::r2r::{read_gt, read_json, GtFile};
+use crate::r2r::{field_err as err, read_gt, read_json, GtFile};
 use clash_core::{Episode, EpisodeInfo, Goal, Instruction};
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -51,26 +51,12 @@ pub fn reverie_ce_paths(dir: &Path, split: &str) -> Option<(Vec<PathBuf>, Option
     None
 }
 
-/// Whether `dir` holds a REVERIE-CE split named `split`.
-pub fn is_reverie_ce(dir: &Path, split: &str) -> bool {
-    reverie_ce_paths(dir, split).is_some()
-}
-
 /// A REVERIE-CE split as read.
 #[derive(Debug, Clone, Default)]
 pub struct ReverieCeSplit {
     pub episodes: Vec<Episode>,
     /// Fields present in the files that the reader does not keep, with their counts.
     pub ignored_fields: BTreeMap<String, usize>,
-}
-
-fn err(path: &Path, location: String, field: &str, reason: impl Into<String>) -> DataError {
-    DataError::Field {
-        path: path.to_path_buf(),
-        location,
-        field: field.to_string(),
-        reason: reason.into(),
-    }
 }
 
 fn f64s<const N: usize>(v: Option<&Value>) -> Option<[f64; N]> {
@@ -160,7 +146,7 @@ fn episode(
                 err(
                     path,
                     loc.clone(),
-                    &format!("goals[{k}].position"),
+                    format!("goals[{k}].position"),
                     "expected [x, y, z]",
                 )
             })?;
@@ -214,7 +200,7 @@ fn episode(
                         err(
                             path,
                             loc.clone(),
-                            &format!("reference_path[{k}]"),
+                            format!("reference_path[{k}]"),
                             "expected [x, y, z]",
                         )
                     })
@@ -272,9 +258,14 @@ pub fn read_reverie_ce_split(dir: &Path, split: &str) -> Result<ReverieCeSplit, 
         field: String::new(),
         reason: "no such REVERIE-CE split file (nor reverie_training_data/ for train)".into(),
     })?;
+    read_reverie_ce_files(&files)
+}
+
+/// The episodes of a split's files (from [`reverie_ce_paths`]), in order.
+pub fn read_reverie_ce_files(files: &[PathBuf]) -> Result<ReverieCeSplit, DataError> {
     let mut out = ReverieCeSplit::default();
     let mut seen = std::collections::HashSet::new();
-    for path in &files {
+    for path in files {
         let root = read_json(path)?;
         let list = match &root {
             Value::Array(a) => a,

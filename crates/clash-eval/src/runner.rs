@@ -371,20 +371,15 @@ pub fn run_eval(
                     let mut line = serde_json::to_string(&rec).unwrap_or_default();
                     line.push('\n');
                     if let Ok(mut f) = writer.lock() {
-                        if let Some(hook) = spec.before_record {
-                            if let Err(e) = hook(ep.episode_id) {
-                                if let Ok(mut fl) = failed.lock() {
-                                    fl.push((ep.episode_id, e));
-                                }
-                                progress(
-                                    finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
-                                    total,
-                                );
-                                return;
+                        // The hook's output first, then one write + flush per episode: a crash
+                        // loses at most the line being written.
+                        let hook_err = spec.before_record.and_then(|h| h(ep.episode_id).err());
+                        if let Some(e) = hook_err {
+                            if let Ok(mut fl) = failed.lock() {
+                                fl.push((ep.episode_id, e));
                             }
-                        }
-                        // One write + flush per episode: a crash loses at most the line being written.
-                        if let Err(e) = f.write_all(line.as_bytes()).and_then(|_| f.flush()) {
+                        } else if let Err(e) = f.write_all(line.as_bytes()).and_then(|_| f.flush())
+                        {
                             if let Ok(mut w) = write_err.lock() {
                                 w.get_or_insert(EvalError::Io {
                                     path: jsonl.clone(),

@@ -197,6 +197,27 @@ fn random_point_in_room(
     None
 }
 
+/// An R2R goal: a random navigable point of the landmark's room 0.3–1 m from it (40 tries).
+fn goal_near(world: &World, landmark: usize, rng: &mut ChaCha8Rng) -> Option<DVec2> {
+    let scene = &world.scene;
+    let obj = &scene.objects[landmark];
+    let fp = obj.footprint();
+    for _ in 0..40 {
+        let p = DVec2::new(
+            rng.gen_range(fp.min[0] - 1.0..fp.max[0] + 1.0),
+            rng.gen_range(fp.min[1] - 1.0..fp.max[1] + 1.0),
+        );
+        let d = fp.distance([p.x, p.y]);
+        if (0.3..=1.0).contains(&d)
+            && world.nav.clearance(p) > 0.05
+            && scene.room_at([p.x, p.y]).map(|r| r.id) == Some(obj.room)
+        {
+            return Some(p);
+        }
+    }
+    None
+}
+
 fn sample_one(
     world: &Arc<World>,
     env: &mut WorldEnv,
@@ -216,37 +237,21 @@ fn sample_one(
     let landmark = *candidates.choose(rng)?;
     let obj = &scene.objects[landmark];
     let goal_room = obj.room;
-    let fp = obj.footprint();
-    let mut goal = None;
-    let mut target = None;
-    if cfg.style == TaskStyle::Reverie {
+    let (goal, target) = match cfg.style {
         // A target the instruction can name unambiguously; the goal is where one stands
         // nearest to it.
-        target = Some(SampledTarget {
-            object_id: obj.id as u64,
-            position: crate::reverie::object_position(obj),
-            description: crate::reverie::describe_uniquely(scene, landmark, rng)?,
-        });
-        goal = Some(crate::reverie::nearest_standing_point(world, landmark)?);
-    }
-    for _ in 0..40 {
-        if goal.is_some() {
-            break;
+        TaskStyle::Reverie => {
+            let description = crate::reverie::describe_uniquely(scene, landmark, rng)?;
+            let goal = crate::reverie::nearest_standing_point(world, landmark)?;
+            let target = SampledTarget {
+                object_id: obj.id as u64,
+                position: crate::reverie::object_position(obj),
+                description,
+            };
+            (goal, Some(target))
         }
-        let p = DVec2::new(
-            rng.gen_range(fp.min[0] - 1.0..fp.max[0] + 1.0),
-            rng.gen_range(fp.min[1] - 1.0..fp.max[1] + 1.0),
-        );
-        let d = fp.distance([p.x, p.y]);
-        if (0.3..=1.0).contains(&d)
-            && nav.clearance(p) > 0.05
-            && scene.room_at([p.x, p.y]).map(|r| r.id) == Some(goal_room)
-        {
-            goal = Some(p);
-            break;
-        }
-    }
-    let goal = goal?;
+        TaskStyle::R2r => (goal_near(world, landmark, rng)?, None),
+    };
     let start_rooms: Vec<usize> = (0..scene.rooms.len()).filter(|&r| r != goal_room).collect();
     env.use_scene(&scene_id(&scene.name)).ok()?;
     // Through the environment's cache, so that the follower below reuses it.

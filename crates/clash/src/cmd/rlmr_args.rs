@@ -66,7 +66,7 @@ pub struct ReasonerArgs {
     #[arg(long)]
     pub rlmr_record: bool,
     /// Write each decision's panoramic visual prompt to RUN/pvp/EPISODE/STEP.png (named in
-    /// trace.jsonl; `clash report` shows it per decision). About 0.1–0.3 MB a decision.
+    /// trace.jsonl; `clash report` shows it per decision). About 40 kB a decision.
     #[arg(long)]
     pub trace_pvp: bool,
 }
