@@ -25,4 +25,10 @@ pub enum EvalError {
     BadShard(String),
     #[error("merge: {0}")]
     Merge(String),
+    #[error("--instructions shuffled cannot give each of the {planned} planned episodes another route's instruction: too many follow trajectory {trajectory} of {scene} (raise --limit)")]
+    OneRoute {
+        planned: usize,
+        trajectory: u64,
+        scene: String,
+    },
 }

@@ -6,12 +6,14 @@
 //! *measures* are pure functions of that trace.
 
 pub mod error;
+pub mod instructions;
 pub mod measures;
 pub mod recorder;
 pub mod report;
 pub mod runner;
 
 pub use error::EvalError;
+pub use instructions::{ablate_instructions, Ablation, InstructionSource};
 pub use measures::{dtw, registry, EpisodeTrace, Measure, MeasureInput};
 pub use recorder::Recorder;
 pub use report::{markdown_table, Summary};

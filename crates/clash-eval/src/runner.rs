@@ -74,12 +74,17 @@ impl RunManifest {
             Some(p) if p != "rsmp-tiny" => format!("{}:{p}", self.agent),
             _ => self.agent.clone(),
         };
-        match (
+        let label = match (
             self.options.get("waypoints"),
             self.options.get("controller"),
         ) {
             (Some(w), Some(c)) => format!("{agent}[{w},{c}]"),
             _ => agent,
+        };
+        // An instruction ablation says so in every row.
+        match self.options.get("instructions") {
+            Some(how) => format!("{label} (instructions {how})"),
+            None => label,
         }
     }
 }

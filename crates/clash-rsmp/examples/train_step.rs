@@ -19,8 +19,15 @@ fn main() -> anyhow::Result<()> {
     let vm = VarMap::new();
     let m = Rsmp::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu))?;
     let d = Dictionaries::zeros(&cfg, &Device::Cpu)?;
+    let env = |k: &str, d: usize| {
+        std::env::var(k)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(d)
+    };
+    let (text_len, n_nodes) = (env("TEXTLEN", 40), env("NODES", 15));
     let mk = |k: usize| {
-        let nodes: Vec<NodeSlot> = (0..15)
+        let nodes: Vec<NodeSlot> = (0..n_nodes)
             .map(|i| NodeSlot {
                 feature: vec![0.1 * k as f32; 80],
                 ghost: i > 3,
@@ -30,8 +37,8 @@ fn main() -> anyhow::Result<()> {
             .collect();
         DecisionSample {
             text: Arc::new(TextStates {
-                data: vec![0.01; 40 * 384],
-                len: 40,
+                data: vec![0.01; text_len * 384],
+                len: text_len,
                 dim: 384,
             }),
             views: vec![0.2; 12 * 80],
@@ -44,8 +51,8 @@ fn main() -> anyhow::Result<()> {
                 })
                 .collect(),
             nodes,
-            pair_dist: vec![0.1; 16 * 16],
-            slot_ids: (0..16).map(|i| i.to_string()).collect(),
+            pair_dist: vec![0.1; (n_nodes + 1) * (n_nodes + 1)],
+            slot_ids: (0..n_nodes + 1).map(|i| i.to_string()).collect(),
             start_pos: [0.0; 7],
             label: Some(5),
             weight: 1.0,

@@ -10,7 +10,7 @@ use clash_agent::{make_agent, AgentSpec, WaypointKind};
 use clash_core::{ActionConfig, CoreError, Environment, SensorConfig};
 use clash_data::Dataset;
 use clash_eval::runner::shard;
-use clash_eval::{run_eval, EvalSpec, RunManifest};
+use clash_eval::{run_eval, EvalSpec, InstructionSource, RunManifest};
 use clash_world::{SceneLibrary, WorldEnv};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -37,6 +37,8 @@ pub struct EvalJob {
     pub seed: u64,
     pub sliding: bool,
     pub depth: DepthSource,
+    /// What the agent is told (`--instructions`: the given instruction, or an ablation).
+    pub instructions: InstructionSource,
 }
 
 /// Where the planner's depth input comes from (`--depth`).
@@ -113,6 +115,9 @@ impl EvalJob {
         if self.depth == DepthSource::Lidar {
             o.insert("depth".to_string(), "lidar".to_string());
         }
+        if self.instructions != InstructionSource::Given {
+            o.insert("instructions".to_string(), self.instructions.to_string());
+        }
         if a.kind == clash_agent::AgentKind::Clash {
             o.extend(self.reasoner_options.clone());
             o.insert("strategy".to_string(), a.rlmr.strategy.label());
@@ -187,14 +192,28 @@ pub fn planned_episodes(
     limit: Option<usize>,
     shard_of: Option<(usize, usize)>,
 ) -> Result<Vec<clash_core::Episode>> {
+    Ok(planned_with_instructions(ds, split, limit, shard_of, InstructionSource::Given)?.0)
+}
+
+/// [`planned_episodes`] with their instructions replaced as `source` says; the ablation acts
+/// on the limited list before sharding, so every shard of a run agrees on who reads what.
+pub fn planned_with_instructions(
+    ds: &Dataset,
+    split: &str,
+    limit: Option<usize>,
+    shard_of: Option<(usize, usize)>,
+    source: InstructionSource,
+) -> Result<(Vec<clash_core::Episode>, clash_eval::Ablation)> {
     let mut episodes = ds.split(split)?.episodes;
     if let Some(n) = limit {
         episodes.truncate(n);
     }
-    Ok(match shard_of {
+    let ablation = clash_eval::ablate_instructions(&mut episodes, source)?;
+    let episodes = match shard_of {
         Some((i, n)) => shard(&episodes, i, n).to_vec(),
         None => episodes,
-    })
+    };
+    Ok((episodes, ablation))
 }
 
 /// Run (or resume) one evaluation into `job.out`; failed episodes are listed in the result
@@ -229,7 +248,14 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
         None => ensure_builtin()?,
     };
     let ds = Dataset::new(&data_dir);
-    let episodes = planned_episodes(&ds, &job.split, job.limit, job.shard)?;
+    let (episodes, ablation) =
+        planned_with_instructions(&ds, &job.split, job.limit, job.shard, job.instructions)?;
+    if ablation.other_scene > 0 {
+        eprintln!(
+            "note: {} of {} episodes read another scene's instruction (their scene has too few routes among the planned episodes)",
+            ablation.other_scene, ablation.changed
+        );
+    }
     if let Some(e) = episodes.first() {
         if !e.scene_id.starts_with("clash/") {
             bail!(

@@ -1419,3 +1419,78 @@ fn train_rsmp_cnn_only_reports_the_view_cnn_and_stops() {
         .is_err()
     );
 }
+
+/// Per-episode results of a run without the wall times (which vary between runs).
+fn scores(out: &Path) -> Vec<Value> {
+    let text = std::fs::read_to_string(out.join("episodes.jsonl")).expect("episodes.jsonl");
+    let mut v: Vec<Value> = text
+        .lines()
+        .map(|l| {
+            let mut r: Value = serde_json::from_str(l).expect("record");
+            r.as_object_mut().expect("object").remove("wall_time_s");
+            r
+        })
+        .collect();
+    v.sort_by_key(|r| r["episode_id"].as_u64());
+    v
+}
+
+#[test]
+fn instruction_ablations_are_recorded_named_and_leave_the_scoring_alone() {
+    let f = fixture();
+    let args = |how: &str| {
+        [
+            "--split",
+            "val_unseen",
+            "--agent",
+            "oracle-hier",
+            "--limit",
+            "12",
+            "--instructions",
+            how,
+        ]
+        .map(String::from)
+    };
+    let run = |how: &str, out: &Path| eval(&args(how).each_ref().map(String::as_str), out);
+    let given = f.root.join("instr-given");
+    let shuffled = f.root.join("instr-shuffled");
+    let t_given = ok(run("given", &given));
+    let t_shuffled = ok(run("shuffled", &shuffled));
+    // The row says what the agent was told; the given run's row is the usual one.
+    assert!(
+        t_shuffled.contains("oracle-hier[lidar,map] (instructions shuffled)"),
+        "{t_shuffled}"
+    );
+    assert!(!t_given.contains("instructions"), "{t_given}");
+    let m = read_json(&shuffled.join("run.json"));
+    assert_eq!(m["options"]["instructions"], "shuffled", "{m}");
+    assert!(read_json(&given.join("run.json"))["options"]
+        .get("instructions")
+        .is_none());
+    // Same episodes, goals and paths: the privileged agent, which never reads the
+    // instruction, scores exactly as with the given ones.
+    assert_eq!(scores(&given), scores(&shuffled));
+    // Resuming with another ablation is refused, naming the setting.
+    let e = run("empty", &shuffled);
+    let err = String::from_utf8_lossy(&e.stderr);
+    assert!(!e.status.success() && err.contains("instructions"), "{err}");
+    // Three episodes of one route cannot read another route's instruction.
+    let e = eval(
+        &[
+            "--split",
+            "val_unseen",
+            "--agent",
+            "oracle-hier",
+            "--limit",
+            "3",
+            "--instructions",
+            "shuffled",
+        ],
+        &f.root.join("instr-one-route"),
+    );
+    let err = String::from_utf8_lossy(&e.stderr);
+    assert!(
+        !e.status.success() && err.contains("raise --limit"),
+        "{err}"
+    );
+}

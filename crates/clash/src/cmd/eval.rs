@@ -6,6 +6,7 @@ use clash_agent::{AgentKind, AgentSpec, WaypointKind};
 use clash_control::ControllerKind;
 use clash_eval::report::sweep_table;
 use clash_eval::runner::parse_shard;
+use clash_eval::InstructionSource;
 use clash_eval::{markdown_table, merge_runs};
 use std::path::PathBuf;
 
@@ -61,6 +62,11 @@ pub struct Args {
     /// robot` runs).
     #[arg(long, value_enum, default_value_t = crate::job::DepthSource::Camera)]
     pub(crate) depth: crate::job::DepthSource,
+    /// What the agent is told: the episode's instruction, or an ablation that shows how much
+    /// of the score comes without it (`shuffled`: another route's instruction of the same
+    /// scene; `empty`: none). Recorded in run.json and in the table's agent name.
+    #[arg(long, value_enum, default_value_t = InstructionSource::Given)]
+    pub(crate) instructions: InstructionSource,
     /// Worker threads (default: all cores).
     #[arg(long, value_parser = crate::cmd::numeric::at_least_one)]
     pub(crate) threads: Option<usize>,
@@ -141,6 +147,7 @@ impl Args {
             seed: self.seed,
             sliding: !self.no_sliding,
             depth: self.depth,
+            instructions: self.instructions,
         })
     }
 }

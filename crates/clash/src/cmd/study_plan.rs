@@ -163,5 +163,6 @@ pub(crate) fn job(a: &UcmArgs, p: &Planned) -> Result<EvalJob> {
         seed: a.seed,
         sliding: true,
         depth: crate::job::DepthSource::Camera,
+        instructions: clash_eval::InstructionSource::Given,
     })
 }
