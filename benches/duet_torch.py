@@ -17,8 +17,9 @@ Timed rows (median and p99 over `iters` steps, after one warm-up):
   front-door) once per episode, outside the timer; per step the panorama encoder, the local
   and the global branch, whose cross-attention layers project the instruction's keys and
   values again at every step (DUET's `GraphLXRTXLayer`).
-- `duet_kv_cached`: the same, with each cross-attention layer's instruction keys and values
-  computed once per episode too (what clash does).
+- `duet_kv_cached`: the same, with each cross-attention layer's instruction keys and values,
+  and the keys and values of the confounder dictionaries the step attends to, computed once
+  per episode too (what clash does).
 - `duet_no_causal`: `duet` without the back-door and front-door modules (DUET itself).
 
 Needs torch, safetensors and numpy (`pip install torch safetensors`).
@@ -78,15 +79,20 @@ class Rsmp:
         x = self.ln(name + ".ln_c", x + c)
         return self.self_layer(name + ".self", x, self_bias)
 
-    def backdoor(self, name, x, d):
+    def dict_kv(self, name, attn, d, bsz):
+        """Keys and values of a confounder dictionary (constants of the network)."""
+        z = self.lin(name + ".fz", d).unsqueeze(0).expand(bsz, -1, -1)
+        return self.kv(name + "." + attn, z)
+
+    def backdoor(self, name, x, d, cached=None):
         hx = self.lin(name + ".fx", x)
-        z = self.lin(name + ".fz", d).unsqueeze(0).expand(x.shape[0], -1, -1)
-        ez = self.attn(name + ".attn", hx, z, None)
+        kv = cached if cached is not None else self.dict_kv(name, "attn", d, x.shape[0])
+        ez = self.attn(name + ".attn", hx, None, None, kv)
         return self.ln(name + ".ln", x + self.lin(name + ".psi", hx + ez))
 
-    def frontdoor(self, name, x, d, bias):
-        z = self.lin(name + ".fz", d).unsqueeze(0).expand(x.shape[0], -1, -1)
-        ex = self.attn(name + ".cross", x, z, None)
+    def frontdoor(self, name, x, d, bias, cached=None):
+        kv = cached if cached is not None else self.dict_kv(name, "cross", d, x.shape[0])
+        ex = self.attn(name + ".cross", x, None, None, kv)
         em = self.attn(name + ".self", x, x, bias)
         return self.ln(name + ".ln", x + ex + em)
 
@@ -114,6 +120,12 @@ class Rsmp:
                 for i in range(self.c["cross_layers"]):
                     name = f"{branch}.{i}.cross"
                     kv[name] = self.kv(name, t)
+            # The dictionaries the step attends to are constants too (clash keeps them with
+            # the instruction's memory).
+            bsz = t.shape[0]
+            kv["visual_backdoor"] = self.dict_kv("visual_backdoor", "attn", d["visual_backdoor"], bsz)
+            kv["frontdoor_view"] = self.dict_kv("frontdoor_view", "cross", d["view_frontdoor"], bsz)
+            kv["frontdoor_node"] = self.dict_kv("frontdoor_node", "cross", d["node_frontdoor"], bsz)
         return t, text_bias, kv
 
     def step(self, b, d, memory, causal):
@@ -126,7 +138,7 @@ class Rsmp:
         for i in range(c["pano_layers"]):
             v = self.self_layer(f"pano_layers.{i}", v, None)
         if causal and cz["visual_backdoor"]:
-            v = self.backdoor("visual_backdoor", v, d["visual_backdoor"])
+            v = self.backdoor("visual_backdoor", v, d["visual_backdoor"], kv.get("visual_backdoor"))
         nv, nc = v.shape[1], b["cand_mask"].shape[1]
         # Local branch.
         types = self.p["nav_type.weight"]
@@ -137,7 +149,7 @@ class Rsmp:
         mask = torch.cat([torch.ones(bsz, 1 + nv), b["cand_mask"]], 1)
         bias = self.key_bias(mask)
         if causal and cz["frontdoor"]:
-            x = self.frontdoor("frontdoor_view", x, d["view_frontdoor"], bias)
+            x = self.frontdoor("frontdoor_view", x, d["view_frontdoor"], bias, kv.get("frontdoor_view"))
         for i in range(c["cross_layers"]):
             name = f"local_layers.{i}"
             x = self.cross_layer(name, x, t, text_bias, bias, kv.get(name + ".cross"))
@@ -151,7 +163,7 @@ class Rsmp:
         g = torch.cat([temb[0].view(1, 1, h).expand(bsz, 1, h), nodes], 1)
         kb = self.key_bias(torch.cat([torch.ones(bsz, 1), b["node_mask"]], 1))
         if causal and cz["frontdoor"]:
-            g = self.frontdoor("frontdoor_node", g, d["node_frontdoor"], kb)
+            g = self.frontdoor("frontdoor_node", g, d["node_frontdoor"], kb, kv.get("frontdoor_node"))
         gb = self.lin("graph_bias", b["pair_dist"].unsqueeze(-1)).squeeze(-1).unsqueeze(1)
         gbias = gb + kb
         for i in range(c["cross_layers"]):

@@ -233,7 +233,7 @@ impl Planner {
             memory
         };
         let batch = self.batch(&[sample])?;
-        let out = self.rsmp.step(&batch, &self.dicts, memory, dropout)?;
+        let out = self.rsmp.step(&batch, memory, dropout)?;
         let p = candle_nn::ops::softmax_last_dim(&out.fused)?;
         let p = p.squeeze(0)?.to_vec1::<f32>()?;
         let p = p[..sample.slot_ids.len()].to_vec();

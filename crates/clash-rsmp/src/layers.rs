@@ -222,9 +222,20 @@ impl BackDoor {
     }
     /// `x`: `[B, L, H]`; `dict`: `[K, dict_dim]`.
     pub fn forward(&self, x: &Tensor, dict: &Tensor) -> Result<Tensor> {
+        self.forward_kv(x, &self.dict_kv(dict, x.dim(0)?)?)
+    }
+
+    /// The dictionary's keys and values for a batch of `b` (constants of the network: the
+    /// agent computes them once per episode).
+    pub fn dict_kv(&self, dict: &Tensor, b: usize) -> Result<KeysValues> {
+        self.attn
+            .project_kv(&expand_dict(&self.fz.forward(dict)?, b)?)
+    }
+
+    /// [`BackDoor::forward`] on keys and values from [`BackDoor::dict_kv`].
+    pub fn forward_kv(&self, x: &Tensor, dict_kv: &KeysValues) -> Result<Tensor> {
         let hx = self.fx.forward(x)?;
-        let z = expand_dict(&self.fz.forward(dict)?, x.dim(0)?)?;
-        let ez = self.attn.forward(&hx, &z, None)?;
+        let ez = self.attn.forward_kv(&hx, dict_kv, None)?;
         let out = (x + self.psi.forward(&(hx + ez)?)?)?;
         self.norm.forward(&out)
     }
@@ -251,8 +262,23 @@ impl FrontDoor {
         })
     }
     pub fn forward(&self, x: &Tensor, dict: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
-        let z = expand_dict(&self.fz.forward(dict)?, x.dim(0)?)?;
-        let ex = self.cross.forward(x, &z, None)?;
+        self.forward_kv(x, &self.dict_kv(dict, x.dim(0)?)?, bias)
+    }
+
+    /// The dictionary's keys and values for a batch of `b` (constants of the network).
+    pub fn dict_kv(&self, dict: &Tensor, b: usize) -> Result<KeysValues> {
+        self.cross
+            .project_kv(&expand_dict(&self.fz.forward(dict)?, b)?)
+    }
+
+    /// [`FrontDoor::forward`] on keys and values from [`FrontDoor::dict_kv`].
+    pub fn forward_kv(
+        &self,
+        x: &Tensor,
+        dict_kv: &KeysValues,
+        bias: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        let ex = self.cross.forward_kv(x, dict_kv, None)?;
         let em = self.inner.forward(x, x, bias)?;
         self.norm.forward(&((x + ex)? + em)?)
     }

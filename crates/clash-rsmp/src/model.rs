@@ -72,6 +72,11 @@ pub struct RsmpConfig {
     pub causal: CausalConfig,
     pub local_branch: bool,
     pub global_branch: bool,
+    /// An instruction–path matching head on the two branches' [CLS] states (training's
+    /// auxiliary task, `RsmpTrainConfig::match_weight`; not used to act). Checkpoints without
+    /// the field have none.
+    #[serde(default)]
+    pub match_head: bool,
 }
 
 impl RsmpConfig {
@@ -94,6 +99,7 @@ impl RsmpConfig {
             causal: CausalConfig::all(true),
             local_branch: true,
             global_branch: true,
+            match_head: false,
         }
     }
 
@@ -118,6 +124,7 @@ impl RsmpConfig {
             causal: CausalConfig::all(true),
             local_branch: true,
             global_branch: true,
+            match_head: false,
         }
     }
 
@@ -165,6 +172,11 @@ impl RsmpConfig {
         }
         if self.cross_layers == 0 {
             return Err(Config("cross_layers must be at least 1".into()));
+        }
+        if self.match_head && !(self.local_branch && self.global_branch) {
+            return Err(Config(
+                "match_head reads both branches' [CLS] states: it needs local_branch and global_branch".into(),
+            ));
         }
         Ok(())
     }
@@ -299,6 +311,12 @@ pub struct InstructionMemory {
     /// Keys and values of each local, then global, cross-modal layer.
     local_kv: Vec<KeysValues>,
     global_kv: Vec<KeysValues>,
+    /// Keys and values of the confounder dictionaries that the step's visual back-door and
+    /// the local and global front-doors attend to: constants of the network, so with the
+    /// instruction they are computed once per episode (`None` where the module is off).
+    visual_backdoor_kv: Option<KeysValues>,
+    view_frontdoor_kv: Option<KeysValues>,
+    node_frontdoor_kv: Option<KeysValues>,
 }
 
 /// What a forward pass returns.
@@ -315,6 +333,8 @@ pub struct RsmpOutput {
     pub local_tokens: Tensor,
     /// `[B]` fusion weight w of the local branch.
     pub fusion_weight: Tensor,
+    /// `[B]` logit that the instruction describes this episode (`match_head` only).
+    pub match_logit: Option<Tensor>,
 }
 
 /// Training targets of one batch ([`crate::sample::targets`]).
@@ -370,6 +390,7 @@ pub struct Rsmp {
     fd_view: FrontDoor,
     fd_node: FrontDoor,
     fuse: Linear,
+    match_head: Option<Linear>,
 }
 
 const NEG: f64 = -1e9;
@@ -422,6 +443,11 @@ impl Rsmp {
             fd_view: FrontDoor::new(h, c.view_dim, nh, vb.pp("frontdoor_view"))?,
             fd_node: FrontDoor::new(h, c.view_dim, nh, vb.pp("frontdoor_node"))?,
             fuse: linear(2 * h, 1, vb.pp("fuse"))?,
+            match_head: if c.match_head {
+                Some(linear(2 * h, 1, vb.pp("match_head"))?)
+            } else {
+                None
+            },
         })
     }
 
@@ -429,14 +455,16 @@ impl Rsmp {
     /// decision step ([`Rsmp::step`]), as in training.
     pub fn forward(&self, b: &Batch, dicts: &Dictionaries, train: bool) -> Result<RsmpOutput> {
         let memory = self.instruction_memory(&b.text, &b.text_mask, dicts, train)?;
-        self.step(b, dicts, &memory, train)
+        self.step(b, &memory, train)
     }
 
     /// Everything that depends on the instruction alone: its states after the projection and
     /// the causal modules, the attention bias of its padding, and each cross-modal layer's
-    /// keys and values over it. Constant within an episode, so the agent computes it once
-    /// per episode (DUET encodes the instruction once too, but projects its keys and values
-    /// again in every cross-attention layer at every step).
+    /// keys and values over it; and, with them, the keys and values of the confounder
+    /// dictionaries the step attends to (constants of the network). Constant within an
+    /// episode, so the agent computes it once per episode (DUET encodes the instruction once
+    /// too, but projects its keys and values again in every cross-attention layer at every
+    /// step).
     pub fn instruction_memory(
         &self,
         text: &Tensor,
@@ -465,22 +493,30 @@ impl Rsmp {
             }
             layers.iter().map(|l| l.text_kv(&t)).collect()
         };
+        let b = t.dim(0)?;
+        let fd = c.causal.frontdoor;
         Ok(InstructionMemory {
             local_kv: kv(&self.local_layers, c.local_branch)?,
             global_kv: kv(&self.global_layers, c.global_branch)?,
+            visual_backdoor_kv: c
+                .causal
+                .visual_backdoor
+                .then(|| self.vis_bd.dict_kv(&dicts.visual_backdoor, b))
+                .transpose()?,
+            view_frontdoor_kv: (fd && c.local_branch)
+                .then(|| self.fd_view.dict_kv(&dicts.view_frontdoor, b))
+                .transpose()?,
+            node_frontdoor_kv: (fd && c.global_branch)
+                .then(|| self.fd_node.dict_kv(&dicts.node_frontdoor, b))
+                .transpose()?,
             states: t,
             bias: text_bias,
         })
     }
 
-    /// One decision step given its instruction's memory (`b.text` is not read).
-    pub fn step(
-        &self,
-        b: &Batch,
-        dicts: &Dictionaries,
-        memory: &InstructionMemory,
-        train: bool,
-    ) -> Result<RsmpOutput> {
+    /// One decision step given its instruction's memory (`b.text` is not read; the
+    /// dictionaries enter through the memory).
+    pub fn step(&self, b: &Batch, memory: &InstructionMemory, train: bool) -> Result<RsmpOutput> {
         let c = &self.config;
         let bsz = b.views.dim(0)?;
         let h = c.hidden;
@@ -520,8 +556,18 @@ impl Rsmp {
         for l in &self.pano_layers {
             v = l.forward(&v, None, train)?;
         }
+        let dict_kv = |kv: &Option<KeysValues>, what: &str| -> Result<KeysValues> {
+            kv.clone().ok_or_else(|| {
+                candle_core::Error::Msg(format!(
+                    "instruction memory lacks the {what} dictionary's keys/values: it was made by another network"
+                ))
+            })
+        };
         if c.causal.visual_backdoor {
-            v = self.vis_bd.forward(&v, &dicts.visual_backdoor)?;
+            v = self.vis_bd.forward_kv(
+                &v,
+                &dict_kv(&memory.visual_backdoor_kv, "visual back-door")?,
+            )?;
         }
         let dev = v.device().clone();
         let ones = |n: usize| Tensor::ones((bsz, n), DType::F32, &dev);
@@ -547,9 +593,11 @@ impl Rsmp {
             let mask = Tensor::cat(&[&ones(1 + nv)?, &b.cand_mask], 1)?;
             let bias = key_bias(&mask)?;
             if c.causal.frontdoor {
-                x = self
-                    .fd_view
-                    .forward(&x, &dicts.view_frontdoor, Some(&bias))?;
+                x = self.fd_view.forward_kv(
+                    &x,
+                    &dict_kv(&memory.view_frontdoor_kv, "view front-door")?,
+                    Some(&bias),
+                )?;
             }
             for (l, kv) in self.local_layers.iter().zip(&memory.local_kv) {
                 x = l.forward(&x, kv, text_bias, &bias, train)?;
@@ -583,7 +631,11 @@ impl Rsmp {
             let mask = Tensor::cat(&[&ones(1)?, &b.node_mask], 1)?;
             let kb = key_bias(&mask)?;
             if c.causal.frontdoor {
-                g = self.fd_node.forward(&g, &dicts.node_frontdoor, Some(&kb))?;
+                g = self.fd_node.forward_kv(
+                    &g,
+                    &dict_kv(&memory.node_frontdoor_kv, "node front-door")?,
+                    Some(&kb),
+                )?;
             }
             // DUET: a learned affine of the pairwise distance added to the attention logits.
             let gb = self
@@ -624,13 +676,18 @@ impl Rsmp {
             _ => Tensor::zeros((bsz, 1 + nc), DType::F32, &dev)?,
         };
         let zeros = Tensor::zeros((bsz, 1 + nn), DType::F32, &dev)?;
+        let mut match_logit = None;
         let (fused, w) = match (&global_logits, &local_slots) {
             (Some(g), Some(l)) => {
                 let (Some(gc), Some(lc)) = (&global_cls, &local_cls) else {
                     candle_core::bail!("internal: missing [CLS] states");
                 };
+                let cls = Tensor::cat(&[gc, lc], 1)?;
+                if let Some(m) = &self.match_head {
+                    match_logit = Some(m.forward(&cls)?.squeeze(1)?);
+                }
                 // w weighs the local branch (paper Eq. 7: B_f = w·F_l + (1 − w)·F_g).
-                let w = candle_nn::ops::sigmoid(&self.fuse.forward(&Tensor::cat(&[gc, lc], 1)?)?)?;
+                let w = candle_nn::ops::sigmoid(&self.fuse.forward(&cls)?)?;
                 let fused = (l.broadcast_mul(&w)? + g.broadcast_mul(&(1.0 - &w)?)?)?;
                 (fused, w.squeeze(1)?)
             }
@@ -645,6 +702,7 @@ impl Rsmp {
             local: local_slots.unwrap_or(zeros),
             local_tokens,
             fusion_weight: w,
+            match_logit,
         })
     }
 
@@ -674,6 +732,16 @@ impl Rsmp {
             local,
         })
     }
+}
+
+/// The instruction–path matching loss: binary cross entropy of the matching logits of
+/// samples with their own instruction (`pos`, target 1) and with another episode's (`neg`,
+/// target 0), each side's mean, summed: `softplus(−x)` and `softplus(x)`, computed as
+/// `relu(∓x) + log(1 + exp(−|x|))` so large logits do not overflow.
+pub fn matching_loss(pos: &Tensor, neg: &Tensor) -> Result<Tensor> {
+    let softplus =
+        |x: &Tensor| -> Result<Tensor> { x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()? };
+    softplus(&pos.neg()?)?.mean_all()? + softplus(neg)?.mean_all()?
 }
 
 /// Weighted mean of `−log softmax(logits)[label]` over the batch; rows of weight 0 are

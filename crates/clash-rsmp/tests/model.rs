@@ -579,7 +579,7 @@ fn the_cached_inference_path_gives_the_training_paths_logits() {
     for s in [&first, &later] {
         let b = collate(&[s], 12, VIEW_DIM, TEXT_DIM).expect("collate");
         let cached = inference
-            .step(&b, &d, &memory, false)
+            .step(&b, &memory, false)
             .expect("step")
             .fused
             .to_vec2::<f32>()
@@ -590,5 +590,102 @@ fn the_cached_inference_path_gives_the_training_paths_logits() {
     }
     // A memory of another batch size is refused, not broadcast.
     let two = collate(&[&first, &later], 12, VIEW_DIM, TEXT_DIM).expect("collate");
-    assert!(inference.step(&two, &d, &memory, false).is_err());
+    assert!(inference.step(&two, &memory, false).is_err());
+}
+
+#[test]
+fn matching_loss_is_the_binary_cross_entropy_of_both_sides() {
+    let dev = Device::Cpu;
+    let pos = Tensor::new(&[0f32, 2.0, 100.0], &dev).expect("pos");
+    let neg = Tensor::new(&[-1f32, 3.0, -100.0], &dev).expect("neg");
+    let got = clash_rsmp::model::matching_loss(&pos, &neg)
+        .expect("loss")
+        .to_scalar::<f32>()
+        .expect("scalar");
+    // −log σ(x) for the true pairs, −log(1 − σ(x)) for the others, each side's mean.
+    let sp = |x: f64| (1.0 + x.exp()).ln();
+    let want = (sp(-0.0) + sp(-2.0) + sp(-100.0)) / 3.0 + (sp(-1.0) + sp(3.0) + sp(-100.0)) / 3.0;
+    assert!((got as f64 - want).abs() < 1e-5, "{got} vs {want}");
+}
+
+/// Each sample's instruction is a noisy copy of its own views: the matching head, through
+/// the cross-modal layers, learns to tell it from another sample's; without the head there is
+/// no logit, and the head needs both branches.
+#[test]
+fn the_matching_head_learns_which_instruction_belongs_to_a_sample() {
+    use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+    let mut cfg = small_config();
+    let (_, plain) = model(&cfg);
+    let d = dicts(&cfg, 5);
+    let one = sample(1, 2, 3, 5);
+    let b = collate(&[&one], 12, VIEW_DIM, TEXT_DIM).expect("collate");
+    assert!(plain
+        .forward(&b, &d, false)
+        .expect("fwd")
+        .match_logit
+        .is_none());
+    cfg.match_head = true;
+    let mut no_local = cfg.clone();
+    no_local.local_branch = false;
+    assert!(no_local.validate().is_err());
+    let (vm, m) = model(&cfg);
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let samples: Vec<DecisionSample> = (0..32)
+        .map(|k| {
+            let mut s = sample(300 + k, 2, 3, 4);
+            let mut text = Vec::new();
+            for t in 0..4 {
+                text.extend(
+                    s.views[t * VIEW_DIM..t * VIEW_DIM + TEXT_DIM]
+                        .iter()
+                        .map(|v| v + 0.1 * rng.gen_range(-1.0f32..1.0)),
+                );
+            }
+            s.text = Arc::new(TextStates {
+                data: text,
+                len: 4,
+                dim: TEXT_DIM,
+            });
+            s
+        })
+        .collect();
+    let swapped: Vec<DecisionSample> = (0..32)
+        .map(|k| DecisionSample {
+            text: samples[(k + 1) % 32].text.clone(),
+            ..samples[k].clone()
+        })
+        .collect();
+    let batch = |v: &[DecisionSample]| {
+        let refs: Vec<&DecisionSample> = v.iter().collect();
+        collate(&refs, 12, VIEW_DIM, TEXT_DIM).expect("collate")
+    };
+    let (bp, bn) = (batch(&samples), batch(&swapped));
+    let loss_of = |train: bool| {
+        let p = m
+            .forward(&bp, &d, train)
+            .expect("pos")
+            .match_logit
+            .expect("head");
+        let n = m
+            .forward(&bn, &d, train)
+            .expect("neg")
+            .match_logit
+            .expect("head");
+        clash_rsmp::model::matching_loss(&p, &n).expect("loss")
+    };
+    let mut opt = AdamW::new(
+        vm.all_vars(),
+        ParamsAdamW {
+            lr: 1e-3,
+            ..Default::default()
+        },
+    )
+    .expect("opt");
+    let first = loss_of(false).to_scalar::<f32>().expect("s");
+    for _ in 0..150 {
+        opt.backward_step(&loss_of(true)).expect("step");
+    }
+    let last = loss_of(false).to_scalar::<f32>().expect("s");
+    // Chance is 2·ln 2 ≈ 1.39.
+    assert!(first > 1.2 && last < 0.5 * first, "loss {first} → {last}");
 }

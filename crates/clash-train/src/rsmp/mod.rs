@@ -106,6 +106,12 @@ pub struct RsmpTrainConfig {
     /// copied into the output folder and its weights start the optimisation (the DAgger
     /// rounds then run as for a fresh model). `None`: train from scratch.
     pub init: Option<PathBuf>,
+    /// Weight of the instruction–path matching loss (0: off, the shipped recipe). On, the
+    /// network gets a matching head on its [CLS] states, and each half-batch also runs its
+    /// first half with the instruction of another sample of the batch, to be told apart from
+    /// the true pairs ([`clash_rsmp::model::matching_loss`]): a task no scene prior solves,
+    /// so the cross-modal layers must read the instruction.
+    pub match_weight: f64,
 }
 
 /// Copy a planner folder's text encoder, view CNN, dictionaries and configuration into `out`
@@ -189,6 +195,7 @@ impl RsmpTrainConfig {
         seed: 0,
         render_rgb_px: 96,
         render_depth_px: 64,
+        match_weight: 0.0,
     };
 
     /// The command that reproduces a run, kept in the checkpoint's provenance.
@@ -220,6 +227,9 @@ impl RsmpTrainConfig {
         if let Some(i) = &self.init {
             s.push_str(&format!(" --init {}", i.display()));
         }
+        if self.match_weight > 0.0 {
+            s.push_str(&format!(" --match-weight {}", self.match_weight));
+        }
         s
     }
 
@@ -228,6 +238,12 @@ impl RsmpTrainConfig {
             return Err(TrainError::Setting(
                 "batch and checkpoint_every must be positive".into(),
             ));
+        }
+        if !(self.match_weight.is_finite() && self.match_weight >= 0.0) {
+            return Err(TrainError::Setting(format!(
+                "match_weight {} must be finite and not negative",
+                self.match_weight
+            )));
         }
         let unit = |v: f64| v.is_finite() && (0.0..=1.0).contains(&v);
         if !unit(self.sample_ratio) || !unit(self.teacher_weight) {
@@ -392,9 +408,16 @@ pub fn train_rsmp(
         rcfg.causal = clash_rsmp::CausalConfig::all(false);
     }
     rcfg.local_branch = cfg.local_branch;
+    rcfg.match_head = cfg.match_weight > 0.0;
     if let Some(c) = &init_cfg {
         // The weights must fit: the network is the starting planner's.
         rcfg = c.rsmp.clone();
+        if cfg.match_weight > 0.0 && !rcfg.match_head {
+            return Err(TrainError::Setting(format!(
+                "--match-weight needs a network with a matching head, and the --init planner {} has none",
+                cfg.init.as_deref().unwrap_or(Path::new("")).display()
+            )));
+        }
     }
     let dev = Device::Cpu;
     let varmap = VarMap::new();
@@ -642,7 +665,7 @@ pub fn train_round(
         .map(f64::ln)
         .sum::<f64>()
         / buffer.len().max(1) as f64;
-    let mut ema: Option<[f32; 3]> = None;
+    let mut ema: Option<[f32; 4]> = None;
     let (mut tc, mut tf, mut tb, mut n) = (0f64, 0f64, 0f64, 0usize);
     while state.step < round_end {
         opt.set_learning_rate(cfg.lr_at(state.step));
@@ -654,20 +677,42 @@ pub fn train_round(
         // threading of these small ops gains little over one thread (measured in the note).
         let halves: Vec<&[&DecisionSample]> = idx.chunks(idx.len().div_ceil(2)).collect();
         let half = |part: &[&DecisionSample]| -> Result<
-            (f64, f64, [f32; 3], candle_core::backprop::GradStore),
+            (f64, f64, [f32; 4], candle_core::backprop::GradStore),
             TrainError,
         > {
             let t = std::time::Instant::now();
             let batch = planner.batch(part)?;
             let targets = clash_rsmp::sample::targets(part)?;
+            let negatives = if cfg.match_weight > 0.0 {
+                mismatched(part)
+            } else {
+                Vec::new()
+            };
             let t1 = t.elapsed().as_secs_f64();
             let out = planner.rsmp.forward(&batch, &planner.dicts, true)?;
             let losses = planner.rsmp.losses(&out, &batch, &targets)?;
-            let grads = losses.total.backward()?;
+            let mut total = losses.total.clone();
+            let mut match_loss = 0f32;
+            if !negatives.is_empty() {
+                let refs: Vec<&DecisionSample> = negatives.iter().collect();
+                let neg = planner
+                    .rsmp
+                    .forward(&planner.batch(&refs)?, &planner.dicts, true)?;
+                let (Some(p), Some(n)) = (&out.match_logit, &neg.match_logit) else {
+                    return Err(TrainError::Setting(
+                        "match_weight is on but the network has no matching head".into(),
+                    ));
+                };
+                let m = clash_rsmp::model::matching_loss(p, n)?;
+                match_loss = m.to_scalar::<f32>()?;
+                total = (total + (m * cfg.match_weight)?)?;
+            }
+            let grads = total.backward()?;
             let l = [
                 losses.fused.to_scalar::<f32>()?,
                 losses.global.to_scalar::<f32>()?,
                 losses.local.to_scalar::<f32>()?,
+                match_loss,
             ];
             Ok((t1, t.elapsed().as_secs_f64() - t1, l, grads))
         };
@@ -688,7 +733,7 @@ pub fn train_round(
         for (c, f, li, g) in it {
             cmax = cmax.max(c);
             fsum += f;
-            for i in 0..3 {
+            for i in 0..4 {
                 l[i] += li[i];
             }
             for var in run.varmap.all_vars() {
@@ -722,13 +767,18 @@ pub fn train_round(
                 state.step
             )));
         }
-        let e = ema.map_or(l, |e| [0, 1, 2].map(|i| 0.98 * e[i] + 0.02 * l[i]));
+        let e = ema.map_or(l, |e| [0, 1, 2, 3].map(|i| 0.98 * e[i] + 0.02 * l[i]));
         ema = Some(e);
         state.step += 1;
         progress.advance(1);
+        let matching = if cfg.match_weight > 0.0 {
+            format!(" match {:.3}", e[3])
+        } else {
+            String::new()
+        };
         if state.step.is_multiple_of(10) {
             progress.status(&format!(
-                "loss fused {:.3} global {:.3} local {:.3} lr {:.1e}",
+                "loss fused {:.3} global {:.3} local {:.3}{matching} lr {:.1e}",
                 e[0],
                 e[1],
                 e[2],
@@ -737,7 +787,7 @@ pub fn train_round(
         }
         if state.step.is_multiple_of(250) {
             tracing::info!(
-                "step {}: loss fused {:.3} global {:.3} local {:.3} (uniform {uniform:.3})",
+                "step {}: loss fused {:.3} global {:.3} local {:.3}{matching} (uniform {uniform:.3})",
                 state.step,
                 e[0],
                 e[1],
@@ -745,7 +795,7 @@ pub fn train_round(
             );
         }
         if state.step.is_multiple_of(cfg.checkpoint_every) || state.step == total_steps {
-            state.last_loss = Some(e);
+            state.last_loss = Some([e[0], e[1], e[2]]);
             save(run.out, run.varmap, run.planner_cfg, state)?;
         }
         if cfg.eval_every > 0 && state.step.is_multiple_of(cfg.eval_every) {
@@ -754,13 +804,30 @@ pub fn train_round(
         }
     }
     progress.end();
-    state.last_loss = ema;
+    state.last_loss = ema.map(|e| [e[0], e[1], e[2]]);
     let per = |t: f64| 1e3 * t / n.max(1) as f64;
     Ok(StepTimes {
         collate_ms: per(tc),
         forward_ms: per(tf),
         backward_ms: per(tb),
     })
+}
+
+/// The negatives of the matching loss: the first half of `part`, each with the instruction
+/// of the next sample (cyclically) whose instruction differs; none when all share one.
+fn mismatched(part: &[&DecisionSample]) -> Vec<DecisionSample> {
+    let n = part.len();
+    (0..n.div_ceil(2))
+        .filter_map(|j| {
+            let other = (1..n)
+                .map(|k| part[(j + k) % n])
+                .find(|o| !Arc::ptr_eq(&o.text, &part[j].text) && o.text != part[j].text)?;
+            Some(DecisionSample {
+                text: other.text.clone(),
+                ..part[j].clone()
+            })
+        })
+        .collect()
 }
 
 fn save(

@@ -120,15 +120,10 @@ fn random_model(cfg: &RsmpConfig) -> Result<(Rsmp, HashMap<String, Tensor>, usiz
 }
 
 /// The step as the agent runs it: collate, the network given the memory, the softmax.
-fn step_probs(
-    model: &Rsmp,
-    dicts: &Dictionaries,
-    memory: &InstructionMemory,
-    s: &DecisionSample,
-) -> Result<Vec<f32>> {
+fn step_probs(model: &Rsmp, memory: &InstructionMemory, s: &DecisionSample) -> Result<Vec<f32>> {
     let cfg = &model.config;
     let b = collate(&[s], cfg.views, cfg.view_dim, cfg.text_dim)?;
-    let out = model.step(&b, dicts, memory, false)?;
+    let out = model.step(&b, memory, false)?;
     Ok(candle_nn::ops::softmax_last_dim(&out.fused)?
         .flatten_all()?
         .to_vec1()?)
@@ -307,7 +302,7 @@ pub fn run(iters: usize, json: bool, no_python: bool) -> Result<()> {
         let s = synthetic(&cfg, 1);
         let b = collate(&[&s], cfg.views, cfg.view_dim, cfg.text_dim)?;
         let memory = model.instruction_memory(&b.text, &b.text_mask, &dicts, false)?;
-        let step = time_ms(iters, || step_probs(&model, &dicts, &memory, &s).map(drop))?;
+        let step = time_ms(iters, || step_probs(&model, &memory, &s).map(drop))?;
         let mut step_row = Row::new(
             &format!("{name}_step"),
             format!(
@@ -341,7 +336,7 @@ pub fn run(iters: usize, json: bool, no_python: bool) -> Result<()> {
             ),
         ];
         if name == "base" && !no_python {
-            let ours = model.step(&b, &dicts, &memory, false)?.fused;
+            let ours = model.step(&b, &memory, false)?.fused;
             if let Some(t) = torch_baseline(&weights, &dicts, &b, &ours, &cfg, iters)? {
                 for r in &t.rows {
                     let mut row = Row::new(

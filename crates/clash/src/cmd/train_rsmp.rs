@@ -97,6 +97,11 @@ pub struct RsmpArgs {
     /// weights start the DAgger rounds.
     #[arg(long)]
     init: Option<PathBuf>,
+    /// Weight of the auxiliary instruction–path matching loss (0: off, the shipped recipe):
+    /// a head on the [CLS] states tells each sample's own instruction from another's, which
+    /// scene priors alone cannot do.
+    #[arg(long, default_value_t = D.match_weight, value_parser = crate::cmd::numeric::non_negative)]
+    match_weight: f64,
 }
 
 impl RsmpArgs {
@@ -128,6 +133,7 @@ impl RsmpArgs {
             render_rgb_px: self.render_rgb_px,
             render_depth_px: self.render_depth_px,
             init: self.init.clone(),
+            match_weight: self.match_weight,
         }
     }
 }
