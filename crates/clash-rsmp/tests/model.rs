@@ -114,6 +114,25 @@ fn logits(m: &Rsmp, d: &Dictionaries, samples: &[&DecisionSample]) -> Vec<Vec<f3
         .expect("vec")
 }
 
+/// `steps` AdamW steps (lr 1e-3) on `loss(true)` (dropout on); the loss without dropout
+/// before and after.
+fn fit(vm: &VarMap, steps: usize, loss: impl Fn(bool) -> Tensor) -> (f32, f32) {
+    use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+    let mut opt = AdamW::new(
+        vm.all_vars(),
+        ParamsAdamW {
+            lr: 1e-3,
+            ..Default::default()
+        },
+    )
+    .expect("opt");
+    let first = loss(false).to_scalar::<f32>().expect("loss");
+    for _ in 0..steps {
+        opt.backward_step(&loss(true)).expect("step");
+    }
+    (first, loss(false).to_scalar::<f32>().expect("loss"))
+}
+
 fn max_abs_diff(a: &[Vec<f32>], b: &[Vec<f32>]) -> f32 {
     a.iter()
         .flatten()
@@ -459,7 +478,6 @@ fn bad_sample_shapes_are_errors() {
 
 #[test]
 fn training_learns_a_rule_that_the_node_features_reveal() {
-    use candle_nn::{AdamW, Optimizer, ParamsAdamW};
     // Label: the ghost whose position feature [0] (sin of its heading) is largest.
     let cfg = small_config();
     let (vm, m) = model(&cfg);
@@ -472,14 +490,6 @@ fn training_learns_a_rule_that_the_node_features_reveal() {
             .expect("ghost");
         s.label = Some(best as u32 + 1);
     }
-    let mut opt = AdamW::new(
-        vm.all_vars(),
-        ParamsAdamW {
-            lr: 1e-3,
-            ..Default::default()
-        },
-    )
-    .expect("opt");
     let refs: Vec<&DecisionSample> = samples.iter().collect();
     let b = collate(&refs, 12, VIEW_DIM, TEXT_DIM).expect("collate");
     let labels: Vec<u32> = samples.iter().map(|s| s.label.expect("l")).collect();
@@ -488,11 +498,7 @@ fn training_learns_a_rule_that_the_node_features_reveal() {
         let out = m.forward(&b, &d, train).expect("forward");
         clash_rsmp::model::cross_entropy(&out.fused, &labels).expect("ce")
     };
-    let first = loss_of(false).to_scalar::<f32>().expect("s");
-    for _ in 0..150 {
-        opt.backward_step(&loss_of(true)).expect("step");
-    }
-    let last = loss_of(false).to_scalar::<f32>().expect("s");
+    let (first, last) = fit(&vm, 150, loss_of);
     assert!(first > 1.2 && last < 0.3 * first, "loss {first} → {last}");
 }
 
@@ -613,7 +619,6 @@ fn matching_loss_is_the_binary_cross_entropy_of_both_sides() {
 /// no logit, and the head needs both branches.
 #[test]
 fn the_matching_head_learns_which_instruction_belongs_to_a_sample() {
-    use candle_nn::{AdamW, Optimizer, ParamsAdamW};
     let mut cfg = small_config();
     let (_, plain) = model(&cfg);
     let d = dicts(&cfg, 5);
@@ -673,19 +678,7 @@ fn the_matching_head_learns_which_instruction_belongs_to_a_sample() {
             .expect("head");
         clash_rsmp::model::matching_loss(&p, &n).expect("loss")
     };
-    let mut opt = AdamW::new(
-        vm.all_vars(),
-        ParamsAdamW {
-            lr: 1e-3,
-            ..Default::default()
-        },
-    )
-    .expect("opt");
-    let first = loss_of(false).to_scalar::<f32>().expect("s");
-    for _ in 0..150 {
-        opt.backward_step(&loss_of(true)).expect("step");
-    }
-    let last = loss_of(false).to_scalar::<f32>().expect("s");
+    let (first, last) = fit(&vm, 150, loss_of);
     // Chance is 2·ln 2 ≈ 1.39.
     assert!(first > 1.2 && last < 0.5 * first, "loss {first} → {last}");
 }
