@@ -69,6 +69,7 @@ pub fn collect_records(
             teacher_forced: states == States::Teacher,
         },
         teacher_stop_m,
+        clash_agent::hierarchical::HierarchicalConfig::default().max_decisions,
         "calibration",
         progress,
     )?

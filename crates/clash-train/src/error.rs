@@ -20,6 +20,8 @@ pub enum TrainError {
     Data(#[from] clash_data::DataError),
     #[error(transparent)]
     Ucm(#[from] clash_ucm::UcmError),
+    #[error(transparent)]
+    Eval(#[from] clash_eval::EvalError),
     #[error("episode {episode_id}: {source}")]
     Episode {
         episode_id: u64,

@@ -13,8 +13,10 @@ use rayon::prelude::*;
 use std::sync::{Arc, Mutex};
 
 #[allow(clippy::too_many_arguments)]
-/// Roll out RSMP in `mode` on `episodes` in parallel; returns what the policy collected:
-/// labelled decision steps in DAgger mode, calibration records in calibration mode.
+/// Roll out RSMP in `mode` on `episodes` in parallel, each for at most `max_decisions`
+/// decision steps (the eval's 15; at the last the agent stops whatever the policy says);
+/// returns what the policy collected: labelled decision steps in DAgger mode, calibration
+/// records in calibration mode.
 pub fn rollouts(
     planner: &Arc<Planner>,
     lib: &Arc<SceneLibrary>,
@@ -22,6 +24,7 @@ pub fn rollouts(
     episodes: &[Episode],
     mode: RsmpMode,
     teacher_stop_m: f64,
+    max_decisions: usize,
     what: &str,
     progress: &dyn Progress,
 ) -> Result<Collected, TrainError> {
@@ -32,6 +35,7 @@ pub fn rollouts(
         .try_for_each(|ep| -> Result<(), TrainError> {
             let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
             let mut agent = make_rsmp_agent(planner, mode, teacher_stop_m, Some(sink.clone()))?;
+            agent.config.max_decisions = max_decisions;
             env.reset(ep)?;
             agent
                 .run_episode(&mut env, ep, ep.episode_id)

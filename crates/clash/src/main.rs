@@ -49,6 +49,9 @@ enum Command {
     /// Calibration records of RSMP: candidate probabilities and the teacher's action per
     /// decision step, on a calibration split.
     Calibrate(cmd::calibrate::Args),
+    /// Does the planner read the instruction? Its agreement with the teacher on the teacher's
+    /// states, with each episode's own and with another route's instruction.
+    Probe(cmd::probe::Args),
     /// Export recorded data for other tools.
     Export {
         #[command(subcommand)]
@@ -106,6 +109,7 @@ fn main() {
         Command::Report(a) => cmd::report::run(a),
         Command::Bench { command } => cmd::bench::run(command),
         Command::Calibrate(a) => cmd::calibrate::run(a),
+        Command::Probe(a) => cmd::probe::run(a),
         Command::Study { command } => cmd::study::run(command),
         Command::Export { command } => cmd::export::run(command),
         Command::Train { command } => cmd::train::run(command),

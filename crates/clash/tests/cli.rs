@@ -1420,6 +1420,138 @@ fn train_rsmp_cnn_only_reports_the_view_cnn_and_stops() {
     );
 }
 
+/// The instruction probe and short rollouts: the probe's scores are reported and kept in
+/// the learning curve, `--max-decisions 1` labels each episode's first decision only, and
+/// both are in the provenance's command.
+#[test]
+fn train_rsmp_probes_the_instruction_and_cuts_rollouts_short() {
+    let f = fixture();
+    let init = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/rsmp-tiny");
+    let out = f.root.join("probe");
+    let train = |extra: &[&str]| {
+        bin()
+            .args([
+                "train",
+                "rsmp",
+                "--rounds",
+                "1",
+                "--episodes-per-round",
+                "3",
+            ])
+            .args([
+                "--steps-per-round",
+                "2",
+                "--warmup-steps",
+                "1",
+                "--eval-episodes",
+                "0",
+            ])
+            .args(["--calibration-scenes", "0"])
+            .args(extra)
+            .arg("--init")
+            .arg(&init)
+            .arg("--data")
+            .arg(&f.data)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .expect("run")
+    };
+    let bad = train(&["--max-decisions", "0"]);
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("max_decisions 0"), "{err}");
+
+    let report = ok(train(&["--max-decisions", "1", "--probe-episodes", "6"]));
+    // One labelled decision per episode at most (none where no ghost has a finite distance).
+    let steps: usize = report
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("round 0: ")?
+                .split(" decision steps from 3 episodes")
+                .next()?
+                .parse()
+                .ok()
+        })
+        .unwrap_or_else(|| panic!("no round-0 collection line in {report}"));
+    assert!((1..=3).contains(&steps), "{report}");
+    assert!(report.contains("instruction probe top-1"), "{report}");
+    let state = read_json(&out.join("state.json"));
+    let probe = &state["history"][0]["probe"];
+    let states = probe["states"].as_u64().expect("probe states");
+    assert!(states >= 3, "{probe}");
+    for k in ["top1_given", "top1_shuffled"] {
+        let v = probe[k].as_f64().expect(k);
+        assert!((0.0..=1.0).contains(&v), "{k} {v}");
+        // A share of the probe's states.
+        assert!(
+            (v * states as f64 - (v * states as f64).round()).abs() < 1e-6,
+            "{k} {v}"
+        );
+    }
+    for k in ["nll_given", "nll_shuffled"] {
+        assert!(
+            probe[k].as_f64().is_some_and(|v| v.is_finite() && v > 0.0),
+            "{probe}"
+        );
+    }
+    let cfg = read_json(&out.join("config.json"));
+    let cmd = cfg["provenance"]["command"].as_str().expect("command");
+    assert!(
+        cmd.contains("--max-decisions 1") && cmd.contains("--probe-episodes 6"),
+        "{cmd}"
+    );
+}
+
+/// `clash probe`: the table row and the JSON agree, the shares are shares of the states, and
+/// a probe of one route (no other instruction to give) is refused by name.
+#[test]
+fn probe_scores_a_checkpoint_with_own_and_shuffled_instructions() {
+    let f = fixture();
+    let json = f.root.join("probe.json");
+    let probe = |n: &str| {
+        bin()
+            .args(["probe", "--episodes", n, "--json"])
+            .arg(&json)
+            .arg("--data")
+            .arg(&f.data)
+            .output()
+            .expect("run")
+    };
+    let table = ok(probe("6"));
+    let v = read_json(&json);
+    let states = v["states"].as_u64().expect("states") as f64;
+    assert!(states >= 6.0, "{v}");
+    let (own, shuffled) = (
+        v["top1_given"].as_f64().expect("own"),
+        v["top1_shuffled"].as_f64().expect("shuffled"),
+    );
+    for share in [own, shuffled] {
+        assert!(
+            (share * states - (share * states).round()).abs() < 1e-6,
+            "{v}"
+        );
+    }
+    assert_eq!(v["episodes"], 6);
+    assert!(v["top1_gap_se"].as_f64().is_some_and(|se| se >= 0.0), "{v}");
+    let row = format!(
+        "| {} | val_unseen | 6 | {} | {:.1} | {:.1} |",
+        "",
+        states,
+        100.0 * own,
+        100.0 * shuffled
+    );
+    let tail = row.split_once(" | val_unseen").expect("row").1;
+    assert!(table.contains(tail), "{table}\nlacks{tail}");
+    let bad = probe("3");
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        err.contains("instruction probe cannot give each of its 3 episodes"),
+        "{err}"
+    );
+}
+
 /// Per-episode results of a run without the wall times (which vary between runs).
 fn scores(out: &Path) -> Vec<Value> {
     let text = std::fs::read_to_string(out.join("episodes.jsonl")).expect("episodes.jsonl");

@@ -25,6 +25,7 @@
 pub mod cnn;
 pub mod dicts;
 pub mod labels;
+pub mod probe;
 
 use crate::rollouts::{rollouts, val_success};
 use crate::{Progress, TrainError};
@@ -112,6 +113,15 @@ pub struct RsmpTrainConfig {
     /// the true pairs ([`clash_rsmp::model::matching_loss`]): a task no scene prior solves,
     /// so the cross-modal layers must read the instruction.
     pub match_weight: f64,
+    /// Decision steps of each training rollout (the eval's 15); at the last the agent stops
+    /// whatever the policy says, and that state is labelled too. Lower: the first decisions
+    /// of many more episodes (instructions) for the same rollout time (1: only each
+    /// episode's first decision).
+    pub max_decisions: usize,
+    /// val_unseen episodes of the instruction probe ([`probe`]): after every round, the
+    /// planner's agreement with the teacher on their teacher states, with the episodes' own
+    /// instructions and with shuffled ones (0: off).
+    pub probe_episodes: usize,
 }
 
 /// Copy a planner folder's text encoder, view CNN, dictionaries and configuration into `out`
@@ -196,6 +206,8 @@ impl RsmpTrainConfig {
         render_rgb_px: 96,
         render_depth_px: 64,
         match_weight: 0.0,
+        max_decisions: 15,
+        probe_episodes: 0,
     };
 
     /// The command that reproduces a run, kept in the checkpoint's provenance.
@@ -230,6 +242,12 @@ impl RsmpTrainConfig {
         if self.match_weight > 0.0 {
             s.push_str(&format!(" --match-weight {}", self.match_weight));
         }
+        if self.max_decisions != Self::DEFAULT.max_decisions {
+            s.push_str(&format!(" --max-decisions {}", self.max_decisions));
+        }
+        if self.probe_episodes > 0 {
+            s.push_str(&format!(" --probe-episodes {}", self.probe_episodes));
+        }
         s
     }
 
@@ -237,6 +255,11 @@ impl RsmpTrainConfig {
         if self.batch == 0 || self.checkpoint_every == 0 {
             return Err(TrainError::Setting(
                 "batch and checkpoint_every must be positive".into(),
+            ));
+        }
+        if self.max_decisions == 0 {
+            return Err(TrainError::Setting(
+                "max_decisions 0 leaves no decision to learn from; give at least 1".into(),
             ));
         }
         if !(self.match_weight.is_finite() && self.match_weight >= 0.0) {
@@ -463,6 +486,26 @@ pub fn train_rsmp(
     }
 
     let sensors = training_sensors(cfg);
+    let probe = if cfg.probe_episodes > 0 {
+        let tp = std::time::Instant::now();
+        let p = probe::InstructionProbe::collect(
+            &planner,
+            &lib,
+            &val,
+            cfg.probe_episodes,
+            cfg.teacher_stop_distance,
+            progress,
+        )?;
+        progress.report(&format!(
+            "instruction probe: {} teacher states of {} val_unseen episodes, with their own and with shuffled instructions ({:.0} s)",
+            p.score_states(),
+            p.episodes,
+            tp.elapsed().as_secs_f64()
+        ));
+        Some(p)
+    } else {
+        None
+    };
     let mut buffer: Vec<DecisionSample> = Vec::new();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut order: Vec<usize> = (0..train.len()).collect();
@@ -497,6 +540,7 @@ pub fn train_rsmp(
                 &eps,
                 RsmpMode::Dagger { teacher_prob },
                 cfg.teacher_stop_distance,
+                cfg.max_decisions,
                 &format!("round {round} p={teacher_prob:.2}"),
                 progress,
             )?
@@ -543,6 +587,7 @@ pub fn train_rsmp(
             planner_cfg: &planner_cfg,
             lib: &lib,
             val: &val,
+            probe: probe.as_ref(),
             out,
             t0,
         };
@@ -586,6 +631,8 @@ pub struct RoundRun<'a> {
     pub planner_cfg: &'a PlannerConfig,
     pub lib: &'a Arc<SceneLibrary>,
     pub val: &'a [Episode],
+    /// The instruction probe scored at every validation, if on.
+    pub probe: Option<&'a probe::InstructionProbe>,
     pub out: &'a Path,
     pub t0: std::time::Instant,
 }
@@ -606,33 +653,48 @@ fn validate(
     state: &mut TrainState,
     progress: &dyn Progress,
 ) -> Result<(), TrainError> {
-    if cfg.eval_episodes == 0 {
+    if cfg.eval_episodes == 0 && run.probe.is_none() {
         return Ok(());
     }
-    let tv = std::time::Instant::now();
-    let v = val_success(
-        run.planner,
-        run.lib,
-        SensorConfig::default(),
-        run.val,
-        cfg.eval_episodes,
-        cfg.success_distance,
-    )?;
-    let secs = run.t0.elapsed().as_secs_f64();
-    progress.report(&format!(
-        "round {round}, step {}: val_unseen SR {:.3}, node OSR {:.3}, NE {:.2} m ({} episodes, {:.0} s); {secs:.0} s in all",
-        state.step,
-        v.sr,
-        v.osr_nodes,
-        v.ne,
-        v.episodes,
-        tv.elapsed().as_secs_f64()
-    ));
-    state.history.push(serde_json::json!({
-        "round": round, "step": state.step, "val_unseen_sr": v.sr,
-        "val_unseen_osr_nodes": v.osr_nodes, "val_unseen_ne": v.ne,
-        "episodes": v.episodes, "seconds": secs,
-    }));
+    let mut entry = serde_json::json!({ "round": round, "step": state.step });
+    if let Some(p) = run.probe {
+        let s = p.score(run.planner)?;
+        progress.report(&format!(
+            "round {round}, step {}: instruction probe top-1 {:.3} own / {:.3} shuffled (gap ± {:.3}), NLL {:.3} / {:.3} ({} states)",
+            state.step, s.top1_given, s.top1_shuffled, s.top1_gap_se, s.nll_given, s.nll_shuffled, s.states
+        ));
+        entry["probe"] = serde_json::to_value(s).map_err(|source| TrainError::Json {
+            path: run.out.join("state.json"),
+            source,
+        })?;
+    }
+    if cfg.eval_episodes > 0 {
+        let tv = std::time::Instant::now();
+        let v = val_success(
+            run.planner,
+            run.lib,
+            SensorConfig::default(),
+            run.val,
+            cfg.eval_episodes,
+            cfg.success_distance,
+        )?;
+        progress.report(&format!(
+            "round {round}, step {}: val_unseen SR {:.3}, node OSR {:.3}, NE {:.2} m ({} episodes, {:.0} s); {:.0} s in all",
+            state.step,
+            v.sr,
+            v.osr_nodes,
+            v.ne,
+            v.episodes,
+            tv.elapsed().as_secs_f64(),
+            run.t0.elapsed().as_secs_f64()
+        ));
+        entry["val_unseen_sr"] = v.sr.into();
+        entry["val_unseen_osr_nodes"] = v.osr_nodes.into();
+        entry["val_unseen_ne"] = v.ne.into();
+        entry["episodes"] = v.episodes.into();
+    }
+    entry["seconds"] = run.t0.elapsed().as_secs_f64().into();
+    state.history.push(entry);
     Ok(())
 }
 

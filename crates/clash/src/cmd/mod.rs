@@ -10,6 +10,7 @@ pub mod eval_pointnav;
 pub mod export;
 pub mod gen;
 pub mod numeric;
+pub mod probe;
 pub mod render;
 pub mod render_pvp;
 pub mod render_topomap;

@@ -102,6 +102,16 @@ pub struct RsmpArgs {
     /// scene priors alone cannot do.
     #[arg(long, default_value_t = D.match_weight, value_parser = crate::cmd::numeric::non_negative)]
     match_weight: f64,
+    /// Decision steps of each training rollout (the eval's 15; the last one's state is
+    /// labelled, then the agent stops); 1 keeps only each episode's first decision, so a
+    /// round can roll out many more episodes (instructions) in the same time.
+    #[arg(long, default_value_t = D.max_decisions)]
+    max_decisions: usize,
+    /// val_unseen episodes of the instruction probe, scored after every round: the
+    /// planner's agreement with the teacher on their teacher states with the episodes' own
+    /// and with shuffled instructions (0: off). Equal scores: it does not read the words.
+    #[arg(long, default_value_t = D.probe_episodes)]
+    probe_episodes: usize,
 }
 
 impl RsmpArgs {
@@ -134,6 +144,8 @@ impl RsmpArgs {
             render_depth_px: self.render_depth_px,
             init: self.init.clone(),
             match_weight: self.match_weight,
+            max_decisions: self.max_decisions,
+            probe_episodes: self.probe_episodes,
         }
     }
 }
