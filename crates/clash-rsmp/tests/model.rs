@@ -7,6 +7,7 @@ use clash_rsmp::sample::{collate, CandSlot, NodeSlot};
 use clash_rsmp::{CausalConfig, DecisionSample, Dictionaries, Rsmp, RsmpConfig, TextStates};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use std::f64::consts::FRAC_PI_2;
 use std::sync::Arc;
 
 const VIEW_DIM: usize = 20;
@@ -681,4 +682,80 @@ fn the_matching_head_learns_which_instruction_belongs_to_a_sample() {
     let (first, last) = fit(&vm, 150, loss_of);
     // Chance is 2·ln 2 ≈ 1.39.
     assert!(first > 1.2 && last < 0.5 * first, "loss {first} → {last}");
+}
+
+/// Two ghost candidates, one on the left (+90°, CCW positive) and one on the right, in a
+/// random order; the instruction is filler tokens with one direction word ("left" or
+/// "right", a fixed vector) at a random place. Views and node features are noise, so only
+/// reading the word against the candidates' headings gives the teacher's ghost. On held-out
+/// samples (new fillers, places, views) the trained network must pick it.
+fn turn_samples(seed: u64, n: usize, words: &[Vec<f32>; 2]) -> Vec<DecisionSample> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|k| {
+            let mut s = sample(seed * 1000 + k as u64, 1, 2, 6);
+            let word = rng.gen_range(0..2usize); // 0: left, 1: right
+            let at = rng.gen_range(0..6usize);
+            let mut text = randv(&mut rng, 6 * TEXT_DIM);
+            text[at * TEXT_DIM..(at + 1) * TEXT_DIM].copy_from_slice(&words[word]);
+            s.text = Arc::new(TextStates {
+                data: text,
+                len: 6,
+                dim: TEXT_DIM,
+            });
+            // Candidate 0 goes to ghost slot 2, candidate 1 to slot 3; which one is left is
+            // drawn.
+            let left_first = rng.gen_bool(0.5);
+            for (c, cand) in s.cands.iter_mut().take(2).enumerate() {
+                let is_left = (c == 0) == left_first;
+                let h = if is_left { FRAC_PI_2 } else { -FRAC_PI_2 };
+                cand.interp = clash_rsmp::sample::heading_weights(h, 12);
+                cand.pos[0] = h.sin() as f32;
+                cand.pos[1] = h.cos() as f32;
+                if is_left == (word == 0) {
+                    s.label = Some(2 + c as u32);
+                }
+            }
+            s
+        })
+        .collect()
+}
+
+#[test]
+fn training_learns_to_turn_where_the_words_say() {
+    let cfg = small_config();
+    let (vm, m) = model(&cfg);
+    let d = dicts(&cfg, 5);
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    let words = [randv(&mut rng, TEXT_DIM), randv(&mut rng, TEXT_DIM)];
+    let train = turn_samples(1, 96, &words);
+    let test = turn_samples(2, 64, &words);
+    let batch = |v: &[DecisionSample]| {
+        let refs: Vec<&DecisionSample> = v.iter().collect();
+        collate(&refs, 12, VIEW_DIM, TEXT_DIM).expect("collate")
+    };
+    let labels = |v: &[DecisionSample]| {
+        let l: Vec<u32> = v.iter().map(|s| s.label.expect("label")).collect();
+        Tensor::from_vec(l, v.len(), &Device::Cpu).expect("labels")
+    };
+    let (bt, lt) = (batch(&train), labels(&train));
+    let loss_of = |train: bool| {
+        let out = m.forward(&bt, &d, train).expect("forward");
+        clash_rsmp::model::cross_entropy(&out.fused, &lt).expect("ce")
+    };
+    let (first, last) = fit(&vm, 200, loss_of);
+    let out = logits(&m, &d, &test.iter().collect::<Vec<_>>());
+    let right = out
+        .iter()
+        .zip(&test)
+        .filter(|(row, s)| {
+            let best = (0..row.len()).max_by(|&a, &b| row[a].total_cmp(&row[b]));
+            best == s.label.map(|l| l as usize)
+        })
+        .count();
+    assert!(
+        right as f64 >= 0.9 * test.len() as f64,
+        "held out: {right} of {} (train loss {first} → {last})",
+        test.len()
+    );
 }

@@ -660,8 +660,9 @@ fn validate(
     if let Some(p) = run.probe {
         let s = p.score(run.planner)?;
         progress.report(&format!(
-            "round {round}, step {}: instruction probe top-1 {:.3} own / {:.3} shuffled (gap ± {:.3}), NLL {:.3} / {:.3} ({} states)",
-            state.step, s.top1_given, s.top1_shuffled, s.top1_gap_se, s.nll_given, s.nll_shuffled, s.states
+            "round {round}, step {}: instruction probe top-1 {:.3} own / {:.3} shuffled (gap ± {:.3}), NLL {:.3} / {:.3} ({} states); first decisions {:.3} / {:.3} ({} states)",
+            state.step, s.top1_given, s.top1_shuffled, s.top1_gap_se, s.nll_given, s.nll_shuffled, s.states,
+            s.first_top1_given, s.first_top1_shuffled, s.first_states
         ));
         entry["probe"] = serde_json::to_value(s).map_err(|source| TrainError::Json {
             path: run.out.join("state.json"),

@@ -40,6 +40,13 @@ pub struct ProbeScore {
     pub top1_shuffled: f64,
     /// Standard error of `top1_given − top1_shuffled`, paired by state (McNemar).
     pub top1_gap_se: f64,
+    /// Of them, the episodes' first decisions (one visited node), where the opening words
+    /// ("turn left", "go right") pick the way.
+    pub first_states: usize,
+    /// Top-1 on the first decisions, own instruction.
+    pub first_top1_given: f64,
+    /// Top-1 on the first decisions, shuffled instruction.
+    pub first_top1_shuffled: f64,
     /// Mean negative log-probability of the teacher's choice, own instruction (nats).
     pub nll_given: f64,
     /// The same, another route's instruction.
@@ -132,7 +139,19 @@ impl InstructionProbe {
                     c + f64::from(u8::from(s.0 && !g.0)),
                 )
             });
+        let first: Vec<bool> = self
+            .given
+            .iter()
+            .map(|s| s.nodes.iter().filter(|n| !n.ghost).count() == 1)
+            .collect();
+        let first_n = first.iter().filter(|f| **f).count();
+        let first_top1 = |v: &[(bool, f64)]| {
+            v.iter().zip(&first).filter(|(x, f)| **f && x.0).count() as f64 / first_n.max(1) as f64
+        };
         Ok(ProbeScore {
+            first_states: first_n,
+            first_top1_given: first_top1(&given),
+            first_top1_shuffled: first_top1(&shuffled),
             states: given.len(),
             top1_given: mean(&given, hit),
             top1_shuffled: mean(&shuffled, hit),
@@ -329,6 +348,15 @@ mod tests {
         .score(&planner)
         .expect("score");
         assert_eq!((worse.top1_given, worse.top1_shuffled), (0.5, 0.0));
+        // Every test state has one visited node: all are first decisions.
+        assert_eq!(
+            (
+                worse.first_states,
+                worse.first_top1_given,
+                worse.first_top1_shuffled
+            ),
+            (10, 0.5, 0.0)
+        );
         assert!((worse.top1_gap_se - (5.0f64 - 25.0 / 10.0).sqrt() / 10.0).abs() < 1e-12);
         assert!(worse.nll_shuffled > worse.nll_given);
         // A state without a teacher label is refused, not counted as a miss.

@@ -75,6 +75,12 @@ pub fn run(a: Args) -> Result<()> {
         s.nll_shuffled
     );
     println!(
+        "\nfirst decisions only (one visited node, {} states): top-1 {:.1} own, {:.1} shuffled",
+        s.first_states,
+        100.0 * s.first_top1_given,
+        100.0 * s.first_top1_shuffled
+    );
+    println!(
         "\ntop-1: share of the teacher's states where the planner's first choice is the teacher's; shuffled: another route's instruction of the same house; gap ± its standard error, paired by state ({:.0} s)",
         t0.elapsed().as_secs_f64()
     );
