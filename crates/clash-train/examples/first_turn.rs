@@ -50,7 +50,7 @@ fn main() -> anyhow::Result<()> {
             SensorConfig::default(),
             std::slice::from_ref(ep),
             RsmpMode::Dagger { teacher_prob: 1.0 },
-            1.5,
+            clash_agent::rsmp::TEACHER_STOP_M,
             1,
             "first",
             &clash_train::Silent,

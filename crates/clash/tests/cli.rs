@@ -1535,14 +1535,11 @@ fn probe_scores_a_checkpoint_with_own_and_shuffled_instructions() {
     assert_eq!(v["episodes"], 6);
     assert!(v["top1_gap_se"].as_f64().is_some_and(|se| se >= 0.0), "{v}");
     let row = format!(
-        "| {} | val_unseen | 6 | {} | {:.1} | {:.1} |",
-        "",
-        states,
+        " | val_unseen | 6 | {states} | {:.1} | {:.1} |",
         100.0 * own,
         100.0 * shuffled
     );
-    let tail = row.split_once(" | val_unseen").expect("row").1;
-    assert!(table.contains(tail), "{table}\nlacks{tail}");
+    assert!(table.contains(&row), "{table}\nlacks {row}");
     let bad = probe("3");
     assert!(!bad.status.success());
     let err = String::from_utf8_lossy(&bad.stderr);

@@ -308,8 +308,9 @@ impl RsmpTrainConfig {
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct TrainState {
     pub step: usize,
-    /// One entry per validation (the learning curve): round, step, val_unseen SR, node OSR,
-    /// NE, episodes, seconds.
+    /// One entry per validation (the learning curve): round, step, seconds; with
+    /// `eval_episodes`, val_unseen SR, node OSR, NE and episodes; with `probe_episodes`, the
+    /// instruction probe's [`probe::ProbeScore`] under `probe`.
     pub history: Vec<serde_json::Value>,
     /// Smoothed fused, global and local losses at the last checkpoint.
     #[serde(default)]

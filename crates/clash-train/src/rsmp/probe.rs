@@ -97,8 +97,8 @@ impl InstructionProbe {
         let mut shuffled = collect(&shuffled_eps, "probe: shuffled instructions")?;
         // The workers push in any order; the same state renders the same views, so sorting
         // by them pairs each state with itself for the paired standard error.
-        given.sort_by(state_order);
-        shuffled.sort_by(state_order);
+        given.sort_by_cached_key(state_key);
+        shuffled.sort_by_cached_key(state_key);
         if given.len() != shuffled.len() {
             // The teacher's path cannot depend on the words; if it did, the two scores would
             // not compare the same states.
@@ -162,23 +162,14 @@ impl InstructionProbe {
     }
 }
 
-/// A total order of decision states by what the agent saw there (views, then slots and label).
-fn state_order(a: &DecisionSample, b: &DecisionSample) -> std::cmp::Ordering {
-    let bits = |s: &DecisionSample| s.views.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-    bits(a)
-        .cmp(&bits(b))
-        .then_with(|| a.slot_ids.cmp(&b.slot_ids))
-        .then_with(|| a.label.cmp(&b.label))
-}
-
-/// (share of `samples` whose fused argmax is the label, mean −log p(label)).
-pub fn agreement(planner: &Planner, samples: &[DecisionSample]) -> Result<(f64, f64), TrainError> {
-    let v = per_state(planner, samples)?;
-    let n = v.len().max(1) as f64;
-    Ok((
-        v.iter().filter(|x| x.0).count() as f64 / n,
-        v.iter().map(|x| x.1).sum::<f64>() / n,
-    ))
+/// What the agent saw at a decision state (views, then slots and label): equal for the same
+/// state of the two sets.
+fn state_key(s: &DecisionSample) -> (Vec<u32>, Vec<String>, Option<u32>) {
+    (
+        s.views.iter().map(|v| v.to_bits()).collect(),
+        s.slot_ids.clone(),
+        s.label,
+    )
 }
 
 /// For each sample: is the fused argmax its label, and −log p(label).
@@ -286,7 +277,7 @@ mod tests {
     }
 
     #[test]
-    fn agreement_counts_top_choices_and_the_teachers_log_probability() {
+    fn scores_count_top_choices_and_the_teachers_log_probability() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/rsmp-tiny");
         let planner = Planner::load(&dir).expect("the shipped planner");
         // Even samples labelled with the planner's own top choice, odd ones with its least
@@ -320,8 +311,17 @@ mod tests {
             });
             samples.push(s);
         }
-        let (top1, nll) = agreement(&planner, &samples).expect("agreement");
-        assert_eq!(top1, 0.5);
+        let probe = |given: &[DecisionSample], shuffled: &[DecisionSample]| {
+            InstructionProbe {
+                given: given.to_vec(),
+                shuffled: shuffled.to_vec(),
+                episodes: 1,
+            }
+            .score(&planner)
+        };
+        let same = probe(&samples, &samples).expect("score");
+        assert_eq!(same.top1_given, 0.5);
+        let nll = same.nll_given;
         assert!(
             (nll - expect_nll / 10.0).abs() < 1e-3,
             "{nll} vs {}",
@@ -329,24 +329,11 @@ mod tests {
         );
         // Paired scores: the same states with the same labels differ by nothing, with no
         // error; the five hits turned into misses give McNemar's b = 5, c = 0.
-        let same = InstructionProbe {
-            given: samples.clone(),
-            shuffled: samples.clone(),
-            episodes: 1,
-        }
-        .score(&planner)
-        .expect("score");
         assert_eq!(
             (same.top1_given, same.top1_shuffled, same.top1_gap_se),
             (0.5, 0.5, 0.0)
         );
-        let worse = InstructionProbe {
-            given: samples.clone(),
-            shuffled: worst,
-            episodes: 1,
-        }
-        .score(&planner)
-        .expect("score");
+        let worse = probe(&samples, &worst).expect("score");
         assert_eq!((worse.top1_given, worse.top1_shuffled), (0.5, 0.0));
         // Every test state has one visited node: all are first decisions.
         assert_eq!(
@@ -361,6 +348,6 @@ mod tests {
         assert!(worse.nll_shuffled > worse.nll_given);
         // A state without a teacher label is refused, not counted as a miss.
         samples[3].label = None;
-        assert!(agreement(&planner, &samples).is_err());
+        assert!(probe(&samples, &samples).is_err());
     }
 }
