@@ -24,6 +24,7 @@
 
 pub mod cnn;
 pub mod dicts;
+pub mod init;
 pub mod labels;
 pub mod probe;
 
@@ -122,6 +123,9 @@ pub struct RsmpTrainConfig {
     /// planner's agreement with the teacher on their teacher states, with the episodes' own
     /// instructions and with shuffled ones (0: off).
     pub probe_episodes: usize,
+    /// How a network trained from scratch starts ([`init::WeightInit`]; not used with
+    /// `init`, whose weights start it, nor on resuming).
+    pub weight_init: init::WeightInit,
 }
 
 /// Copy a planner folder's text encoder, view CNN, dictionaries and configuration into `out`
@@ -208,6 +212,7 @@ impl RsmpTrainConfig {
         match_weight: 0.0,
         max_decisions: 15,
         probe_episodes: 0,
+        weight_init: init::WeightInit::Kaiming,
     };
 
     /// The command that reproduces a run, kept in the checkpoint's provenance.
@@ -247,6 +252,9 @@ impl RsmpTrainConfig {
         }
         if self.probe_episodes > 0 {
             s.push_str(&format!(" --probe-episodes {}", self.probe_episodes));
+        }
+        if self.weight_init != Self::DEFAULT.weight_init {
+            s.push_str(&format!(" --weight-init {}", self.weight_init.name()));
         }
         s
     }
@@ -484,6 +492,15 @@ pub fn train_rsmp(
         let from = init.join(PlannerFiles::RSMP);
         vm.load(&from)?;
         progress.report(&format!("fine-tuning from {}", from.display()));
+    } else {
+        let (drawn, zeroed) = init::initialise(&varmap, cfg.weight_init, cfg.seed)?;
+        if drawn + zeroed > 0 {
+            progress.report(&format!(
+                "weights: {} initialisation ({drawn} tensors drawn from N(0, {}²), {zeroed} biases zeroed)",
+                cfg.weight_init.name(),
+                init::BERT_STD
+            ));
+        }
     }
 
     let sensors = training_sensors(cfg);

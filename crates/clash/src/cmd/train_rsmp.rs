@@ -112,6 +112,11 @@ pub struct RsmpArgs {
     /// and with shuffled instructions (0: off). Equal scores: it does not read the words.
     #[arg(long, default_value_t = D.probe_episodes)]
     probe_episodes: usize,
+    /// How a network trained from scratch starts: kaiming (candle's layer defaults, the
+    /// shipped checkpoint's) or bert (N(0, 0.02²) weights and zero biases, as DUET and CLASH
+    /// start theirs). Not used with --init.
+    #[arg(long, value_enum, default_value_t = D.weight_init)]
+    weight_init: clash_train::rsmp::init::WeightInit,
 }
 
 impl RsmpArgs {
@@ -146,6 +151,7 @@ impl RsmpArgs {
             match_weight: self.match_weight,
             max_decisions: self.max_decisions,
             probe_episodes: self.probe_episodes,
+            weight_init: self.weight_init,
         }
     }
 }
