@@ -6,6 +6,13 @@
 //! every linear weight and embedding drawn from N(0, 0.02²), biases 0, layer norms 1 and 0
 //! ([`WeightInit::Bert`], `vlnce_baselines/models/etp/vilmodel*.py` → `init_weights`).
 //! Initialisation matters only to training: a checkpoint loads its own weights either way.
+//!
+//! It matters a great deal there. With candle's defaults the causal modules' residual branches
+//! (two linear maps in a row in the back-door, attention outputs in the front-door) start
+//! several times larger than the states they adjust, and the planner learned to read almost
+//! nothing of the instruction; the same recipe from BERT's initialisation reads it (val_unseen
+//! SR 50.0 with its own instructions against 25.0 with another route's; docs/rsmp.md,
+//! "Initialisation").
 
 use candle_core::{DType, Tensor};
 use candle_nn::VarMap;

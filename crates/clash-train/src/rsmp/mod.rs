@@ -49,7 +49,8 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-/// Settings of `clash train rsmp` (the defaults are the shipped checkpoint's).
+/// Settings of `clash train rsmp` (the defaults are the shipped checkpoint's but for
+/// [`RsmpTrainConfig::weight_init`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RsmpTrainConfig {
@@ -181,7 +182,9 @@ impl Default for RsmpTrainConfig {
 }
 
 impl RsmpTrainConfig {
-    /// The shipped checkpoint's settings.
+    /// The shipped checkpoint's settings, except `weight_init`: that checkpoint started from
+    /// candle's layer defaults ([`init::WeightInit::Kaiming`]), and BERT's initialisation
+    /// trains far better planners with the same recipe (docs/rsmp.md, "Initialisation").
     pub const DEFAULT: Self = Self {
         text_encoder: None,
         vocab_from: Vec::new(),
@@ -212,7 +215,7 @@ impl RsmpTrainConfig {
         match_weight: 0.0,
         max_decisions: 15,
         probe_episodes: 0,
-        weight_init: init::WeightInit::Kaiming,
+        weight_init: init::WeightInit::Bert,
     };
 
     /// The command that reproduces a run, kept in the checkpoint's provenance.

@@ -112,9 +112,9 @@ pub struct RsmpArgs {
     /// and with shuffled instructions (0: off). Equal scores: it does not read the words.
     #[arg(long, default_value_t = D.probe_episodes)]
     probe_episodes: usize,
-    /// How a network trained from scratch starts: kaiming (candle's layer defaults, the
-    /// shipped checkpoint's) or bert (N(0, 0.02²) weights and zero biases, as DUET and CLASH
-    /// start theirs). Not used with --init.
+    /// How a network trained from scratch starts: bert (N(0, 0.02²) weights and embeddings,
+    /// zero biases, as DUET and CLASH start theirs) or kaiming (candle's layer defaults, with
+    /// which the shipped checkpoint was trained). Not used with --init.
     #[arg(long, value_enum, default_value_t = D.weight_init)]
     weight_init: clash_train::rsmp::init::WeightInit,
 }
