@@ -12,7 +12,7 @@
 //! several times larger than the states they adjust, and the planner learned to read almost
 //! nothing of the instruction; the same recipe from BERT's initialisation reads it (val_unseen
 //! SR 50.0 with its own instructions against 25.0 with another route's; docs/rsmp.md,
-//! "Initialisation").
+//! "Initialisation"). The shipped checkpoint starts from it.
 
 use candle_core::{DType, Tensor};
 use candle_nn::VarMap;

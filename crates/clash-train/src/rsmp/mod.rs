@@ -182,9 +182,10 @@ impl Default for RsmpTrainConfig {
 }
 
 impl RsmpTrainConfig {
-    /// The shipped checkpoint's settings, except `weight_init`: that checkpoint started from
-    /// candle's layer defaults ([`init::WeightInit::Kaiming`]), and BERT's initialisation
-    /// trains far better planners with the same recipe (docs/rsmp.md, "Initialisation").
+    /// The short recipe (4 rounds of 400 episodes, 950 steps): the shipped checkpoint used
+    /// these settings with 8 rounds of 500 episodes and 1 200 steps (the README's command);
+    /// BERT's initialisation ([`init::WeightInit::Bert`]), which trains far better planners
+    /// than candle's layer defaults with the same recipe (docs/rsmp.md, "Initialisation").
     pub const DEFAULT: Self = Self {
         text_encoder: None,
         vocab_from: Vec::new(),

@@ -113,8 +113,9 @@ pub struct RsmpArgs {
     #[arg(long, default_value_t = D.probe_episodes)]
     probe_episodes: usize,
     /// How a network trained from scratch starts: bert (N(0, 0.02²) weights and embeddings,
-    /// zero biases, as DUET and CLASH start theirs) or kaiming (candle's layer defaults, with
-    /// which the shipped checkpoint was trained). Not used with --init.
+    /// zero biases, as DUET and CLASH start theirs; the shipped checkpoint's) or kaiming
+    /// (candle's layer defaults, with which the previous checkpoints were trained). Not used
+    /// with --init.
     #[arg(long, value_enum, default_value_t = D.weight_init)]
     weight_init: clash_train::rsmp::init::WeightInit,
 }
