@@ -49,8 +49,8 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-/// Settings of `clash train rsmp` (the defaults are the shipped checkpoint's but for
-/// [`RsmpTrainConfig::weight_init`]).
+/// Settings of `clash train rsmp` (the defaults are the short recipe,
+/// [`RsmpTrainConfig::DEFAULT`]; the shipped checkpoint ran it for more rounds).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RsmpTrainConfig {
@@ -182,10 +182,10 @@ impl Default for RsmpTrainConfig {
 }
 
 impl RsmpTrainConfig {
-    /// The short recipe (4 rounds of 400 episodes, 950 steps): the shipped checkpoint used
-    /// these settings with 8 rounds of 500 episodes and 1 200 steps (the README's command);
-    /// BERT's initialisation ([`init::WeightInit::Bert`]), which trains far better planners
-    /// than candle's layer defaults with the same recipe (docs/rsmp.md, "Initialisation").
+    /// The short recipe: 4 rounds of 400 episodes and 950 steps, from BERT's initialisation
+    /// ([`init::WeightInit::Bert`], which trains far better planners than candle's layer
+    /// defaults; docs/rsmp.md, "Initialisation"). The shipped checkpoint used these settings
+    /// with 8 rounds of 500 episodes and 1 200 steps (the README's command).
     pub const DEFAULT: Self = Self {
         text_encoder: None,
         vocab_from: Vec::new(),
