@@ -11,10 +11,12 @@
 //!   DUET projects the keys and values again at every step; the outputs are the same;
 //! - [`sample`]: one decision step built from the topological map, and batching;
 //! - [`checkpoint`]: save / load a whole planner (every weight it needs) in one folder;
-//! - [`dict`]: building the confounder dictionaries (K-means with 24 clusters).
+//! - [`dict`]: building the confounder dictionaries (K-means with 24 clusters);
+//! - [`init`]: seeded initial weights for training from scratch (BERT's, as DUET and CLASH).
 
 pub mod checkpoint;
 pub mod dict;
+pub mod init;
 pub mod layers;
 pub mod model;
 pub mod sample;

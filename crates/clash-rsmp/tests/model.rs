@@ -3,6 +3,7 @@
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use clash_rsmp::checkpoint::load_module;
+use clash_rsmp::init::{initialise, WeightInit};
 use clash_rsmp::sample::{collate, CandSlot, NodeSlot};
 use clash_rsmp::{CausalConfig, DecisionSample, Dictionaries, Rsmp, RsmpConfig, TextStates};
 use rand::{Rng, SeedableRng};
@@ -100,9 +101,21 @@ fn dicts(cfg: &RsmpConfig, seed: u64) -> Dictionaries {
     }
 }
 
+/// A network with candle's layer defaults (drawn from an unseeded generator): the structural
+/// tests hold for any draw, and these weights are large enough that every switch shows.
 fn model(cfg: &RsmpConfig) -> (VarMap, Rsmp) {
     let vm = VarMap::new();
     let m = Rsmp::new(cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
+    (vm, m)
+}
+
+/// A network to train, with seeded weights (BERT's initialisation, the trainer's default).
+/// From candle's unseeded defaults the training tests passed or failed by the draw: the turn
+/// test held out 38 and 47 of 64 in 2 of 12 runs; from this initialisation 63–64 of 64 on
+/// each of 6 seeds. Dropout still draws from candle's generator.
+fn model_to_train(cfg: &RsmpConfig) -> (VarMap, Rsmp) {
+    let (vm, m) = model(cfg);
+    initialise(&vm, WeightInit::Bert, 0).expect("init");
     (vm, m)
 }
 
@@ -481,7 +494,7 @@ fn bad_sample_shapes_are_errors() {
 fn training_learns_a_rule_that_the_node_features_reveal() {
     // Label: the ghost whose position feature [0] (sin of its heading) is largest.
     let cfg = small_config();
-    let (vm, m) = model(&cfg);
+    let (vm, m) = model_to_train(&cfg);
     let d = dicts(&cfg, 5);
     let mut samples: Vec<DecisionSample> = (0..64).map(|k| sample(100 + k, 2, 4, 5)).collect();
     for s in &mut samples {
@@ -634,7 +647,7 @@ fn the_matching_head_learns_which_instruction_belongs_to_a_sample() {
     let mut no_local = cfg.clone();
     no_local.local_branch = false;
     assert!(no_local.validate().is_err());
-    let (vm, m) = model(&cfg);
+    let (vm, m) = model_to_train(&cfg);
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let samples: Vec<DecisionSample> = (0..32)
         .map(|k| {
@@ -724,7 +737,7 @@ fn turn_samples(seed: u64, n: usize, words: &[Vec<f32>; 2]) -> Vec<DecisionSampl
 #[test]
 fn training_learns_to_turn_where_the_words_say() {
     let cfg = small_config();
-    let (vm, m) = model(&cfg);
+    let (vm, m) = model_to_train(&cfg);
     let d = dicts(&cfg, 5);
     let mut rng = ChaCha8Rng::seed_from_u64(77);
     let words = [randv(&mut rng, TEXT_DIM), randv(&mut rng, TEXT_DIM)];

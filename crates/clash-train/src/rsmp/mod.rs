@@ -24,7 +24,9 @@
 
 pub mod cnn;
 pub mod dicts;
-pub mod init;
+/// The planner's initial weights live with the model ([`clash_rsmp::init`]); re-exported
+/// here, where the trainer's configuration names them.
+pub use clash_rsmp::init;
 pub mod labels;
 pub mod probe;
 

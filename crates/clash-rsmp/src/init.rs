@@ -6,6 +6,9 @@
 //! every linear weight and embedding drawn from N(0, 0.02²), biases 0, layer norms 1 and 0
 //! ([`WeightInit::Bert`], `vlnce_baselines/models/etp/vilmodel*.py` → `init_weights`).
 //! Initialisation matters only to training: a checkpoint loads its own weights either way.
+//! [`initialise`] is seeded, so a network built and initialised twice is the same network
+//! (candle draws its layer defaults from an unseeded generator); `clash-train` starts every
+//! planner from it, and the model's own training tests use it to be reproducible.
 //!
 //! It matters a great deal there. With candle's defaults the causal modules' residual branches
 //! (two linear maps in a row in the back-door, attention outputs in the front-door) start
@@ -103,9 +106,9 @@ fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::{Rsmp, RsmpConfig};
     use candle_core::{Device, Result};
     use candle_nn::VarBuilder;
-    use clash_rsmp::{Rsmp, RsmpConfig};
 
     fn fresh() -> Result<VarMap> {
         let varmap = VarMap::new();
