@@ -37,6 +37,18 @@ pub enum RsmpMode {
     Calibrate { teacher_forced: bool },
 }
 
+/// Teacher and rollout behaviours that issue 11's fixes replaced, kept only to measure what
+/// each fix did (`clash train rsmp --revert`, docs/rsmp.md "What each fix did"); all off
+/// unless asked for.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RevertedTeacher {
+    /// Label STOP where no ghost has a finite distance to the goal (the old `unwrap_or(0)`,
+    /// fix 6) instead of leaving the step out.
+    pub stop_without_label: bool,
+    /// DAgger's non-teacher steps take RSMP's argmax instead of a sample (fix 8).
+    pub argmax_rollouts: bool,
+}
+
 /// One decision step of a calibration run (JSONL row).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CalibrationRecord {
@@ -73,6 +85,8 @@ pub struct RsmpPolicy {
     /// Where samples (with teacher labels) and calibration records go, if anywhere.
     pub sink: Option<Arc<Mutex<Collected>>>,
     pub keep_samples: bool,
+    /// Old teacher behaviours, for measuring the fixes (off by default).
+    pub reverted: RevertedTeacher,
     text: Option<Arc<TextStates>>,
     /// The network's instruction branch for `text`, computed at the episode's first step.
     memory: Option<InstructionMemory>,
@@ -96,6 +110,7 @@ impl RsmpPolicy {
             teacher_stop_m: TEACHER_STOP_M,
             sink: None,
             keep_samples: false,
+            reverted: RevertedTeacher::default(),
             text: None,
             memory: None,
             views: Vec::new(),
@@ -166,6 +181,12 @@ impl RsmpPolicy {
     /// The teacher stops within `m` of the goal.
     pub fn with_teacher_stop(mut self, m: f64) -> Self {
         self.teacher_stop_m = m;
+        self
+    }
+
+    /// With the old teacher behaviours in `reverted` (for measuring the fixes).
+    pub fn with_reverted(mut self, reverted: RevertedTeacher) -> Self {
+        self.reverted = reverted;
         self
     }
 
@@ -309,6 +330,10 @@ impl HighLevelPolicy for RsmpPolicy {
             _ => {
                 let env = need_oracle(oracle, "the RSMP teacher (DAgger and calibration)")?;
                 let (t, here) = self.teacher(env, input, &sample)?;
+                let t = match t {
+                    None if self.reverted.stop_without_label => Some(0),
+                    t => t,
+                };
                 (t, Some(here))
             }
         };
@@ -319,6 +344,7 @@ impl HighLevelPolicy for RsmpPolicy {
                 let follow = self.rng.gen::<f64>() < teacher_prob;
                 match teacher {
                     Some(t) if follow => t as usize,
+                    _ if need_net && self.reverted.argmax_rollouts => argmax(&probs),
                     _ if need_net => sample_slot(&probs, &selectable, &mut self.rng),
                     // Teacher forcing without a label: nothing to follow, stop.
                     _ => 0,

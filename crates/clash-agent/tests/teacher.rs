@@ -2,7 +2,7 @@
 //! cannot label are left out, and sampled rollouts are reproducible from their seed.
 
 use clash_agent::hierarchical::{DecisionInput, HierarchicalAgent};
-use clash_agent::rsmp::{Collected, RsmpMode, RsmpPolicy, TEACHER_STOP_M};
+use clash_agent::rsmp::{Collected, RevertedTeacher, RsmpMode, RsmpPolicy, TEACHER_STOP_M};
 use clash_agent::{Agent, WaypointKind};
 use clash_core::{
     ActionConfig, CoreError, Environment, Episode, GeodesicOracle, Goal, Instruction, Observation,
@@ -177,8 +177,25 @@ fn dagger_run(
     teacher_prob: f64,
     oracle_reachable: bool,
 ) -> Run {
+    run_in(
+        lib,
+        ep,
+        RsmpMode::Dagger { teacher_prob },
+        oracle_reachable,
+        RevertedTeacher::default(),
+    )
+}
+
+/// One rollout in `mode` with the old teacher behaviours in `reverted`.
+fn run_in(
+    lib: &Arc<SceneLibrary>,
+    ep: &Episode,
+    mode: RsmpMode,
+    oracle_reachable: bool,
+    reverted: RevertedTeacher,
+) -> Run {
     let sink = Arc::new(Mutex::new(Collected::default()));
-    let mut policy = RsmpPolicy::new(planner(), RsmpMode::Dagger { teacher_prob });
+    let mut policy = RsmpPolicy::new(planner(), mode).with_reverted(reverted);
     policy.keep_samples = true;
     policy.sink = Some(sink.clone());
     let mut agent = HierarchicalAgent::new(
@@ -271,4 +288,60 @@ fn steps_the_teacher_cannot_label_are_left_out() {
     // With RSMP acting the rollout goes on, still without samples.
     let (samples, _) = dagger_run(&lib, &ep, 0.0, false);
     assert!(samples.is_empty(), "{samples:?}");
+}
+
+/// `--revert false-stops` (for measuring fix 6): where no ghost is reachable the old teacher
+/// said STOP, so teacher forcing labels a stop and takes it.
+#[test]
+fn reverted_teacher_labels_a_stop_where_it_cannot_label() {
+    let (lib, ep) = world_episode(4);
+    let old = RevertedTeacher {
+        stop_without_label: true,
+        ..Default::default()
+    };
+    let (samples, end) = run_in(
+        &lib,
+        &ep,
+        RsmpMode::Dagger { teacher_prob: 1.0 },
+        false,
+        old,
+    );
+    assert_eq!(samples.len(), 1, "{samples:?}");
+    assert_eq!(samples[0].1, Some(0));
+    assert_eq!(end, ep.start_position, "it stopped where it started");
+}
+
+/// `--revert dagger` (fix 8): the policy's steps take its argmax, so a DAgger rollout that
+/// never follows the teacher walks the greedy agent's path (with the fix, sampling, this
+/// episode ends 3.4 m from the greedy end with the shipped planner).
+#[test]
+fn reverted_dagger_rollouts_take_the_argmax() {
+    let (lib, ep) = world_episode(3);
+    let old = RevertedTeacher {
+        argmax_rollouts: true,
+        ..Default::default()
+    };
+    let argmax = run_in(&lib, &ep, RsmpMode::Dagger { teacher_prob: 0.0 }, true, old);
+    let greedy = run_in(
+        &lib,
+        &ep,
+        RsmpMode::Greedy,
+        true,
+        RevertedTeacher::default(),
+    );
+    assert!(!argmax.0.is_empty());
+    assert_eq!(argmax.1, greedy.1);
+    let slots = |r: &Run| r.0.iter().map(|(ids, _)| ids.clone()).collect::<Vec<_>>();
+    // The greedy run keeps no samples (no teacher): compare the ends and the argmax run's
+    // own repeatability instead.
+    assert_eq!(
+        slots(&argmax),
+        slots(&run_in(
+            &lib,
+            &ep,
+            RsmpMode::Dagger { teacher_prob: 0.0 },
+            true,
+            old
+        ))
+    );
 }

@@ -77,6 +77,30 @@ pub struct RsmpConfig {
     /// the field have none.
     #[serde(default)]
     pub match_head: bool,
+    /// Behaviours that issue 11's fixes replaced, kept only to measure what each fix did
+    /// (`clash train rsmp --revert`, docs/rsmp.md "What each fix did"). All off in every
+    /// shipped checkpoint, whose `config.json` has no such field.
+    #[serde(default, skip_serializing_if = "Reverted::is_none")]
+    pub reverted: Reverted,
+}
+
+/// The network's half of [`RsmpConfig::reverted`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Reverted {
+    /// DUET's way-back rule: every ghost not seen from here gets the *sum* of the way-back
+    /// candidates' local logits, and candidate tokens get no navigation-type embedding
+    /// (fix 1; CLASH gives unseen ghosts no local term).
+    pub duet_way_back: bool,
+    /// Candidate tokens carry only sin/cos/distance, not the 7-d graph position features of
+    /// their map slot (fix 7).
+    pub no_candidate_graph_position: bool,
+}
+
+impl Reverted {
+    pub fn is_none(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 impl RsmpConfig {
@@ -100,6 +124,7 @@ impl RsmpConfig {
             local_branch: true,
             global_branch: true,
             match_head: false,
+            reverted: Reverted::default(),
         }
     }
 
@@ -125,6 +150,7 @@ impl RsmpConfig {
             local_branch: true,
             global_branch: true,
             match_head: false,
+            reverted: Reverted::default(),
         }
     }
 
@@ -581,8 +607,22 @@ impl Rsmp {
                 Tensor::from_vec(vec![NavType::View as u32, NavType::Stop as u32], 2, &dev)?;
             let types = self.nav_type.forward(&type_ids)?;
             let view_t = v.broadcast_add(&types.get(0)?)?;
-            let cand_t = ((b.cand_interp.matmul(&v)? + self.cand_pos.forward(&b.cand_pos)?)?
-                + self.nav_type.forward(&b.cand_type)?)?;
+            let cand_pos = if c.reverted.no_candidate_graph_position {
+                let (bc, ncand, np) = b.cand_pos.dims3()?;
+                Tensor::cat(
+                    &[
+                        &b.cand_pos.narrow(2, 0, 3)?,
+                        &Tensor::zeros((bc, ncand, np - 3), DType::F32, &dev)?,
+                    ],
+                    2,
+                )?
+            } else {
+                b.cand_pos.clone()
+            };
+            let mut cand_t = (b.cand_interp.matmul(&v)? + self.cand_pos.forward(&cand_pos)?)?;
+            if !c.reverted.duet_way_back {
+                cand_t = (cand_t + self.nav_type.forward(&b.cand_type)?)?;
+            }
             let cls = (self
                 .local_cls
                 .broadcast_add(&types.get(1)?)?
@@ -663,7 +703,18 @@ impl Rsmp {
                 let cl = (cl * &b.cand_mask)?;
                 let sum = cl.unsqueeze(1)?.matmul(&b.cand_to_node)?.squeeze(1)?;
                 let count = b.cand_to_node.sum(1)?;
-                let nodes = (sum / count.clamp(1.0, f64::MAX)?)?;
+                let mut nodes = (sum / count.clamp(1.0, f64::MAX)?)?;
+                if c.reverted.duet_way_back {
+                    // DUET: a ghost not seen from here takes the sum of the way-back logits.
+                    let back = b
+                        .cand_type
+                        .eq(NavType::WayBack as u32)?
+                        .to_dtype(DType::F32)?;
+                    let back_sum = (&cl * back)?.sum_keepdim(1)?;
+                    let unseen_ghost = (b.node_type.eq(2u32)?.to_dtype(DType::F32)?
+                        * count.eq(0f32)?.to_dtype(DType::F32)?)?;
+                    nodes = (nodes + unseen_ghost.broadcast_mul(&back_sum)?)?;
+                }
                 Some(Tensor::cat(&[stop, &nodes], 1)?)
             }
             _ => None,

@@ -263,6 +263,77 @@ fn unseen_ghosts_get_no_local_term_whatever_the_way_backs() {
     assert_eq!((l3[3], l3[4]), (0.0, 0.0), "{l3:?}");
 }
 
+/// `--revert way-back` (for measuring fix 1) restores DUET's rule: every ghost not seen from
+/// here gets the sum of the way-back candidates' local logits, once per way back.
+#[test]
+fn reverted_way_back_rule_gives_unseen_ghosts_the_way_back_sum() {
+    let mut cfg = small_config();
+    cfg.reverted.duet_way_back = true;
+    let (_vm, m) = model(&cfg);
+    let d = dicts(&cfg, 2);
+    let mut s = sample(3, 2, 3, 5);
+    // Slots: stop, 0, 1 (visited), g0, g1, g2; g0's and g1's candidates dropped, and three
+    // more ways back.
+    s.cands.drain(0..2);
+    for _ in 0..3 {
+        s.cands.push(s.cands.last().expect("way back").clone());
+    }
+    let b = collate(&[&s], 12, VIEW_DIM, TEXT_DIM).expect("collate");
+    let out = m.forward(&b, &d, false).expect("forward");
+    let local = out.local.to_vec2::<f32>().expect("v").remove(0);
+    let tokens = out.local_tokens.to_vec2::<f32>().expect("v").remove(0);
+    let backs: Vec<usize> = (0..s.cands.len()).filter(|&c| s.cands[c].back).collect();
+    assert_eq!(
+        backs.len(),
+        4,
+        "{:?}",
+        s.cands.iter().map(|c| c.back).collect::<Vec<_>>()
+    );
+    let sum: f32 = backs.iter().map(|&c| tokens[1 + c]).sum();
+    assert!(sum.abs() > 1e-4, "way-back logits {tokens:?}");
+    for slot in [3, 4] {
+        assert!(
+            (local[slot] - sum).abs() < 1e-4,
+            "slot {slot}: {local:?} vs sum {sum}"
+        );
+    }
+    // The seen ghost keeps the mean of its own candidates, no way-back term.
+    let seen: Vec<usize> = (0..s.cands.len()).filter(|&c| !s.cands[c].back).collect();
+    let mean = seen.iter().map(|&c| tokens[1 + c]).sum::<f32>() / seen.len() as f32;
+    assert!((local[5] - mean).abs() < 1e-4, "{local:?} vs mean {mean}");
+}
+
+/// `--revert candidate-position` (fix 7) makes the candidates' graph position features
+/// (their 7 last position entries) invisible to the network; with the fix they count.
+#[test]
+fn reverted_candidate_position_ignores_the_graph_features() {
+    let run = |reverted: bool| {
+        let mut cfg = small_config();
+        cfg.reverted.no_candidate_graph_position = reverted;
+        let (_vm, m) = model(&cfg);
+        let d = dicts(&cfg, 4);
+        let s = sample(5, 2, 3, 5);
+        let mut moved = s.clone();
+        for v in &mut moved.cands[0].pos[3..] {
+            *v += 0.5;
+        }
+        let toks = |s: &DecisionSample| {
+            let b = collate(&[s], 12, VIEW_DIM, TEXT_DIM).expect("collate");
+            m.forward(&b, &d, false)
+                .expect("forward")
+                .local_tokens
+                .to_vec2::<f32>()
+                .expect("v")
+        };
+        max_abs_diff(&toks(&s), &toks(&moved))
+    };
+    assert!(
+        run(false) > 1e-4,
+        "with the fix the graph features change the logits"
+    );
+    assert_eq!(run(true), 0.0, "reverted, they are not read");
+}
+
 /// Candidate tokens carry a navigation type: the same candidate read as a way back instead of
 /// a ghost candidate scores differently, and the type rows are trained.
 #[test]

@@ -4,7 +4,7 @@
 
 use crate::{Progress, TrainError};
 use clash_agent::hierarchical::HierarchicalAgent;
-use clash_agent::rsmp::{Collected, RsmpMode, RsmpPolicy, TEACHER_STOP_M};
+use clash_agent::rsmp::{Collected, RevertedTeacher, RsmpMode, RsmpPolicy, TEACHER_STOP_M};
 use clash_agent::{Agent, WaypointKind};
 use clash_core::{ActionConfig, Environment, Episode, GeodesicOracle, SensorConfig};
 use clash_rsmp::Planner;
@@ -28,13 +28,40 @@ pub fn rollouts(
     what: &str,
     progress: &dyn Progress,
 ) -> Result<Collected, TrainError> {
+    rollouts_reverted(
+        planner,
+        lib,
+        sensors,
+        episodes,
+        mode,
+        (teacher_stop_m, RevertedTeacher::default()),
+        max_decisions,
+        what,
+        progress,
+    )
+}
+
+#[allow(clippy::too_many_arguments)]
+/// [`rollouts`] with old teacher behaviours (`teacher`: the stop radius and what is
+/// reverted), for measuring issue 11's fixes (`RsmpTrainConfig::reverts`).
+pub fn rollouts_reverted(
+    planner: &Arc<Planner>,
+    lib: &Arc<SceneLibrary>,
+    sensors: SensorConfig,
+    episodes: &[Episode],
+    mode: RsmpMode,
+    teacher: (f64, RevertedTeacher),
+    max_decisions: usize,
+    what: &str,
+    progress: &dyn Progress,
+) -> Result<Collected, TrainError> {
     let sink = Arc::new(Mutex::new(Collected::default()));
     progress.begin(what, episodes.len());
     let result = episodes
         .par_iter()
         .try_for_each(|ep| -> Result<(), TrainError> {
             let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
-            let mut agent = make_rsmp_agent(planner, mode, teacher_stop_m, Some(sink.clone()))?;
+            let mut agent = make_rsmp_agent(planner, mode, teacher, Some(sink.clone()))?;
             agent.config.max_decisions = max_decisions;
             env.reset(ep)?;
             agent
@@ -76,14 +103,17 @@ fn run_one<T>(
 }
 
 /// The hierarchical RSMP agent of training and calibration, its policy writing to `sink`
-/// and its teacher stopping within `teacher_stop_m` of the goal.
+/// and its teacher stopping within `teacher.0` of the goal, with the old behaviours in
+/// `teacher.1` (none but when measuring the fixes).
 pub fn make_rsmp_agent(
     planner: &Arc<Planner>,
     mode: RsmpMode,
-    teacher_stop_m: f64,
+    teacher: (f64, RevertedTeacher),
     sink: Option<Arc<Mutex<Collected>>>,
 ) -> Result<HierarchicalAgent, TrainError> {
-    let mut policy = RsmpPolicy::new(planner.clone(), mode).with_teacher_stop(teacher_stop_m);
+    let mut policy = RsmpPolicy::new(planner.clone(), mode)
+        .with_teacher_stop(teacher.0)
+        .with_reverted(teacher.1);
     // Training keeps whole decision steps; calibration only its small records.
     policy.keep_samples = sink.is_some() && matches!(mode, RsmpMode::Dagger { .. });
     policy.sink = sink;
@@ -122,7 +152,8 @@ pub fn val_success(
     let ends: Vec<(f64, bool)> = eps
         .par_iter()
         .map(|ep| -> Result<(f64, bool), TrainError> {
-            let agent = make_rsmp_agent(planner, RsmpMode::Greedy, TEACHER_STOP_M, None)?;
+            let teacher = (TEACHER_STOP_M, RevertedTeacher::default());
+            let agent = make_rsmp_agent(planner, RsmpMode::Greedy, teacher, None)?;
             let map_nodes = |a: &HierarchicalAgent| {
                 a.last_map
                     .as_ref()

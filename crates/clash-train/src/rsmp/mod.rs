@@ -29,8 +29,9 @@ pub mod dicts;
 pub use clash_rsmp::init;
 pub mod labels;
 pub mod probe;
+pub mod revert;
 
-use crate::rollouts::{rollouts, val_success};
+use crate::rollouts::{rollouts_reverted, val_success};
 use crate::{Progress, TrainError};
 use candle_core::{DType, Device};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
@@ -129,6 +130,9 @@ pub struct RsmpTrainConfig {
     /// How a network trained from scratch starts ([`init::WeightInit`]; not used with
     /// `init`, whose weights start it, nor on resuming).
     pub weight_init: init::WeightInit,
+    /// Fixes of issue 11 to undo, to measure each ([`revert::Revert`]; empty: none, every
+    /// shipped recipe).
+    pub reverts: Vec<revert::Revert>,
 }
 
 /// Copy a planner folder's text encoder, view CNN, dictionaries and configuration into `out`
@@ -219,6 +223,7 @@ impl RsmpTrainConfig {
         max_decisions: 15,
         probe_episodes: 0,
         weight_init: init::WeightInit::Bert,
+        reverts: Vec::new(),
     };
 
     /// The command that reproduces a run, kept in the checkpoint's provenance.
@@ -262,7 +267,24 @@ impl RsmpTrainConfig {
         if self.weight_init != Self::DEFAULT.weight_init {
             s.push_str(&format!(" --weight-init {}", self.weight_init.name()));
         }
+        for r in &self.reverts {
+            s.push_str(&format!(" --revert {}", r.name()));
+        }
         s
+    }
+
+    fn reverted(&self, r: revert::Revert) -> bool {
+        self.reverts.contains(&r)
+    }
+
+    /// The teacher's stop radius: `teacher_stop_distance`, or the success distance where
+    /// that fix is reverted.
+    pub fn teacher_stop(&self) -> f64 {
+        if self.reverted(revert::Revert::TeacherStop) {
+            self.success_distance
+        } else {
+            self.teacher_stop_distance
+        }
     }
 
     fn check(&self) -> Result<(), TrainError> {
@@ -307,6 +329,9 @@ impl RsmpTrainConfig {
     /// The learning rate at optimiser step `step` (0-based): linear warm-up to `lr`, then
     /// cosine decay to `lr / 20` at the last step.
     pub fn lr_at(&self, step: usize) -> f64 {
+        if self.reverted(revert::Revert::Dagger) {
+            return self.lr;
+        }
         let total = (self.rounds * self.steps_per_round).max(1);
         if step < self.warmup_steps {
             return self.lr * (step + 1) as f64 / self.warmup_steps as f64;
@@ -447,6 +472,7 @@ pub fn train_rsmp(
     }
     rcfg.local_branch = cfg.local_branch;
     rcfg.match_head = cfg.match_weight > 0.0;
+    rcfg.reverted = revert::Revert::network(&cfg.reverts);
     if let Some(c) = &init_cfg {
         // The weights must fit: the network is the starting planner's.
         rcfg = c.rsmp.clone();
@@ -550,20 +576,20 @@ pub fn train_rsmp(
         if round == 0 {
             plan.push((1.0, 1.0));
         } else {
-            if cfg.teacher_weight > 0.0 {
+            if cfg.teacher_weight > 0.0 && !cfg.reverted(revert::Revert::Dagger) {
                 plan.push((1.0, cfg.teacher_weight));
             }
             plan.push((cfg.sample_ratio.powi(round as i32), 1.0));
         }
         for (teacher_prob, weight) in plan {
             let tc = std::time::Instant::now();
-            let mut collected = rollouts(
+            let mut collected = rollouts_reverted(
                 &planner,
                 &lib,
                 sensors,
                 &eps,
                 RsmpMode::Dagger { teacher_prob },
-                cfg.teacher_stop_distance,
+                (cfg.teacher_stop(), revert::Revert::teacher(&cfg.reverts)),
                 cfg.max_decisions,
                 &format!("round {round} p={teacher_prob:.2}"),
                 progress,
@@ -778,7 +804,12 @@ pub fn train_round(
             let t1 = t.elapsed().as_secs_f64();
             let out = planner.rsmp.forward(&batch, &planner.dicts, true)?;
             let losses = planner.rsmp.losses(&out, &batch, &targets)?;
-            let mut total = losses.total.clone();
+            // Fix 2 reverted: the fused loss alone.
+            let mut total = if cfg.reverted(revert::Revert::BranchLosses) {
+                losses.fused.clone()
+            } else {
+                losses.total.clone()
+            };
             let mut match_loss = 0f32;
             if !negatives.is_empty() {
                 let refs: Vec<&DecisionSample> = negatives.iter().collect();

@@ -118,6 +118,14 @@ pub struct RsmpArgs {
     /// with --init.
     #[arg(long, value_enum, default_value_t = D.weight_init)]
     weight_init: clash_train::rsmp::init::WeightInit,
+    /// Undo one of issue 11's fixes (repeatable), to measure what it did: way-back (DUET's
+    /// way-back rule, no navigation types on candidates), branch-losses (fused loss only),
+    /// teacher-stop (the teacher stops at the success distance), false-stops (label STOP
+    /// where no ghost is reachable), candidate-position (no graph position on candidates),
+    /// dagger (argmax rollouts, no teacher-forced ones, constant learning rate). Not for
+    /// planners meant to be used (docs/rsmp.md, "What each fix did").
+    #[arg(long = "revert", value_enum)]
+    reverts: Vec<clash_train::rsmp::revert::Revert>,
 }
 
 impl RsmpArgs {
@@ -153,6 +161,7 @@ impl RsmpArgs {
             max_decisions: self.max_decisions,
             probe_episodes: self.probe_episodes,
             weight_init: self.weight_init,
+            reverts: self.reverts.clone(),
         }
     }
 }
