@@ -11,11 +11,13 @@
 //! 4. Centres snapped to their cluster's nearest member (a centroid of a bent cluster can lie in
 //!    an obstacle), then filtered: too close to obstacles (the exact distance to the nearest
 //!    occupied cell), too close to the robot, or too close to a bigger cluster's centre.
+//! 5. Output in the robot frame (distance, heading) and the world frame.
 //!
+//! Step 1 walks a table of the cells each ray direction crosses, built at the first scan of a
+//! geometry (`RayTable`), instead of converting every half-cell sample to a cell at every scan.
 //! Waypoints are bit for bit those of the first, per-cell implementation (kept as the
 //! reference in `tests/lidar_reference.rs`, compared on the 300 `clash bench waypoints`
 //! scans); [`LidarWaypointPredictor::predict_profiled`] times each stage.
-//! 5. Output in the robot frame (distance, heading) and the world frame.
 //!
 //! It uses no map knowledge, so the same code runs on a robot's `LaserScan`.
 
@@ -24,6 +26,7 @@ use clash_core::{LidarScan, Pose};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use std::sync::{Arc, Mutex};
 
 /// Every parameter of the predictor.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -89,6 +92,86 @@ pub struct LidarPrediction {
 #[derive(Debug, Clone)]
 pub struct LidarWaypointPredictor {
     pub config: LidarConfig,
+    /// The cells each ray direction crosses, built at the first scan of a geometry (shared
+    /// by clones).
+    rays: Arc<Mutex<Option<Arc<RayTable>>>>,
+}
+
+/// For one scan geometry (ray count and spacing) and grid: each ray's direction, its
+/// sample cap at the map's edge, and the cells its half-cell samples fall in, each with
+/// the first sample that reaches it. Marking a ray's free cells is then a walk along its
+/// list, where the samples were each converted to a cell at every scan; the cells are the
+/// same (the same arithmetic made the list).
+#[derive(Debug)]
+struct RayTable {
+    key: (usize, u64, usize, u64),
+    dirs: Vec<(f64, f64)>,
+    caps: Vec<usize>,
+    /// Ray k's entries are `start[k]..start[k + 1]` of `first_sample` and `cell`.
+    start: Vec<usize>,
+    first_sample: Vec<u32>,
+    cell: Vec<u32>,
+    /// Samples per ray when unbounded (the map's reach).
+    samples: usize,
+}
+
+impl RayTable {
+    fn key(c: &LidarConfig, rays: usize, increment: f64) -> (usize, u64, usize, u64) {
+        (
+            c.grid_cells,
+            c.resolution_m.to_bits(),
+            rays,
+            increment.to_bits(),
+        )
+    }
+
+    fn new(c: &LidarConfig, rays: usize, increment: f64) -> Self {
+        let n = c.grid_cells;
+        let res = c.resolution_m;
+        let half = n as f64 * res / 2.0;
+        let reach = half * std::f64::consts::SQRT_2;
+        let ts: Vec<f64> = (0..(reach / (res * 0.5)).ceil() as usize + 1)
+            .map(|s| s as f64 * res * 0.5)
+            .collect();
+        let mut t = Self {
+            key: Self::key(c, rays, increment),
+            dirs: Vec::with_capacity(rays),
+            caps: Vec::with_capacity(rays),
+            start: Vec::with_capacity(rays + 1),
+            first_sample: Vec::new(),
+            cell: Vec::new(),
+            samples: ts.len(),
+        };
+        for k in 0..rays {
+            let a = k as f64 * increment;
+            let (du, dv) = (a.cos(), a.sin());
+            // The cell index along a ray is monotone in t and the map is convex, so once a
+            // sample leaves the map every later one is outside too (two of slack).
+            let exit = half / du.abs().max(dv.abs()) / (res * 0.5);
+            let cap = (exit as usize + 2).min(ts.len());
+            t.dirs.push((du, dv));
+            t.caps.push(cap);
+            t.start.push(t.cell.len());
+            let mut last = usize::MAX;
+            for (s, &ts) in ts[..cap].iter().enumerate() {
+                let x = (du * ts + half) / res;
+                let y = (dv * ts + half) / res;
+                // `floor(x) >= 0` exactly when `x >= 0`, and then `x as usize` truncates to
+                // the same integer.
+                if !(x >= 0.0 && y >= 0.0 && (x as usize) < n && (y as usize) < n) {
+                    break;
+                }
+                let i = y as usize * n + x as usize;
+                if i != last {
+                    t.first_sample.push(s as u32);
+                    t.cell.push(i as u32);
+                    last = i;
+                }
+            }
+        }
+        t.start.push(t.cell.len());
+        t
+    }
 }
 
 impl LidarWaypointPredictor {
@@ -105,7 +188,30 @@ impl LidarWaypointPredictor {
                 config.grid_cells, config.resolution_m, config.clusters, config.robot_radius_m, config.inflation_margin_m
             )));
         }
-        Ok(Self { config })
+        Ok(Self {
+            config,
+            rays: Arc::new(Mutex::new(None)),
+        })
+    }
+
+    /// The ray table of this scan's geometry (built once, then shared).
+    fn ray_table(&self, scan: &LidarScan) -> Arc<RayTable> {
+        let key = RayTable::key(&self.config, scan.ranges_m.len(), scan.angle_increment_rad);
+        // A poisoned lock only means another thread panicked while building; the table is
+        // rebuilt then.
+        let mut slot = self.rays.lock().unwrap_or_else(|p| p.into_inner());
+        match slot.as_ref() {
+            Some(t) if t.key == key => t.clone(),
+            _ => {
+                let t = Arc::new(RayTable::new(
+                    &self.config,
+                    scan.ranges_m.len(),
+                    scan.angle_increment_rad,
+                ));
+                *slot = Some(t.clone());
+                t
+            }
+        }
     }
 
     /// Predict waypoints from one scan taken at `pose`.
@@ -303,49 +409,33 @@ impl LidarWaypointPredictor {
         let mut hits: Vec<usize> = Vec::with_capacity(scan.ranges_m.len());
         let mut invalid = 0;
         let reach = half * std::f64::consts::SQRT_2;
-        // Sample distances along a ray (every half cell up to the reach), and buffers for the
-        // samples' cell coordinates.
-        let ts: Vec<f64> = (0..(reach / (res * 0.5)).ceil() as usize + 1)
-            .map(|s| s as f64 * res * 0.5)
-            .collect();
-        let (mut xa, mut xb) = (vec![0.0; ts.len()], vec![0.0; ts.len()]);
+        let table = self.ray_table(scan);
         for (k, &r) in scan.ranges_m.iter().enumerate() {
             let r = r as f64;
             if r.is_nan() || r < 0.0 {
                 invalid += 1;
                 continue;
             }
-            let a = k as f64 * scan.angle_increment_rad;
-            let (du, dv) = (a.cos(), a.sin());
+            let (du, dv) = table.dirs[k];
             // Infinite = no return within range: free as far as the map reaches.
             let free_to = if r.is_finite() {
                 r.min(reach)
             } else {
                 reach.min(scan.range_max_m.max(0.0))
             };
-            // The cell index along a ray is monotone in t and the map is convex, so once a
-            // sample leaves the map every later one is outside too: no sample needs computing
-            // past the map's edge (two of slack; the loop below still stops at the first
-            // outside sample).
-            let exit = half / du.abs().max(dv.abs()) / (res * 0.5);
+            // Samples every half cell up to `free_to` (none past the map's edge).
             let steps = ((free_to / (res * 0.5)).ceil() as usize)
-                .min(exit as usize + 2)
-                .min(ts.len());
-            // Sample coordinates in cells, a loop the compiler vectorises (the same
-            // arithmetic as `cell`, so the same cells).
-            for ((t, x), y) in ts[..steps]
+                .min(table.caps[k])
+                .min(table.samples);
+            let span = table.start[k]..table.start[k + 1];
+            for (&s, &i) in table.first_sample[span.clone()]
                 .iter()
-                .zip(&mut xa[..steps])
-                .zip(&mut xb[..steps])
+                .zip(&table.cell[span])
             {
-                *x = (du * t + half) / res;
-                *y = (dv * t + half) / res;
-            }
-            for (&x, &y) in xa[..steps].iter().zip(&xb[..steps]) {
-                if !(x >= 0.0 && y >= 0.0 && (x as usize) < n && (y as usize) < n) {
+                if s as usize >= steps {
                     break;
                 }
-                let i = y as usize * n + x as usize;
+                let i = i as usize;
                 if state[i] == UNKNOWN {
                     state[i] = FREE;
                 }
@@ -462,7 +552,9 @@ impl Stopwatch {
 /// Lloyd's K-means with k-means++ seeding. Returns centres and the cluster of every point.
 ///
 /// The assignment pass, where the time goes, runs several points at once in SIMD lanes
-/// ([`Assign`]); its arithmetic (`dx·dx + dy·dy`, no fused multiply-add), the order of the
+/// ([`Assign`]), four registers of them through the centres together so that their
+/// compare-and-select chains overlap (one register at a time waited on that chain's
+/// latency: 1.3–1.9× slower on the bench scans); its arithmetic (`dx·dx + dy·dy`, no fused multiply-add), the order of the
 /// comparisons and their strict `<` (ties go to the lower centre) are the scalar loop's, so
 /// the result is bit for bit the same (`tests::kmeans_matches_the_per_point_reference`).
 pub fn kmeans(
@@ -621,7 +713,39 @@ impl pulp::WithSimd for Assign<'_> {
         let (xh, xt) = S::as_simd_f64s(xs);
         let (yh, yt) = S::as_simd_f64s(ys);
         let (ah, at) = S::as_mut_simd_u64s(assign);
-        for ((x, y), a) in xh.iter().zip(yh).zip(ah.iter_mut()) {
+        // Each point's running minimum is a chain of compare-and-select over the centres,
+        // so one register of points at a time waits on that chain's latency: `LANES`
+        // registers of points go through the centres together (independent chains), the
+        // arithmetic of each point unchanged.
+        const LANES: usize = 4;
+        let (mut xc, mut yc, mut ac) = (
+            xh.chunks_exact(LANES),
+            yh.chunks_exact(LANES),
+            ah.chunks_exact_mut(LANES),
+        );
+        for ((x, y), a) in (&mut xc).zip(&mut yc).zip(&mut ac) {
+            let mut best = [simd.splat_f64s(f64::INFINITY); LANES];
+            let mut arg = [simd.splat_u64s(0); LANES];
+            for (c, cen) in centres.iter().enumerate() {
+                let (cx, cy) = (simd.splat_f64s(cen.0), simd.splat_f64s(cen.1));
+                let cid = simd.splat_u64s(c as u64);
+                for j in 0..LANES {
+                    let dx = simd.sub_f64s(x[j], cx);
+                    let dy = simd.sub_f64s(y[j], cy);
+                    let d = simd.add_f64s(simd.mul_f64s(dx, dx), simd.mul_f64s(dy, dy));
+                    let closer = simd.less_than_f64s(d, best[j]);
+                    best[j] = simd.select_f64s(closer, d, best[j]);
+                    arg[j] = simd.select_u64s(closer, cid, arg[j]);
+                }
+            }
+            a.copy_from_slice(&arg);
+        }
+        for ((x, y), a) in xc
+            .remainder()
+            .iter()
+            .zip(yc.remainder())
+            .zip(ac.into_remainder())
+        {
             let mut best = simd.splat_f64s(f64::INFINITY);
             let mut arg = simd.splat_u64s(0);
             for (c, cen) in centres.iter().enumerate() {
