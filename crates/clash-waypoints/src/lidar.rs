@@ -553,8 +553,9 @@ impl Stopwatch {
 ///
 /// The assignment pass, where the time goes, runs several points at once in SIMD lanes
 /// ([`Assign`]), four registers of them through the centres together so that their
-/// compare-and-select chains overlap (one register at a time waited on that chain's
-/// latency: 1.3–1.9× slower on the bench scans); its arithmetic (`dx·dx + dy·dy`, no fused multiply-add), the order of the
+/// compare-and-select chains overlap (one register at a time waits on that chain's
+/// latency; on the quiet bench machine the gain was small, K-means median 0.61–0.64 →
+/// 0.53–0.63 ms, since the ordered sums are a serial chain too); its arithmetic (`dx·dx + dy·dy`, no fused multiply-add), the order of the
 /// comparisons and their strict `<` (ties go to the lower centre) are the scalar loop's, so
 /// the result is bit for bit the same (`tests::kmeans_matches_the_per_point_reference`).
 pub fn kmeans(
