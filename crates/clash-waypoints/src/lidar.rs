@@ -111,8 +111,6 @@ struct RayTable {
     start: Vec<usize>,
     first_sample: Vec<u32>,
     cell: Vec<u32>,
-    /// Samples per ray when unbounded (the map's reach).
-    samples: usize,
 }
 
 impl RayTable {
@@ -140,7 +138,6 @@ impl RayTable {
             start: Vec::with_capacity(rays + 1),
             first_sample: Vec::new(),
             cell: Vec::new(),
-            samples: ts.len(),
         };
         for k in 0..rays {
             let a = k as f64 * increment;
@@ -424,9 +421,7 @@ impl LidarWaypointPredictor {
                 reach.min(scan.range_max_m.max(0.0))
             };
             // Samples every half cell up to `free_to` (none past the map's edge).
-            let steps = ((free_to / (res * 0.5)).ceil() as usize)
-                .min(table.caps[k])
-                .min(table.samples);
+            let steps = ((free_to / (res * 0.5)).ceil() as usize).min(table.caps[k]);
             let span = table.start[k]..table.start[k + 1];
             for (&s, &i) in table.first_sample[span.clone()]
                 .iter()
@@ -554,10 +549,10 @@ impl Stopwatch {
 /// The assignment pass, where the time goes, runs several points at once in SIMD lanes
 /// ([`Assign`]), four registers of them through the centres together so that their
 /// compare-and-select chains overlap (one register at a time waits on that chain's
-/// latency; on the quiet bench machine the gain was small, K-means median 0.61–0.64 →
-/// 0.53–0.63 ms, since the ordered sums are a serial chain too); its arithmetic (`dx·dx + dy·dy`, no fused multiply-add), the order of the
-/// comparisons and their strict `<` (ties go to the lower centre) are the scalar loop's, so
-/// the result is bit for bit the same (`tests::kmeans_matches_the_per_point_reference`).
+/// latency; `clash bench waypoints`, K-means alone, quiet machine: 0.62–0.65 → 0.49–0.57
+/// ms median; the ordered sums are a serial chain too); its arithmetic (`dx·dx + dy·dy`,
+/// no fused multiply-add), the order of the comparisons and their strict `<` (ties go to
+/// the lower centre) are the scalar loop's, so the result is bit for bit the same (`tests::kmeans_matches_the_per_point_reference`).
 pub fn kmeans(
     points: &[(f64, f64)],
     k: usize,

@@ -475,6 +475,11 @@ pub fn train_rsmp(
     rcfg.reverted = revert::Revert::network(&cfg.reverts);
     if let Some(c) = &init_cfg {
         // The weights must fit: the network is the starting planner's.
+        if !rcfg.reverted.is_none() && rcfg.reverted != c.rsmp.reverted {
+            return Err(TrainError::Setting(
+                "--revert way-back / candidate-position change the network, and --init starts from another planner's; train from scratch to revert them".into(),
+            ));
+        }
         rcfg = c.rsmp.clone();
         if cfg.match_weight > 0.0 && !rcfg.match_head {
             return Err(TrainError::Setting(format!(
