@@ -21,6 +21,8 @@
 use candle_core::{Result, Tensor, D};
 use candle_nn::VarBuilder;
 
+pub mod rows_gemm;
+
 /// How many entries of `t` are NaN or infinite (a checkpoint with any of them loads, and then
 /// every forward pass gives NaN probabilities: loaders refuse it, naming the tensor).
 pub fn non_finite_count(t: &Tensor) -> Result<usize> {
@@ -83,6 +85,11 @@ impl Linear {
         let mut shape = lead.to_vec();
         shape.push(out);
         let x2 = x.contiguous()?.reshape((n, k))?;
+        if n <= rows_gemm::MAX_ROWS && !tracks_grad(&[&x2, &self.weight]) {
+            if let Some(y) = self.forward_rows(&x2, n, k, out)? {
+                return y.reshape(shape);
+            }
+        }
         let mut y = x2.matmul(&self.weight.t()?)?;
         if let Some(b) = &self.bias {
             y = if tracks_grad(&[&y, b]) {
@@ -93,6 +100,43 @@ impl Linear {
         }
         y.reshape(shape)
     }
+}
+
+impl Linear {
+    /// The inference path for few rows ([`rows_gemm`]), bias fused; `None` where it does not
+    /// apply (not f32 on the CPU, a bias that tracks a gradient), and candle's matmul runs.
+    fn forward_rows(&self, x: &Tensor, n: usize, k: usize, out: usize) -> Result<Option<Tensor>> {
+        if self.bias.as_ref().is_some_and(|b| b.track_op()) {
+            return Ok(None);
+        }
+        let mut y = vec![0f32; n * out];
+        let done = with_cpu_f32(x, |xs| {
+            with_cpu_f32(&self.weight, |ws| match &self.bias {
+                Some(b) => with_cpu_f32(b, |bs| {
+                    rows_gemm::rows_times_weight_t(xs, n, k, ws, out, Some(bs), &mut y)
+                })
+                .is_some(),
+                None => {
+                    rows_gemm::rows_times_weight_t(xs, n, k, ws, out, None, &mut y);
+                    true
+                }
+            })
+        });
+        if done != Some(Some(true)) {
+            return Ok(None);
+        }
+        Tensor::from_vec(y, (n, out), x.device()).map(Some)
+    }
+}
+
+/// `f` on the contiguous f32 values of a CPU tensor; `None` for any other tensor.
+fn with_cpu_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Option<R> {
+    let (storage, layout) = t.storage_and_layout();
+    let candle_core::Storage::Cpu(candle_core::CpuStorage::F32(v)) = &*storage else {
+        return None;
+    };
+    let (start, end) = layout.contiguous_offsets()?;
+    Some(f(v.get(start..end)?))
 }
 
 impl candle_core::Module for Linear {
