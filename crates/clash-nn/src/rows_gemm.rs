@@ -9,8 +9,8 @@
 //! 2–5× slower than PyTorch on the same shapes (`clash bench gemm` prints both).
 //!
 //! Here each output is a dot product of an input row with a weight row, both contiguous:
-//! a tile of [`ROWS`] input rows × [`COLS`] weight rows keeps `ROWS·COLS` vector
-//! accumulators, streams the rows once with unit stride, and reduces each accumulator at the
+//! a tile of 3 input rows × 8 weight rows (AVX-512; 3 × 4 with 16 registers) keeps one
+//! vector accumulator per pair, streams the rows once with unit stride, and reduces each accumulator at the
 //! end, the bias added there. Nothing is packed and nothing is copied; the weight stays where
 //! the checkpoint put it. The SIMD width is chosen at run time through `pulp` (AVX-512 or
 //! AVX2+FMA on x86-64, NEON on aarch64, scalar otherwise). The columns are split between the
@@ -24,10 +24,8 @@ use rayon::prelude::*;
 /// Up to this many rows the layers take this path; above it candle's packed GEMM is faster
 /// (measured with `crates/clash-nn/examples/rows_gemm.rs`).
 pub const MAX_ROWS: usize = 128;
-/// Input rows per tile.
-const ROWS: usize = 4;
-/// Weight rows (outputs) per tile.
-const COLS: usize = 4;
+/// The columns a thread takes come in multiples of this (the widest tile).
+const COLS: usize = 8;
 /// Below this many multiply-adds one thread does the whole product: waking a second one
 /// costs more than it saves.
 const PARALLEL_MACS: usize = 1 << 18;
@@ -113,104 +111,115 @@ impl pulp::WithSimd for Tile<'_> {
 
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, simd: S) {
-        let Tile {
-            x,
-            m,
-            k_dim,
-            w,
-            cols,
-            n,
-            bias,
-            out,
-        } = self;
-        let row = |i: usize| &x[i * k_dim..(i + 1) * k_dim];
-        let wrow = |j: usize| &w[j * k_dim..(j + 1) * k_dim];
-        // Weight tiles outside, input rows inside: each weight row is read from memory
-        // once and stays in L1 while every input row (a few KB, in L2) passes it. The other
-        // order streamed the whole weight once per tile of input rows.
-        let mut j = cols.start;
-        while j < cols.end {
-            let c = (cols.end - j).min(COLS);
-            let mut ws: [&[f32]; COLS] = [&[]; COLS];
-            for (b, s) in ws.iter_mut().enumerate() {
-                *s = wrow(j + b.min(c - 1));
-            }
-            let mut i = 0;
-            while i < m {
-                let r = (m - i).min(ROWS);
-                let mut xs: [&[f32]; ROWS] = [&[]; ROWS];
-                for (a, s) in xs.iter_mut().enumerate() {
-                    *s = row(i + a.min(r - 1));
-                }
-                let sums = dot_tile(simd, xs, ws);
-                for (a, sums) in sums.iter().enumerate().take(r) {
-                    for (b, s) in sums.iter().enumerate().take(c) {
-                        let bias = bias.map_or(0.0, |v| v[j + b]);
-                        out[(i + a) * n + (j - cols.start) + b] = s + bias;
-                    }
-                }
-                i += r;
-            }
-            j += c;
+        // 32 vector registers with AVX-512 (16-lane vectors): 3 × 8 accumulators, each input
+        // vector used 8 times per load; 16 with AVX2 or NEON: 3 × 4.
+        if std::mem::size_of::<S::f32s>() >= 64 {
+            tiles::<S, 3, 8>(simd, self)
+        } else {
+            tiles::<S, 3, 4>(simd, self)
         }
     }
 }
 
-/// The `ROWS × COLS` dot products of `xs` with `ws` (all the same length). A short edge
-/// tile repeats its last row or column (computed, not stored): one code path, and the
-/// repeated rows are already in cache.
 #[inline(always)]
-fn dot_tile<S: pulp::Simd>(
+fn tiles<S: pulp::Simd, const R: usize, const C: usize>(simd: S, t: Tile<'_>) {
+    let Tile {
+        x,
+        m,
+        k_dim,
+        w,
+        cols,
+        n,
+        bias,
+        out,
+    } = t;
+    let row = |i: usize| &x[i * k_dim..(i + 1) * k_dim];
+    let wrow = |j: usize| &w[j * k_dim..(j + 1) * k_dim];
+    // Weight tiles outside, input rows inside: each weight row is read from memory once and
+    // stays in L1 while every input row (a few KB, in L2) passes it. The other order
+    // streamed the whole weight once per tile of input rows.
+    let mut j = cols.start;
+    while j < cols.end {
+        let c = (cols.end - j).min(C);
+        let mut ws: [&[f32]; C] = [&[]; C];
+        for (b, s) in ws.iter_mut().enumerate() {
+            *s = wrow(j + b.min(c - 1));
+        }
+        let mut i = 0;
+        while i < m {
+            let r = (m - i).min(R);
+            let mut xs: [&[f32]; R] = [&[]; R];
+            for (a, s) in xs.iter_mut().enumerate() {
+                *s = row(i + a.min(r - 1));
+            }
+            let sums = dot_tile(simd, xs, ws);
+            for (a, sums) in sums.iter().enumerate().take(r) {
+                for (b, s) in sums.iter().enumerate().take(c) {
+                    let bias = bias.map_or(0.0, |v| v[j + b]);
+                    out[(i + a) * n + (j - cols.start) + b] = s + bias;
+                }
+            }
+            i += r;
+        }
+        j += c;
+    }
+}
+
+/// The `R × C` dot products of `xs` with `ws` (all the same length). A short edge tile
+/// repeats its last row or column (computed, not stored): one code path, and the repeated
+/// rows are already in cache.
+#[inline(always)]
+fn dot_tile<S: pulp::Simd, const R: usize, const C: usize>(
     simd: S,
-    xs: [&[f32]; ROWS],
-    ws: [&[f32]; COLS],
-) -> [[f32; COLS]; ROWS] {
+    xs: [&[f32]; R],
+    ws: [&[f32]; C],
+) -> [[f32; C]; R] {
     // Plain loops, no `map`/`from_fn`: their closures are not compiled with the SIMD target
     // features, and the intrinsics inside them became out-of-line calls (seen in `perf`).
     let lanes = S::as_simd_f32s(xs[0]).0.len();
-    let mut xh: [&[S::f32s]; ROWS] = [&[]; ROWS];
-    let mut xt: [&[f32]; ROWS] = [&[]; ROWS];
-    for r in 0..ROWS {
+    let mut xh: [&[S::f32s]; R] = [&[]; R];
+    let mut xt: [&[f32]; R] = [&[]; R];
+    for r in 0..R {
         let (h, t) = S::as_simd_f32s(xs[r]);
         // Every slice cut to the same length, so the indexing below needs no bounds checks.
         xh[r] = &h[..lanes];
         xt[r] = t;
     }
-    let mut wh: [&[S::f32s]; COLS] = [&[]; COLS];
-    let mut wt: [&[f32]; COLS] = [&[]; COLS];
-    for c in 0..COLS {
+    let mut wh: [&[S::f32s]; C] = [&[]; C];
+    let mut wt: [&[f32]; C] = [&[]; C];
+    for c in 0..C {
         let (h, t) = S::as_simd_f32s(ws[c]);
         wh[c] = &h[..lanes];
         wt[c] = t;
     }
-    let mut acc = [[simd.splat_f32s(0.0); COLS]; ROWS];
+    let mut acc = [[simd.splat_f32s(0.0); C]; R];
     for t in 0..lanes {
-        let mut a = [simd.splat_f32s(0.0); ROWS];
-        for r in 0..ROWS {
+        let mut a = [simd.splat_f32s(0.0); R];
+        for r in 0..R {
             a[r] = xh[r][t];
         }
-        for c in 0..COLS {
+        for c in 0..C {
             let b = wh[c][t];
-            for r in 0..ROWS {
+            for r in 0..R {
                 acc[r][c] = simd.mul_add_e_f32s(a[r], b, acc[r][c]);
             }
         }
     }
     if !xt[0].is_empty() {
-        let mut a = [simd.splat_f32s(0.0); ROWS];
-        for r in 0..ROWS {
+        let mut a = [simd.splat_f32s(0.0); R];
+        for r in 0..R {
             a[r] = simd.partial_load_f32s(xt[r]);
         }
-        for c in 0..COLS {
+        for c in 0..C {
             let b = simd.partial_load_f32s(wt[c]);
-            for r in 0..ROWS {
+            for r in 0..R {
                 acc[r][c] = simd.mul_add_e_f32s(a[r], b, acc[r][c]);
             }
         }
     }
-    let mut out = [[0f32; COLS]; ROWS];
-    for r in 0..ROWS {
-        for c in 0..COLS {
+    let mut out = [[0f32; C]; R];
+    for r in 0..R {
+        for c in 0..C {
             out[r][c] = simd.reduce_sum_f32s(acc[r][c]);
         }
     }
