@@ -21,6 +21,7 @@
 use candle_core::{Result, Tensor, D};
 use candle_nn::VarBuilder;
 
+pub mod gelu;
 pub mod rows_gemm;
 
 /// How many entries of `t` are NaN or infinite (a checkpoint with any of them loads, and then
@@ -103,6 +104,19 @@ impl Linear {
 }
 
 impl Linear {
+    /// `gelu(forward(x))`, tanh approximation (candle's `gelu`); at inference on the
+    /// few-rows path the activation runs vectorised on the output ([`gelu`]).
+    pub fn forward_gelu(&self, x: &Tensor) -> Result<Tensor> {
+        let y = self.forward(x)?;
+        if y.track_op() {
+            return y.gelu();
+        }
+        let shape = y.shape().clone();
+        let mut v = y.flatten_all()?.to_vec1::<f32>()?;
+        gelu::gelu_tanh_in_place(&mut v);
+        Tensor::from_vec(v, shape, y.device())
+    }
+
     /// The inference path for few rows ([`rows_gemm`]), bias fused; `None` where it does not
     /// apply (not f32 on the CPU, a bias that tracks a gradient), and candle's matmul runs.
     fn forward_rows(&self, x: &Tensor, n: usize, k: usize, out: usize) -> Result<Option<Tensor>> {

@@ -107,7 +107,7 @@ impl FeedForward {
         })
     }
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.down.forward(&self.up.forward(x)?.gelu()?)
+        self.down.forward(&self.up.forward_gelu(x)?)
     }
 }
 
