@@ -19,8 +19,6 @@
 //! The sums run in another order than `gemm`'s, so results agree with candle's matmul to
 //! float rounding (tested to 1e-5 relative), not bit for bit.
 
-use rayon::prelude::*;
-
 /// Up to this many rows the layers take this path; above it candle's packed GEMM is faster
 /// (measured with `crates/clash-nn/examples/rows_gemm.rs`).
 pub const MAX_ROWS: usize = 128;
@@ -47,7 +45,7 @@ pub fn rows_times_weight_t(
     if let Some(b) = bias {
         assert!(b.len() >= n);
     }
-    let threads = rayon::current_num_threads();
+    let threads = candle_core::utils::get_num_threads();
     if threads < 2 || m * n * k_dim < PARALLEL_MACS || n < 2 * COLS {
         let arch = pulp::Arch::new();
         arch.dispatch(Tile {
@@ -62,30 +60,33 @@ pub fn rows_times_weight_t(
         });
         return;
     }
-    // Columns in whole tiles per thread; each thread writes its own block of columns into
-    // its own buffer (no shared writes), copied into place after.
-    let chunks = threads.min(n / COLS);
-    let per = n.div_ceil(chunks).div_ceil(COLS) * COLS;
-    let parts: Vec<(usize, Vec<f32>)> = (0..n.div_ceil(per))
-        .into_par_iter()
-        .map(|c| {
-            let cols = c * per..((c + 1) * per).min(n);
-            let width = cols.len();
-            let mut part = vec![0f32; m * width];
-            pulp::Arch::new().dispatch(Tile {
-                x,
-                m,
-                k_dim,
-                w,
-                cols: cols.clone(),
-                n: width,
-                bias,
-                out: &mut part,
-            });
-            (cols.start, part)
-        })
-        .collect();
-    for (start, part) in parts {
+    // Whole tiles of columns per work unit, taken by candle's barrier pool (its workers spin
+    // between ops, where rayon's park and take a wake-up per layer: on this 2-vCPU VM the
+    // wake-ups cost more than the second core saved). Each unit writes its own buffer,
+    // copied into place after: no shared writes.
+    let tiles = n.div_ceil(COLS);
+    let parts = std::sync::Mutex::new(Vec::<(usize, Vec<f32>)>::new());
+    candle_core::utils::barrier_pool().execute_chunked(tiles, |range| {
+        let cols = range.start * COLS..(range.end * COLS).min(n);
+        let width = cols.len();
+        let mut part = vec![0f32; m * width];
+        pulp::Arch::new().dispatch(Tile {
+            x,
+            m,
+            k_dim,
+            w,
+            cols: cols.clone(),
+            n: width,
+            bias,
+            out: &mut part,
+        });
+        // A poisoned lock means another unit panicked, which the pool re-raises anyway.
+        parts
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .push((cols.start, part));
+    });
+    for (start, part) in parts.into_inner().unwrap_or_else(|e| e.into_inner()) {
         let width = part.len() / m.max(1);
         for (i, row) in part.chunks_exact(width.max(1)).enumerate() {
             out[i * n + start..i * n + start + width].copy_from_slice(row);
