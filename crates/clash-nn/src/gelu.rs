@@ -53,7 +53,10 @@ fn gelu_lanes<S: pulp::Simd>(simd: S, x: S::f32s) -> S::f32s {
 /// `e^t` (Cephes `expf`), `t` clamped to ±88 so that the result stays finite and positive.
 #[inline(always)]
 fn exp_lanes<S: pulp::Simd>(simd: S, t: S::f32s) -> S::f32s {
-    let t = simd.min_f32s(simd.max_f32s(t, simd.splat_f32s(-88.0)), simd.splat_f32s(88.0));
+    let t = simd.min_f32s(
+        simd.max_f32s(t, simd.splat_f32s(-88.0)),
+        simd.splat_f32s(88.0),
+    );
     // Round t·log2(e) to the nearest integer n by the 1.5·2²³ trick (|t·log2 e| < 128).
     const MAGIC: f32 = 12_582_912.0;
     let shifted = simd.mul_add_e_f32s(
@@ -65,7 +68,13 @@ fn exp_lanes<S: pulp::Simd>(simd: S, t: S::f32s) -> S::f32s {
     let r = simd.negate_mul_add_e_f32s(n, simd.splat_f32s(0.693_359_4), t);
     let r = simd.negate_mul_add_e_f32s(n, simd.splat_f32s(-2.121_944_4e-4), r);
     let mut p = simd.splat_f32s(1.987_569_1e-4);
-    for c in [1.398_199_9e-3, 8.333_452e-3, 4.166_579_6e-2, 0.166_666_65, 0.5] {
+    for c in [
+        1.398_199_9e-3,
+        8.333_452e-3,
+        4.166_579_6e-2,
+        0.166_666_65,
+        0.5,
+    ] {
         p = simd.mul_add_e_f32s(p, r, simd.splat_f32s(c));
     }
     let r2 = simd.mul_f32s(r, r);

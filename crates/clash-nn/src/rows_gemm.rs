@@ -14,7 +14,8 @@
 //! end, the bias added there. Nothing is packed and nothing is copied; the weight stays where
 //! the checkpoint put it. The SIMD width is chosen at run time through `pulp` (AVX-512 or
 //! AVX2+FMA on x86-64, NEON on aarch64, scalar otherwise). The columns are split between the
-//! rayon threads when there is enough work for two.
+//! threads of candle's barrier pool when there is enough work for two and the caller is not
+//! itself one of several parallel workers.
 //!
 //! The sums run in another order than `gemm`'s, so results agree with candle's matmul to
 //! float rounding (tested to 1e-5 relative), not bit for bit.
@@ -46,7 +47,11 @@ pub fn rows_times_weight_t(
         assert!(b.len() >= n);
     }
     let threads = candle_core::utils::get_num_threads();
-    if threads < 2 || m * n * k_dim < PARALLEL_MACS || n < 2 * COLS {
+    // Inside a rayon worker the cores are already busy with parallel work (the eval's
+    // episodes, the trainer's rollouts): a second level of threads only oversubscribes them
+    // (the eval took 46 s instead of 31 s for 200 episodes when it did).
+    let nested = rayon::current_thread_index().is_some();
+    if nested || threads < 2 || m * n * k_dim < PARALLEL_MACS || n < 2 * COLS {
         let arch = pulp::Arch::new();
         arch.dispatch(Tile {
             x,
@@ -268,10 +273,7 @@ mod tests {
                 let want = naive(&x, m, k, &w, n, bias);
                 for (o, r) in out.iter().zip(&want) {
                     let tol = 1e-5 * (1.0 + r.abs()) * (k as f64).sqrt();
-                    assert!(
-                        (*o as f64 - r).abs() <= tol,
-                        "m{m} k{k} n{n}: {o} vs {r}"
-                    );
+                    assert!((*o as f64 - r).abs() <= tol, "m{m} k{k} n{n}: {o} vs {r}");
                 }
             }
         }
