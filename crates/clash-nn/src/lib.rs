@@ -332,6 +332,41 @@ mod tests {
         Ok(())
     }
 
+    /// The few-rows kernel (plain tensors, up to `MAX_ROWS` rows) and candle's matmul above
+    /// it give the training path's values, fused GELU included, on either side of the limit.
+    #[test]
+    fn inference_linear_matches_the_training_path_at_every_row_count() -> Result<()> {
+        let dev = Device::Cpu;
+        let (k, out) = (40, 24);
+        let w = Tensor::arange(0f32, (out * k) as f32, &dev)?
+            .reshape((out, k))?
+            .affine(0.37, 0.0)?
+            .sin()?;
+        let b = Tensor::arange(0f32, out as f32, &dev)?.affine(0.1, -1.0)?;
+        let (wv, bv) = (Var::from_tensor(&w)?, Var::from_tensor(&b)?);
+        let plain = Linear::new(w, Some(b));
+        let tracked = Linear::new(wv.as_tensor().clone(), Some(bv.as_tensor().clone()));
+        for rows in [1, 5, rows_gemm::MAX_ROWS, rows_gemm::MAX_ROWS + 1] {
+            let x = Tensor::arange(0f32, (rows * k) as f32, &dev)?
+                .reshape((1, rows, k))?
+                .affine(0.11, 0.0)?
+                .cos()?;
+            let xv = Var::from_tensor(&x)?;
+            for (fast, slow) in [
+                (plain.forward(&x)?, tracked.forward(xv.as_tensor())?),
+                (
+                    plain.forward_gelu(&x)?,
+                    tracked.forward_gelu(xv.as_tensor())?,
+                ),
+            ] {
+                assert_eq!(fast.dims(), &[1, rows, out]);
+                let d = (&fast - &slow)?.abs()?.max_all()?.to_scalar::<f32>()?;
+                assert!(d < 1e-5, "{rows} rows: {d}");
+            }
+        }
+        Ok(())
+    }
+
     #[test]
     fn matches_candle_forward_and_has_gradients() -> Result<()> {
         let dev = Device::Cpu;

@@ -6,13 +6,13 @@
 //! whose other operand is the weight read across its rows; at so few rows the packing and
 //! the strided weight reads took as long as the multiply-adds (`perf`: 31 % of a `base`
 //! step in `gemm`'s scalar packing loop, 33 % in its micro-kernel), and the result was
-//! 2–5× slower than PyTorch on the same shapes (`clash bench gemm` prints both).
+//! 2–5× slower than PyTorch on the same shapes.
 //!
 //! Here each output is a dot product of an input row with a weight row, both contiguous:
 //! a tile of 3 input rows × 8 weight rows (AVX-512; 3 × 4 with 16 registers) keeps one
-//! vector accumulator per pair, streams the rows once with unit stride, and reduces each accumulator at the
-//! end, the bias added there. Nothing is packed and nothing is copied; the weight stays where
-//! the checkpoint put it. The SIMD width is chosen at run time through `pulp` (AVX-512 or
+//! vector accumulator per pair, streams the rows once with unit stride, and reduces each
+//! accumulator at the end, the bias added there. Nothing is packed and nothing is copied;
+//! the weight stays where the checkpoint put it. The SIMD width is chosen at run time through `pulp` (AVX-512 or
 //! AVX2+FMA on x86-64, NEON on aarch64, scalar otherwise). The columns are split between the
 //! threads of candle's barrier pool when there is enough work for two and the caller is not
 //! itself one of several parallel workers.
@@ -21,7 +21,7 @@
 //! float rounding (tested to 1e-5 relative), not bit for bit.
 
 /// Up to this many rows the layers take this path; above it candle's packed GEMM is faster
-/// (measured with `crates/clash-nn/examples/rows_gemm.rs`).
+/// (`cargo run --release -p clash-nn --example rows_gemm` prints both).
 pub const MAX_ROWS: usize = 128;
 /// The columns a thread takes come in multiples of this (the widest tile).
 const COLS: usize = 8;
