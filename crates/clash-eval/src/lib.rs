@@ -19,5 +19,5 @@ pub use recorder::Recorder;
 pub use report::{markdown_table, Summary};
 pub use runner::{
     merge_runs, read_records, record_from_trace, run_eval, write_outputs, EpisodeRecord, EvalSpec,
-    RunManifest, TrajectoryPoint,
+    RunManifest, TrajectoryPoint, VLNCE_MAX_STEPS,
 };

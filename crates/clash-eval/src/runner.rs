@@ -49,6 +49,10 @@ pub struct EpisodeRecord {
     pub agent_stats: BTreeMap<String, f64>,
 }
 
+/// VLN-CE's limit of low-level actions per episode (`clash eval --max-steps`' default); an
+/// episode that reaches it without STOP fails.
+pub const VLNCE_MAX_STEPS: usize = 500;
+
 /// What was asked for; stored as `run.json` so a resumed run can check it is the same run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunManifest {

@@ -81,27 +81,6 @@ pub fn rollouts_reverted(
     Ok(std::mem::take(&mut *c))
 }
 
-/// Run `agent` on `ep` in a fresh environment (no step limit: the agent's decision budget
-/// ends it); returns the environment where the agent stopped.
-fn run_one<T>(
-    mut agent: HierarchicalAgent,
-    lib: &Arc<SceneLibrary>,
-    sensors: SensorConfig,
-    ep: &Episode,
-    keep: impl Fn(&HierarchicalAgent) -> T,
-) -> Result<(WorldEnv, T), TrainError> {
-    let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
-    env.reset(ep)?;
-    agent
-        .run_episode(&mut env, ep, ep.episode_id)
-        .map_err(|source| TrainError::Episode {
-            episode_id: ep.episode_id,
-            source,
-        })?;
-    let kept = keep(&agent);
-    Ok((env, kept))
-}
-
 /// The hierarchical RSMP agent of training and calibration, its policy writing to `sink`
 /// and its teacher stopping within `teacher.0` of the goal, with the old behaviours in
 /// `teacher.1` (none but when measuring the fixes).
@@ -129,17 +108,21 @@ pub fn make_rsmp_agent(
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ValScore {
     pub episodes: usize,
-    /// Share ending within the success distance (geodesic).
+    /// Share that called STOP within the success distance (geodesic), as `clash eval`'s SR.
     pub sr: f64,
     /// Share that stood within the success distance at some visited map node (an oracle
     /// stop measured at the nodes, not along the whole trajectory as VLN-CE's OSR).
     pub osr_nodes: f64,
-    /// Mean geodesic distance to the goal at the end.
+    /// Mean geodesic distance to the goal at the end (`clash eval`'s NE).
     pub ne: f64,
 }
 
-/// Greedy RSMP on the first `n` of `val`: a progress signal (`clash eval --agent rsmp` gives
-/// the full measures on the same episodes).
+/// Greedy RSMP on the first `n` of `val`, each episode run by the eval's own runner with
+/// `clash eval`'s defaults (the 500-action limit, seed 0, `success_distance`), so SR and NE
+/// are what `clash eval --agent rsmp --limit n` reports for the same checkpoint. (Before,
+/// episodes ran without the action limit and with another controller seed: the shipped
+/// checkpoint's curve said 64.5 where the eval gives 63.5, its episode 167 ending 2.3 m
+/// from the goal after 500 actions without a stop, which the eval counts as a failure.)
 pub fn val_success(
     planner: &Arc<Planner>,
     lib: &Arc<SceneLibrary>,
@@ -148,35 +131,50 @@ pub fn val_success(
     n: usize,
     success_distance: f64,
 ) -> Result<ValScore, TrainError> {
+    let manifest = clash_eval::RunManifest {
+        split: "val".into(),
+        agent: "rsmp".into(),
+        data: String::new(),
+        limit: Some(n),
+        shard: None,
+        success_distance,
+        max_steps: clash_eval::VLNCE_MAX_STEPS,
+        seed: 0,
+        options: Default::default(),
+    };
     let eps = &val[..n.min(val.len())];
-    let ends: Vec<(f64, bool)> = eps
+    let ends: Vec<(bool, f64, bool)> = eps
         .par_iter()
-        .map(|ep| -> Result<(f64, bool), TrainError> {
+        .map(|ep| -> Result<(bool, f64, bool), TrainError> {
             let teacher = (TEACHER_STOP_M, RevertedTeacher::default());
-            let agent = make_rsmp_agent(planner, RsmpMode::Greedy, teacher, None)?;
-            let map_nodes = |a: &HierarchicalAgent| {
-                a.last_map
-                    .as_ref()
-                    .map(|m| m.nodes.values().map(|n| n.position).collect::<Vec<_>>())
-                    .unwrap_or_default()
+            let mut agent = make_rsmp_agent(planner, RsmpMode::Greedy, teacher, None)?;
+            let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
+            let rec = clash_eval::runner::run_episode(&mut env, &mut agent, ep, None, &manifest)
+                .map_err(|source| TrainError::Episode {
+                    episode_id: ep.episode_id,
+                    source,
+                })?;
+            let measure = |name: &str| rec.measures.get(name).copied().flatten();
+            let (Some(sr), Some(ne)) = (measure("sr"), measure("ne")) else {
+                return Err(TrainError::NoGoal(ep.episode_id));
             };
-            let (mut env, nodes) = run_one(agent, lib, sensors, ep, map_nodes)?;
             let goal = ep
                 .goal_position()
                 .ok_or(TrainError::NoGoal(ep.episode_id))?;
-            let d = env.geodesic_distance(env.pose().position, goal)?;
-            let mut passed = d <= success_distance;
-            for p in nodes {
-                passed |= env.geodesic_distance(p, goal)? <= success_distance;
+            let mut passed = false;
+            if let Some(map) = &agent.last_map {
+                for node in map.nodes.values() {
+                    passed |= env.geodesic_distance(node.position, goal)? <= success_distance;
+                }
             }
-            Ok((d, passed))
+            Ok((sr > 0.5, ne, passed))
         })
         .collect::<Result<_, _>>()?;
     let n = ends.len().max(1) as f64;
     Ok(ValScore {
         episodes: ends.len(),
-        sr: ends.iter().filter(|e| e.0 <= success_distance).count() as f64 / n,
-        osr_nodes: ends.iter().filter(|e| e.1).count() as f64 / n,
-        ne: ends.iter().map(|e| e.0).sum::<f64>() / n,
+        sr: ends.iter().filter(|e| e.0).count() as f64 / n,
+        osr_nodes: ends.iter().filter(|e| e.2).count() as f64 / n,
+        ne: ends.iter().map(|e| e.1).sum::<f64>() / n,
     })
 }

@@ -50,7 +50,7 @@ pub struct Args {
     #[arg(long, default_value_t = 3.0, value_parser = crate::cmd::numeric::positive)]
     pub(crate) success_distance: f64,
     /// Low-level action limit per episode (VLN-CE: 500).
-    #[arg(long, default_value_t = 500, value_parser = crate::cmd::numeric::at_least_one)]
+    #[arg(long, default_value_t = clash_eval::VLNCE_MAX_STEPS, value_parser = crate::cmd::numeric::at_least_one)]
     pub(crate) max_steps: usize,
     #[arg(long, default_value_t = 0)]
     pub(crate) seed: u64,
