@@ -87,7 +87,7 @@ impl Linear {
         shape.push(out);
         let x2 = x.contiguous()?.reshape((n, k))?;
         if n <= rows_gemm::MAX_ROWS && !tracks_grad(&[&x2, &self.weight]) {
-            if let Some(y) = self.forward_rows(&x2, n, k, out)? {
+            if let Some(y) = self.forward_rows(&x2, n, k, out, false)? {
                 return y.reshape(shape);
             }
         }
@@ -107,6 +107,20 @@ impl Linear {
     /// `gelu(forward(x))`, tanh approximation (candle's `gelu`); at inference on the
     /// few-rows path the activation runs vectorised on the output ([`gelu`]).
     pub fn forward_gelu(&self, x: &Tensor) -> Result<Tensor> {
+        // Few rows at inference: the activation on the kernel's output buffer, before it
+        // becomes a tensor (no second copy).
+        let dims = x.dims();
+        if let Some((&k, lead)) = dims.split_last() {
+            let n: usize = lead.iter().product();
+            if n <= rows_gemm::MAX_ROWS && !tracks_grad(&[x, &self.weight]) {
+                let x2 = x.contiguous()?.reshape((n, k))?;
+                if let Some(y) = self.forward_rows(&x2, n, k, self.weight.dim(0)?, true)? {
+                    let mut shape = lead.to_vec();
+                    shape.push(self.weight.dim(0)?);
+                    return y.reshape(shape);
+                }
+            }
+        }
         let y = self.forward(x)?;
         if y.track_op() {
             return y.gelu();
@@ -117,9 +131,17 @@ impl Linear {
         Tensor::from_vec(v, shape, y.device())
     }
 
-    /// The inference path for few rows ([`rows_gemm`]), bias fused; `None` where it does not
-    /// apply (not f32 on the CPU, a bias that tracks a gradient), and candle's matmul runs.
-    fn forward_rows(&self, x: &Tensor, n: usize, k: usize, out: usize) -> Result<Option<Tensor>> {
+    /// The inference path for few rows ([`rows_gemm`]), bias (and with `gelu` the activation)
+    /// fused; `None` where it does not apply (not f32 on the CPU, a bias that tracks a
+    /// gradient), and candle's matmul runs.
+    fn forward_rows(
+        &self,
+        x: &Tensor,
+        n: usize,
+        k: usize,
+        out: usize,
+        gelu: bool,
+    ) -> Result<Option<Tensor>> {
         if self.bias.as_ref().is_some_and(|b| b.track_op()) {
             return Ok(None);
         }
@@ -138,6 +160,9 @@ impl Linear {
         });
         if done != Some(Some(true)) {
             return Ok(None);
+        }
+        if gelu {
+            gelu::gelu_tanh_in_place(&mut y);
         }
         Tensor::from_vec(y, (n, out), x.device()).map(Some)
     }

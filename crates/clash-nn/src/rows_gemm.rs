@@ -12,8 +12,8 @@
 //! a tile of 3 input rows × 8 weight rows (AVX-512; 3 × 4 with 16 registers) keeps one
 //! vector accumulator per pair, streams the rows once with unit stride, and reduces each
 //! accumulator at the end, the bias added there. Nothing is packed and nothing is copied;
-//! the weight stays where the checkpoint put it. The SIMD width is chosen at run time through `pulp` (AVX-512 or
-//! AVX2+FMA on x86-64, NEON on aarch64, scalar otherwise). The columns are split between the
+//! the weight stays where the checkpoint put it. The SIMD width is chosen at run time
+//! through `pulp` (AVX-512 or AVX2+FMA on x86-64, NEON on aarch64, scalar otherwise). The columns are split between the
 //! threads of candle's barrier pool when there is enough work for two and the caller is not
 //! itself one of several parallel workers.
 //!
