@@ -7,7 +7,8 @@
 //!    distance transform, which the first implementation computed over the whole grid) are
 //!    not navigable.
 //! 2. Navigable cells reachable from the robot (flood fill).
-//! 3. K-means (k-means++ seeding, seeded ChaCha RNG) over the reachable cells.
+//! 3. K-means (k-means++ seeding, seeded ChaCha RNG) over the reachable cells
+//!    ([`kmeans_grid`], which uses their being cells of a grid).
 //! 4. Centres snapped to their cluster's nearest member (a centroid of a bent cluster can lie in
 //!    an obstacle), then filtered: too close to obstacles (the exact distance to the nearest
 //!    occupied cell), too close to the robot, or too close to a bigger cluster's centre.
@@ -316,9 +317,14 @@ impl LidarWaypointPredictor {
                 points: Vec::new(),
             });
         }
-        let fit = kmeans_soa(
-            &xs,
-            &ys,
+        // K-means on the cells' indices (exact sums; [`kmeans_grid`]).
+        let cols: Vec<u32> = cells.iter().map(|&i| (i % n) as u32).collect();
+        let rows: Vec<u32> = cells.iter().map(|&i| (i / n) as u32).collect();
+        let fit = kmeans_grid(
+            &cols,
+            &rows,
+            res,
+            half,
             c.clusters,
             c.max_iterations,
             c.tolerance_m,
@@ -576,7 +582,7 @@ pub fn kmeans(
 pub struct KMeansFit {
     pub centres: Vec<(f64, f64)>,
     /// The cluster of every point.
-    pub assign: Vec<u64>,
+    pub assign: Vec<u32>,
     /// Lloyd iterations run (at most the cap).
     pub iterations: usize,
 }
@@ -645,9 +651,249 @@ pub fn kmeans_soa(
     }
     KMeansFit {
         centres,
+        assign: assign.into_iter().map(|a| a as u32).collect(),
+        iterations,
+    }
+}
+
+/// [`kmeans_soa`] for the predictor's points: cells of a grid, given as column and row
+/// indices, cell `(a, b)` at `((a + ½)·cell − half, (b + ½)·cell − half)` metres (what
+/// [`LidarPrediction::points`] holds). `clash bench waypoints` times both on the same sets
+/// (0.32 → 0.22–0.24 ms median on the bench's scans here).
+///
+/// It uses the points being integers where that saves work, and keeps the metre arithmetic
+/// wherever a result depends on its rounding:
+/// - **Sums.** The clusters' coordinate sums are exact `u64` cell sums, updated only for the
+///   points that changed cluster (after the first iterations a few dozen of some 3 000),
+///   where [`kmeans_soa`] re-adds every point in order, a serial chain of `f64` additions.
+///   The final centres are then summed in metres in point order, as [`kmeans_soa`] does:
+///   snapping a centre to its nearest cell meets exact ties that their rounding decides.
+/// - **Seeding.** The k-means++ weights are the exact integer squared distances between
+///   cells, so their total and the running sum the draw walks are summed in lanes and by
+///   blocks (`seed_plus_plus_grid`: the same draws).
+/// - **Assignment.** In metres, so that exact ties between the lattice seeds (common) go as
+///   in [`kmeans_soa`]; screened in `f32` on twice the lanes, the close calls decided in
+///   `f64` by [`kmeans_soa`]'s loop (`AssignScreened`).
+///
+/// What can still differ from [`kmeans_soa`] on the same points: a centre between the first
+/// and the last iteration is here the correctly rounded mean, there a sum rounded at every
+/// point, so a point within rounding of equidistant from two such centres can go the other
+/// way. `tests/lidar_reference.rs` finds the same assignments, iteration counts and
+/// bit-identical centres with the predictor's settings on the point sets of all 300 bench
+/// scans; with K = 24 two runs of 915 parted.
+#[allow(clippy::too_many_arguments)]
+pub fn kmeans_grid(
+    cols: &[u32],
+    rows: &[u32],
+    cell_m: f64,
+    half_m: f64,
+    k: usize,
+    max_iter: usize,
+    tol_m: f64,
+    seed: u64,
+) -> KMeansFit {
+    // Compiled for this CPU's vector width (seeding and bookkeeping too, not only the
+    // assignment kernel): pulp runs the inlined body under its target features. (A closure
+    // given to `dispatch` is not inlined and stays baseline SSE2.)
+    struct Body<'a>(&'a [u32], &'a [u32], f64, f64, usize, usize, f64, u64);
+    impl pulp::WithSimd for Body<'_> {
+        type Output = KMeansFit;
+        #[inline(always)]
+        fn with_simd<S: pulp::Simd>(self, _: S) -> KMeansFit {
+            let Body(cols, rows, cell_m, half_m, k, max_iter, tol_m, seed) = self;
+            kmeans_grid_body(cols, rows, cell_m, half_m, k, max_iter, tol_m, seed)
+        }
+    }
+    pulp::Arch::new().dispatch(Body(cols, rows, cell_m, half_m, k, max_iter, tol_m, seed))
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn kmeans_grid_body(
+    cols: &[u32],
+    rows: &[u32],
+    cell_m: f64,
+    half_m: f64,
+    k: usize,
+    max_iter: usize,
+    tol_m: f64,
+    seed: u64,
+) -> KMeansFit {
+    let len = cols.len().min(rows.len());
+    let (cols, rows) = (&cols[..len], &rows[..len]);
+    if len == 0 {
+        return KMeansFit {
+            centres: Vec::new(),
+            assign: Vec::new(),
+            iterations: 0,
+        };
+    }
+    let metre = |a: f64| (a + 0.5) * cell_m - half_m;
+    let xs: Vec<f64> = cols.iter().map(|&a| metre(a as f64)).collect();
+    let ys: Vec<f64> = rows.iter().map(|&b| metre(b as f64)).collect();
+    let mut centres: Vec<(f64, f64)> = seed_plus_plus_grid(cols, rows, k, seed)
+        .into_iter()
+        .map(|i| (xs[i], ys[i]))
+        .collect();
+    let kc = centres.len();
+    let xs32: Vec<f32> = xs.iter().map(|&x| x as f32).collect();
+    let ys32: Vec<f32> = ys.iter().map(|&y| y as f32).collect();
+    // How far an f32 squared distance can be from the f64 one (inputs rounded to f32, two
+    // differences, two products, a sum; every |coordinate| ≤ r, so every term ≤ 4r²): a
+    // generous 64 units in the last place of 4r², well over twice the worst case.
+    let r = xs.iter().chain(&ys).fold(0.0f64, |m, v| m.max(v.abs()));
+    let slack = (64.0 * f32::EPSILON as f64 * 4.0 * r * r).max(f32::MIN_POSITIVE as f64) as f32;
+    let mut centres32: Vec<(f32, f32, f32)> = Vec::with_capacity(kc);
+    let mut assign = vec![0u32; len];
+    let mut changed: Vec<(u32, u32, u32)> = Vec::with_capacity(len);
+    // (sum of columns, sum of rows, count) per cluster, exact.
+    let mut sums = vec![(0u64, 0u64, 0u64); kc];
+    let arch = pulp::Arch::new();
+    let mut iterations = 0;
+    for it in 0..max_iter.max(1) {
+        iterations += 1;
+        centres32.clear();
+        centres32.extend(centres.iter().map(|c| {
+            (
+                (-2.0 * c.0) as f32,
+                (-2.0 * c.1) as f32,
+                (c.0 * c.0 + c.1 * c.1) as f32,
+            )
+        }));
+        changed.clear();
+        arch.dispatch(AssignScreened {
+            xs32: &xs32,
+            ys32: &ys32,
+            centres32: &centres32,
+            xs: &xs,
+            ys: &ys,
+            centres: &centres,
+            slack_sq: slack,
+            first: it == 0,
+            assign: &mut assign,
+            changed: &mut changed,
+        });
+        for &(p, o, n) in &changed {
+            let (a, b) = (cols[p as usize] as u64, rows[p as usize] as u64);
+            if o != u32::MAX {
+                let s = &mut sums[o as usize];
+                *s = (s.0 - a, s.1 - b, s.2 - 1);
+            }
+            let s = &mut sums[n as usize];
+            *s = (s.0 + a, s.1 + b, s.2 + 1);
+        }
+        let mut shift: f64 = 0.0;
+        for (c, s) in sums.iter().enumerate() {
+            if s.2 > 0 {
+                let m = (
+                    metre(s.0 as f64 / s.2 as f64),
+                    metre(s.1 as f64 / s.2 as f64),
+                );
+                let (dx, dy) = (m.0 - centres[c].0, m.1 - centres[c].1);
+                shift = shift.max((dx * dx + dy * dy).sqrt());
+                centres[c] = m;
+            }
+        }
+        if shift < tol_m {
+            break;
+        }
+    }
+    // The final centres as [`kmeans_soa`] rounds them: each cluster's metres in point order.
+    let mut metre_sums = vec![(0.0f64, 0.0f64, 0usize); kc];
+    let mut i = 0;
+    while i < len {
+        let c = assign[i];
+        let s = &mut metre_sums[c as usize];
+        let (mut sx, mut sy, start) = (s.0, s.1, i);
+        while i < len && assign[i] == c {
+            sx += xs[i];
+            sy += ys[i];
+            i += 1;
+        }
+        *s = (sx, sy, s.2 + (i - start));
+    }
+    for (c, s) in metre_sums.iter().enumerate() {
+        if s.2 > 0 {
+            centres[c] = (s.0 / s.2 as f64, s.1 / s.2 as f64);
+        }
+    }
+    KMeansFit {
+        centres,
         assign,
         iterations,
     }
+}
+
+/// [`seed_plus_plus`] on integer points: the same draws (unless a draw lands within rounding
+/// of a boundary between two points' shares, the metre weights carrying rounding these do
+/// not), with each total and running sum taken in lanes and blocks, exact because every
+/// weight is an integer (below 2⁵³ in all).
+/// The walk `t -= w` it replaces is exact too (`t` stays a multiple of its own last place
+/// and integers are), so "first `i` with `t < w_i` after subtracting the earlier weights" is
+/// "first `i` whose running sum exceeds `t`".
+#[inline(always)]
+fn seed_plus_plus_grid(cols: &[u32], rows: &[u32], k: usize, seed: u64) -> Vec<usize> {
+    let xs: Vec<f64> = cols.iter().map(|&a| a as f64).collect();
+    let ys: Vec<f64> = rows.iter().map(|&b| b as f64).collect();
+    let (xs, ys) = (&xs[..], &ys[..]);
+    const L: usize = 8;
+    const BLOCK: usize = 64;
+    #[inline(always)]
+    fn exact_sum(w: &[f64]) -> f64 {
+        let mut acc = [0.0f64; L];
+        let mut ch = w.chunks_exact(L);
+        for c in &mut ch {
+            for j in 0..L {
+                acc[j] += c[j];
+            }
+        }
+        acc.iter().sum::<f64>() + ch.remainder().iter().sum::<f64>()
+    }
+    let len = xs.len();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let k = k.min(len).max(1);
+    let first = rng.gen_range(0..len);
+    let mut picks = vec![first];
+    let (fx, fy) = (xs[first], ys[first]);
+    let mut nearest: Vec<f64> = xs
+        .iter()
+        .zip(ys)
+        .map(|(x, y)| (x - fx) * (x - fx) + (y - fy) * (y - fy))
+        .collect();
+    while picks.len() < k {
+        let total = exact_sum(&nearest);
+        let pick = if total > 0.0 {
+            let t = rng.gen::<f64>() * total;
+            let mut idx = len - 1;
+            let mut before = 0.0;
+            for (b, block) in nearest.chunks(BLOCK).enumerate() {
+                let s = exact_sum(block);
+                if t < before + s {
+                    let mut run = before;
+                    for (j, w) in block.iter().enumerate() {
+                        run += w;
+                        if t < run {
+                            idx = b * BLOCK + j;
+                            break;
+                        }
+                    }
+                    break;
+                }
+                before += s;
+            }
+            idx
+        } else {
+            rng.gen_range(0..len)
+        };
+        picks.push(pick);
+        let (cx, cy) = (xs[pick], ys[pick]);
+        for ((w, x), y) in nearest.iter_mut().zip(xs).zip(ys) {
+            // `f64::min` as a compare and select: no NaN can arise, and it vectorises.
+            let d = (x - cx) * (x - cx) + (y - cy) * (y - cy);
+            *w = if d < *w { d } else { *w };
+        }
+    }
+    picks
 }
 
 /// k-means++ seeding (seeded ChaCha8): the first centre uniformly, each next one with
@@ -766,6 +1012,167 @@ impl pulp::WithSimd for Assign<'_> {
                     *a = c as u64;
                 }
             }
+        }
+    }
+}
+
+/// [`Assign`]'s result for [`kmeans_grid`], with twice the lanes: distances in `f32`, each
+/// point's nearest and second-nearest kept; a point whose two are closer than the `f32`
+/// error bound (`slack_sq`) is decided again in `f64` by [`Assign`]'s scalar loop. Every
+/// other point has one centre nearer than any rounding of either precision reaches, which
+/// the `f64` loop finds too, so the result is [`Assign`]'s exactly (exact ties, common
+/// between lattice seeds, are among the points decided again).
+///
+/// Tried and dropped here: Hamerly's bounds, vectorised (a register of points skipped when
+/// every lane's margin between its two nearest centres exceeds the centres' moves since),
+/// also over 4 × 4 tiles of cells instead of 16 cells of a row. They skipped 37 % and 63 %
+/// of the registers, but testing a register cost about what computing it does (ten
+/// centres, nine operations each on sixteen lanes), and it came out slower.
+///
+/// With `first` every point is listed in `changed` (point, `u32::MAX`, cluster); otherwise
+/// the points whose cluster changed (point, old, new).
+struct AssignScreened<'a> {
+    xs32: &'a [f32],
+    ys32: &'a [f32],
+    /// Per centre `(−2·cx, −2·cy, cx² + cy²)`: `|p − c|² − |p|²` is two fused multiply-adds.
+    centres32: &'a [(f32, f32, f32)],
+    xs: &'a [f64],
+    ys: &'a [f64],
+    centres: &'a [(f64, f64)],
+    slack_sq: f32,
+    first: bool,
+    assign: &'a mut [u32],
+    changed: &'a mut Vec<(u32, u32, u32)>,
+}
+
+impl AssignScreened<'_> {
+    /// [`Assign`]'s scalar loop.
+    #[inline(always)]
+    fn exact(xs: &[f64], ys: &[f64], centres: &[(f64, f64)], p: usize) -> u32 {
+        let (x, y) = (xs[p], ys[p]);
+        let (mut best, mut arg) = (f64::INFINITY, 0u32);
+        for (c, cen) in centres.iter().enumerate() {
+            let (dx, dy) = (x - cen.0, y - cen.1);
+            let d = dx * dx + dy * dy;
+            if d < best {
+                best = d;
+                arg = c as u32;
+            }
+        }
+        arg
+    }
+}
+
+impl pulp::WithSimd for AssignScreened<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        let AssignScreened {
+            xs32,
+            ys32,
+            centres32,
+            xs,
+            ys,
+            centres,
+            slack_sq,
+            first,
+            assign,
+            changed,
+        } = self;
+        let (xh, _) = S::as_simd_f32s(xs32);
+        let (yh, _) = S::as_simd_f32s(ys32);
+        let (ah, _) = S::as_mut_simd_u32s(assign);
+        let lanes = std::mem::size_of::<S::f32s>() / 4;
+        let regs = xh.len();
+        let slack_sq = simd.splat_f32s(slack_sq);
+        // (register, lanes too close to call in f32) and (register, old clusters) for the
+        // slow paths, taken out of the loop so that its registers stay registers.
+        let mut redo: Vec<(usize, S::u32s)> = Vec::new();
+        let mut moved: Vec<(usize, S::u32s)> = Vec::new();
+        // Four registers through the centres together (independent chains); a short last
+        // group repeats its last register.
+        const REGS: usize = 4;
+        let mut g = 0;
+        while g < regs {
+            let n = (regs - g).min(REGS);
+            let reg = |j: usize| g + j.min(n - 1);
+            let mut best = [simd.splat_f32s(f32::INFINITY); REGS];
+            let mut second = [simd.splat_f32s(f32::INFINITY); REGS];
+            let mut arg = [simd.splat_u32s(0); REGS];
+            for (c, cen) in centres32.iter().enumerate() {
+                let (cx, cy, cc) = (
+                    simd.splat_f32s(cen.0),
+                    simd.splat_f32s(cen.1),
+                    simd.splat_f32s(cen.2),
+                );
+                let cid = simd.splat_u32s(c as u32);
+                for j in 0..REGS {
+                    let d = simd.mul_add_e_f32s(
+                        xh[reg(j)],
+                        cx,
+                        simd.mul_add_e_f32s(yh[reg(j)], cy, cc),
+                    );
+                    let closer = simd.less_than_f32s(d, best[j]);
+                    second[j] = simd.min_f32s(second[j], simd.max_f32s(d, best[j]));
+                    best[j] = simd.min_f32s(best[j], d);
+                    arg[j] = simd.select_u32s(closer, cid, arg[j]);
+                }
+            }
+            for j in 0..n {
+                let r = g + j;
+                let near = simd.less_than_f32s(simd.sub_f32s(second[j], best[j]), slack_sq);
+                // (No lane set is `lanes`; a byte test of the mask reloads it through memory.)
+                let any_near = simd.first_true_m32s(near) < lanes;
+                if any_near {
+                    redo.push((
+                        r,
+                        simd.select_u32s(near, simd.splat_u32s(1), simd.splat_u32s(0)),
+                    ));
+                }
+                let old = ah[r];
+                ah[r] = arg[j];
+                // A lane decided again may change too: its register is checked after.
+                if !first
+                    && (any_near
+                        || simd.first_true_m32s(simd.not_m32s(simd.equal_u32s(old, arg[j])))
+                            < lanes)
+                {
+                    moved.push((r, old));
+                }
+            }
+            g += n;
+        }
+        for (r, flags) in redo {
+            let flags: &[u32] = pulp::bytemuck::cast_slice(std::slice::from_ref(&flags));
+            for (l, &f) in flags.iter().enumerate() {
+                if f != 0 {
+                    let p = r * lanes + l;
+                    assign[p] = Self::exact(xs, ys, centres, p);
+                }
+            }
+        }
+        if first {
+            changed.extend((0..regs * lanes).map(|p| (p as u32, u32::MAX, assign[p])));
+        } else {
+            for (r, old) in moved {
+                let old: &[u32] = pulp::bytemuck::cast_slice(std::slice::from_ref(&old));
+                for (l, &o) in old.iter().enumerate() {
+                    let p = r * lanes + l;
+                    if assign[p] != o {
+                        changed.push((p as u32, o, assign[p]));
+                    }
+                }
+            }
+        }
+        // The points past the last whole register: the f64 loop.
+        let tail = regs * lanes;
+        for (p, slot) in assign.iter_mut().enumerate().skip(tail) {
+            let a = Self::exact(xs, ys, centres, p);
+            if first || a != *slot {
+                changed.push((p as u32, if first { u32::MAX } else { *slot }, a));
+            }
+            *slot = a;
         }
     }
 }

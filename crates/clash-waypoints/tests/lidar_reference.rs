@@ -413,3 +413,87 @@ fn kmeans_matches_the_per_point_reference() {
         }
     }
 }
+
+/// The grid K-means the predictor runs (exact integer sums, `f32` screening, integer seeding
+/// weights) against the metre implementation, on the point sets of all 300 bench scans and
+/// on whole square grids of cells (ties everywhere). With the predictor's settings (K = 10,
+/// seed 0), after one Lloyd pass (where the lattice seeds make exact ties common) and run
+/// to convergence: the same assignments, iteration counts and bit-identical final centres
+/// on every set. With other cluster counts and seeds the two can part where a point lies
+/// within rounding of equidistant from two intermediate centres (those are a correctly
+/// rounded mean here, a sum rounded at every point there): at most 1 % of the sets.
+#[test]
+fn grid_kmeans_matches_the_metre_kmeans() {
+    use clash_waypoints::lidar::{kmeans_grid, kmeans_soa, KMeansFit};
+    let c = LidarConfig::default();
+    let half = c.grid_cells as f64 * c.resolution_m / 2.0;
+    let index = |x: f64| ((x + half) / c.resolution_m - 0.5).round() as u32;
+    let fast = LidarWaypointPredictor::new(c).expect("config");
+    let mut sets: Vec<(Vec<u32>, Vec<u32>)> = bench_scans(300)
+        .iter()
+        .map(|(scan, pose)| {
+            let pts = fast.predict(scan, pose).expect("predict").points;
+            (
+                pts.iter().map(|p| index(p.0)).collect(),
+                pts.iter().map(|p| index(p.1)).collect(),
+            )
+        })
+        .collect();
+    for w in [1u32, 3, 17, 60, 120] {
+        sets.push((
+            (0..w * w).map(|i| i % w).collect(),
+            (0..w * w).map(|i| i / w).collect(),
+        ));
+    }
+    let bits = |f: &KMeansFit| {
+        f.centres
+            .iter()
+            .map(|p| (p.0.to_bits(), p.1.to_bits()))
+            .collect::<Vec<_>>()
+    };
+    let same = |a: &KMeansFit, b: &KMeansFit| {
+        a.assign == b.assign && a.iterations == b.iterations && bits(a) == bits(b)
+    };
+    let mut parted = Vec::new();
+    for (s, (cols, rows)) in sets.iter().enumerate() {
+        let metre = |a: u32| (a as f64 + 0.5) * c.resolution_m - half;
+        let xs: Vec<f64> = cols.iter().map(|&a| metre(a)).collect();
+        let ys: Vec<f64> = rows.iter().map(|&b| metre(b)).collect();
+        let run = |k: usize, max_iter: usize, seed: u64| {
+            (
+                kmeans_grid(
+                    cols,
+                    rows,
+                    c.resolution_m,
+                    half,
+                    k,
+                    max_iter,
+                    c.tolerance_m,
+                    seed,
+                ),
+                kmeans_soa(&xs, &ys, k, max_iter, c.tolerance_m, seed),
+            )
+        };
+        for max_iter in [1, c.max_iterations] {
+            let (got, want) = run(c.clusters, max_iter, c.seed);
+            assert!(same(&got, &want), "set {s}, {max_iter} iterations");
+        }
+        for (k, seed) in [(10usize, 7u64), (24, 3), (1, 0)] {
+            let (got, want) = run(k, c.max_iterations, seed);
+            if !same(&got, &want) {
+                parted.push((s, k, seed));
+            }
+        }
+    }
+    assert!(
+        parted.len() * 100 <= sets.len() * 3,
+        "{} of {} runs parted: {parted:?}",
+        parted.len(),
+        sets.len() * 3
+    );
+    println!(
+        "other settings: {} of {} runs parted: {parted:?}",
+        parted.len(),
+        sets.len() * 3
+    );
+}

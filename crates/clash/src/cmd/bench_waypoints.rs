@@ -10,7 +10,9 @@ use std::sync::Arc;
 use std::time::Instant;
 
 pub(crate) fn waypoints(json: bool, scans: usize, no_python: bool) -> Result<()> {
-    use clash_waypoints::lidar::{kmeans_soa, LidarConfig, LidarWaypointPredictor, StageTimes};
+    use clash_waypoints::lidar::{
+        kmeans_grid, kmeans_soa, LidarConfig, LidarWaypointPredictor, StageTimes,
+    };
     let cfg = LidarConfig::default();
     let pred = LidarWaypointPredictor::new(cfg)?;
     let houses: Vec<_> = (0..5)
@@ -21,6 +23,8 @@ pub(crate) fn waypoints(json: bool, scans: usize, no_python: bool) -> Result<()>
     let mut full = Vec::new();
     let mut km = Vec::new();
     let mut km_same = Vec::new();
+    let mut km_metre = Vec::new();
+    let half = cfg.grid_cells as f64 * cfg.resolution_m / 2.0;
     let mut stages: Vec<StageTimes> = Vec::new();
     let mut sets: Vec<Vec<[f64; 2]>> = Vec::new();
     let mut k: u64 = 1;
@@ -56,6 +60,22 @@ pub(crate) fn waypoints(json: bool, scans: usize, no_python: bool) -> Result<()>
         if !out.points.is_empty() {
             let xs: Vec<f64> = out.points.iter().map(|p| p.0).collect();
             let ys: Vec<f64> = out.points.iter().map(|p| p.1).collect();
+            // The cells' indices back from their centres (exact: centres of cells).
+            let index = |x: f64| ((x + half) / cfg.resolution_m - 0.5).round() as u32;
+            let cols: Vec<u32> = xs.iter().map(|&x| index(x)).collect();
+            let rows: Vec<u32> = ys.iter().map(|&y| index(y)).collect();
+            let t = Instant::now();
+            let _ = kmeans_grid(
+                &cols,
+                &rows,
+                cfg.resolution_m,
+                half,
+                cfg.clusters,
+                cfg.max_iterations,
+                cfg.tolerance_m,
+                cfg.seed,
+            );
+            km.push(t.elapsed().as_secs_f64() * 1000.0);
             let t = Instant::now();
             let _ = kmeans_soa(
                 &xs,
@@ -65,7 +85,7 @@ pub(crate) fn waypoints(json: bool, scans: usize, no_python: bool) -> Result<()>
                 cfg.tolerance_m,
                 cfg.seed,
             );
-            km.push(t.elapsed().as_secs_f64() * 1000.0);
+            km_metre.push(t.elapsed().as_secs_f64() * 1000.0);
             if sets.len() < 100 {
                 sets.push(out.points.iter().map(|p| [p.0, p.1]).collect());
                 km_same.push(*km.last().unwrap_or(&0.0));
@@ -75,6 +95,7 @@ pub(crate) fn waypoints(json: bool, scans: usize, no_python: bool) -> Result<()>
     full.sort_by(f64::total_cmp);
     km.sort_by(f64::total_cmp);
     km_same.sort_by(f64::total_cmp);
+    km_metre.sort_by(f64::total_cmp);
     let sklearn = if no_python {
         None
     } else {
@@ -125,6 +146,8 @@ pub(crate) fn waypoints(json: bool, scans: usize, no_python: bool) -> Result<()>
         "lidar_p99_ms": percentile(&full, 0.99),
         "kmeans_median_ms": percentile(&km, 0.5),
         "kmeans_p99_ms": percentile(&km, 0.99),
+        "kmeans_metre_median_ms": percentile(&km_metre, 0.5),
+        "kmeans_metre_p99_ms": percentile(&km_metre, 0.99),
         "sklearn_kmeans_median_ms": sklearn.as_ref().and_then(|s| s.get("sklearn_kmeans_median_ms").cloned()),
         "sklearn_kmeans_p99_ms": sklearn.as_ref().and_then(|s| s.get("sklearn_kmeans_p99_ms").cloned()),
         "sklearn_version": sklearn.as_ref().and_then(|s| s.get("sklearn_version").cloned()),
@@ -145,9 +168,14 @@ pub(crate) fn waypoints(json: bool, scans: usize, no_python: bool) -> Result<()>
         percentile(&full, 0.99)
     );
     println!(
-        "| its K-means alone | {:.3} | {:.3} |",
+        "| its K-means alone (`kmeans_grid`) | {:.3} | {:.3} |",
         percentile(&km, 0.5),
         percentile(&km, 0.99)
+    );
+    println!(
+        "| the same K-means in metres (`kmeans_soa`, the previous one) | {:.3} | {:.3} |",
+        percentile(&km_metre, 0.5),
+        percentile(&km_metre, 0.99)
     );
     println!("\n| stage (median over scans) | value |\n|---|---:|");
     for (_, what, v) in &stage_rows {
