@@ -6,7 +6,8 @@
 //!    disc stamped around each occupied cell, the same cells as thresholding an exact
 //!    distance transform, which the first implementation computed over the whole grid) are
 //!    not navigable.
-//! 2. Navigable cells reachable from the robot (flood fill).
+//! 2. Navigable cells reachable from the robot (a 4-connected flood fill, a row span at a
+//!    time).
 //! 3. K-means (k-means++ seeding, seeded ChaCha RNG) over the reachable cells
 //!    ([`kmeans_grid`], which uses their being cells of a grid).
 //! 4. Centres snapped to their cluster's nearest member (a centroid of a bent cluster can lie in
@@ -18,7 +19,10 @@
 //! geometry (`RayTable`), instead of converting every half-cell sample to a cell at every scan.
 //! Waypoints are bit for bit those of the first, per-cell implementation (kept as the
 //! reference in `tests/lidar_reference.rs`, compared on the 300 `clash bench waypoints`
-//! scans); [`LidarWaypointPredictor::predict_profiled`] times each stage.
+//! scans); [`LidarWaypointPredictor::predict_profiled`] times each stage. Median per scan on
+//! those scans, one thread, quiet machine: 0.45–0.48 ms with the metre K-means → 0.29–0.30
+//! ms (grid K-means, row-span fill, the ray walk without a test per cell, clearance last
+//! among the filters; `clash bench waypoints`).
 //!
 //! It uses no map knowledge, so the same code runs on a robot's `LaserScan`.
 
@@ -254,51 +258,76 @@ impl LidarWaypointPredictor {
         let inflate_cells = (c.robot_radius_m + c.inflation_margin_m) / res;
         let blocked = inflated(&occupied, n, inflate_cells);
         let distance_ms = clock.lap();
-        let navigable: Vec<bool> = state
+        // 0: not navigable, 1: navigable, not reached yet, 2: reached.
+        let mut mark: Vec<u8> = state
             .iter()
             .zip(&blocked)
-            .map(|(s, b)| *s == FREE && !*b)
+            .map(|(s, b)| u8::from(*s == FREE && !*b))
             .collect();
         let centre = |a: usize| (a as f64 + 0.5) * res - half;
-        // Flood fill from navigable cells near the robot. Only cells inside the seed disc's
-        // bounding box (one cell of slack either side) can be seeds.
-        let mut reachable = vec![false; n * n];
+        // Flood fill (4-connected) from navigable cells near the robot, a row span at a
+        // time: a popped cell is extended left and right over unreached navigable cells,
+        // the span marked, and the start of every unreached run in the rows above and
+        // below it pushed. The same cells as a cell-by-cell fill, fewer pushes and a
+        // sequential walk. Only cells inside the seed disc's bounding box (one cell of
+        // slack either side) can be seeds.
         let lo = (((half - c.seed_radius_m) / res - 1.5).floor().max(0.0) as usize).min(n);
         let hi = ((((half + c.seed_radius_m) / res + 0.5).ceil().max(0.0)) as usize).min(n);
-        let mut stack: Vec<usize> = Vec::with_capacity(n * n);
+        let mut stack: Vec<u32> = Vec::with_capacity(4 * n);
         for b in lo..hi {
             for a in lo..hi {
                 let i = b * n + a;
-                if navigable[i] && centre(a).hypot(centre(b)) <= c.seed_radius_m {
-                    reachable[i] = true;
-                    stack.push(i);
+                if mark[i] == 1 && centre(a).hypot(centre(b)) <= c.seed_radius_m {
+                    stack.push(i as u32);
                 }
             }
         }
         while let Some(i) = stack.pop() {
-            let (a, b) = (i % n, i / n);
-            let mut visit = |j: usize| {
-                if navigable[j] && !reachable[j] {
-                    reachable[j] = true;
-                    stack.push(j);
+            let i = i as usize;
+            if mark[i] != 1 {
+                continue;
+            }
+            let row = i / n * n;
+            let (mut l, mut r) = (i, i);
+            while l > row && mark[l - 1] == 1 {
+                l -= 1;
+            }
+            while r + 1 < row + n && mark[r + 1] == 1 {
+                r += 1;
+            }
+            mark[l..=r].fill(2);
+            for next in [row.checked_sub(n), (row + n < n * n).then_some(row + n)]
+                .into_iter()
+                .flatten()
+            {
+                let (l, r) = (next + (l - row), next + (r - row));
+                let mut in_run = false;
+                for (k, &m) in mark[l..=r].iter().enumerate() {
+                    if m == 1 && !in_run {
+                        stack.push((l + k) as u32);
+                    }
+                    in_run = m == 1;
                 }
-            };
-            if a > 0 {
-                visit(i - 1);
-            }
-            if a + 1 < n {
-                visit(i + 1);
-            }
-            if b > 0 {
-                visit(i - n);
-            }
-            if b + 1 < n {
-                visit(i + n);
             }
         }
-        let cells: Vec<usize> = (0..n * n).filter(|&i| reachable[i]).collect();
-        let xs: Vec<f64> = cells.iter().map(|&i| centre(i % n)).collect();
-        let ys: Vec<f64> = cells.iter().map(|&i| centre(i / n)).collect();
+        // The reached cells in cell order: their indices and centres (metres).
+        let mut cols: Vec<u32> = Vec::new();
+        let mut rows: Vec<u32> = Vec::new();
+        for (b, line) in mark.chunks_exact(n).enumerate() {
+            for (a, &m) in line.iter().enumerate() {
+                if m == 2 {
+                    cols.push(a as u32);
+                    rows.push(b as u32);
+                }
+            }
+        }
+        let cells: Vec<usize> = cols
+            .iter()
+            .zip(&rows)
+            .map(|(&a, &b)| b as usize * n + a as usize)
+            .collect();
+        let xs: Vec<f64> = cols.iter().map(|&a| centre(a as usize)).collect();
+        let ys: Vec<f64> = rows.iter().map(|&b| centre(b as usize)).collect();
         let flood_ms = clock.lap();
         let reachable_cells = cells.len();
         if cells.is_empty() {
@@ -318,8 +347,6 @@ impl LidarWaypointPredictor {
             });
         }
         // K-means on the cells' indices (exact sums; [`kmeans_grid`]).
-        let cols: Vec<u32> = cells.iter().map(|&i| (i % n) as u32).collect();
-        let rows: Vec<u32> = cells.iter().map(|&i| (i / n) as u32).collect();
         let fit = kmeans_grid(
             &cols,
             &rows,
@@ -354,14 +381,14 @@ impl LidarWaypointPredictor {
             .collect();
         cands.sort_by(|a, b| b.2.total_cmp(&a.2).then(a.3.cmp(&b.3)));
         let mut kept: Vec<(f64, f64, f64)> = Vec::new();
+        let occupied_at = cells_at(&occupied, n);
+        // A candidate must pass all three tests; the costly clearance goes last.
         for (u, v, share, i) in cands {
-            let clearance = clearance_cells(&occupied, n, i) * res;
-            if clearance < c.min_obstacle_distance_m || u.hypot(v) < c.min_robot_distance_m {
-                continue;
-            }
-            if kept
-                .iter()
-                .any(|k| (k.0 - u).hypot(k.1 - v) < c.min_separation_m)
+            if u.hypot(v) < c.min_robot_distance_m
+                || kept
+                    .iter()
+                    .any(|k| (k.0 - u).hypot(k.1 - v) < c.min_separation_m)
+                || clearance_cells(&occupied_at, n, i) * res < c.min_obstacle_distance_m
             {
                 continue;
             }
@@ -429,17 +456,12 @@ impl LidarWaypointPredictor {
             // Samples every half cell up to `free_to` (none past the map's edge).
             let steps = ((free_to / (res * 0.5)).ceil() as usize).min(table.caps[k]);
             let span = table.start[k]..table.start[k + 1];
-            for (&s, &i) in table.first_sample[span.clone()]
-                .iter()
-                .zip(&table.cell[span])
-            {
-                if s as usize >= steps {
-                    break;
-                }
-                let i = i as usize;
-                if state[i] == UNKNOWN {
-                    state[i] = FREE;
-                }
+            // The ray's cells whose first sample comes before `steps` (first samples rise
+            // along the list), all free: no cell is occupied until every ray is walked.
+            let before =
+                table.first_sample[span.clone()].partition_point(|&s| (s as usize) < steps);
+            for &i in &table.cell[span][..before] {
+                state[i as usize] = FREE;
             }
             if r.is_finite() && r <= scan.range_max_m {
                 if let Some(i) = cell(du * r, dv * r) {
@@ -495,14 +517,23 @@ fn inflated(occupied: &[usize], n: usize, radius_cells: f64) -> Vec<bool> {
     blocked
 }
 
-/// Distance in cells from cell `i` to the nearest occupied cell (infinite when there is
-/// none): the same number an exact distance transform gives there.
-fn clearance_cells(occupied: &[usize], n: usize, i: usize) -> f64 {
-    let (a, b) = ((i % n) as i64, (i / n) as i64);
-    occupied
+/// Cells' (column, row), for [`clearance_cells`].
+fn cells_at(cells: &[usize], n: usize) -> Vec<(i32, i32)> {
+    cells
         .iter()
-        .map(|&j| {
-            let (da, db) = ((j % n) as i64 - a, (j / n) as i64 - b);
+        .map(|&j| ((j % n) as i32, (j / n) as i32))
+        .collect()
+}
+
+/// Distance in cells from cell `i` to the nearest occupied cell (`occupied_at`, from
+/// [`cells_at`]; infinite when there is none): the same number an exact distance transform
+/// gives there.
+fn clearance_cells(occupied_at: &[(i32, i32)], n: usize, i: usize) -> f64 {
+    let (a, b) = ((i % n) as i32, (i / n) as i32);
+    occupied_at
+        .iter()
+        .map(|&(ja, jb)| {
+            let (da, db) = (ja - a, jb - b);
             da * da + db * db
         })
         .min()
@@ -558,7 +589,8 @@ impl Stopwatch {
 /// latency; `clash bench waypoints`, K-means alone, quiet machine: 0.62–0.65 → 0.49–0.57
 /// ms median; the ordered sums are a serial chain too). With AVX-512 (pulp's `x86-v4`,
 /// enabled for the workspace) eight f64 lanes instead of four: 0.48–0.53 → 0.32–0.33 ms,
-/// 8.4–8.7× scikit-learn and 11.3–11.4× OpenCV on the same sets. Its arithmetic (`dx·dx + dy·dy`,
+/// 8.4–8.7× scikit-learn and 11.3–11.4× OpenCV on the same sets (the predictor now runs
+/// [`kmeans_grid`], 1.8× faster again). Its arithmetic (`dx·dx + dy·dy`,
 /// no fused multiply-add), the order of the comparisons and their strict `<` (ties go to
 /// the lower centre) are the scalar loop's, so the result is bit for bit the same (`tests::kmeans_matches_the_per_point_reference`).
 pub fn kmeans(
@@ -699,9 +731,9 @@ pub fn kmeans_grid(
     impl pulp::WithSimd for Body<'_> {
         type Output = KMeansFit;
         #[inline(always)]
-        fn with_simd<S: pulp::Simd>(self, _: S) -> KMeansFit {
+        fn with_simd<S: pulp::Simd>(self, simd: S) -> KMeansFit {
             let Body(cols, rows, cell_m, half_m, k, max_iter, tol_m, seed) = self;
-            kmeans_grid_body(cols, rows, cell_m, half_m, k, max_iter, tol_m, seed)
+            kmeans_grid_body(simd, cols, rows, cell_m, half_m, k, max_iter, tol_m, seed)
         }
     }
     pulp::Arch::new().dispatch(Body(cols, rows, cell_m, half_m, k, max_iter, tol_m, seed))
@@ -709,7 +741,8 @@ pub fn kmeans_grid(
 
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn kmeans_grid_body(
+fn kmeans_grid_body<S: pulp::Simd>(
+    simd: S,
     cols: &[u32],
     rows: &[u32],
     cell_m: f64,
@@ -731,7 +764,7 @@ fn kmeans_grid_body(
     let metre = |a: f64| (a + 0.5) * cell_m - half_m;
     let xs: Vec<f64> = cols.iter().map(|&a| metre(a as f64)).collect();
     let ys: Vec<f64> = rows.iter().map(|&b| metre(b as f64)).collect();
-    let mut centres: Vec<(f64, f64)> = seed_plus_plus_grid(cols, rows, k, seed)
+    let mut centres: Vec<(f64, f64)> = seed_plus_plus_grid(simd, cols, rows, k, seed)
         .into_iter()
         .map(|i| (xs[i], ys[i]))
         .collect();
@@ -773,12 +806,25 @@ fn kmeans_grid_body(
             assign: &mut assign,
             changed: &mut changed,
         });
+        if it == 0 {
+            // Runs of equal clusters (neighbouring cells mostly share one) added in registers.
+            let mut i = 0;
+            while i < len {
+                let c = assign[i];
+                let (mut sa, mut sb, start) = (0u64, 0u64, i);
+                while i < len && assign[i] == c {
+                    sa += cols[i] as u64;
+                    sb += rows[i] as u64;
+                    i += 1;
+                }
+                let s = &mut sums[c as usize];
+                *s = (s.0 + sa, s.1 + sb, s.2 + (i - start) as u64);
+            }
+        }
         for &(p, o, n) in &changed {
             let (a, b) = (cols[p as usize] as u64, rows[p as usize] as u64);
-            if o != u32::MAX {
-                let s = &mut sums[o as usize];
-                *s = (s.0 - a, s.1 - b, s.2 - 1);
-            }
+            let s = &mut sums[o as usize];
+            *s = (s.0 - a, s.1 - b, s.2 - 1);
             let s = &mut sums[n as usize];
             *s = (s.0 + a, s.1 + b, s.2 + 1);
         }
@@ -832,48 +878,85 @@ fn kmeans_grid_body(
 /// and integers are), so "first `i` with `t < w_i` after subtracting the earlier weights" is
 /// "first `i` whose running sum exceeds `t`".
 #[inline(always)]
-fn seed_plus_plus_grid(cols: &[u32], rows: &[u32], k: usize, seed: u64) -> Vec<usize> {
-    let xs: Vec<f64> = cols.iter().map(|&a| a as f64).collect();
-    let ys: Vec<f64> = rows.iter().map(|&b| b as f64).collect();
-    let (xs, ys) = (&xs[..], &ys[..]);
-    const L: usize = 8;
-    const BLOCK: usize = 64;
+fn seed_plus_plus_grid<S: pulp::Simd>(
+    simd: S,
+    cols: &[u32],
+    rows: &[u32],
+    k: usize,
+    seed: u64,
+) -> Vec<usize> {
+    // In f32 every weight, and every register's sum of them, is an exact integer while it
+    // stays below 2^24: squared distances below 2^19 (indices below 512) over at most 16
+    // lanes. Larger grids take the f64 walk, exact for integers too.
+    if cols.iter().chain(rows).any(|&i| i >= 512) || std::mem::size_of::<S::f32s>() > 64 {
+        let xs: Vec<f64> = cols.iter().map(|&a| a as f64).collect();
+        let ys: Vec<f64> = rows.iter().map(|&b| b as f64).collect();
+        return seed_plus_plus(&xs, &ys, k, seed);
+    }
+    let xs: Vec<f32> = cols.iter().map(|&a| a as f32).collect();
+    let ys: Vec<f32> = rows.iter().map(|&b| b as f32).collect();
+    let lanes = std::mem::size_of::<S::f32s>() / 4;
+    // The weights brought down to the squared distance to `(cx, cy)` where that is nearer,
+    // and each register's sum of them (block `b` is points `b·lanes..`), in one pass.
     #[inline(always)]
-    fn exact_sum(w: &[f64]) -> f64 {
-        let mut acc = [0.0f64; L];
-        let mut ch = w.chunks_exact(L);
-        for c in &mut ch {
-            for j in 0..L {
-                acc[j] += c[j];
-            }
+    fn update<S: pulp::Simd>(
+        simd: S,
+        w: &mut [f32],
+        xs: &[f32],
+        ys: &[f32],
+        (cx, cy): (f32, f32),
+        sums: &mut [f64],
+    ) {
+        let (wh, wt) = S::as_mut_simd_f32s(w);
+        let (xh, xt) = S::as_simd_f32s(xs);
+        let (yh, yt) = S::as_simd_f32s(ys);
+        let (vx, vy) = (simd.splat_f32s(cx), simd.splat_f32s(cy));
+        let regs = wh.len();
+        for (((w, x), y), s) in wh.iter_mut().zip(xh).zip(yh).zip(sums.iter_mut()) {
+            let dx = simd.sub_f32s(*x, vx);
+            let dy = simd.sub_f32s(*y, vy);
+            let d = simd.add_f32s(simd.mul_f32s(dx, dx), simd.mul_f32s(dy, dy));
+            *w = simd.min_f32s(*w, d);
+            *s = simd.reduce_sum_f32s(*w) as f64;
         }
-        acc.iter().sum::<f64>() + ch.remainder().iter().sum::<f64>()
+        let mut tail = 0.0f32;
+        for ((w, x), y) in wt.iter_mut().zip(xt).zip(yt) {
+            let d = (x - cx) * (x - cx) + (y - cy) * (y - cy);
+            *w = if d < *w { d } else { *w };
+            tail += *w;
+        }
+        if let Some(s) = sums.get_mut(regs) {
+            *s = tail as f64;
+        }
     }
     let len = xs.len();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let k = k.min(len).max(1);
     let first = rng.gen_range(0..len);
     let mut picks = vec![first];
-    let (fx, fy) = (xs[first], ys[first]);
-    let mut nearest: Vec<f64> = xs
-        .iter()
-        .zip(ys)
-        .map(|(x, y)| (x - fx) * (x - fx) + (y - fy) * (y - fy))
-        .collect();
+    let mut nearest = vec![f32::INFINITY; len];
+    let mut sums = vec![0.0f64; len.div_ceil(lanes)];
+    update(
+        simd,
+        &mut nearest,
+        &xs,
+        &ys,
+        (xs[first], ys[first]),
+        &mut sums,
+    );
     while picks.len() < k {
-        let total = exact_sum(&nearest);
+        let total: f64 = sums.iter().sum();
         let pick = if total > 0.0 {
             let t = rng.gen::<f64>() * total;
             let mut idx = len - 1;
             let mut before = 0.0;
-            for (b, block) in nearest.chunks(BLOCK).enumerate() {
-                let s = exact_sum(block);
+            for (b, &s) in sums.iter().enumerate() {
                 if t < before + s {
                     let mut run = before;
-                    for (j, w) in block.iter().enumerate() {
-                        run += w;
+                    for (j, &w) in nearest[b * lanes..].iter().take(lanes).enumerate() {
+                        run += w as f64;
                         if t < run {
-                            idx = b * BLOCK + j;
+                            idx = b * lanes + j;
                             break;
                         }
                     }
@@ -886,11 +969,15 @@ fn seed_plus_plus_grid(cols: &[u32], rows: &[u32], k: usize, seed: u64) -> Vec<u
             rng.gen_range(0..len)
         };
         picks.push(pick);
-        let (cx, cy) = (xs[pick], ys[pick]);
-        for ((w, x), y) in nearest.iter_mut().zip(xs).zip(ys) {
-            // `f64::min` as a compare and select: no NaN can arise, and it vectorises.
-            let d = (x - cx) * (x - cx) + (y - cy) * (y - cy);
-            *w = if d < *w { d } else { *w };
+        if picks.len() < k {
+            update(
+                simd,
+                &mut nearest,
+                &xs,
+                &ys,
+                (xs[pick], ys[pick]),
+                &mut sums,
+            );
         }
     }
     picks
@@ -1029,8 +1116,8 @@ impl pulp::WithSimd for Assign<'_> {
 /// of the registers, but testing a register cost about what computing it does (ten
 /// centres, nine operations each on sixteen lanes), and it came out slower.
 ///
-/// With `first` every point is listed in `changed` (point, `u32::MAX`, cluster); otherwise
-/// the points whose cluster changed (point, old, new).
+/// Past the first pass (`first`), the points whose cluster changed are listed in `changed`
+/// (point, old, new).
 struct AssignScreened<'a> {
     xs32: &'a [f32],
     ys32: &'a [f32],
@@ -1152,9 +1239,7 @@ impl pulp::WithSimd for AssignScreened<'_> {
                 }
             }
         }
-        if first {
-            changed.extend((0..regs * lanes).map(|p| (p as u32, u32::MAX, assign[p])));
-        } else {
+        if !first {
             for (r, old) in moved {
                 let old: &[u32] = pulp::bytemuck::cast_slice(std::slice::from_ref(&old));
                 for (l, &o) in old.iter().enumerate() {
@@ -1169,8 +1254,8 @@ impl pulp::WithSimd for AssignScreened<'_> {
         let tail = regs * lanes;
         for (p, slot) in assign.iter_mut().enumerate().skip(tail) {
             let a = Self::exact(xs, ys, centres, p);
-            if first || a != *slot {
-                changed.push((p as u32, if first { u32::MAX } else { *slot }, a));
+            if !first && a != *slot {
+                changed.push((p as u32, *slot, a));
             }
             *slot = a;
         }
@@ -1261,7 +1346,7 @@ mod tests {
                 );
                 if i % 7 == 0 {
                     assert_eq!(
-                        clearance_cells(&occupied, n, i),
+                        clearance_cells(&cells_at(&occupied, n), n, i),
                         dist[i],
                         "case {case}: cell {i}"
                     );
