@@ -311,8 +311,9 @@ impl LidarWaypointPredictor {
             }
         }
         // The reached cells in cell order: their indices and centres (metres).
-        let mut cols: Vec<u32> = Vec::new();
-        let mut rows: Vec<u32> = Vec::new();
+        let reached = mark.iter().filter(|&&m| m == 2).count();
+        let mut cols: Vec<u32> = Vec::with_capacity(reached);
+        let mut rows: Vec<u32> = Vec::with_capacity(reached);
         for (b, line) in mark.chunks_exact(n).enumerate() {
             for (a, &m) in line.iter().enumerate() {
                 if m == 2 {
@@ -1114,7 +1115,10 @@ impl pulp::WithSimd for Assign<'_> {
 /// every lane's margin between its two nearest centres exceeds the centres' moves since),
 /// also over 4 × 4 tiles of cells instead of 16 cells of a row. They skipped 37 % and 63 %
 /// of the registers, but testing a register cost about what computing it does (ten
-/// centres, nine operations each on sixteen lanes), and it came out slower.
+/// centres, nine operations each on sixteen lanes), and it came out slower. So did leaving
+/// out, per register, the centres that cannot be nearest anywhere in its points' bounding
+/// box (Kanungo et al.'s filtering): 3.6 of 10 centres stayed on average, the box test and a
+/// register at a time (no independent chains) made K-means 0.39 ms against 0.20.
 ///
 /// Past the first pass (`first`), the points whose cluster changed are listed in `changed`
 /// (point, old, new).
