@@ -19,7 +19,7 @@ pub fn ln(dim: usize, vb: VarBuilder) -> Result<LayerNorm> {
 
 fn maybe_dropout(x: &Tensor, p: f64, train: bool) -> Result<Tensor> {
     if train && p > 0.0 {
-        candle_nn::ops::dropout(x, p as f32)
+        crate::dropout::dropout(x, p as f32)
     } else {
         Ok(x.clone())
     }

@@ -16,6 +16,7 @@
 
 pub mod checkpoint;
 pub mod dict;
+pub mod dropout;
 pub mod init;
 pub mod layers;
 pub mod model;

@@ -570,7 +570,7 @@ impl Rsmp {
         // and the map's copies of them.
         let drop = |x: &Tensor| -> Result<Tensor> {
             if train && c.feature_dropout > 0.0 {
-                candle_nn::ops::dropout(x, c.feature_dropout as f32)
+                crate::dropout::dropout(x, c.feature_dropout as f32)
             } else {
                 Ok(x.clone())
             }

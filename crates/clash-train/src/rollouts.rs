@@ -55,11 +55,14 @@ pub fn rollouts_reverted(
     what: &str,
     progress: &dyn Progress,
 ) -> Result<Collected, TrainError> {
-    let sink = Arc::new(Mutex::new(Collected::default()));
     progress.begin(what, episodes.len());
-    let result = episodes
+    // A sink per episode, joined in episode order: one shared sink filled in the order the
+    // parallel episodes happened to finish, and the buffer (which the trainer samples by
+    // index) differed from run to run.
+    let result: Result<Vec<Collected>, TrainError> = episodes
         .par_iter()
-        .try_for_each(|ep| -> Result<(), TrainError> {
+        .map(|ep| -> Result<Collected, TrainError> {
+            let sink = Arc::new(Mutex::new(Collected::default()));
             let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
             let mut agent = make_rsmp_agent(planner, mode, teacher, Some(sink.clone()))?;
             agent.config.max_decisions = max_decisions;
@@ -70,15 +73,21 @@ pub fn rollouts_reverted(
                     episode_id: ep.episode_id,
                     source,
                 })?;
+            drop(agent);
             progress.advance(1);
-            Ok(())
-        });
+            let mut c = sink.lock().map_err(|_| TrainError::Poisoned {
+                what: "the sample sink",
+            })?;
+            Ok(std::mem::take(&mut *c))
+        })
+        .collect();
     progress.end();
-    result?;
-    let mut c = sink.lock().map_err(|_| TrainError::Poisoned {
-        what: "the sample sink",
-    })?;
-    Ok(std::mem::take(&mut *c))
+    let mut all = Collected::default();
+    for c in result? {
+        all.samples.extend(c.samples);
+        all.records.extend(c.records);
+    }
+    Ok(all)
 }
 
 /// The hierarchical RSMP agent of training and calibration, its policy writing to `sink`

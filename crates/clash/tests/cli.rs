@@ -1420,6 +1420,72 @@ fn train_rsmp_cnn_only_reports_the_view_cnn_and_stops() {
     );
 }
 
+/// The same training command trains the same network: two runs give byte-identical
+/// weights (dropout's masks come from the run's seed; candle's own come from entropy, and
+/// before that the weights differed from the first step).
+#[test]
+fn train_rsmp_twice_gives_the_same_weights() {
+    let f = fixture();
+    let init = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/rsmp-tiny");
+    let train = |out: &Path| {
+        ok(bin()
+            .args([
+                "train",
+                "rsmp",
+                "--rounds",
+                "1",
+                "--episodes-per-round",
+                "3",
+            ])
+            .args([
+                "--steps-per-round",
+                "3",
+                "--warmup-steps",
+                "1",
+                "--batch",
+                "4",
+            ])
+            .args(["--eval-episodes", "0", "--calibration-scenes", "0"])
+            .arg("--init")
+            .arg(&init)
+            .arg("--data")
+            .arg(&f.data)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .expect("run"));
+        weights(&out.join("rsmp.safetensors"))
+    };
+    // Every tensor's values by name (the file's order of tensors is a hash map's).
+    fn weights(path: &Path) -> std::collections::BTreeMap<String, Vec<f32>> {
+        candle_core::safetensors::load(path, &candle_core::Device::Cpu)
+            .expect("weights")
+            .into_iter()
+            .map(|(k, t)| {
+                let v = t
+                    .flatten_all()
+                    .and_then(|t| t.to_dtype(candle_core::DType::F32)?.to_vec1::<f32>())
+                    .expect("tensor");
+                (k, v)
+            })
+            .collect()
+    }
+    let (a, b) = (train(&f.root.join("same-a")), train(&f.root.join("same-b")));
+    let shipped = weights(&init.join("rsmp.safetensors"));
+    assert_ne!(
+        a, shipped,
+        "three optimiser steps left the weights as they were"
+    );
+    let differ: Vec<&String> = a.keys().filter(|k| a.get(*k) != b.get(*k)).collect();
+    assert!(
+        differ.is_empty() && a.len() == b.len(),
+        "two runs of the same command gave different weights: {} of {} tensors differ ({:?}…)",
+        differ.len(),
+        a.len(),
+        &differ[..differ.len().min(3)]
+    );
+}
+
 /// The instruction probe and short rollouts: the probe's scores are reported and kept in
 /// the learning curve, `--max-decisions 1` labels each episode's first decision only, and
 /// both are in the provenance's command.

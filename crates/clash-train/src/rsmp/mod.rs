@@ -794,10 +794,20 @@ pub fn train_round(
         // Two half-batches on the two cores at once, their gradients averaged: candle's own
         // threading of these small ops gains little over one thread (measured in the note).
         let halves: Vec<&[&DecisionSample]> = idx.chunks(idx.len().div_ceil(2)).collect();
-        let half = |part: &[&DecisionSample]| -> Result<
+        let step = state.step;
+        let half = |which: u64,
+                    part: &[&DecisionSample]|
+         -> Result<
             (f64, f64, [f32; 4], candle_core::backprop::GradStore),
             TrainError,
         > {
+            // This half's dropout masks from the run's seed, the step and the half: the same
+            // command trains the same network (candle's own masks come from entropy).
+            let _masks = clash_rsmp::dropout::Seeded::new(
+                cfg.seed
+                    ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                    ^ which.wrapping_mul(0xD1B5_4A32_D192_ED03),
+            );
             let t = std::time::Instant::now();
             let batch = planner.batch(part)?;
             let targets = clash_rsmp::sample::targets(part)?;
@@ -841,10 +851,14 @@ pub fn train_round(
         };
         let results: Vec<_> = match halves.as_slice() {
             [a, b] => {
-                let (ra, rb) = rayon::join(|| half(a), || half(b));
+                let (ra, rb) = rayon::join(|| half(0, a), || half(1, b));
                 vec![ra?, rb?]
             }
-            parts => parts.iter().map(|p| half(p)).collect::<Result<_, _>>()?,
+            parts => parts
+                .iter()
+                .enumerate()
+                .map(|(i, p)| half(i as u64, p))
+                .collect::<Result<_, _>>()?,
         };
         let t2 = t.elapsed().as_secs_f64();
         let k = results.len() as f32;
