@@ -396,9 +396,19 @@ fn a_moved_binary_finds_its_models_or_says_where_it_looked() {
             .arg(&f.data)
             .args(["--split", "val_unseen", "--agent", "rsmp", "--limit", "1"])
             .arg("--out")
-            .arg(place.join(out))
-            .output()
-            .expect("run")
+            .arg(place.join(out));
+        // The copy was open for writing; a process another test forked meanwhile holds that
+        // descriptor until it execs, and exec'ing the copy then fails with "text file
+        // busy" (ETXTBSY). That clears within milliseconds: retry for up to two seconds.
+        for _ in 0..100 {
+            match c.output() {
+                Err(e) if e.kind() == std::io::ErrorKind::ExecutableFileBusy => {
+                    std::thread::sleep(std::time::Duration::from_millis(20))
+                }
+                r => return r.expect("run"),
+            }
+        }
+        panic!("{} stayed busy for two seconds", exe.display())
     };
     let e = fails(run(None, "r0"));
     assert!(
