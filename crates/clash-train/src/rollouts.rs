@@ -73,7 +73,6 @@ pub fn rollouts_reverted(
                     episode_id: ep.episode_id,
                     source,
                 })?;
-            drop(agent);
             progress.advance(1);
             let mut c = sink.lock().map_err(|_| TrainError::Poisoned {
                 what: "the sample sink",

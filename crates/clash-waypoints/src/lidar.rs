@@ -654,22 +654,7 @@ pub fn kmeans_soa(
             centres: &centres,
             assign: &mut assign,
         });
-        let mut sums = vec![(0.0, 0.0, 0usize); centres.len()];
-        // Neighbouring cells mostly share a cluster: add each run of equal clusters in
-        // registers and store once, instead of a load-add-store per point. Each cluster's
-        // sum still adds its points in point order, so the rounding is the same.
-        let mut i = 0;
-        while i < len {
-            let c = assign[i];
-            let s = &mut sums[c as usize];
-            let (mut sx, mut sy, start) = (s.0, s.1, i);
-            while i < len && assign[i] == c {
-                sx += xs[i];
-                sy += ys[i];
-                i += 1;
-            }
-            *s = (sx, sy, s.2 + (i - start));
-        }
+        let sums = ordered_sums(&assign, xs, ys, centres.len());
         let mut shift: f64 = 0.0;
         for (c, s) in sums.iter().enumerate() {
             if s.2 > 0 {
@@ -689,10 +674,53 @@ pub fn kmeans_soa(
     }
 }
 
+/// Each cluster's (sum of x, sum of y, count), every sum adding its points in point order.
+/// Neighbouring cells mostly share a cluster: each run of equal clusters is added in
+/// registers and stored once, instead of a load-add-store per point; the rounding is the
+/// per-point loop's.
+fn ordered_sums<T: Copy + PartialEq + Into<u64>>(
+    assign: &[T],
+    xs: &[f64],
+    ys: &[f64],
+    k: usize,
+) -> Vec<(f64, f64, usize)> {
+    let len = assign.len();
+    let mut sums = vec![(0.0, 0.0, 0usize); k];
+    let mut i = 0;
+    while i < len {
+        let c = assign[i];
+        let s = &mut sums[c.into() as usize];
+        let (mut sx, mut sy, start) = (s.0, s.1, i);
+        while i < len && assign[i] == c {
+            sx += xs[i];
+            sy += ys[i];
+            i += 1;
+        }
+        *s = (sx, sy, s.2 + (i - start));
+    }
+    sums
+}
+
+/// The nearest centre to `(x, y)` in `f64`, the first of equals: the reference's loop, which
+/// every vector kernel here must agree with.
+#[inline(always)]
+fn nearest_f64(x: f64, y: f64, centres: &[(f64, f64)]) -> usize {
+    let (mut best, mut arg) = (f64::INFINITY, 0);
+    for (c, cen) in centres.iter().enumerate() {
+        let (dx, dy) = (x - cen.0, y - cen.1);
+        let d = dx * dx + dy * dy;
+        if d < best {
+            best = d;
+            arg = c;
+        }
+    }
+    arg
+}
+
 /// [`kmeans_soa`] for the predictor's points: cells of a grid, given as column and row
 /// indices, cell `(a, b)` at `((a + ½)·cell − half, (b + ½)·cell − half)` metres (what
 /// [`LidarPrediction::points`] holds). `clash bench waypoints` times both on the same sets
-/// (0.32 → 0.22–0.24 ms median on the bench's scans here).
+/// (0.35 → 0.20 ms median on the bench's scans, same run, quiet machine).
 ///
 /// It uses the points being integers where that saves work, and keeps the metre arithmetic
 /// wherever a result depends on its rounding:
@@ -772,8 +800,8 @@ fn kmeans_grid_body<S: pulp::Simd>(
     let kc = centres.len();
     let xs32: Vec<f32> = xs.iter().map(|&x| x as f32).collect();
     let ys32: Vec<f32> = ys.iter().map(|&y| y as f32).collect();
-    // How far an f32 squared distance can be from the f64 one (inputs rounded to f32, two
-    // differences, two products, a sum; every |coordinate| ≤ r, so every term ≤ 4r²): a
+    // How far the kernel's f32 `|c|² − 2p·c` can be from the f64 one (inputs rounded to
+    // f32, two fused multiply-adds; every |coordinate| ≤ r, so every term is at most 4r²): a
     // generous 64 units in the last place of 4r², well over twice the worst case.
     let r = xs.iter().chain(&ys).fold(0.0f64, |m, v| m.max(v.abs()));
     let slack = (64.0 * f32::EPSILON as f64 * 4.0 * r * r).max(f32::MIN_POSITIVE as f64) as f32;
@@ -782,7 +810,6 @@ fn kmeans_grid_body<S: pulp::Simd>(
     let mut changed: Vec<(u32, u32, u32)> = Vec::with_capacity(len);
     // (sum of columns, sum of rows, count) per cluster, exact.
     let mut sums = vec![(0u64, 0u64, 0u64); kc];
-    let arch = pulp::Arch::new();
     let mut iterations = 0;
     for it in 0..max_iter.max(1) {
         iterations += 1;
@@ -795,18 +822,22 @@ fn kmeans_grid_body<S: pulp::Simd>(
             )
         }));
         changed.clear();
-        arch.dispatch(AssignScreened {
-            xs32: &xs32,
-            ys32: &ys32,
-            centres32: &centres32,
-            xs: &xs,
-            ys: &ys,
-            centres: &centres,
-            slack_sq: slack,
-            first: it == 0,
-            assign: &mut assign,
-            changed: &mut changed,
-        });
+        // Already under this CPU's target features (`kmeans_grid`'s dispatch).
+        pulp::WithSimd::with_simd(
+            AssignScreened {
+                xs32: &xs32,
+                ys32: &ys32,
+                centres32: &centres32,
+                xs: &xs,
+                ys: &ys,
+                centres: &centres,
+                slack_sq: slack,
+                first: it == 0,
+                assign: &mut assign,
+                changed: &mut changed,
+            },
+            simd,
+        );
         if it == 0 {
             // Runs of equal clusters (neighbouring cells mostly share one) added in registers.
             let mut i = 0;
@@ -846,20 +877,7 @@ fn kmeans_grid_body<S: pulp::Simd>(
         }
     }
     // The final centres as [`kmeans_soa`] rounds them: each cluster's metres in point order.
-    let mut metre_sums = vec![(0.0f64, 0.0f64, 0usize); kc];
-    let mut i = 0;
-    while i < len {
-        let c = assign[i];
-        let s = &mut metre_sums[c as usize];
-        let (mut sx, mut sy, start) = (s.0, s.1, i);
-        while i < len && assign[i] == c {
-            sx += xs[i];
-            sy += ys[i];
-            i += 1;
-        }
-        *s = (sx, sy, s.2 + (i - start));
-    }
-    for (c, s) in metre_sums.iter().enumerate() {
+    for (c, s) in ordered_sums(&assign, &xs, &ys, kc).iter().enumerate() {
         if s.2 > 0 {
             centres[c] = (s.0 / s.2 as f64, s.1 / s.2 as f64);
         }
@@ -1091,15 +1109,7 @@ impl pulp::WithSimd for Assign<'_> {
             *a = arg;
         }
         for ((x, y), a) in xt.iter().zip(yt).zip(at.iter_mut()) {
-            let mut best = f64::INFINITY;
-            for (c, cen) in centres.iter().enumerate() {
-                let (dx, dy) = (x - cen.0, y - cen.1);
-                let d = dx * dx + dy * dy;
-                if d < best {
-                    best = d;
-                    *a = c as u64;
-                }
-            }
+            *a = nearest_f64(*x, *y, centres) as u64;
         }
     }
 }
@@ -1137,20 +1147,10 @@ struct AssignScreened<'a> {
 }
 
 impl AssignScreened<'_> {
-    /// [`Assign`]'s scalar loop.
+    /// [`Assign`]'s scalar loop for point `p`.
     #[inline(always)]
     fn exact(xs: &[f64], ys: &[f64], centres: &[(f64, f64)], p: usize) -> u32 {
-        let (x, y) = (xs[p], ys[p]);
-        let (mut best, mut arg) = (f64::INFINITY, 0u32);
-        for (c, cen) in centres.iter().enumerate() {
-            let (dx, dy) = (x - cen.0, y - cen.1);
-            let d = dx * dx + dy * dy;
-            if d < best {
-                best = d;
-                arg = c as u32;
-            }
-        }
-        arg
+        nearest_f64(xs[p], ys[p], centres) as u32
     }
 }
 
