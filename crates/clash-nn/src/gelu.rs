@@ -1,4 +1,4 @@
-//! GELU, tanh approximation, vectorised (inference only).
+//! GELU, tanh approximation, vectorised, with its derivative; and the exponential they use.
 //!
 //! candle 0.11 computes `0.5·x·(1 + tanh(√(2/π)·x·(1 + 0.044715·x²)))` one element at a
 //! time through libm's `tanhf`: 8 % of a `base` planner step under `perf` once the linear
@@ -32,6 +32,108 @@ impl pulp::WithSimd for Gelu<'_> {
 }
 
 const SQRT_2_OVER_PI: f32 = 0.797_884_6;
+
+/// The derivative of [`gelu_tanh_in_place`]'s function times `grad`, into `out` (the
+/// backward pass of the training graph's GELU, [`crate::fused::gelu`]): with
+/// `s = ½(1 + tanh u) = 1/(1 + e^(−2u))`, `d/dx [x·s] = s + 2x·s·(1 − s)·u′(x)`,
+/// `u′ = √(2/π)·(1 + 3·0.044715·x²)`. All three slices have one length.
+pub fn gelu_tanh_backward(x: &[f32], grad: &[f32], out: &mut [f32]) {
+    assert!(
+        x.len() == grad.len() && x.len() == out.len(),
+        "gelu_tanh_backward: slices of {}, {} and {}",
+        x.len(),
+        grad.len(),
+        out.len()
+    );
+    pulp::Arch::new().dispatch(GeluBackward { x, grad, out });
+}
+
+struct GeluBackward<'a> {
+    x: &'a [f32],
+    grad: &'a [f32],
+    out: &'a mut [f32],
+}
+
+impl pulp::WithSimd for GeluBackward<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        let (xh, xt) = S::as_simd_f32s(self.x);
+        let (gh, gt) = S::as_simd_f32s(self.grad);
+        let (oh, ot) = S::as_mut_simd_f32s(self.out);
+        for ((x, g), o) in xh.iter().zip(gh).zip(oh.iter_mut()) {
+            *o = simd.mul_f32s(gelu_derivative_lanes(simd, *x), *g);
+        }
+        if !xt.is_empty() {
+            let x = simd.partial_load_f32s(xt);
+            let g = simd.partial_load_f32s(gt);
+            simd.partial_store_f32s(ot, simd.mul_f32s(gelu_derivative_lanes(simd, x), g));
+        }
+    }
+}
+
+#[inline(always)]
+fn gelu_derivative_lanes<S: pulp::Simd>(simd: S, x: S::f32s) -> S::f32s {
+    let one = simd.splat_f32s(1.0);
+    let x2 = simd.mul_f32s(x, x);
+    let inner = simd.mul_add_e_f32s(simd.splat_f32s(0.044715), x2, one);
+    let u = simd.mul_f32s(simd.mul_f32s(simd.splat_f32s(SQRT_2_OVER_PI), x), inner);
+    let du = simd.mul_f32s(
+        simd.splat_f32s(SQRT_2_OVER_PI),
+        simd.mul_add_e_f32s(simd.splat_f32s(3.0 * 0.044715), x2, one),
+    );
+    let t = simd.mul_f32s(simd.splat_f32s(-2.0), u);
+    let s = simd.div_f32s(one, simd.add_f32s(one, exp_lanes(simd, t)));
+    // s + 2x·s(1 − s)·u′
+    let ds = simd.mul_f32s(
+        simd.mul_f32s(simd.splat_f32s(2.0), x),
+        simd.mul_f32s(simd.mul_f32s(s, simd.sub_f32s(one, s)), du),
+    );
+    let d = simd.add_f32s(s, ds);
+    // Far in the negative tail (as in the forward) the derivative is below 1e-36: zero.
+    simd.select_f32s(
+        simd.less_than_f32s(t, simd.splat_f32s(88.0)),
+        d,
+        simd.splat_f32s(0.0),
+    )
+}
+
+/// Replaces each `v` by `e^v` (Cephes `expf` on SIMD lanes); values below −87.3, where
+/// `e^v` leaves the normal floats, become exactly 0 (the softmax of a masked key), values
+/// above 88 are clamped there.
+pub fn exp_in_place(values: &mut [f32]) {
+    pulp::Arch::new().dispatch(Exp(values));
+}
+
+struct Exp<'a>(&'a mut [f32]);
+
+impl pulp::WithSimd for Exp<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        let (head, tail) = S::as_mut_simd_f32s(self.0);
+        for v in head {
+            *v = exp_flushed_lanes(simd, *v);
+        }
+        if !tail.is_empty() {
+            let v = exp_flushed_lanes(simd, simd.partial_load_f32s(tail));
+            simd.partial_store_f32s(tail, v);
+        }
+    }
+}
+
+// A function, not a closure: a closure inside `with_simd` is compiled without the target's
+// features and calls each intrinsic out of line (seen under perf).
+#[inline(always)]
+fn exp_flushed_lanes<S: pulp::Simd>(simd: S, v: S::f32s) -> S::f32s {
+    simd.select_f32s(
+        simd.less_than_f32s(v, simd.splat_f32s(-87.3)),
+        simd.splat_f32s(0.0),
+        exp_lanes(simd, v),
+    )
+}
 
 #[inline(always)]
 fn gelu_lanes<S: pulp::Simd>(simd: S, x: S::f32s) -> S::f32s {

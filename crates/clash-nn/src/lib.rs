@@ -21,6 +21,8 @@
 use candle_core::{Result, Tensor, D};
 use candle_nn::VarBuilder;
 
+pub mod adamw;
+pub mod fused;
 pub mod gelu;
 pub mod rows_gemm;
 
@@ -94,7 +96,11 @@ impl Linear {
         let mut y = x2.matmul(&self.weight.t()?)?;
         if let Some(b) = &self.bias {
             y = if tracks_grad(&[&y, b]) {
-                (y + repeat_rows(b, n)?)?
+                if fused::applies(&[&y, b]) {
+                    fused::add_bias(&y, b)?
+                } else {
+                    (y + repeat_rows(b, n)?)?
+                }
             } else {
                 y.broadcast_add(b)?
             };
@@ -123,7 +129,11 @@ impl Linear {
         }
         let y = self.forward(x)?;
         if y.track_op() {
-            return y.gelu();
+            return if fused::applies(&[&y]) {
+                fused::gelu(&y)
+            } else {
+                y.gelu()
+            };
         }
         let shape = y.shape().clone();
         let mut v = y.flatten_all()?.to_vec1::<f32>()?;
@@ -226,6 +236,9 @@ impl LayerNorm {
                 self.eps as f32,
             );
         }
+        if fused::applies(&[x, &self.weight, &self.bias]) {
+            return fused::layer_norm(x, &self.weight, &self.bias, self.eps);
+        }
         let h = x.dim(D::Minus1)? as f64;
         let mean = (x.sum_keepdim(D::Minus1)? / h)?;
         let xc = x.broadcast_sub(&mean)?;
@@ -258,6 +271,9 @@ pub fn layer_norm(dim: usize, eps: f64, vb: VarBuilder) -> Result<LayerNorm> {
 pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
     if !x.track_op() {
         return candle_nn::ops::softmax_last_dim(&x.contiguous()?);
+    }
+    if fused::applies(&[x]) {
+        return fused::softmax_last_dim(x);
     }
     candle_nn::ops::softmax(x, D::Minus1)
 }

@@ -87,6 +87,14 @@ fn main() {
             candle_core::utils::get_num_threads().to_string(),
         );
     }
+    // clash runs its parallel work a level above candle's ops (episodes in rollouts and in
+    // eval, half-batches in training), one per core. candle 0.11 also splits every
+    // elementwise op of 64k values or more over its own pool of spinning workers, and both
+    // half-batches then queue for that one pool: training steps took 15-25 % longer with it
+    // (the note of issue 11). One thread for candle's elementwise ops, unless set.
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_env("CLASH_LOG").unwrap_or_else(|_| {

@@ -22,6 +22,7 @@
 //!    buffer (round 0 with the teacher, later rounds with the resumed weights), and AdamW's
 //!    moments start again from zero.
 
+pub mod bench;
 pub mod cnn;
 pub mod dicts;
 /// The planner's initial weights live with the model ([`clash_rsmp::init`]); re-exported
@@ -30,11 +31,12 @@ pub use clash_rsmp::init;
 pub mod labels;
 pub mod probe;
 pub mod revert;
+pub mod step;
 
 use crate::rollouts::{rollouts_reverted, val_success};
 use crate::{Progress, TrainError};
 use candle_core::{DType, Device};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use candle_nn::{ParamsAdamW, VarBuilder, VarMap};
 use clash_agent::rsmp::RsmpMode;
 use clash_core::{Episode, SensorConfig};
 use clash_data::Dataset;
@@ -570,7 +572,7 @@ pub fn train_rsmp(
         weight_decay: 0.01,
         ..Default::default()
     };
-    let mut opt = AdamW::new(varmap.all_vars(), params)?;
+    let mut opt = step::Optimiser::fused(varmap.all_vars(), params)?;
     for round in 0..cfg.rounds {
         let round_end = (round + 1) * cfg.steps_per_round;
         let eps: Vec<Episode> = (0..cfg.episodes_per_round)
@@ -764,7 +766,7 @@ pub fn train_round(
     cfg: &RsmpTrainConfig,
     round: usize,
     buffer: &[DecisionSample],
-    opt: &mut AdamW,
+    opt: &mut step::Optimiser,
     rng: &mut ChaCha8Rng,
     state: &mut TrainState,
     progress: &dyn Progress,
@@ -787,117 +789,17 @@ pub fn train_round(
     let (mut tc, mut tf, mut tb, mut n) = (0f64, 0f64, 0f64, 0usize);
     while state.step < round_end {
         opt.set_learning_rate(cfg.lr_at(state.step));
-        let t = std::time::Instant::now();
         let idx: Vec<&DecisionSample> = (0..cfg.batch)
             .map(|_| &buffer[rng.gen_range(0..buffer.len())])
             .collect();
-        // Two half-batches on the two cores at once, their gradients averaged: candle's own
-        // threading of these small ops gains little over one thread (measured in the note).
-        let halves: Vec<&[&DecisionSample]> = idx.chunks(idx.len().div_ceil(2)).collect();
-        let step = state.step;
-        let half = |which: u64,
-                    part: &[&DecisionSample]|
-         -> Result<
-            (f64, f64, [f32; 4], candle_core::backprop::GradStore),
-            TrainError,
-        > {
-            // This half's dropout masks from the run's seed, the step and the half: the same
-            // command trains the same network (candle's own masks come from entropy).
-            let _masks = clash_rsmp::dropout::Seeded::new(
-                cfg.seed
-                    ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-                    ^ which.wrapping_mul(0xD1B5_4A32_D192_ED03),
-            );
-            let t = std::time::Instant::now();
-            let batch = planner.batch(part)?;
-            let targets = clash_rsmp::sample::targets(part)?;
-            let negatives = if cfg.match_weight > 0.0 {
-                mismatched(part)
-            } else {
-                Vec::new()
-            };
-            let t1 = t.elapsed().as_secs_f64();
-            let out = planner.rsmp.forward(&batch, &planner.dicts, true)?;
-            let losses = planner.rsmp.losses(&out, &batch, &targets)?;
-            // Fix 2 reverted: the fused loss alone.
-            let mut total = if cfg.reverted(revert::Revert::BranchLosses) {
-                losses.fused.clone()
-            } else {
-                losses.total.clone()
-            };
-            let mut match_loss = 0f32;
-            if !negatives.is_empty() {
-                let refs: Vec<&DecisionSample> = negatives.iter().collect();
-                let neg = planner
-                    .rsmp
-                    .forward(&planner.batch(&refs)?, &planner.dicts, true)?;
-                let (Some(p), Some(n)) = (&out.match_logit, &neg.match_logit) else {
-                    return Err(TrainError::Setting(
-                        "match_weight is on but the network has no matching head".into(),
-                    ));
-                };
-                let m = clash_rsmp::model::matching_loss(p, n)?;
-                match_loss = m.to_scalar::<f32>()?;
-                total = (total + (m * cfg.match_weight)?)?;
-            }
-            let grads = total.backward()?;
-            let l = [
-                losses.fused.to_scalar::<f32>()?,
-                losses.global.to_scalar::<f32>()?,
-                losses.local.to_scalar::<f32>()?,
-                match_loss,
-            ];
-            Ok((t1, t.elapsed().as_secs_f64() - t1, l, grads))
-        };
-        let results: Vec<_> = match halves.as_slice() {
-            [a, b] => {
-                let (ra, rb) = rayon::join(|| half(0, a), || half(1, b));
-                vec![ra?, rb?]
-            }
-            parts => parts
-                .iter()
-                .enumerate()
-                .map(|(i, p)| half(i as u64, p))
-                .collect::<Result<_, _>>()?,
-        };
-        let t2 = t.elapsed().as_secs_f64();
-        let k = results.len() as f32;
-        let mut it = results.into_iter();
-        let Some((c0, f0, mut l, mut grads)) = it.next() else {
-            return Err(TrainError::NothingCollected);
-        };
-        let (mut cmax, mut fsum) = (c0, f0);
-        for (c, f, li, g) in it {
-            cmax = cmax.max(c);
-            fsum += f;
-            for i in 0..4 {
-                l[i] += li[i];
-            }
-            for var in run.varmap.all_vars() {
-                let t = var.as_tensor();
-                if let Some(gi) = g.get(t) {
-                    let sum = match grads.get(t) {
-                        Some(g0) => (g0 + gi)?,
-                        None => gi.clone(),
-                    };
-                    grads.insert(t, sum);
-                }
-            }
-        }
-        if k > 1.0 {
-            for var in run.varmap.all_vars() {
-                let t = var.as_tensor();
-                if let Some(g) = grads.remove(t) {
-                    grads.insert(t, (g / k as f64)?);
-                }
-            }
-            for v in &mut l {
-                *v /= k;
-            }
-        }
-        opt.step(&grads)?;
-        let t3 = t.elapsed().as_secs_f64();
-        (tc, tf, tb, n) = (tc + cmax, tf + fsum / k as f64, tb + t3 - t2, n + 1);
+        let done = step::optimiser_step(planner, run.varmap, cfg, &idx, state.step, opt)?;
+        let l = done.losses;
+        (tc, tf, tb, n) = (
+            tc + done.collate_s,
+            tf + done.forward_backward_s,
+            tb + done.optimiser_s,
+            n + 1,
+        );
         if !l.iter().all(|v| v.is_finite()) {
             return Err(TrainError::Setting(format!(
                 "the loss became non-finite at step {} (fused, global, local: {l:?}); lower --lr",
@@ -948,23 +850,6 @@ pub fn train_round(
         forward_ms: per(tf),
         backward_ms: per(tb),
     })
-}
-
-/// The negatives of the matching loss: the first half of `part`, each with the instruction
-/// of the next sample (cyclically) whose instruction differs; none when all share one.
-fn mismatched(part: &[&DecisionSample]) -> Vec<DecisionSample> {
-    let n = part.len();
-    (0..n.div_ceil(2))
-        .filter_map(|j| {
-            let other = (1..n)
-                .map(|k| part[(j + k) % n])
-                .find(|o| !Arc::ptr_eq(&o.text, &part[j].text) && o.text != part[j].text)?;
-            Some(DecisionSample {
-                text: other.text.clone(),
-                ..part[j].clone()
-            })
-        })
-        .collect()
 }
 
 fn save(

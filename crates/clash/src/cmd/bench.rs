@@ -55,6 +55,26 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// The planner's optimiser step (batch 16, two half-batches on the two cores, AdamW) with
+    /// the one-pass training kernels against candle's composed ops and candle-nn's AdamW, on
+    /// the shipped planner and the teacher's decision steps, in one run.
+    Train {
+        /// Planner folder (default: the shipped models/rsmp-tiny).
+        #[arg(long)]
+        planner: Option<std::path::PathBuf>,
+        /// Dataset directory; the built-in default when left out.
+        #[arg(long)]
+        data: Option<std::path::PathBuf>,
+        /// Train episodes the teacher rolls out for the buffer.
+        #[arg(long, default_value_t = 60, value_parser = crate::cmd::numeric::at_least_one)]
+        episodes: usize,
+        /// Optimiser steps to time per implementation (after 3 untimed).
+        #[arg(long, default_value_t = 40, value_parser = crate::cmd::numeric::at_least_one)]
+        steps: usize,
+        /// Print one JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
     /// The learned point-goal controller (DD-PPO) per low-level step: its front depth view,
     /// its forward pass, a whole step; the panorama-cut depth view as the baseline.
     Ddppo {
@@ -105,6 +125,13 @@ pub fn run(c: Command) -> Result<()> {
             checkpoint,
             json,
         } => super::bench_ddppo::run(iters, checkpoint, json),
+        Command::Train {
+            planner,
+            data,
+            episodes,
+            steps,
+            json,
+        } => super::bench_train::run(planner, data, episodes, steps, json),
     }
 }
 

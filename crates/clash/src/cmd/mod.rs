@@ -2,6 +2,7 @@ pub mod bench;
 pub mod bench_ddppo;
 pub mod bench_robot;
 pub mod bench_rsmp;
+pub mod bench_train;
 pub mod bench_waypoints;
 pub mod calibrate;
 pub mod data;

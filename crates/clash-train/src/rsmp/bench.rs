@@ -1,0 +1,215 @@
+//! `clash bench train`: the trainer's optimiser step timed with the one-pass kernels
+//! ([`clash_nn::fused`], [`clash_nn::adamw`]) and with the baseline they replaced — candle's
+//! composed ops and candle-nn's AdamW after a tensor-op gradient sum — on the same planner,
+//! the same buffer, the same batches and dropout masks, in one process. The first step's
+//! losses of the two must agree (float rounding) before a ratio is reported.
+
+use super::step::{optimiser_step, Optimiser};
+use super::{revert, training_sensors, RsmpTrainConfig};
+use crate::rollouts::rollouts_reverted;
+use crate::{Progress, TrainError};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{ParamsAdamW, VarBuilder, VarMap};
+use clash_agent::rsmp::RsmpMode;
+use clash_data::Dataset;
+use clash_rsmp::checkpoint::PlannerFiles;
+use clash_rsmp::{DecisionSample, Planner, Rsmp};
+use clash_world::SceneLibrary;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::Arc;
+
+/// One implementation's timings, milliseconds per optimiser step.
+#[derive(Debug, Clone, Serialize)]
+pub struct ModeTimes {
+    /// The whole step (both halves, then the update).
+    pub step_ms: Vec<f64>,
+    /// Forward + backward of a half-batch (the mean of the two, which run at once).
+    pub forward_backward_ms: Vec<f64>,
+    /// Gradient mean and parameter update.
+    pub optimiser_ms: Vec<f64>,
+    /// Fused, global and local losses of every step.
+    pub losses: Vec<[f32; 3]>,
+}
+
+/// What `clash bench train` measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainBench {
+    pub planner: String,
+    pub episodes: usize,
+    /// Decision steps in the buffer the batches are drawn from.
+    pub buffer: usize,
+    pub batch: usize,
+    pub warmup_steps: usize,
+    pub steps: usize,
+    /// The process's `CANDLE_NUM_THREADS` (clash sets 1 unless it is given).
+    pub candle_num_threads: String,
+    pub composed: ModeTimes,
+    pub fused: ModeTimes,
+    /// Largest relative difference of the first step's three losses between the two.
+    pub first_step_loss_rel_diff: f64,
+}
+
+/// A trainable copy of the planner in `dir`: its network's weights in a `VarMap`.
+pub fn trainable_planner(dir: &Path) -> Result<(Planner, VarMap), TrainError> {
+    let mut planner = Planner::load(dir)?;
+    let varmap = VarMap::new();
+    let rsmp = Rsmp::new(
+        &planner.config.rsmp,
+        VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu),
+    )?;
+    let mut vm = varmap.clone();
+    vm.load(dir.join(PlannerFiles::RSMP))?;
+    planner.rsmp = rsmp;
+    Ok((planner, varmap))
+}
+
+fn snapshot(vm: &VarMap) -> Result<HashMap<String, Tensor>, TrainError> {
+    let vars = vm
+        .data()
+        .lock()
+        .map_err(|_| TrainError::Setting("the VarMap's lock is poisoned".into()))?;
+    vars.iter()
+        .map(|(k, v)| Ok((k.clone(), v.as_tensor().copy()?)))
+        .collect()
+}
+
+fn restore(vm: &VarMap, from: &HashMap<String, Tensor>) -> Result<(), TrainError> {
+    let vars = vm
+        .data()
+        .lock()
+        .map_err(|_| TrainError::Setting("the VarMap's lock is poisoned".into()))?;
+    for (k, v) in vars.iter() {
+        let Some(t) = from.get(k) else {
+            return Err(TrainError::Setting(format!("no snapshot of `{k}`")));
+        };
+        v.set(t)?;
+    }
+    Ok(())
+}
+
+/// Roll out the teacher on the first `episodes` train episodes of `data`, then time
+/// `warmup + steps` optimiser steps of batch `batch` with each implementation, each from
+/// the planner's own weights.
+pub fn bench_training_steps(
+    planner_dir: &Path,
+    data: &Path,
+    episodes: usize,
+    batch: usize,
+    warmup: usize,
+    steps: usize,
+    progress: &dyn Progress,
+) -> Result<TrainBench, TrainError> {
+    let (planner, varmap) = trainable_planner(planner_dir)?;
+    let planner = Arc::new(planner);
+    let cfg = RsmpTrainConfig {
+        batch,
+        ..Default::default()
+    };
+    let ds = Dataset::new(data);
+    let eps: Vec<_> = ds
+        .split("train")?
+        .episodes
+        .into_iter()
+        .take(episodes)
+        .collect();
+    let lib = Arc::new(SceneLibrary::new(data.join("scenes"), Default::default()));
+    let buffer: Vec<DecisionSample> = rollouts_reverted(
+        &planner,
+        &lib,
+        training_sensors(&cfg),
+        &eps,
+        RsmpMode::Dagger { teacher_prob: 1.0 },
+        (cfg.teacher_stop(), revert::Revert::teacher(&[])),
+        cfg.max_decisions,
+        "teacher rollouts",
+        progress,
+    )?
+    .samples;
+    if buffer.is_empty() {
+        return Err(TrainError::NothingCollected);
+    }
+    let start = snapshot(&varmap)?;
+    let params = ParamsAdamW {
+        lr: cfg.lr,
+        weight_decay: 0.01,
+        ..Default::default()
+    };
+    let run = |fused: bool| -> Result<ModeTimes, TrainError> {
+        clash_nn::fused::set_enabled(fused);
+        restore(&varmap, &start)?;
+        let mut opt = if fused {
+            Optimiser::fused(varmap.all_vars(), params.clone())?
+        } else {
+            Optimiser::candle(varmap.all_vars(), params.clone())?
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        let mut t = ModeTimes {
+            step_ms: vec![],
+            forward_backward_ms: vec![],
+            optimiser_ms: vec![],
+            losses: vec![],
+        };
+        let label = if fused {
+            "one-pass kernels"
+        } else {
+            "composed ops"
+        };
+        progress.begin(label, warmup + steps);
+        for step in 0..warmup + steps {
+            let idx: Vec<&DecisionSample> = (0..batch)
+                .map(|_| &buffer[rng.gen_range(0..buffer.len())])
+                .collect();
+            let clock = std::time::Instant::now();
+            let done = optimiser_step(&planner, &varmap, &cfg, &idx, step, &mut opt)?;
+            let whole = clock.elapsed().as_secs_f64();
+            t.losses
+                .push([done.losses[0], done.losses[1], done.losses[2]]);
+            if step >= warmup {
+                t.step_ms.push(1e3 * whole);
+                t.forward_backward_ms.push(1e3 * done.forward_backward_s);
+                t.optimiser_ms.push(1e3 * done.optimiser_s);
+            }
+            progress.advance(1);
+        }
+        progress.end();
+        Ok(t)
+    };
+    let composed = run(false);
+    let fused = run(true);
+    // Whatever happened, the process goes on with the kernels on, as it started.
+    clash_nn::fused::set_enabled(true);
+    restore(&varmap, &start)?;
+    let (composed, fused) = (composed?, fused?);
+    let (a, b) = (composed.losses[0], fused.losses[0]);
+    let rel = (0..3)
+        .map(|i| ((a[i] - b[i]).abs() / a[i].abs().max(1e-6)) as f64)
+        // NaN-keeping: `f64::max` would drop a NaN loss.
+        .fold(0f64, |m, r| {
+            if m.is_nan() || r.is_nan() {
+                f64::NAN
+            } else {
+                m.max(r)
+            }
+        });
+    if rel.is_nan() || rel > 1e-3 {
+        return Err(TrainError::Setting(format!(
+            "the one-pass kernels' first-step losses {b:?} differ from the composed ops' {a:?} (relative {rel:.2e}): no timing is reported for a step that computes something else"
+        )));
+    }
+    Ok(TrainBench {
+        planner: planner_dir.display().to_string(),
+        episodes: eps.len(),
+        buffer: buffer.len(),
+        batch,
+        warmup_steps: warmup,
+        steps,
+        candle_num_threads: std::env::var("CANDLE_NUM_THREADS").unwrap_or_default(),
+        composed,
+        fused,
+        first_step_loss_rel_diff: rel,
+    })
+}
