@@ -17,6 +17,12 @@
 //! [`Linear`] adds its bias with a broadcast and [`LayerNorm`] and [`softmax_last_dim`] run
 //! candle's fused kernels, which make one pass over the data where the differentiable
 //! versions make eight. Their results agree to float rounding (tested).
+//!
+//! In training on the CPU the differentiable versions are not the composed ops either:
+//! [`fused`] makes the layer norm, the softmax, the GELU and the bias add one custom op each,
+//! forward and backward one pass over the rows, and [`adamw`] updates each parameter in one
+//! pass. Together with candle's elementwise thread pool off (the `clash` binary's `main`),
+//! a training step of the small planner takes half the time (`clash bench train`).
 
 use candle_core::{Result, Tensor, D};
 use candle_nn::VarBuilder;

@@ -1689,3 +1689,66 @@ fn instruction_ablations_are_recorded_named_and_leave_the_scoring_alone() {
         "{err}"
     );
 }
+
+/// `clash bench train`: both implementations take the same steps (their first losses agree,
+/// and both go on to train), and the JSON carries every timing and the ratios.
+#[test]
+fn bench_train_times_both_implementations_of_the_same_step() {
+    let f = fixture();
+    let init = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/rsmp-tiny");
+    let out = ok(bin()
+        .args([
+            "bench",
+            "train",
+            "--episodes",
+            "3",
+            "--steps",
+            "2",
+            "--json",
+        ])
+        .env_remove("CANDLE_NUM_THREADS")
+        .arg("--planner")
+        .arg(&init)
+        .arg("--data")
+        .arg(&f.data)
+        .output()
+        .expect("run"));
+    let v: serde_json::Value = serde_json::from_str(&out).expect("one JSON object");
+    assert_eq!(v["steps"], 2);
+    assert_eq!(v["batch"], 16);
+    assert_eq!(
+        v["candle_num_threads"], "1",
+        "clash runs candle's elementwise ops on one thread"
+    );
+    assert!(v["buffer"].as_u64().unwrap_or(0) > 0);
+    let rel = v["first_step_loss_rel_diff"]
+        .as_f64()
+        .expect("loss difference");
+    assert!(rel < 1e-3, "{rel}");
+    for mode in ["composed", "fused"] {
+        assert_eq!(
+            v[mode]["step_ms"].as_array().map(Vec::len),
+            Some(2),
+            "{mode}"
+        );
+        // 3 warm-up + 2 timed steps, every loss finite and positive.
+        let losses = v[mode]["losses"].as_array().expect("losses");
+        assert_eq!(losses.len(), 5);
+        assert!(losses
+            .iter()
+            .flat_map(|l| l.as_array().expect("three"))
+            .all(|x| x.as_f64().is_some_and(|x| x.is_finite() && x > 0.0)));
+    }
+    for part in ["step", "forward_backward", "optimiser"] {
+        let m = &v["median_ms"][part];
+        let (c, fz, s) = (
+            m["composed"].as_f64().expect("composed"),
+            m["fused"].as_f64().expect("fused"),
+            m["speedup"].as_f64().expect("speedup"),
+        );
+        assert!(
+            c > 0.0 && fz > 0.0 && (s - c / fz).abs() < 1e-9,
+            "{part}: {m}"
+        );
+    }
+}
