@@ -1751,4 +1751,16 @@ fn bench_train_times_both_implementations_of_the_same_step() {
             "{part}: {m}"
         );
     }
+    // Where candle counts two physical cores or more, the pool-on baseline ran in a child
+    // process (on one there is no pool to turn off, and the field is absent).
+    let pool = &v["pool_baseline"];
+    if !pool.is_null() {
+        assert!(
+            pool["candle_num_threads"].as_u64().unwrap_or(0) >= 2,
+            "{pool}"
+        );
+        for k in ["step_ms_composed", "step_ms_fused", "speedup_over_composed"] {
+            assert!(pool[k].as_f64().is_some_and(|x| x > 0.0), "{k}: {pool}");
+        }
+    }
 }

@@ -74,6 +74,10 @@ pub enum Command {
         /// Print one JSON object instead of the table.
         #[arg(long)]
         json: bool,
+        /// Skip the second run in a child process with candle's elementwise thread pool on
+        /// (the thread setting's baseline).
+        #[arg(long)]
+        no_pool_baseline: bool,
     },
     /// The learned point-goal controller (DD-PPO) per low-level step: its front depth view,
     /// its forward pass, a whole step; the panorama-cut depth view as the baseline.
@@ -131,7 +135,8 @@ pub fn run(c: Command) -> Result<()> {
             episodes,
             steps,
             json,
-        } => super::bench_train::run(planner, data, episodes, steps, json),
+            no_pool_baseline,
+        } => super::bench_train::run(planner, data, episodes, steps, json, no_pool_baseline),
     }
 }
 

@@ -4,7 +4,7 @@
 //! in one process ([`clash_train::rsmp::bench`]).
 
 use crate::progress::Bars;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use std::path::PathBuf;
 
 fn median(v: &[f64]) -> f64 {
@@ -13,12 +13,52 @@ fn median(v: &[f64]) -> f64 {
     super::bench::percentile(&s, 0.5)
 }
 
+/// The same benchmark in a child process with candle's elementwise pool on (as many workers
+/// as cores, candle's default; clash sets one): the "before" of the thread setting, which
+/// cannot be changed inside a process (candle sizes the pool once). `None` on a one-core
+/// machine, where there is no pool to turn off.
+fn pool_baseline(
+    planner: &std::path::Path,
+    data: &std::path::Path,
+    episodes: usize,
+    steps: usize,
+) -> Result<Option<(usize, serde_json::Value)>> {
+    let cores = candle_core::utils::get_num_threads();
+    if cores < 2 {
+        return Ok(None);
+    }
+    let exe = std::env::current_exe().context("locating the clash binary")?;
+    let out = std::process::Command::new(&exe)
+        .args(["bench", "train", "--json", "--no-pool-baseline"])
+        .args([
+            "--episodes",
+            &episodes.to_string(),
+            "--steps",
+            &steps.to_string(),
+        ])
+        .arg("--planner")
+        .arg(planner)
+        .arg("--data")
+        .arg(data)
+        .env("CANDLE_NUM_THREADS", cores.to_string())
+        .stderr(std::process::Stdio::inherit())
+        .output()
+        .with_context(|| format!("running {} bench train", exe.display()))?;
+    if !out.status.success() {
+        anyhow::bail!("the pool-on baseline run failed ({})", out.status);
+    }
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .context("the pool-on baseline run printed no JSON object")?;
+    Ok(Some((cores, v)))
+}
+
 pub fn run(
     planner: Option<PathBuf>,
     data: Option<PathBuf>,
     episodes: usize,
     steps: usize,
     json: bool,
+    no_pool_baseline: bool,
 ) -> Result<()> {
     let planner = planner.unwrap_or_else(clash_agent::default_rsmp_checkpoint);
     let data = match data {
@@ -43,8 +83,27 @@ pub fn run(
         .iter()
         .map(|(id, c, f)| (*id, median(c), median(f)))
         .collect();
+    let pool = if no_pool_baseline || b.candle_num_threads != "1" {
+        None
+    } else {
+        pool_baseline(&planner, &data, episodes, steps)?
+    };
+    // (cores, its composed and one-pass medians of the whole step)
+    let pool_steps = pool.as_ref().and_then(|(n, v)| {
+        let m = &v["median_ms"]["step"];
+        Some((*n, m["composed"].as_f64()?, m["fused"].as_f64()?))
+    });
+    let now = medians[0].2;
     if json {
         let mut v = serde_json::to_value(&b)?;
+        if let Some((n, c, f)) = pool_steps {
+            v["pool_baseline"] = serde_json::json!({
+                "candle_num_threads": n,
+                "step_ms_composed": c,
+                "step_ms_fused": f,
+                "speedup_over_composed": c / now,
+            });
+        }
         v["median_ms"] = serde_json::json!(medians
             .iter()
             .map(|(id, c, f)| (
@@ -67,6 +126,16 @@ pub fn run(
     ];
     for ((_, c, f), name) in medians.iter().zip(names) {
         println!("| {name} | {c:.1} | {f:.1} | {:.2}× |", c / f);
+    }
+    if let Some((n, c, f)) = pool_steps {
+        println!(
+            "| with candle's elementwise pool on ({n} workers, another process): whole step | {c:.1} | {f:.1} | {:.2}× |",
+            c / f
+        );
+        println!(
+            "before (composed ops, pool on) → now (one-pass kernels, pool off): {c:.1} → {now:.1} ms a step, {:.2}×",
+            c / now
+        );
     }
     println!(
         "first step's losses agree to {:.1e} (relative); the losses after {} steps: composed {:.4}, one-pass {:.4} (fused head)",
