@@ -58,12 +58,26 @@ fn f32s<'a>(s: &'a CpuStorage, layout: &Layout, op: &str) -> Result<&'a [f32]> {
 
 /// `f` on the values of a tensor made contiguous (a copy only when it is not).
 fn with_values<R>(t: &Tensor, op: &str, f: impl FnOnce(&[f32]) -> Result<R>) -> Result<R> {
-    let t = t.contiguous()?;
-    let (storage, layout) = t.storage_and_layout();
-    let candle_core::Storage::Cpu(s) = &*storage else {
-        candle_core::bail!("{op}: expects a CPU tensor");
-    };
-    f(f32s(s, layout, op)?)
+    crate::with_cpu_f32(&t.contiguous()?, f)
+        .ok_or_else(|| candle_core::Error::Msg(format!("{op}: expects an f32 CPU tensor")))?
+}
+
+/// The gradient of an elementwise-shaped op: `f(a, grad, dx)` on the values of `a` (its
+/// input or output) and of `grad`, into a tensor of `a`'s shape.
+fn backward_from(
+    a: &Tensor,
+    grad: &Tensor,
+    op: &str,
+    f: impl FnOnce(&[f32], &[f32], &mut [f32]),
+) -> Result<Option<Tensor>> {
+    let dx = with_values(a, op, |xs| {
+        with_values(grad, op, |gs| {
+            let mut dx = vec![0f32; xs.len()];
+            f(xs, gs, &mut dx);
+            Ok(dx)
+        })
+    })?;
+    Tensor::from_vec(dx, a.shape(), a.device()).map(Some)
 }
 
 fn last_dim(shape: &Shape, op: &str) -> Result<usize> {
@@ -209,23 +223,18 @@ impl CustomOp1 for SoftmaxOp {
 
     fn bwd(&self, _arg: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
         let h = last_dim(res.shape(), self.name())?;
-        let dx = with_values(res, self.name(), |ys| {
-            with_values(grad, self.name(), |gs| {
-                let mut dx = vec![0f32; ys.len()];
-                for ((yr, gr), dr) in ys
-                    .chunks_exact(h)
-                    .zip(gs.chunks_exact(h))
-                    .zip(dx.chunks_exact_mut(h))
-                {
-                    let dot: f32 = yr.iter().zip(gr).map(|(y, g)| y * g).sum();
-                    for i in 0..h {
-                        dr[i] = yr[i] * (gr[i] - dot);
-                    }
+        backward_from(res, grad, self.name(), |ys, gs, dx| {
+            for ((yr, gr), dr) in ys
+                .chunks_exact(h)
+                .zip(gs.chunks_exact(h))
+                .zip(dx.chunks_exact_mut(h))
+            {
+                let dot: f32 = yr.iter().zip(gr).map(|(y, g)| y * g).sum();
+                for i in 0..h {
+                    dr[i] = yr[i] * (gr[i] - dot);
                 }
-                Ok(dx)
-            })
-        })?;
-        Tensor::from_vec(dx, res.shape(), res.device()).map(Some)
+            }
+        })
     }
 }
 
@@ -252,14 +261,7 @@ impl CustomOp1 for GeluOp {
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        let dx = with_values(arg, self.name(), |xs| {
-            with_values(grad, self.name(), |gs| {
-                let mut dx = vec![0f32; xs.len()];
-                crate::gelu::gelu_tanh_backward(xs, gs, &mut dx);
-                Ok(dx)
-            })
-        })?;
-        Tensor::from_vec(dx, arg.shape(), arg.device()).map(Some)
+        backward_from(arg, grad, self.name(), crate::gelu::gelu_tanh_backward)
     }
 }
 
