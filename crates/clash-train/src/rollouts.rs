@@ -128,7 +128,7 @@ pub struct ValScore {
 /// Greedy RSMP on the first `n` of `val`, each episode run by the eval's own runner with
 /// `clash eval`'s defaults (the 500-action limit, seed 0, `success_distance`), so SR and NE
 /// are what `clash eval --agent rsmp --limit n` reports for the same checkpoint. (Before,
-/// episodes ran without the action limit and with another controller seed: the shipped
+/// episodes ran without the action limit and with another controller seed: the 8-round
 /// checkpoint's curve said 64.5 where the eval gives 63.5, its episode 167 ending 2.3 m
 /// from the goal after 500 actions without a stop, which the eval counts as a failure.)
 pub fn val_success(

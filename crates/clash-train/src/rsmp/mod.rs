@@ -193,7 +193,7 @@ impl RsmpTrainConfig {
     /// The short recipe: 4 rounds of 400 episodes and 950 steps, from BERT's initialisation
     /// ([`init::WeightInit::Bert`], which trains far better planners than candle's layer
     /// defaults; docs/rsmp.md, "Initialisation"). The shipped checkpoint used these settings
-    /// with 8 rounds of 500 episodes and 1 200 steps (the README's command).
+    /// with 16 rounds of 500 episodes and 2 500 steps (the README's command).
     pub const DEFAULT: Self = Self {
         text_encoder: None,
         vocab_from: Vec::new(),
