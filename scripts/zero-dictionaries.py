@@ -48,10 +48,17 @@ def main() -> int:
             return 1
         data[8 + n + start : 8 + n + end] = bytes(end - start)
     os.makedirs(dst, exist_ok=True)
+    if os.path.samefile(src, dst):
+        print(f"{dst}: the output folder is the checkpoint itself; give another", file=sys.stderr)
+        return 1
     for entry in os.listdir(src):
         if entry != "dictionaries.safetensors" and not os.path.exists(os.path.join(dst, entry)):
             os.symlink(os.path.abspath(os.path.join(src, entry)), os.path.join(dst, entry))
-    with open(os.path.join(dst, "dictionaries.safetensors"), "wb") as f:
+    out = os.path.join(dst, "dictionaries.safetensors")
+    # A link left there (say, to the checkpoint's own file) must not be written through.
+    if os.path.lexists(out):
+        os.unlink(out)
+    with open(out, "wb") as f:
         f.write(bytes(data))
     print(f"{dst}: {src} with {', '.join(names)} zeroed")
     return 0
