@@ -59,6 +59,12 @@ pub struct CalibrationRecord {
     pub probs: Vec<f64>,
     /// Index into `candidates` of the teacher's action.
     pub true_index: usize,
+    /// Per candidate, the geodesic distance to the goal (m) the teacher ranked it by: the
+    /// agent's own for `stop`, the ghost's for a ghost; `null` where unreachable. It shows how
+    /// much worse a pick that is not the teacher's is (the label is the single nearest
+    /// ghost, or stop within the teacher's radius). Empty in records written before it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub goal_distances_m: Vec<Option<f64>>,
 }
 
 /// What a run collects for training or calibration.
@@ -199,6 +205,20 @@ impl RsmpPolicy {
         input: &DecisionInput,
         sample: &DecisionSample,
     ) -> Result<(Option<u32>, f64), AgentError> {
+        let view = self.teacher_view(env, input, sample, false)?;
+        Ok((view.label, view.here_m))
+    }
+
+    /// The teacher's label and, with `all_distances`, the geodesic distance to the goal of
+    /// every slot (what the calibration records keep); without it the search stops at the
+    /// stop radius, as the label needs no more.
+    fn teacher_view(
+        &self,
+        env: &mut dyn GeodesicOracle,
+        input: &DecisionInput,
+        sample: &DecisionSample,
+        all_distances: bool,
+    ) -> Result<TeacherView, AgentError> {
         let goal = input
             .episode
             .goal_position()
@@ -207,8 +227,16 @@ impl RsmpPolicy {
                 episode_id: input.episode.episode_id,
             })?;
         let here = env.geodesic_distance(input.pose.position, goal)?;
-        if here < self.teacher_stop_m {
-            return Ok((Some(0), here));
+        let mut slot_m = vec![None; sample.slot_ids.len()];
+        if let Some(s) = slot_m.first_mut() {
+            *s = here.is_finite().then_some(here);
+        }
+        if here < self.teacher_stop_m && !all_distances {
+            return Ok(TeacherView {
+                label: Some(0),
+                here_m: here,
+                slot_m,
+            });
         }
         let mut best: Option<(u32, f64)> = None;
         for (slot, id) in sample.slot_ids.iter().enumerate().skip(1) {
@@ -216,12 +244,35 @@ impl RsmpPolicy {
                 continue;
             };
             let d = env.geodesic_distance(g.position, goal)?;
-            if d.is_finite() && best.is_none_or(|(_, bd)| d < bd) {
-                best = Some((slot as u32, d));
+            if d.is_finite() {
+                slot_m[slot] = Some(d);
+                if best.is_none_or(|(_, bd)| d < bd) {
+                    best = Some((slot as u32, d));
+                }
             }
         }
-        Ok((best.map(|b| b.0), here))
+        let label = if here < self.teacher_stop_m {
+            Some(0)
+        } else {
+            best.map(|b| b.0)
+        };
+        Ok(TeacherView {
+            label,
+            here_m: here,
+            slot_m,
+        })
     }
+}
+
+/// What the teacher sees at a decision step.
+struct TeacherView {
+    /// Its slot (`None`: unlabelled, see [`RsmpPolicy::teacher`]).
+    label: Option<u32>,
+    /// The agent's geodesic distance to the goal.
+    here_m: f64,
+    /// Per slot of the sample, the geodesic distance to the goal: the agent's for stop, the
+    /// ghost's for a ghost; `None` where it is unreachable or was not computed.
+    slot_m: Vec<Option<f64>>,
 }
 
 /// An index drawn from `p` restricted to `allowed` (the selectable slots), by inverse CDF on
@@ -325,16 +376,19 @@ impl HighLevelPolicy for RsmpPolicy {
             probs,
             selectable,
         } = self.score(input, need_net, false)?;
+        let mut slot_m = Vec::new();
         let (teacher, here_m) = match self.mode {
             RsmpMode::Greedy => (None, None),
             _ => {
                 let env = need_oracle(oracle, "the RSMP teacher (DAgger and calibration)")?;
-                let (t, here) = self.teacher(env, input, &sample)?;
-                let t = match t {
+                let calibrating = matches!(self.mode, RsmpMode::Calibrate { .. });
+                let view = self.teacher_view(env, input, &sample, calibrating)?;
+                let t = match view.label {
                     None if self.reverted.stop_without_label => Some(0),
                     t => t,
                 };
-                (t, Some(here))
+                slot_m = view.slot_m;
+                (t, Some(view.here_m))
             }
         };
         let slot = match (self.mode, teacher) {
@@ -376,6 +430,10 @@ impl HighLevelPolicy for RsmpPolicy {
                         .collect(),
                     probs: selectable.iter().map(|&i| probs[i] as f64).collect(),
                     true_index,
+                    goal_distances_m: selectable
+                        .iter()
+                        .map(|&i| slot_m.get(i).copied().flatten())
+                        .collect(),
                 });
             }
             if self.keep_samples {

@@ -2,7 +2,9 @@
 //! cannot label are left out, and sampled rollouts are reproducible from their seed.
 
 use clash_agent::hierarchical::{DecisionInput, HierarchicalAgent};
-use clash_agent::rsmp::{Collected, RevertedTeacher, RsmpMode, RsmpPolicy, TEACHER_STOP_M};
+use clash_agent::rsmp::{
+    CalibrationRecord, Collected, RevertedTeacher, RsmpMode, RsmpPolicy, TEACHER_STOP_M,
+};
 use clash_agent::{Agent, WaypointKind};
 use clash_core::{
     ActionConfig, CoreError, Environment, Episode, GeodesicOracle, Goal, Instruction, Observation,
@@ -344,4 +346,78 @@ fn reverted_dagger_rollouts_take_the_argmax() {
             old
         ))
     );
+}
+
+/// The calibration records of one rollout with RSMP acting and the teacher labelling.
+fn calibration_records(lib: &Arc<SceneLibrary>, ep: &Episode) -> Vec<CalibrationRecord> {
+    let sink = Arc::new(Mutex::new(Collected::default()));
+    let mut policy = RsmpPolicy::new(
+        planner(),
+        RsmpMode::Calibrate {
+            teacher_forced: false,
+        },
+    );
+    policy.sink = Some(sink.clone());
+    let mut agent = HierarchicalAgent::new(
+        "calibrate",
+        clash_agent::make_predictor(WaypointKind::Lidar, None).expect("predictor"),
+        Box::new(policy),
+        Box::new(clash_control::map::MapController::default()),
+    );
+    let mut env = WorldEnv::new(
+        lib.clone(),
+        SensorConfig::default(),
+        ActionConfig::default(),
+    );
+    env.reset(ep).expect("reset");
+    agent.run_episode(&mut env, ep, ep.episode_id).expect("run");
+    let records = sink.lock().expect("sink").records.clone();
+    records
+}
+
+/// The records keep, per candidate, the goal distance the teacher ranked it by: the first
+/// step's stop entry is the start's geodesic distance (computed here by the world), and every
+/// label is the rule applied to the kept distances (stop within the radius, else the nearest
+/// ghost).
+#[test]
+fn calibration_records_keep_the_distances_behind_the_label() {
+    let (lib, ep) = world_episode(3);
+    let records = calibration_records(&lib, &ep);
+    assert!(records.len() >= 2, "{records:?}");
+    let mut env = WorldEnv::new(
+        lib.clone(),
+        SensorConfig::default(),
+        ActionConfig::default(),
+    );
+    env.reset(&ep).expect("reset");
+    let start = env
+        .geodesic_distance(
+            Vec3::from_array(ep.start_position),
+            Vec3::from_array(ep.goals[0].position),
+        )
+        .expect("geodesic");
+    let first = records[0].goal_distances_m[0].expect("start reachable");
+    assert!((first - start).abs() < 1e-6, "{first} vs {start}");
+    for r in &records {
+        assert_eq!(r.goal_distances_m.len(), r.candidates.len());
+        assert_eq!(r.candidates[0], "stop");
+        let here = r.goal_distances_m[0].expect("reachable");
+        if here < TEACHER_STOP_M {
+            assert_eq!(r.true_index, 0, "{r:?}");
+            continue;
+        }
+        let nearest = r
+            .goal_distances_m
+            .iter()
+            .enumerate()
+            .skip(1)
+            .filter_map(|(i, d)| d.map(|d| (i, d)))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .expect("a reachable ghost");
+        assert_eq!(r.true_index, nearest.0, "{r:?}");
+    }
+    // The field is optional in the JSONL, so records written before it still load.
+    let old = r#"{"episode_id":1,"step":0,"candidates":["stop"],"probs":[1.0],"true_index":0}"#;
+    let parsed: CalibrationRecord = serde_json::from_str(old).expect("old record");
+    assert!(parsed.goal_distances_m.is_empty());
 }

@@ -116,6 +116,11 @@ pub struct Threshold {
     pub mean_set_size: f64,
     /// Share of held-out steps with a set of one (UCM acts without asking).
     pub singleton_rate: f64,
+    /// The most the planner allows there: [`clash_ucm::singleton_ceiling`] on the held-out
+    /// steps at `epsilon`.
+    pub singleton_ceiling: f64,
+    /// Share of held-out steps whose RSMP argmax is the teacher's action.
+    pub heldout_top1_rate: f64,
 }
 
 /// Split conformal τ from `scores` at `epsilon`, checked on `held`.
@@ -140,5 +145,10 @@ pub fn threshold(
         heldout_coverage: coverage,
         mean_set_size: mean_size,
         singleton_rate: singleton,
+        singleton_ceiling: clash_ucm::singleton_ceiling(
+            held.iter().map(|r| (r.probs.as_slice(), r.true_index)),
+            epsilon,
+        ),
+        heldout_top1_rate: top1_rate(held),
     })
 }

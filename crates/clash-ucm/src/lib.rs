@@ -8,6 +8,8 @@
 //! - [`prediction_set`]: `C(x) = {y : 1 − p(y) ≤ τ}`.
 //! - [`alpha`], [`fuse`]: `α = min(|C| / L_max, 0.9)`, `p = (1 − α)·p_RSMP + α·p_RLMR` with
 //!   `p_RLMR` the reasoner's confidence on its choice and 0 elsewhere; the action is the argmax.
+//! - [`singleton_ceiling`]: how many singletons a predictor allows at a coverage at all (a
+//!   diagnostic, not in the paper): the most confident steps' misses must fit in `ε`.
 //! - [`strategy`]: the strategies of the paper's collaboration table ([`Strategy`]) and the
 //!   set-selection rule of each ([`conformal_set`], [`entropy_set`], [`mc_dropout_set`]).
 
@@ -131,6 +133,47 @@ pub fn evaluate<'a>(
     (covered as f64 / d, size as f64 / d, n)
 }
 
+/// The largest share of `steps` a threshold on the top probability can make singletons (the
+/// argmax alone) while the steps as a whole stay covered at `1 − ε`, every other step getting
+/// a set that covers. An upper bound on the singleton share of any set rule that trusts the
+/// predictor's most confident steps first; it depends on the predictor, not on τ: to make a
+/// share `s` singletons, the most confident `s` must miss on at most `ε` of all steps.
+/// Steps with equal top probability are taken together, as a threshold cannot split them.
+pub fn singleton_ceiling<'a>(
+    steps: impl IntoIterator<Item = (&'a [f64], usize)>,
+    epsilon: f64,
+) -> f64 {
+    let mut tops: Vec<(f64, bool)> = steps
+        .into_iter()
+        .filter(|(p, _)| !p.is_empty())
+        .map(|(p, t)| {
+            let best = argmax(p);
+            (p[best], best == t)
+        })
+        .collect();
+    if tops.is_empty() {
+        return 0.0;
+    }
+    tops.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let budget = epsilon * tops.len() as f64;
+    let (mut misses, mut taken, mut i) = (0usize, 0usize, 0usize);
+    while i < tops.len() {
+        let mut j = i;
+        let mut group_misses = 0;
+        while j < tops.len() && tops[j].0 == tops[i].0 {
+            group_misses += usize::from(!tops[j].1);
+            j += 1;
+        }
+        if (misses + group_misses) as f64 > budget + 1e-9 {
+            break;
+        }
+        misses += group_misses;
+        taken = j;
+        i = j;
+    }
+    taken as f64 / tops.len() as f64
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -153,6 +196,37 @@ mod tests {
             calibrate(&[0.2, f64::NAN], 0.1),
             Err(UcmError::Score(_, 1))
         ));
+    }
+
+    #[test]
+    fn singleton_ceiling_takes_the_most_confident_steps_until_their_misses_spend_epsilon() {
+        // Ten steps, top probabilities 0.95 … 0.50; the argmax misses at 0.85 and 0.70.
+        // ε = 0.1 allows one miss in ten: the five steps down to 0.75 (one miss), not the
+        // sixth (0.70, the second miss).
+        let tops = [0.95, 0.9, 0.85, 0.8, 0.75, 0.7, 0.65, 0.6, 0.55, 0.5];
+        let steps: Vec<(Vec<f64>, usize)> = tops
+            .iter()
+            .map(|&p| {
+                let miss = p == 0.85 || p == 0.7;
+                (vec![p, 1.0 - p], if miss { 1 } else { 0 })
+            })
+            .collect();
+        let view = || steps.iter().map(|(p, t)| (p.as_slice(), *t));
+        assert!((singleton_ceiling(view(), 0.1) - 0.5).abs() < 1e-12);
+        // ε = 0.2 allows both misses: every step.
+        assert!((singleton_ceiling(view(), 0.2) - 1.0).abs() < 1e-12);
+        // ε = 0.05 allows none: the two steps above the first miss.
+        assert!((singleton_ceiling(view(), 0.05) - 0.2).abs() < 1e-12);
+        // A threshold cannot split equal top probabilities: two tied steps, one a miss, at
+        // the top, with no miss allowed, give nothing.
+        let tied = [
+            (vec![0.9, 0.1], 0),
+            (vec![0.9, 0.1], 1),
+            (vec![0.6, 0.4], 0),
+        ];
+        let tied_view = tied.iter().map(|(p, t)| (p.as_slice(), *t));
+        assert_eq!(singleton_ceiling(tied_view, 0.1), 0.0);
+        assert_eq!(singleton_ceiling(std::iter::empty(), 0.1), 0.0);
     }
 
     #[test]

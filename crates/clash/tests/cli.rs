@@ -803,6 +803,78 @@ fn calibrate_writes_records_with_the_true_action() {
     );
 }
 
+/// With `--epsilon`, the JSON's held-out numbers agree with the held-out records written by
+/// `--heldout-records`: the step count, the top-1 rate recomputed here from the records, and a
+/// singleton ceiling at most ε above it (only the misses ε allows can add to the right top
+/// choices); every record keeps a goal distance per candidate.
+#[test]
+fn calibrate_json_agrees_with_the_heldout_records() {
+    let f = fixture();
+    let json = f.root.join("cal/eps.json");
+    let held = f.root.join("cal/held.jsonl");
+    let stdout = ok(bin()
+        .args(["calibrate", "--data"])
+        .arg(&f.data)
+        .args([
+            "--split",
+            "train",
+            "--scenes",
+            "all",
+            "--limit",
+            "4",
+            "--heldout-limit",
+            "4",
+            "--epsilon",
+            "0.1",
+            "--records",
+        ])
+        .arg(f.root.join("cal/own.jsonl"))
+        .arg("--json")
+        .arg(&json)
+        .arg("--heldout-records")
+        .arg(&held)
+        .output()
+        .expect("run"));
+    assert!(stdout.contains("singletons at coverage 0.900"), "{stdout}");
+    let v = read_json(&json);
+    let rows: Vec<Value> = std::fs::read_to_string(&held)
+        .expect("held-out records")
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json line"))
+        .collect();
+    assert!(!rows.is_empty());
+    assert_eq!(v["heldout_steps"].as_u64(), Some(rows.len() as u64));
+    let right = rows
+        .iter()
+        .filter(|r| {
+            let p: Vec<f64> = r["probs"]
+                .as_array()
+                .expect("probs")
+                .iter()
+                .map(|x| x.as_f64().expect("f64"))
+                .collect();
+            let best = (0..p.len()).fold(0, |b, i| if p[i] > p[b] { i } else { b });
+            Some(best as u64) == r["true_index"].as_u64()
+        })
+        .count();
+    let top1 = v["heldout_top1_rate"].as_f64().expect("heldout_top1_rate");
+    assert!(
+        (top1 - right as f64 / rows.len() as f64).abs() < 1e-12,
+        "{v}"
+    );
+    let ceiling = v["singleton_ceiling"].as_f64().expect("singleton_ceiling");
+    assert!((0.0..=1.0).contains(&ceiling), "{v}");
+    // The ceiling can exceed the top-1 rate by at most ε (the misses it may spend).
+    assert!(ceiling <= top1 + 0.1 + 1e-9, "{v}");
+    for r in &rows {
+        let d = r["goal_distances_m"].as_array().expect("goal_distances_m");
+        assert_eq!(
+            d.len(),
+            r["candidates"].as_array().expect("candidates").len()
+        );
+    }
+}
+
 /// Calibration settings out of range fail before any episode runs, naming the flag.
 #[test]
 fn calibrate_rejects_bad_epsilon_and_fraction_up_front() {

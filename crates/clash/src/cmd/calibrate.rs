@@ -5,6 +5,7 @@
 use crate::dataset::ensure_builtin;
 use crate::progress::Bars;
 use anyhow::{Context, Result};
+use clash_agent::rsmp::CalibrationRecord;
 use clash_data::Dataset;
 use clash_train::calibrate::{
     calibration_episodes, collect_records, scores, threshold, top1_rate, States,
@@ -62,6 +63,11 @@ pub struct Args {
     /// At most this many held-out episodes.
     #[arg(long, value_parser = crate::cmd::numeric::at_least_one)]
     heldout_limit: Option<usize>,
+    /// Also write the held-out steps' records (JSONL, as `--records`), to study where RSMP
+    /// and the teacher disagree (`scripts/calibration-study.py`); runs the held-out check
+    /// (at ε = 0.1 unless `--epsilon` says otherwise).
+    #[arg(long)]
+    heldout_records: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -127,18 +133,7 @@ pub fn run(a: Args) -> Result<()> {
         a.states,
         &bars,
     )?;
-    if let Some(parent) = a.records.parent() {
-        std::fs::create_dir_all(parent)
-            .with_context(|| format!("creating {}", parent.display()))?;
-    }
-    let mut f = std::io::BufWriter::new(
-        std::fs::File::create(&a.records)
-            .with_context(|| format!("writing {}", a.records.display()))?,
-    );
-    for r in &records {
-        writeln!(f, "{}", serde_json::to_string(r)?)?;
-    }
-    f.flush()?;
+    write_records(&a.records, &records)?;
     let top1_rate = top1_rate(&records);
     println!(
         "{} decision steps ({} states) from {} episodes of {} ({}) ({:.0} s): RSMP's top choice is the teacher's in {:.1} %; records in {}",
@@ -155,7 +150,7 @@ pub fn run(a: Args) -> Result<()> {
         100.0 * top1_rate,
         a.records.display()
     );
-    if a.epsilon.is_none() && a.json.is_none() {
+    if a.epsilon.is_none() && a.json.is_none() && a.heldout_records.is_none() {
         return Ok(());
     }
     let epsilon = a.epsilon.unwrap_or(0.1);
@@ -173,6 +168,9 @@ pub fn run(a: Args) -> Result<()> {
         a.states,
         &bars,
     )?;
+    if let Some(path) = &a.heldout_records {
+        write_records(path, &held)?;
+    }
     let t = threshold(&scores, epsilon, &held)?;
     let cal = t.calibration;
     println!(
@@ -186,6 +184,12 @@ pub fn run(a: Args) -> Result<()> {
         1.0 - epsilon,
         t.mean_set_size,
         100.0 * t.singleton_rate
+    );
+    println!(
+        "held-out: RSMP's top choice is the teacher's in {:.1} %; a threshold on its top probability allows at most {:.1} % singletons at coverage {:.3} (the most confident steps' misses must fit in ε)",
+        100.0 * t.heldout_top1_rate,
+        100.0 * t.singleton_ceiling,
+        1.0 - epsilon
     );
     if let Some(path) = &a.json {
         if let Some(parent) = path.parent() {
@@ -207,6 +211,8 @@ pub fn run(a: Args) -> Result<()> {
             "heldout_coverage": t.heldout_coverage,
             "mean_set_size": t.mean_set_size,
             "singleton_rate": t.singleton_rate,
+            "singleton_ceiling": t.singleton_ceiling,
+            "heldout_top1_rate": t.heldout_top1_rate,
             "rsmp_top1_rate": top1_rate,
             "checkpoint": dir.display().to_string(),
             "scores": scores,
@@ -214,5 +220,23 @@ pub fn run(a: Args) -> Result<()> {
         std::fs::write(path, serde_json::to_string_pretty(&v)? + "\n")
             .with_context(|| format!("writing {}", path.display()))?;
     }
+    Ok(())
+}
+
+/// One JSON line per record into `path`, its folder created.
+fn write_records(path: &std::path::Path, records: &[CalibrationRecord]) -> Result<()> {
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+    }
+    let mut f = std::io::BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("writing {}", path.display()))?,
+    );
+    for r in records {
+        writeln!(f, "{}", serde_json::to_string(r)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    f.flush()
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
