@@ -196,6 +196,25 @@ fn run_in(
     oracle_reachable: bool,
     reverted: RevertedTeacher,
 ) -> Run {
+    let (collected, end) = rollout(lib, ep, mode, oracle_reachable, reverted);
+    (
+        collected
+            .samples
+            .iter()
+            .map(|s| (s.slot_ids.clone(), s.label))
+            .collect(),
+        end,
+    )
+}
+
+/// One rollout in `mode`: what the policy's sink collected and where the agent ended.
+fn rollout(
+    lib: &Arc<SceneLibrary>,
+    ep: &Episode,
+    mode: RsmpMode,
+    oracle_reachable: bool,
+    reverted: RevertedTeacher,
+) -> (Collected, [f64; 3]) {
     let sink = Arc::new(Mutex::new(Collected::default()));
     let mut policy = RsmpPolicy::new(planner(), mode).with_reverted(reverted);
     policy.keep_samples = true;
@@ -221,14 +240,8 @@ fn run_in(
             .expect("run");
         env = blind.0;
     }
-    let c = sink.lock().expect("sink");
-    (
-        c.samples
-            .iter()
-            .map(|s| (s.slot_ids.clone(), s.label))
-            .collect(),
-        env.pose().position.to_array(),
-    )
+    let collected = std::mem::take(&mut *sink.lock().expect("sink"));
+    (collected, env.pose().position.to_array())
 }
 
 #[test]
@@ -350,29 +363,12 @@ fn reverted_dagger_rollouts_take_the_argmax() {
 
 /// The calibration records of one rollout with RSMP acting and the teacher labelling.
 fn calibration_records(lib: &Arc<SceneLibrary>, ep: &Episode) -> Vec<CalibrationRecord> {
-    let sink = Arc::new(Mutex::new(Collected::default()));
-    let mut policy = RsmpPolicy::new(
-        planner(),
-        RsmpMode::Calibrate {
-            teacher_forced: false,
-        },
-    );
-    policy.sink = Some(sink.clone());
-    let mut agent = HierarchicalAgent::new(
-        "calibrate",
-        clash_agent::make_predictor(WaypointKind::Lidar, None).expect("predictor"),
-        Box::new(policy),
-        Box::new(clash_control::map::MapController::default()),
-    );
-    let mut env = WorldEnv::new(
-        lib.clone(),
-        SensorConfig::default(),
-        ActionConfig::default(),
-    );
-    env.reset(ep).expect("reset");
-    agent.run_episode(&mut env, ep, ep.episode_id).expect("run");
-    let records = sink.lock().expect("sink").records.clone();
-    records
+    let mode = RsmpMode::Calibrate {
+        teacher_forced: false,
+    };
+    rollout(lib, ep, mode, true, RevertedTeacher::default())
+        .0
+        .records
 }
 
 /// The records keep, per candidate, the goal distance the teacher ranked it by: the first

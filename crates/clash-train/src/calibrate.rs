@@ -82,15 +82,7 @@ pub fn collect_records(
 pub fn top1_rate(records: &[CalibrationRecord]) -> f64 {
     let top1 = records
         .iter()
-        .filter(|r| {
-            let best = r
-                .probs
-                .iter()
-                .enumerate()
-                .max_by(|x, y| x.1.total_cmp(y.1))
-                .map(|x| x.0);
-            best == Some(r.true_index)
-        })
+        .filter(|r| !r.probs.is_empty() && clash_ucm::argmax(&r.probs) == r.true_index)
         .count();
     top1 as f64 / records.len().max(1) as f64
 }

@@ -739,29 +739,25 @@ fn rsmp_agent_runs_on_the_shipped_checkpoint() {
     );
 }
 
+/// `clash calibrate` on the fixture's first `limit` train episodes, all its scenes (another
+/// dataset than the checkpoint's: none of them was trained on).
+fn calibrate_on_train(limit: usize) -> std::process::Command {
+    let mut c = bin();
+    c.args(["calibrate", "--data"])
+        .arg(&fixture().data)
+        .args(["--split", "train", "--scenes", "all", "--limit"])
+        .arg(limit.to_string());
+    c
+}
+
 /// Calibration records: one JSON line per decision step, probabilities summing to one over
 /// the candidates, the true index inside them.
 #[test]
 fn calibrate_writes_records_with_the_true_action() {
     let f = fixture();
     let path = f.root.join("cal/records.jsonl");
-    let stdout = ok(bin()
-        .args(["calibrate", "--data"])
-        .arg(&f.data)
-        .args([
-            "--split",
-            "train",
-            // Another dataset than the checkpoint's: none of its scenes was trained on.
-            "--scenes",
-            "all",
-            "--states",
-            "teacher",
-            "--fraction",
-            "0.5",
-            "--limit",
-            "6",
-            "--records",
-        ])
+    let stdout = ok(calibrate_on_train(6)
+        .args(["--states", "teacher", "--fraction", "0.5", "--records"])
         .arg(&path)
         .output()
         .expect("run"));
@@ -812,22 +808,8 @@ fn calibrate_json_agrees_with_the_heldout_records() {
     let f = fixture();
     let json = f.root.join("cal/eps.json");
     let held = f.root.join("cal/held.jsonl");
-    let stdout = ok(bin()
-        .args(["calibrate", "--data"])
-        .arg(&f.data)
-        .args([
-            "--split",
-            "train",
-            "--scenes",
-            "all",
-            "--limit",
-            "4",
-            "--heldout-limit",
-            "4",
-            "--epsilon",
-            "0.1",
-            "--records",
-        ])
+    let stdout = ok(calibrate_on_train(4)
+        .args(["--heldout-limit", "4", "--epsilon", "0.1", "--records"])
         .arg(f.root.join("cal/own.jsonl"))
         .arg("--json")
         .arg(&json)
