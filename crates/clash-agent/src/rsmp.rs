@@ -100,6 +100,9 @@ pub struct RsmpPolicy {
     episode_id: u64,
     rng: ChaCha8Rng,
     label: String,
+    /// EnvDrop's probability (0: off) and this episode's channel mask (scaled by 1/(1 − p)).
+    env_drop: f32,
+    env_mask: Vec<f32>,
 }
 
 impl RsmpPolicy {
@@ -123,7 +126,25 @@ impl RsmpPolicy {
             episode_id: 0,
             rng: ChaCha8Rng::seed_from_u64(0),
             label,
+            env_drop: 0.0,
+            env_mask: Vec::new(),
         }
+    }
+
+    /// With EnvDrop (Tan et al. 2019, used by CLASH's trainer): each episode draws one
+    /// dropout mask over the view feature's channels, from a generator seeded by the episode
+    /// id, and every view of every panorama of the episode (so the map's copies too) is
+    /// multiplied by it, as if the episode ran in a house whose features lack those
+    /// channels. `p` in [0, 1); 0 is off. For training rollouts only.
+    pub fn with_env_drop(mut self, p: f32) -> Result<Self, AgentError> {
+        if !(0.0..1.0).contains(&p) {
+            return Err(AgentError::input(
+                "rsmp",
+                format!("EnvDrop probability {p} must lie in [0, 1)"),
+            ));
+        }
+        self.env_drop = p;
+        Ok(self)
     }
 
     /// RSMP's sample and slot probabilities for this step (zeros when `run_net` is false);
@@ -310,6 +331,21 @@ impl HighLevelPolicy for RsmpPolicy {
     fn reset(&mut self, episode: &Episode) {
         self.episode_id = episode.episode_id;
         self.rng = ChaCha8Rng::seed_from_u64(episode.episode_id ^ 0x5253_4d50);
+        self.env_mask = if self.env_drop > 0.0 {
+            let mut r = ChaCha8Rng::seed_from_u64(episode.episode_id ^ 0x454e_5644);
+            let keep = 1.0 / (1.0 - self.env_drop);
+            (0..self.planner.config.rsmp.view_dim)
+                .map(|_| {
+                    if r.gen::<f32>() < self.env_drop {
+                        0.0
+                    } else {
+                        keep
+                    }
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
         self.text = None;
         self.memory = None;
         // Encoding errors surface at the first decision (reset cannot fail).
@@ -339,6 +375,11 @@ impl HighLevelPolicy for RsmpPolicy {
             .planner
             .view_features(pano)
             .map_err(|e| AgentError::component("rsmp view features", e))?;
+        if !self.env_mask.is_empty() {
+            for (x, m) in self.views.iter_mut().zip(self.env_mask.iter().cycle()) {
+                *x *= m;
+            }
+        }
         if self.views.len() != cfg.views * cfg.view_dim {
             return Err(AgentError::input(
                 "rsmp",

@@ -284,6 +284,30 @@ impl FrontDoor {
     }
 }
 
+/// CLASH's gate on a causal module's output (`vlnbert_init.py` / `vilmodel_scalevln.py`,
+/// the text, visual and front-door "doors"): per channel `g = σ(W·[x; a] + b)` and
+/// `x + g ⊙ (a − x)`, a learned blend of the input `x` with its adjustment `a`. At `g = 0`
+/// the input passes unchanged, so a module that does not help can switch itself off.
+#[derive(Debug, Clone)]
+pub struct Gate {
+    w: Linear,
+}
+
+impl Gate {
+    pub fn new(hidden: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            w: linear(2 * hidden, hidden, vb)?,
+        })
+    }
+
+    /// `x`, `adjusted`: `[B, L, H]`.
+    pub fn forward(&self, x: &Tensor, adjusted: &Tensor) -> Result<Tensor> {
+        let g =
+            candle_nn::ops::sigmoid(&self.w.forward(&Tensor::cat(&[x, adjusted], D::Minus1)?)?)?;
+        x + g.mul(&(adjusted - x)?)?
+    }
+}
+
 /// DUET's prediction head: Linear → ReLU → LN → Linear(1).
 #[derive(Debug, Clone)]
 pub struct ScoreHead {

@@ -10,10 +10,13 @@
 //!   each cross-attention layer's keys and values) is computed once per episode, where
 //!   DUET projects the keys and values again at every step; the outputs are the same;
 //! - [`sample`]: one decision step built from the topological map, and batching;
+//! - [`cache`]: decision samples on disk (features in f16, keyed by the view CNN's hash), so
+//!   pretraining reads its corpus instead of rendering it;
 //! - [`checkpoint`]: save / load a whole planner (every weight it needs) in one folder;
 //! - [`dict`]: building the confounder dictionaries (K-means with 24 clusters);
 //! - [`init`]: seeded initial weights for training from scratch (BERT's, as DUET and CLASH).
 
+pub mod cache;
 pub mod checkpoint;
 pub mod dict;
 pub mod dropout;

@@ -14,7 +14,8 @@
 //! local outputs (DUET's three losses).
 
 use crate::layers::{
-    key_bias, ln, BackDoor, CrossLayer, FrontDoor, KeysValues, LayerNorm, ScoreHead, SelfLayer,
+    key_bias, ln, BackDoor, CrossLayer, FrontDoor, Gate, KeysValues, LayerNorm, ScoreHead,
+    SelfLayer,
 };
 use candle_core::{DType, Device, Module, Result, Tensor, D};
 use candle_nn::{embedding, Embedding, VarBuilder};
@@ -33,6 +34,12 @@ pub struct CausalConfig {
     pub frontdoor: bool,
     /// K-means clusters per front-door dictionary (CLASH: 24).
     pub frontdoor_clusters: usize,
+    /// CLASH's gates ([`crate::layers::Gate`]): each module's output is blended with its input
+    /// by a learned sigmoid gate, and the text back-door and front-door run side by side on
+    /// the same states, their outputs summed before the gate. Off: the modules are chained
+    /// and replace their input (every checkpoint before the gates, whose configs lack it).
+    #[serde(default)]
+    pub gated: bool,
 }
 
 impl CausalConfig {
@@ -42,6 +49,7 @@ impl CausalConfig {
             visual_backdoor: on,
             frontdoor: on,
             frontdoor_clusters: 24,
+            gated: false,
         }
     }
 }
@@ -417,6 +425,28 @@ pub struct Rsmp {
     fd_node: FrontDoor,
     fuse: Linear,
     match_head: Option<Linear>,
+    /// With `causal.gated`.
+    gates: Option<CausalGates>,
+}
+
+/// The gates of `causal.gated`, one per place a causal module acts.
+#[derive(Debug, Clone)]
+struct CausalGates {
+    text: Gate,
+    visual: Gate,
+    view_frontdoor: Gate,
+    node_frontdoor: Gate,
+}
+
+impl CausalGates {
+    fn new(h: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            text: Gate::new(h, vb.pp("text"))?,
+            visual: Gate::new(h, vb.pp("visual"))?,
+            view_frontdoor: Gate::new(h, vb.pp("view_frontdoor"))?,
+            node_frontdoor: Gate::new(h, vb.pp("node_frontdoor"))?,
+        })
+    }
 }
 
 const NEG: f64 = -1e9;
@@ -474,7 +504,26 @@ impl Rsmp {
             } else {
                 None
             },
+            gates: if c.causal.gated {
+                Some(CausalGates::new(h, vb.pp("gate"))?)
+            } else {
+                None
+            },
         })
+    }
+
+    /// A causal module's output `adjusted` of input `x`: through its gate with `causal.gated`,
+    /// as it is otherwise.
+    fn gated(
+        &self,
+        which: impl Fn(&CausalGates) -> &Gate,
+        x: &Tensor,
+        adjusted: Tensor,
+    ) -> Result<Tensor> {
+        match &self.gates {
+            Some(g) => which(g).forward(x, &adjusted),
+            None => Ok(adjusted),
+        }
     }
 
     /// One forward pass: the instruction branch ([`Rsmp::instruction_memory`]) and then the
@@ -505,13 +554,29 @@ impl Rsmp {
         for l in &self.text_layers {
             t = l.forward(&t, Some(&text_bias), train)?;
         }
-        if c.causal.text_backdoor {
-            t = self.text_bd.forward(&t, &dicts.text_backdoor)?;
-        }
-        if c.causal.frontdoor {
-            t = self
-                .fd_text
-                .forward(&t, &dicts.text_frontdoor, Some(&text_bias))?;
+        let bd = |t: &Tensor| self.text_bd.forward(t, &dicts.text_backdoor);
+        let fd = |t: &Tensor| {
+            self.fd_text
+                .forward(t, &dicts.text_frontdoor, Some(&text_bias))
+        };
+        match &self.gates {
+            // Side by side on the same states, summed, then gated.
+            Some(g) if c.causal.text_backdoor || c.causal.frontdoor => {
+                let adjusted = match (c.causal.text_backdoor, c.causal.frontdoor) {
+                    (true, true) => (bd(&t)? + fd(&t)?)?,
+                    (true, false) => bd(&t)?,
+                    _ => fd(&t)?,
+                };
+                t = g.text.forward(&t, &adjusted)?;
+            }
+            _ => {
+                if c.causal.text_backdoor {
+                    t = bd(&t)?;
+                }
+                if c.causal.frontdoor {
+                    t = fd(&t)?;
+                }
+            }
         }
         let kv = |layers: &[CrossLayer], on: bool| -> Result<Vec<KeysValues>> {
             if !on {
@@ -590,10 +655,11 @@ impl Rsmp {
             })
         };
         if c.causal.visual_backdoor {
-            v = self.vis_bd.forward_kv(
+            let a = self.vis_bd.forward_kv(
                 &v,
                 &dict_kv(&memory.visual_backdoor_kv, "visual back-door")?,
             )?;
+            v = self.gated(|g| &g.visual, &v, a)?;
         }
         let dev = v.device().clone();
         let ones = |n: usize| Tensor::ones((bsz, n), DType::F32, &dev);
@@ -633,11 +699,12 @@ impl Rsmp {
             let mask = Tensor::cat(&[&ones(1 + nv)?, &b.cand_mask], 1)?;
             let bias = key_bias(&mask)?;
             if c.causal.frontdoor {
-                x = self.fd_view.forward_kv(
+                let a = self.fd_view.forward_kv(
                     &x,
                     &dict_kv(&memory.view_frontdoor_kv, "view front-door")?,
                     Some(&bias),
                 )?;
+                x = self.gated(|g| &g.view_frontdoor, &x, a)?;
             }
             for (l, kv) in self.local_layers.iter().zip(&memory.local_kv) {
                 x = l.forward(&x, kv, text_bias, &bias, train)?;
@@ -671,11 +738,12 @@ impl Rsmp {
             let mask = Tensor::cat(&[&ones(1)?, &b.node_mask], 1)?;
             let kb = key_bias(&mask)?;
             if c.causal.frontdoor {
-                g = self.fd_node.forward_kv(
+                let a = self.fd_node.forward_kv(
                     &g,
                     &dict_kv(&memory.node_frontdoor_kv, "node front-door")?,
                     Some(&kb),
                 )?;
+                g = self.gated(|gates| &gates.node_frontdoor, &g, a)?;
             }
             // DUET: a learned affine of the pairwise distance added to the attention logits.
             let gb = self

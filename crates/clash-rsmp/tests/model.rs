@@ -421,6 +421,78 @@ fn local_labels_follow_the_teachers_ghost_and_skip_unseen_ones() {
     );
 }
 
+/// Every gate of `causal.gated` set to `value` (weights 0, biases ±1e4: σ is exactly 0 or 1).
+fn set_gates(vm: &VarMap, open: bool) {
+    let data = vm.data().lock().expect("vars");
+    let mut n = 0;
+    for (name, var) in data.iter().filter(|(k, _)| k.starts_with("gate.")) {
+        let t = var.as_tensor();
+        let v = if !name.ends_with("bias") {
+            0.0
+        } else if open {
+            1e4
+        } else {
+            -1e4
+        };
+        var.set(&t.ones_like().expect("ones").affine(0.0, v).expect("fill"))
+            .expect("set");
+        n += 1;
+    }
+    assert_eq!(n, 8, "four gates, a weight and a bias each");
+}
+
+/// A closed gate leaves its module's input as it was: with every gate closed the network
+/// gives what the same weights give with the causal modules switched off; open, what they
+/// give with the modules chained as before the gates (text back-door and front-door then
+/// sum instead of chaining, so only the visual and map modules are compared there).
+#[test]
+fn closed_gates_leave_the_features_unchanged() {
+    let mut cfg = small_config();
+    cfg.causal.gated = true;
+    let (vm, gated) = model(&cfg);
+    let d = dicts(&cfg, 3);
+    let s = sample(4, 1, 3, 6);
+    let same_weights = |c: &RsmpConfig| {
+        Rsmp::new(c, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model")
+    };
+    let mut off = cfg.clone();
+    off.causal = CausalConfig::all(false);
+    let base = logits(&same_weights(&off), &d, &[&s]);
+    assert!(
+        max_abs_diff(&logits(&gated, &d, &[&s]), &base) > 1e-4,
+        "the gates do nothing at 0.5"
+    );
+    set_gates(&vm, false);
+    assert_eq!(
+        logits(&gated, &d, &[&s]),
+        base,
+        "closed gates changed the output"
+    );
+    // Open, with the text modules off: the ungated network with the same modules.
+    set_gates(&vm, true);
+    let mut no_text = cfg.clone();
+    no_text.causal.text_backdoor = false;
+    let mut chained = no_text.clone();
+    chained.causal.gated = false;
+    // The text front-door stays on in both and is summed with nothing: the same module.
+    let diff = max_abs_diff(
+        &logits(&same_weights(&no_text), &d, &[&s]),
+        &logits(&same_weights(&chained), &d, &[&s]),
+    );
+    assert!(
+        diff < 1e-4,
+        "open gates differ from the chained modules by {diff}"
+    );
+    // Old configs (no `gated` field) load as ungated.
+    let mut json = serde_json::to_value(small_config()).expect("json");
+    json["causal"]
+        .as_object_mut()
+        .expect("causal")
+        .remove("gated");
+    let old: RsmpConfig = serde_json::from_value(json).expect("old config");
+    assert!(!old.causal.gated);
+}
+
 #[test]
 fn causal_switches_and_the_local_branch_change_the_output() {
     let cfg = small_config();

@@ -35,6 +35,7 @@ pub fn rollouts(
         episodes,
         mode,
         (teacher_stop_m, RevertedTeacher::default()),
+        0.0,
         max_decisions,
         what,
         progress,
@@ -43,7 +44,8 @@ pub fn rollouts(
 
 #[allow(clippy::too_many_arguments)]
 /// [`rollouts`] with old teacher behaviours (`teacher`: the stop radius and what is
-/// reverted), for measuring issue 11's fixes (`RsmpTrainConfig::reverts`).
+/// reverted), for measuring issue 11's fixes (`RsmpTrainConfig::reverts`), and with EnvDrop
+/// at probability `env_drop` ([`RsmpPolicy::with_env_drop`]; 0: off).
 pub fn rollouts_reverted(
     planner: &Arc<Planner>,
     lib: &Arc<SceneLibrary>,
@@ -51,10 +53,45 @@ pub fn rollouts_reverted(
     episodes: &[Episode],
     mode: RsmpMode,
     teacher: (f64, RevertedTeacher),
+    env_drop: f32,
     max_decisions: usize,
     what: &str,
     progress: &dyn Progress,
 ) -> Result<Collected, TrainError> {
+    let each = rollouts_each(
+        planner,
+        lib,
+        sensors,
+        episodes,
+        mode,
+        teacher,
+        env_drop,
+        max_decisions,
+        what,
+        progress,
+    )?;
+    let mut all = Collected::default();
+    for c in each {
+        all.samples.extend(c.samples);
+        all.records.extend(c.records);
+    }
+    Ok(all)
+}
+
+#[allow(clippy::too_many_arguments)]
+/// [`rollouts_reverted`], what each episode collected kept apart, in episode order.
+pub fn rollouts_each(
+    planner: &Arc<Planner>,
+    lib: &Arc<SceneLibrary>,
+    sensors: SensorConfig,
+    episodes: &[Episode],
+    mode: RsmpMode,
+    teacher: (f64, RevertedTeacher),
+    env_drop: f32,
+    max_decisions: usize,
+    what: &str,
+    progress: &dyn Progress,
+) -> Result<Vec<Collected>, TrainError> {
     progress.begin(what, episodes.len());
     // A sink per episode, joined in episode order: one shared sink filled in the order the
     // parallel episodes happened to finish, and the buffer (which the trainer samples by
@@ -64,7 +101,7 @@ pub fn rollouts_reverted(
         .map(|ep| -> Result<Collected, TrainError> {
             let sink = Arc::new(Mutex::new(Collected::default()));
             let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
-            let mut agent = make_rsmp_agent(planner, mode, teacher, Some(sink.clone()))?;
+            let mut agent = make_rsmp_agent(planner, mode, teacher, env_drop, Some(sink.clone()))?;
             agent.config.max_decisions = max_decisions;
             env.reset(ep)?;
             agent
@@ -81,26 +118,23 @@ pub fn rollouts_reverted(
         })
         .collect();
     progress.end();
-    let mut all = Collected::default();
-    for c in result? {
-        all.samples.extend(c.samples);
-        all.records.extend(c.records);
-    }
-    Ok(all)
+    result
 }
 
 /// The hierarchical RSMP agent of training and calibration, its policy writing to `sink`
 /// and its teacher stopping within `teacher.0` of the goal, with the old behaviours in
-/// `teacher.1` (none but when measuring the fixes).
+/// `teacher.1` (none but when measuring the fixes) and EnvDrop at `env_drop` (0: off).
 pub fn make_rsmp_agent(
     planner: &Arc<Planner>,
     mode: RsmpMode,
     teacher: (f64, RevertedTeacher),
+    env_drop: f32,
     sink: Option<Arc<Mutex<Collected>>>,
 ) -> Result<HierarchicalAgent, TrainError> {
     let mut policy = RsmpPolicy::new(planner.clone(), mode)
         .with_teacher_stop(teacher.0)
-        .with_reverted(teacher.1);
+        .with_reverted(teacher.1)
+        .with_env_drop(env_drop)?;
     // Training keeps whole decision steps; calibration only its small records.
     policy.keep_samples = sink.is_some() && matches!(mode, RsmpMode::Dagger { .. });
     policy.sink = sink;
@@ -155,7 +189,7 @@ pub fn val_success(
         .par_iter()
         .map(|ep| -> Result<(bool, f64, bool), TrainError> {
             let teacher = (TEACHER_STOP_M, RevertedTeacher::default());
-            let mut agent = make_rsmp_agent(planner, RsmpMode::Greedy, teacher, None)?;
+            let mut agent = make_rsmp_agent(planner, RsmpMode::Greedy, teacher, 0.0, None)?;
             let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
             let rec = clash_eval::runner::run_episode(&mut env, &mut agent, ep, None, &manifest)
                 .map_err(|source| TrainError::Episode {

@@ -100,6 +100,48 @@ pub struct GeneratedDataset {
     pub splits: Vec<(String, GeneratedSplit)>,
 }
 
+/// Name of the pretraining corpus's scene set and split (`clash gen --augment`).
+pub const AUGMENT: &str = "augment";
+
+impl DatasetConfig {
+    /// The pretraining corpus of `clash gen --augment` (ScaleVLN's role: many more houses than
+    /// the train split, with teacher paths and speaker instructions): `scenes` houses of the
+    /// scene set [`AUGMENT`], whose seeds are drawn from a stream of their own (the set's
+    /// name enters every house seed, [`scene_seeds`]), so no house equals one of a
+    /// train/val/test set of any dataset seed; one split, also named [`AUGMENT`]. Everything
+    /// else (house and path settings) is the default dataset's.
+    #[must_use]
+    pub fn augment(seed: u64, scenes: usize, paths_per_scene: usize) -> Self {
+        Self {
+            seed,
+            scene_sets: vec![(AUGMENT.into(), scenes)],
+            splits: vec![SplitSpec {
+                name: AUGMENT.into(),
+                scene_set: AUGMENT.into(),
+                paths_per_scene,
+                hide_goals: false,
+            }],
+            ..Self::default()
+        }
+    }
+}
+
+/// The (scene name, house seed) of every scene [`generate_scenes`] makes for `cfg`, in its
+/// order: a house is a function of its seed and `cfg.house`.
+pub fn scene_seeds(cfg: &DatasetConfig) -> Vec<(String, u64)> {
+    cfg.scene_sets
+        .iter()
+        .flat_map(|(set, n)| {
+            (0..*n).map(move |i| {
+                (
+                    format!("{set}-{i:03}"),
+                    mix(cfg.seed, set_index(set), i as u64),
+                )
+            })
+        })
+        .collect()
+}
+
 fn mix(seed: u64, a: u64, b: u64) -> u64 {
     let mut h = seed ^ 0x51_7C_C1_B7_27_22_0A_95;
     for v in [a, b] {
@@ -117,18 +159,11 @@ fn set_index(name: &str) -> u64 {
 
 /// The scenes of every scene set, generated in parallel-safe order (one seed per scene).
 pub fn generate_scenes(cfg: &DatasetConfig) -> Vec<Scene> {
-    let mut out = Vec::new();
-    for (set, n) in &cfg.scene_sets {
-        for i in 0..*n {
-            let name = format!("{set}-{i:03}");
-            out.push(generate_house(
-                &name,
-                mix(cfg.seed, set_index(set), i as u64),
-                &cfg.house,
-            ));
-        }
-    }
-    out
+    use rayon::prelude::*;
+    scene_seeds(cfg)
+        .par_iter()
+        .map(|(name, seed)| generate_house(name, *seed, &cfg.house))
+        .collect()
 }
 
 /// A path before instructions are written.

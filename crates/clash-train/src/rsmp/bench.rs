@@ -124,6 +124,7 @@ pub fn bench_training_steps(
         &eps,
         RsmpMode::Dagger { teacher_prob: 1.0 },
         (cfg.teacher_stop(), revert::Revert::teacher(&[])),
+        0.0,
         cfg.max_decisions,
         "teacher rollouts",
         progress,

@@ -29,6 +29,7 @@ pub mod dicts;
 /// here, where the trainer's configuration names them.
 pub use clash_rsmp::init;
 pub mod labels;
+pub mod pretrain;
 pub mod probe;
 pub mod revert;
 pub mod step;
@@ -77,6 +78,12 @@ pub struct RsmpTrainConfig {
     pub rounds: usize,
     /// Optimiser steps after each round's collection.
     pub steps_per_round: usize,
+    /// Which decision steps a round's optimisation samples from ([`Replay`]).
+    pub replay: Replay,
+    /// EnvDrop's probability in the DAgger rollouts (CLASH: 0.3; 0: off, the shipped
+    /// recipe): one mask over the view features' channels per episode
+    /// ([`clash_agent::rsmp::RsmpPolicy::with_env_drop`]).
+    pub env_drop: f64,
     pub batch: usize,
     /// Peak learning rate (after the warm-up; cosine decay to `lr / 20` at the last step).
     pub lr: f64,
@@ -92,6 +99,15 @@ pub struct RsmpTrainConfig {
     pub success_distance: f64,
     /// Train scenes held out for UCM's calibration.
     pub calibration_scenes: usize,
+    /// Select the checkpoint instead of shipping the last round's: after every round greedy
+    /// RSMP runs on `select_episodes` episodes of `select_scenes` train scenes held out of
+    /// training (besides the calibration scenes; never val_unseen, the test of record), and
+    /// the round with the highest SR (ties: lower NE) is the one written as `rsmp.safetensors`.
+    pub keep_best: bool,
+    /// Train scenes held out for `keep_best`'s selection (only with `keep_best`).
+    pub select_scenes: usize,
+    /// Episodes of the selection scenes scored after every round (only with `keep_best`).
+    pub select_episodes: usize,
     /// val_unseen episodes of the learning curve (after every round).
     pub eval_episodes: usize,
     /// Also validate every this many optimiser steps (0: only after rounds).
@@ -99,6 +115,9 @@ pub struct RsmpTrainConfig {
     pub checkpoint_every: usize,
     /// The causal modules (off: the ablation).
     pub causal: bool,
+    /// CLASH's gates on the causal modules ([`clash_rsmp::CausalConfig::gated`]; a network
+    /// trained from scratch only: `init` brings its own).
+    pub gated_causal: bool,
     /// The local branch (off: the ablation).
     pub local_branch: bool,
     pub seed: u64,
@@ -135,6 +154,18 @@ pub struct RsmpTrainConfig {
     /// Fixes of issue 11 to undo, to measure each ([`revert::Revert`]; empty: none, every
     /// shipped recipe).
     pub reverts: Vec<revert::Revert>,
+}
+
+/// Which decision steps the DAgger rounds train on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "kebab-case")]
+pub enum Replay {
+    /// Every round's steps in one growing buffer (the shipped recipe).
+    All,
+    /// Only this round's: CLASH's trainer learns online from fresh rollouts of the current
+    /// policy (`ss_trainer_CLASH.py`), with no replay of past rounds.
+    Round,
 }
 
 /// Copy a planner folder's text encoder, view CNN, dictionaries and configuration into `out`
@@ -204,6 +235,8 @@ impl RsmpTrainConfig {
         episodes_per_round: 400,
         rounds: 4,
         steps_per_round: 950,
+        replay: Replay::All,
+        env_drop: 0.0,
         batch: 16,
         lr: 5e-4,
         warmup_steps: 300,
@@ -212,11 +245,15 @@ impl RsmpTrainConfig {
         teacher_stop_distance: 1.5,
         success_distance: 3.0,
         calibration_scenes: 10,
+        keep_best: false,
+        select_scenes: 5,
+        select_episodes: 200,
         init: None,
         eval_episodes: 200,
         eval_every: 0,
         checkpoint_every: 500,
         causal: true,
+        gated_causal: false,
         local_branch: true,
         seed: 0,
         render_rgb_px: 96,
@@ -251,6 +288,9 @@ impl RsmpTrainConfig {
         if !self.causal {
             s.push_str(" --no-causal");
         }
+        if self.gated_causal {
+            s.push_str(" --gated-causal");
+        }
         if !self.local_branch {
             s.push_str(" --no-local");
         }
@@ -259,6 +299,12 @@ impl RsmpTrainConfig {
         }
         if self.match_weight > 0.0 {
             s.push_str(&format!(" --match-weight {}", self.match_weight));
+        }
+        if self.replay == Replay::Round {
+            s.push_str(" --replay round");
+        }
+        if self.env_drop > 0.0 {
+            s.push_str(&format!(" --env-drop {}", self.env_drop));
         }
         if self.max_decisions != Self::DEFAULT.max_decisions {
             s.push_str(&format!(" --max-decisions {}", self.max_decisions));
@@ -271,6 +317,12 @@ impl RsmpTrainConfig {
         }
         for r in &self.reverts {
             s.push_str(&format!(" --revert {}", r.name()));
+        }
+        if self.keep_best {
+            s.push_str(&format!(
+                " --keep-best --select-scenes {} --select-episodes {}",
+                self.select_scenes, self.select_episodes
+            ));
         }
         s
     }
@@ -298,6 +350,17 @@ impl RsmpTrainConfig {
         if self.max_decisions == 0 {
             return Err(TrainError::Setting(
                 "max_decisions 0 leaves no decision to learn from; give at least 1".into(),
+            ));
+        }
+        if !(self.env_drop.is_finite() && (0.0..1.0).contains(&self.env_drop)) {
+            return Err(TrainError::Setting(format!(
+                "env_drop {} must lie in [0, 1)",
+                self.env_drop
+            )));
+        }
+        if self.keep_best && (self.select_scenes == 0 || self.select_episodes == 0) {
+            return Err(TrainError::Setting(
+                "--keep-best needs at least one selection scene and episode".into(),
             ));
         }
         if !(self.match_weight.is_finite() && self.match_weight >= 0.0) {
@@ -349,13 +412,32 @@ impl RsmpTrainConfig {
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct TrainState {
     pub step: usize,
-    /// One entry per validation (the learning curve): round, step, seconds; with
+    /// One entry per validation (the learning curve): round, step, seconds, `loss` (the smoothed
+    /// fused, global and local losses); with
     /// `eval_episodes`, val_unseen SR, node OSR, NE and episodes; with `probe_episodes`, the
     /// instruction probe's [`probe::ProbeScore`] under `probe`.
     pub history: Vec<serde_json::Value>,
     /// Smoothed fused, global and local losses at the last checkpoint.
     #[serde(default)]
     pub last_loss: Option<[f32; 3]>,
+    /// With `keep_best`: the best round so far on the selection episodes.
+    #[serde(default)]
+    pub best: Option<Selected>,
+}
+
+/// The round `keep_best` selected, and its score on the held-out selection episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Selected {
+    pub round: usize,
+    pub step: usize,
+    pub sr: f64,
+    pub ne: f64,
+}
+
+impl Selected {
+    fn beats(&self, other: &Option<Selected>) -> bool {
+        other.is_none_or(|o| self.sr > o.sr || (self.sr == o.sr && self.ne < o.ne))
+    }
 }
 
 /// Stage 1: the pretrained text encoder pruned to the word pieces of every split of `ds`,
@@ -388,6 +470,27 @@ pub fn export_text(
     Ok(export_pruned(src, out, texts.iter().map(String::as_str))?)
 }
 
+/// What every stage starts from: the dataset's episodes, the fixed parts (text encoder, view
+/// CNN) built or reused, the network initialised, fine-tuned from `init` or resumed.
+pub(crate) struct Setup {
+    pub t0: std::time::Instant,
+    /// Train episodes outside the calibration and selection scenes.
+    pub train: Vec<Episode>,
+    /// Episodes of the selection scenes (`keep_best`; empty otherwise).
+    pub select: Vec<Episode>,
+    pub val: Vec<Episode>,
+    pub lib: Arc<SceneLibrary>,
+    pub planner: Arc<Planner>,
+    pub varmap: VarMap,
+    pub planner_cfg: PlannerConfig,
+    pub rcfg: RsmpConfig,
+    pub state: TrainState,
+    /// View features and room labels of the CNN's renders, when the CNN was trained here
+    /// (the dictionaries are built from them); `None` when it was reused.
+    pub views_for_dicts: Option<(Vec<f32>, Vec<usize>)>,
+    pub probe: Option<probe::InstructionProbe>,
+}
+
 /// Train RSMP into `out` on the dataset at `data` (its train split; val_unseen for the
 /// periodic success rate). Returns the final state; the checkpoint in `out` loads as the
 /// agent loads it.
@@ -397,12 +500,228 @@ pub fn train_rsmp(
     cfg: &RsmpTrainConfig,
     progress: &dyn Progress,
 ) -> Result<TrainState, TrainError> {
+    let Some(mut su) = setup(data, out, cfg, progress)? else {
+        return Ok(TrainState::default());
+    };
+    let sensors = training_sensors(cfg);
+    let mut buffer: Vec<DecisionSample> = Vec::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let mut order: Vec<usize> = (0..su.train.len()).collect();
+    rand::seq::SliceRandom::shuffle(order.as_mut_slice(), &mut rng);
+    let mut opt = optimiser(&su.varmap, cfg, su.state.step)?;
+    for round in 0..cfg.rounds {
+        let round_end = (round + 1) * cfg.steps_per_round;
+        let eps: Vec<Episode> = (0..cfg.episodes_per_round)
+            .map(|k| su.train[order[(round * cfg.episodes_per_round + k) % su.train.len()]].clone())
+            .collect();
+        // (teacher probability, loss weight) of this round's rollouts.
+        let mut plan = vec![];
+        if round == 0 {
+            plan.push((1.0, 1.0));
+        } else {
+            if cfg.teacher_weight > 0.0 && !cfg.reverted(revert::Revert::Dagger) {
+                plan.push((1.0, cfg.teacher_weight));
+            }
+            plan.push((cfg.sample_ratio.powi(round as i32), 1.0));
+        }
+        if cfg.replay == Replay::Round {
+            buffer.clear();
+        }
+        for (teacher_prob, weight) in plan {
+            let tc = std::time::Instant::now();
+            let mut collected = rollouts_reverted(
+                &su.planner,
+                &su.lib,
+                sensors,
+                &eps,
+                RsmpMode::Dagger { teacher_prob },
+                (cfg.teacher_stop(), revert::Revert::teacher(&cfg.reverts)),
+                cfg.env_drop as f32,
+                cfg.max_decisions,
+                &format!("round {round} p={teacher_prob:.2}"),
+                progress,
+            )?
+            .samples;
+            for s in &mut collected {
+                s.weight = weight as f32;
+            }
+            progress.report(&format!(
+                "round {round}: {} decision steps from {} episodes (teacher p = {teacher_prob:.3}, weight {weight}) in {:.0} s",
+                collected.len(),
+                eps.len(),
+                tc.elapsed().as_secs_f64()
+            ));
+            buffer.extend(collected);
+        }
+        if round == 0 {
+            with_dictionaries(&mut su, &buffer, cfg, out)?;
+        }
+        if su.state.step >= round_end {
+            continue;
+        }
+        optimise_round(
+            &mut su, cfg, round, &buffer, &mut opt, &mut rng, out, progress,
+        )?;
+    }
+    finish(su, out, progress)
+}
+
+/// AdamW on every variable of `varmap`, at the learning rate of `step`.
+pub(crate) fn optimiser(
+    varmap: &VarMap,
+    cfg: &RsmpTrainConfig,
+    step: usize,
+) -> Result<step::Optimiser, TrainError> {
+    let params = ParamsAdamW {
+        lr: cfg.lr_at(step),
+        weight_decay: 0.01,
+        ..Default::default()
+    };
+    Ok(step::Optimiser::fused(varmap.all_vars(), params)?)
+}
+
+/// One round's optimisation on `buffer`, then its validation and checkpoint.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn optimise_round(
+    su: &mut Setup,
+    cfg: &RsmpTrainConfig,
+    round: usize,
+    buffer: &[DecisionSample],
+    opt: &mut step::Optimiser,
+    rng: &mut ChaCha8Rng,
+    out: &Path,
+    progress: &dyn Progress,
+) -> Result<(), TrainError> {
+    let run = RoundRun {
+        planner: &su.planner,
+        varmap: &su.varmap,
+        planner_cfg: &su.planner_cfg,
+        lib: &su.lib,
+        val: &su.val,
+        select: &su.select,
+        probe: su.probe.as_ref(),
+        out,
+        t0: su.t0,
+    };
+    let steps_before = su.state.step;
+    let tt = std::time::Instant::now();
+    let times = train_round(&run, cfg, round, buffer, opt, rng, &mut su.state, progress)?;
+    progress.report(&format!(
+        "round {round}: {} optimiser steps in {:.0} s (buffer {} steps; per step: collate {:.1} ms, forward + backward {:.1} ms per half-batch, both halves on the two cores, then gradient sum + AdamW {:.1} ms)",
+        su.state.step - steps_before,
+        tt.elapsed().as_secs_f64(),
+        buffer.len(),
+        times.collate_ms, times.forward_ms, times.backward_ms
+    ));
+    validate(&run, cfg, round, true, &mut su.state, progress)?;
+    save(out, &su.varmap, &su.planner_cfg, &su.state)?;
+    if su.state.best.is_some_and(|b| b.step == su.state.step) {
+        let (from, to) = (out.join(PlannerFiles::RSMP), out.join(BEST_WEIGHTS));
+        std::fs::copy(&from, &to).map_err(TrainError::io(&to))?;
+    }
+    Ok(())
+}
+
+/// `keep_best`'s copy of the best round's weights (kept: a rerun with more rounds may find
+/// no better one).
+pub const BEST_WEIGHTS: &str = "best-rsmp.safetensors";
+/// The last round's weights of a finished `keep_best` run (whose `rsmp.safetensors` is the
+/// best round's), from which a rerun with more rounds goes on.
+pub const LAST_WEIGHTS: &str = "last-rsmp.safetensors";
+
+/// The confounder dictionaries, built from `buffer` (and the CNN's renders) when the folder
+/// has none, else loaded; the planner then uses them (its network variables are shared).
+pub(crate) fn with_dictionaries(
+    su: &mut Setup,
+    buffer: &[DecisionSample],
+    cfg: &RsmpTrainConfig,
+    out: &Path,
+) -> Result<(), TrainError> {
+    let dict_path = out.join(PlannerFiles::DICTS);
+    let dicts = match &su.views_for_dicts {
+        Some((feats, rooms)) => {
+            let d =
+                dicts::build_dictionaries(&su.planner, &su.rcfg, feats, rooms, buffer, cfg.seed)?;
+            save_dictionaries(&dict_path, &d)?;
+            d
+        }
+        None => clash_rsmp::checkpoint::load_dictionaries(&dict_path, &su.rcfg)?,
+    };
+    su.planner = Arc::new(Planner {
+        config: su.planner_cfg.clone(),
+        rsmp: su.planner.rsmp.clone(),
+        cnn: su.planner.cnn.clone(),
+        dicts,
+        text: TextEncoder::load(&out.join(PlannerFiles::TEXT), 80)?,
+        dir: out.to_path_buf(),
+    });
+    Ok(())
+}
+
+/// The final configuration (with the learning curve and the time) and a check that the
+/// checkpoint loads as the agent will load it.
+pub(crate) fn finish(
+    su: Setup,
+    out: &Path,
+    progress: &dyn Progress,
+) -> Result<TrainState, TrainError> {
+    let mut final_cfg = su.planner_cfg.clone();
+    final_cfg.provenance["history"] =
+        serde_json::to_value(&su.state.history).map_err(|source| TrainError::Json {
+            path: out.join(PlannerFiles::CONFIG),
+            source,
+        })?;
+    final_cfg.provenance["seconds"] = serde_json::json!(su.t0.elapsed().as_secs_f64());
+    if let Some(best) = su.state.best {
+        let (weights, best_file, last) = (
+            out.join(PlannerFiles::RSMP),
+            out.join(BEST_WEIGHTS),
+            out.join(LAST_WEIGHTS),
+        );
+        // The network's own weights are the last round's (a resumed run loaded them from
+        // `last`), so a rerun of a finished run writes the same files again.
+        su.varmap.save(&last)?;
+        std::fs::copy(&best_file, &weights).map_err(TrainError::io(&best_file))?;
+        final_cfg.provenance["selected"] =
+            serde_json::to_value(best).map_err(|source| TrainError::Json {
+                path: out.join(PlannerFiles::CONFIG),
+                source,
+            })?;
+        progress.report(&format!(
+            "kept round {} (step {}): SR {:.3}, NE {:.2} m on the held-out selection episodes",
+            best.round, best.step, best.sr, best.ne
+        ));
+    }
+    write_config(out, &final_cfg)?;
+    Planner::load(out)?;
+    progress.report(&format!(
+        "checkpoint written to {} ({:.0} s)",
+        out.display(),
+        su.t0.elapsed().as_secs_f64()
+    ));
+    Ok(su.state)
+}
+
+/// Everything before the optimisation: stages 1 (text encoder) and 2 (view CNN), the
+/// network, and the weights it starts from. `None` with `cnn_only`, after the CNN.
+pub(crate) fn setup(
+    data: &Path,
+    out: &Path,
+    cfg: &RsmpTrainConfig,
+    progress: &dyn Progress,
+) -> Result<Option<Setup>, TrainError> {
     cfg.check()?;
     let t0 = std::time::Instant::now();
     let ds = Dataset::new(data);
     let all_train = ds.split("train")?.episodes;
     let calibration_scenes = crate::scenes::held_out_scenes(&all_train, cfg.calibration_scenes);
     let (train, _calibration) = crate::scenes::split_by_scenes(all_train, &calibration_scenes);
+    let select_scenes = if cfg.keep_best {
+        crate::scenes::held_out_scenes(&train, cfg.select_scenes)
+    } else {
+        Vec::new()
+    };
+    let (train, select) = crate::scenes::split_by_scenes(train, &select_scenes);
     if train.is_empty() {
         return Err(TrainError::Setting(format!(
             "holding out {} calibration scenes leaves no train episodes",
@@ -465,13 +784,14 @@ pub fn train_rsmp(
             "view CNN in {}; stopping there (cnn_only)",
             cnn_path.display()
         ));
-        return Ok(TrainState::default());
+        return Ok(None);
     }
 
     let mut rcfg = RsmpConfig::tiny(visual.view_dim(), text.hidden());
     if !cfg.causal {
         rcfg.causal = clash_rsmp::CausalConfig::all(false);
     }
+    rcfg.causal.gated = cfg.gated_causal && cfg.causal;
     rcfg.local_branch = cfg.local_branch;
     rcfg.match_head = cfg.match_weight > 0.0;
     rcfg.reverted = revert::Revert::network(&cfg.reverts);
@@ -481,6 +801,12 @@ pub fn train_rsmp(
             return Err(TrainError::Setting(
                 "--revert way-back / candidate-position change the network, and --init starts from another planner's; train from scratch to revert them".into(),
             ));
+        }
+        if cfg.gated_causal && !c.rsmp.causal.gated {
+            return Err(TrainError::Setting(format!(
+                "--gated-causal changes the network, and the --init planner {} has no gates; pretrain a gated one",
+                cfg.init.as_deref().unwrap_or(Path::new("")).display()
+            )));
         }
         rcfg = c.rsmp.clone();
         if cfg.match_weight > 0.0 && !rcfg.match_head {
@@ -501,9 +827,10 @@ pub fn train_rsmp(
             "command": cfg.command_line(out),
             "data": data.display().to_string(),
             "calibration_scenes": calibration_scenes,
+            "selection_scenes": select_scenes,
         }),
     };
-    let mut planner = Arc::new(Planner {
+    let planner = Arc::new(Planner {
         config: planner_cfg.clone(),
         rsmp,
         cnn,
@@ -514,7 +841,7 @@ pub fn train_rsmp(
 
     // Resume.
     let state_path = out.join("state.json");
-    let mut state: TrainState = match std::fs::read_to_string(&state_path) {
+    let state: TrainState = match std::fs::read_to_string(&state_path) {
         Ok(s) => serde_json::from_str(&s).map_err(|source| TrainError::Json {
             path: state_path.clone(),
             source,
@@ -524,7 +851,9 @@ pub fn train_rsmp(
     let rsmp_path = out.join(PlannerFiles::RSMP);
     if state.step > 0 {
         let mut vm = varmap.clone();
-        vm.load(&rsmp_path)?;
+        // A finished --keep-best run shipped its best round; it goes on from its last.
+        let last = out.join(LAST_WEIGHTS);
+        vm.load(if last.is_file() { &last } else { &rsmp_path })?;
         progress.report(&format!("resuming at step {}", state.step));
     } else if let Some(init) = &cfg.init {
         let mut vm = varmap.clone();
@@ -542,7 +871,6 @@ pub fn train_rsmp(
         }
     }
 
-    let sensors = training_sensors(cfg);
     let probe = if cfg.probe_episodes > 0 {
         let tp = std::time::Instant::now();
         let p = probe::InstructionProbe::collect(
@@ -563,122 +891,20 @@ pub fn train_rsmp(
     } else {
         None
     };
-    let mut buffer: Vec<DecisionSample> = Vec::new();
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let mut order: Vec<usize> = (0..train.len()).collect();
-    rand::seq::SliceRandom::shuffle(order.as_mut_slice(), &mut rng);
-    let params = ParamsAdamW {
-        lr: cfg.lr_at(state.step),
-        weight_decay: 0.01,
-        ..Default::default()
-    };
-    let mut opt = step::Optimiser::fused(varmap.all_vars(), params)?;
-    for round in 0..cfg.rounds {
-        let round_end = (round + 1) * cfg.steps_per_round;
-        let eps: Vec<Episode> = (0..cfg.episodes_per_round)
-            .map(|k| train[order[(round * cfg.episodes_per_round + k) % train.len()]].clone())
-            .collect();
-        // (teacher probability, loss weight) of this round's rollouts.
-        let mut plan = vec![];
-        if round == 0 {
-            plan.push((1.0, 1.0));
-        } else {
-            if cfg.teacher_weight > 0.0 && !cfg.reverted(revert::Revert::Dagger) {
-                plan.push((1.0, cfg.teacher_weight));
-            }
-            plan.push((cfg.sample_ratio.powi(round as i32), 1.0));
-        }
-        for (teacher_prob, weight) in plan {
-            let tc = std::time::Instant::now();
-            let mut collected = rollouts_reverted(
-                &planner,
-                &lib,
-                sensors,
-                &eps,
-                RsmpMode::Dagger { teacher_prob },
-                (cfg.teacher_stop(), revert::Revert::teacher(&cfg.reverts)),
-                cfg.max_decisions,
-                &format!("round {round} p={teacher_prob:.2}"),
-                progress,
-            )?
-            .samples;
-            for s in &mut collected {
-                s.weight = weight as f32;
-            }
-            progress.report(&format!(
-                "round {round}: {} decision steps from {} episodes (teacher p = {teacher_prob:.3}, weight {weight}) in {:.0} s",
-                collected.len(),
-                eps.len(),
-                tc.elapsed().as_secs_f64()
-            ));
-            buffer.extend(collected);
-        }
-        if round == 0 {
-            let dict_path = out.join(PlannerFiles::DICTS);
-            let dicts = match &views_for_dicts {
-                Some((feats, rooms)) => {
-                    let d = dicts::build_dictionaries(
-                        &planner, &rcfg, feats, rooms, &buffer, cfg.seed,
-                    )?;
-                    save_dictionaries(&dict_path, &d)?;
-                    d
-                }
-                None => clash_rsmp::checkpoint::load_dictionaries(&dict_path, &rcfg)?,
-            };
-            // Same network (its variables are shared), now with the dictionaries.
-            planner = Arc::new(Planner {
-                config: planner_cfg.clone(),
-                rsmp: planner.rsmp.clone(),
-                cnn: planner.cnn.clone(),
-                dicts,
-                text: TextEncoder::load(&text_dir, 80)?,
-                dir: out.to_path_buf(),
-            });
-        }
-        if state.step >= round_end {
-            continue;
-        }
-        let run = RoundRun {
-            planner: &planner,
-            varmap: &varmap,
-            planner_cfg: &planner_cfg,
-            lib: &lib,
-            val: &val,
-            probe: probe.as_ref(),
-            out,
-            t0,
-        };
-        let steps_before = state.step;
-        let tt = std::time::Instant::now();
-        let times = train_round(
-            &run, cfg, round, &buffer, &mut opt, &mut rng, &mut state, progress,
-        )?;
-        progress.report(&format!(
-            "round {round}: {} optimiser steps in {:.0} s (buffer {} steps; per step: collate {:.1} ms, forward + backward {:.1} ms per half-batch, both halves on the two cores, then gradient sum + AdamW {:.1} ms)",
-            state.step - steps_before,
-            tt.elapsed().as_secs_f64(),
-            buffer.len(),
-            times.collate_ms, times.forward_ms, times.backward_ms
-        ));
-        validate(&run, cfg, round, &mut state, progress)?;
-        save(out, &varmap, &planner_cfg, &state)?;
-    }
-    let mut final_cfg = planner_cfg.clone();
-    final_cfg.provenance["history"] =
-        serde_json::to_value(&state.history).map_err(|source| TrainError::Json {
-            path: out.join(PlannerFiles::CONFIG),
-            source,
-        })?;
-    final_cfg.provenance["seconds"] = serde_json::json!(t0.elapsed().as_secs_f64());
-    write_config(out, &final_cfg)?;
-    // The written checkpoint must load as the agent will load it.
-    Planner::load(out)?;
-    progress.report(&format!(
-        "checkpoint written to {} ({:.0} s)",
-        out.display(),
-        t0.elapsed().as_secs_f64()
-    ));
-    Ok(state)
+    Ok(Some(Setup {
+        t0,
+        train,
+        select,
+        val,
+        lib,
+        planner,
+        varmap,
+        planner_cfg,
+        rcfg,
+        state,
+        views_for_dicts,
+        probe,
+    }))
 }
 
 /// What one round's optimisation works on.
@@ -688,6 +914,8 @@ pub struct RoundRun<'a> {
     pub planner_cfg: &'a PlannerConfig,
     pub lib: &'a Arc<SceneLibrary>,
     pub val: &'a [Episode],
+    /// The selection episodes of `keep_best`.
+    pub select: &'a [Episode],
     /// The instruction probe scored at every validation, if on.
     pub probe: Option<&'a probe::InstructionProbe>,
     pub out: &'a Path,
@@ -702,18 +930,19 @@ pub struct StepTimes {
     pub backward_ms: f64,
 }
 
-/// The learning curve: greedy RSMP on the first `eval_episodes` of val_unseen.
+/// The learning curve: the smoothed losses, and greedy RSMP on the first `eval_episodes` of
+/// val_unseen (with the instruction probe, if on).
 fn validate(
     run: &RoundRun,
     cfg: &RsmpTrainConfig,
     round: usize,
+    round_end: bool,
     state: &mut TrainState,
     progress: &dyn Progress,
 ) -> Result<(), TrainError> {
-    if cfg.eval_episodes == 0 && run.probe.is_none() {
-        return Ok(());
-    }
-    let mut entry = serde_json::json!({ "round": round, "step": state.step });
+    // Every entry has the smoothed fused, global and local losses at this point.
+    let mut entry =
+        serde_json::json!({ "round": round, "step": state.step, "loss": state.last_loss });
     if let Some(p) = run.probe {
         let s = p.score(run.planner)?;
         progress.report(&format!(
@@ -750,6 +979,40 @@ fn validate(
         entry["val_unseen_osr_nodes"] = v.osr_nodes.into();
         entry["val_unseen_ne"] = v.ne.into();
         entry["episodes"] = v.episodes.into();
+    }
+    // Selection only where a round's checkpoint is written (not at `eval_every`'s points).
+    if cfg.keep_best && round_end {
+        let v = val_success(
+            run.planner,
+            run.lib,
+            SensorConfig::default(),
+            run.select,
+            cfg.select_episodes,
+            cfg.success_distance,
+        )?;
+        let here = Selected {
+            round,
+            step: state.step,
+            sr: v.sr,
+            ne: v.ne,
+        };
+        progress.report(&format!(
+            "round {round}, step {}: selection SR {:.3}, NE {:.2} m ({} held-out train episodes){}",
+            state.step,
+            v.sr,
+            v.ne,
+            v.episodes,
+            if here.beats(&state.best) {
+                ", the best so far"
+            } else {
+                ""
+            }
+        ));
+        entry["select_sr"] = v.sr.into();
+        entry["select_ne"] = v.ne.into();
+        if here.beats(&state.best) {
+            state.best = Some(here);
+        }
     }
     entry["seconds"] = run.t0.elapsed().as_secs_f64().into();
     state.history.push(entry);
@@ -838,7 +1101,7 @@ pub fn train_round(
             save(run.out, run.varmap, run.planner_cfg, state)?;
         }
         if cfg.eval_every > 0 && state.step.is_multiple_of(cfg.eval_every) {
-            validate(run, cfg, round, state, progress)?;
+            validate(run, cfg, round, false, state, progress)?;
             save(run.out, run.varmap, run.planner_cfg, state)?;
         }
     }
@@ -859,6 +1122,11 @@ fn save(
     state: &TrainState,
 ) -> Result<(), TrainError> {
     varmap.save(out.join(PlannerFiles::RSMP))?;
+    // The working weights are `rsmp.safetensors` again (a finished --keep-best run went on).
+    let last = out.join(LAST_WEIGHTS);
+    if last.is_file() {
+        std::fs::remove_file(&last).map_err(TrainError::io(&last))?;
+    }
     write_config(out, cfg)?;
     let path = out.join("state.json");
     let text = serde_json::to_string_pretty(state).map_err(|source| TrainError::Json {

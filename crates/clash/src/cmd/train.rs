@@ -19,7 +19,7 @@ pub enum Command {
     /// Train the learned waypoint predictor (CWP) on the built-in train scenes.
     Waypoints(WaypointArgs),
     /// Train the small planner (RSMP): text encoder export, view CNN, dictionaries, DAgger.
-    Rsmp(super::train_rsmp::RsmpArgs),
+    Rsmp(Box<super::train_rsmp::RsmpArgs>),
     /// Train the learned point-goal controller (DD-PPO): PPO on point goals of the train scenes.
     Ddppo(super::train_ddppo::DdppoArgs),
 }
@@ -51,7 +51,7 @@ pub struct WaypointArgs {
 pub fn run(c: Command) -> Result<()> {
     match c {
         Command::Waypoints(a) => waypoints(a),
-        Command::Rsmp(a) => super::train_rsmp::run(a),
+        Command::Rsmp(a) => super::train_rsmp::run(*a),
         Command::Ddppo(a) => super::train_ddppo::run(a),
     }
 }

@@ -46,6 +46,15 @@ pub struct RsmpArgs {
     /// Optimiser steps after each round's collection.
     #[arg(long, default_value_t = D.steps_per_round)]
     steps_per_round: usize,
+    /// Which decision steps a round's optimisation samples: all (every round's, one growing
+    /// buffer; the shipped recipe) or round (only this round's fresh rollouts, CLASH's
+    /// online rule).
+    #[arg(long, value_enum, default_value_t = D.replay)]
+    replay: clash_train::rsmp::Replay,
+    /// EnvDrop in the DAgger rollouts (CLASH: 0.3; 0: off): one dropout mask over the view
+    /// features' channels per episode, on every view the episode sees.
+    #[arg(long, default_value_t = D.env_drop, value_parser = crate::cmd::numeric::unit)]
+    env_drop: f64,
     #[arg(long, default_value_t = D.batch, value_parser = crate::cmd::numeric::at_least_one)]
     batch: usize,
     /// Peak learning rate (linear warm-up, then cosine decay to lr / 20).
@@ -69,6 +78,17 @@ pub struct RsmpArgs {
     /// Train scenes held out of training for `clash calibrate`.
     #[arg(long, default_value_t = D.calibration_scenes)]
     calibration_scenes: usize,
+    /// Ship the best round instead of the last: after every round greedy RSMP runs on
+    /// --select-episodes episodes of --select-scenes train houses held out of training
+    /// (never val_unseen), and the round with the highest SR (ties: lower NE) is kept.
+    #[arg(long)]
+    keep_best: bool,
+    /// Train houses held out for --keep-best's selection.
+    #[arg(long, default_value_t = D.select_scenes, requires = "keep_best")]
+    select_scenes: usize,
+    /// Episodes of the selection houses scored after every round (--keep-best).
+    #[arg(long, default_value_t = D.select_episodes, requires = "keep_best")]
+    select_episodes: usize,
     /// val_unseen episodes of the learning curve (after every round).
     #[arg(long, default_value_t = D.eval_episodes)]
     eval_episodes: usize,
@@ -87,6 +107,11 @@ pub struct RsmpArgs {
     /// Train without the causal modules (ablation).
     #[arg(long)]
     no_causal: bool,
+    /// CLASH's gates on the causal modules: each module's output is blended with its input by
+    /// a learned sigmoid gate (closed, the module is off), and the text back-door and
+    /// front-door run side by side, summed, then gated.
+    #[arg(long, conflicts_with = "no_causal")]
+    gated_causal: bool,
     /// Train without the local branch (ablation).
     #[arg(long)]
     no_local: bool,
@@ -126,6 +151,27 @@ pub struct RsmpArgs {
     /// planners meant to be used (docs/rsmp.md, "What each fix did").
     #[arg(long = "revert", value_enum)]
     reverts: Vec<clash_train::rsmp::revert::Revert>,
+    /// What to run: `full` (every stage, DAgger from scratch or from --init), `pretrain`
+    /// (single-step action prediction on the teacher paths of the train split and of
+    /// --augment's generated houses, --rounds × --steps-per-round steps on the whole sample
+    /// set) or `finetune` (the DAgger rounds from the --init planner, e.g. a pretrained one).
+    #[arg(long, value_enum, default_value_t = Stage::Full)]
+    stage: Stage,
+    /// The pretraining corpus of `--stage pretrain`, a `clash gen --augment` folder.
+    #[arg(long)]
+    augment: Option<PathBuf>,
+    /// Where `--stage pretrain` keeps its rolled-out samples (f16 features, keyed by the view
+    /// CNN's hash); default AUGMENT/cache, else OUT/cache.
+    #[arg(long)]
+    feature_cache: Option<PathBuf>,
+}
+
+/// `clash train rsmp --stage`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Stage {
+    Full,
+    Pretrain,
+    Finetune,
 }
 
 impl RsmpArgs {
@@ -140,6 +186,8 @@ impl RsmpArgs {
             episodes_per_round: self.episodes_per_round,
             rounds: self.rounds,
             steps_per_round: self.steps_per_round,
+            replay: self.replay,
+            env_drop: self.env_drop,
             batch: self.batch,
             lr: self.lr,
             warmup_steps: self.warmup_steps,
@@ -148,10 +196,14 @@ impl RsmpArgs {
             teacher_stop_distance: self.teacher_stop_distance,
             success_distance: self.success_distance,
             calibration_scenes: self.calibration_scenes,
+            keep_best: self.keep_best,
+            select_scenes: self.select_scenes,
+            select_episodes: self.select_episodes,
             eval_episodes: self.eval_episodes,
             eval_every: self.eval_every,
             checkpoint_every: self.checkpoint_every,
             causal: !self.no_causal,
+            gated_causal: self.gated_causal,
             local_branch: !self.no_local,
             seed: self.seed,
             render_rgb_px: self.render_rgb_px,
@@ -171,6 +223,40 @@ pub fn run(a: RsmpArgs) -> Result<()> {
         Some(d) => d.clone(),
         None => ensure_builtin()?,
     };
-    clash_train::rsmp::train_rsmp(&data, &a.out, &a.config(), &Bars::default())?;
+    let cfg = a.config();
+    if a.stage != Stage::Pretrain && (a.augment.is_some() || a.feature_cache.is_some()) {
+        anyhow::bail!("--augment and --feature-cache belong to --stage pretrain");
+    }
+    match a.stage {
+        Stage::Full => {
+            clash_train::rsmp::train_rsmp(&data, &a.out, &cfg, &Bars::default())?;
+        }
+        Stage::Finetune => {
+            if a.init.is_none() {
+                anyhow::bail!(
+                    "--stage finetune needs --init PLANNER (e.g. the --out of a --stage pretrain run)"
+                );
+            }
+            clash_train::rsmp::train_rsmp(&data, &a.out, &cfg, &Bars::default())?;
+        }
+        Stage::Pretrain => {
+            if a.init.is_some() {
+                anyhow::bail!(
+                    "--stage pretrain starts a network; --init belongs to --stage finetune"
+                );
+            }
+            let pre = clash_train::rsmp::pretrain::PretrainData {
+                augment: a.augment.clone(),
+                cache_dir: a.feature_cache.clone(),
+            };
+            clash_train::rsmp::pretrain::pretrain_rsmp(
+                &data,
+                &pre,
+                &a.out,
+                &cfg,
+                &Bars::default(),
+            )?;
+        }
+    }
     Ok(())
 }
