@@ -29,7 +29,8 @@ pub mod visual;
 
 pub use checkpoint::{Planner, PlannerFiles};
 pub use model::{
-    Batch, CausalConfig, Dictionaries, InstructionMemory, Rsmp, RsmpConfig, RsmpOutput,
+    Batch, CandidateLogits, CausalConfig, Dictionaries, InstructionMemory, Rsmp, RsmpConfig,
+    RsmpOutput,
 };
 pub use sample::{DecisionSample, TextStates};
 

@@ -90,6 +90,21 @@ pub struct RsmpConfig {
     /// shipped checkpoint, whose `config.json` has no such field.
     #[serde(default, skip_serializing_if = "Reverted::is_none")]
     pub reverted: Reverted,
+    /// How a ghost seen from here takes its candidates' local logits ([`CandidateLogits`]).
+    #[serde(default)]
+    pub candidate_logits: CandidateLogits,
+}
+
+/// How the local logits of the candidates that went to one ghost become that ghost's.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+pub enum CandidateLogits {
+    /// Their mean (every checkpoint so far; configs without the field).
+    #[default]
+    Mean,
+    /// Their sum, as CLASH's released `vilmodel_scalevln.py` does.
+    Sum,
 }
 
 /// The network's half of [`RsmpConfig::reverted`].
@@ -133,6 +148,7 @@ impl RsmpConfig {
             global_branch: true,
             match_head: false,
             reverted: Reverted::default(),
+            candidate_logits: CandidateLogits::Mean,
         }
     }
 
@@ -159,6 +175,7 @@ impl RsmpConfig {
             global_branch: true,
             match_head: false,
             reverted: Reverted::default(),
+            candidate_logits: CandidateLogits::Mean,
         }
     }
 
@@ -763,15 +780,18 @@ impl Rsmp {
             (None, None)
         };
 
-        // d. Local candidate logits onto map slots: a ghost seen now takes the mean of its
-        // candidates' logits; every other slot gets no local term (CLASH: the way-back sum
+        // d. Local candidate logits onto map slots: a ghost seen now takes the mean (or sum,
+        // `candidate_logits`) of its candidates' logits; every other slot gets no local term (CLASH: the way-back sum
         // goes to visited slots only, and those are masked).
         let local_slots = match (&local_stop, &cand_logits) {
             (Some(stop), Some(cl)) => {
                 let cl = (cl * &b.cand_mask)?;
                 let sum = cl.unsqueeze(1)?.matmul(&b.cand_to_node)?.squeeze(1)?;
                 let count = b.cand_to_node.sum(1)?;
-                let mut nodes = (sum / count.clamp(1.0, f64::MAX)?)?;
+                let mut nodes = match c.candidate_logits {
+                    CandidateLogits::Mean => (sum / count.clamp(1.0, f64::MAX)?)?,
+                    CandidateLogits::Sum => sum,
+                };
                 if c.reverted.duet_way_back {
                     // DUET: a ghost not seen from here takes the sum of the way-back logits.
                     let back = b

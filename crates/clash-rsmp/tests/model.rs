@@ -5,7 +5,9 @@ use candle_nn::{VarBuilder, VarMap};
 use clash_rsmp::checkpoint::load_module;
 use clash_rsmp::init::{initialise, WeightInit};
 use clash_rsmp::sample::{collate, CandSlot, NodeSlot};
-use clash_rsmp::{CausalConfig, DecisionSample, Dictionaries, Rsmp, RsmpConfig, TextStates};
+use clash_rsmp::{
+    CandidateLogits, CausalConfig, DecisionSample, Dictionaries, Rsmp, RsmpConfig, TextStates,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::FRAC_PI_2;
@@ -301,6 +303,41 @@ fn reverted_way_back_rule_gives_unseen_ghosts_the_way_back_sum() {
     let seen: Vec<usize> = (0..s.cands.len()).filter(|&c| !s.cands[c].back).collect();
     let mean = seen.iter().map(|&c| tokens[1 + c]).sum::<f32>() / seen.len() as f32;
     assert!((local[5] - mean).abs() < 1e-4, "{local:?} vs mean {mean}");
+}
+
+/// A ghost reached by two candidates takes their mean local logit, or with
+/// `candidate_logits: sum` (CLASH's released code) their sum.
+#[test]
+fn a_ghost_takes_the_mean_or_the_sum_of_its_candidates_logits() {
+    for rule in [CandidateLogits::Mean, CandidateLogits::Sum] {
+        let mut cfg = small_config();
+        cfg.candidate_logits = rule;
+        let (_vm, m) = model(&cfg);
+        let d = dicts(&cfg, 2);
+        let mut s = sample(3, 1, 2, 5);
+        // Slots: stop, 0 (visited), g0, g1; a second candidate to g0 at another heading.
+        let mut twin = s.cands[0].clone();
+        twin.interp = clash_rsmp::sample::heading_weights(2.0, 12);
+        s.cands.push(twin);
+        let b = collate(&[&s], 12, VIEW_DIM, TEXT_DIM).expect("collate");
+        let out = m.forward(&b, &d, false).expect("forward");
+        let local = out.local.to_vec2::<f32>().expect("v").remove(0);
+        let tokens = out.local_tokens.to_vec2::<f32>().expect("v").remove(0);
+        let to_g0: Vec<f32> = (0..s.cands.len())
+            .filter(|&c| s.cands[c].node == s.cands[0].node)
+            .map(|c| tokens[1 + c])
+            .collect();
+        assert_eq!(to_g0.len(), 2);
+        let sum: f32 = to_g0.iter().sum();
+        let want = match rule {
+            CandidateLogits::Mean => sum / 2.0,
+            CandidateLogits::Sum => sum,
+        };
+        assert!(
+            (local[2] - want).abs() < 1e-4,
+            "{rule:?}: {local:?} vs {want}"
+        );
+    }
 }
 
 /// `--revert candidate-position` (fix 7) makes the candidates' graph position features

@@ -115,6 +115,11 @@ pub struct RsmpTrainConfig {
     pub checkpoint_every: usize,
     /// The causal modules (off: the ablation).
     pub causal: bool,
+    /// How a ghost takes its candidates' local logits (a network trained from scratch only).
+    pub candidate_logits: clash_rsmp::CandidateLogits,
+    /// Trainable self-attention layers over the frozen text encoder's states (CLASH fine-tunes
+    /// its BERT; 0 in `tiny`; a network trained from scratch only).
+    pub text_layers: usize,
     /// CLASH's gates on the causal modules ([`clash_rsmp::CausalConfig::gated`]; a network
     /// trained from scratch only: `init` brings its own).
     pub gated_causal: bool,
@@ -254,6 +259,8 @@ impl RsmpTrainConfig {
         checkpoint_every: 500,
         causal: true,
         gated_causal: false,
+        candidate_logits: clash_rsmp::CandidateLogits::Mean,
+        text_layers: 0,
         local_branch: true,
         seed: 0,
         render_rgb_px: 96,
@@ -290,6 +297,12 @@ impl RsmpTrainConfig {
         }
         if self.gated_causal {
             s.push_str(" --gated-causal");
+        }
+        if self.candidate_logits == clash_rsmp::CandidateLogits::Sum {
+            s.push_str(" --candidate-logits sum");
+        }
+        if self.text_layers > 0 {
+            s.push_str(&format!(" --text-layers {}", self.text_layers));
         }
         if !self.local_branch {
             s.push_str(" --no-local");
@@ -792,6 +805,8 @@ pub(crate) fn setup(
         rcfg.causal = clash_rsmp::CausalConfig::all(false);
     }
     rcfg.causal.gated = cfg.gated_causal && cfg.causal;
+    rcfg.candidate_logits = cfg.candidate_logits;
+    rcfg.text_layers = cfg.text_layers;
     rcfg.local_branch = cfg.local_branch;
     rcfg.match_head = cfg.match_weight > 0.0;
     rcfg.reverted = revert::Revert::network(&cfg.reverts);
@@ -801,6 +816,17 @@ pub(crate) fn setup(
             return Err(TrainError::Setting(
                 "--revert way-back / candidate-position change the network, and --init starts from another planner's; train from scratch to revert them".into(),
             ));
+        }
+        let asked_other = (cfg.candidate_logits != RsmpTrainConfig::DEFAULT.candidate_logits
+            && cfg.candidate_logits != c.rsmp.candidate_logits)
+            || (cfg.text_layers != 0 && cfg.text_layers != c.rsmp.text_layers);
+        if asked_other {
+            return Err(TrainError::Setting(format!(
+                "--candidate-logits and --text-layers shape a new network; the --init planner {} brings its own ({:?}, {} text layers)",
+                cfg.init.as_deref().unwrap_or(Path::new("")).display(),
+                c.rsmp.candidate_logits,
+                c.rsmp.text_layers
+            )));
         }
         if cfg.gated_causal && !c.rsmp.causal.gated {
             return Err(TrainError::Setting(format!(

@@ -112,6 +112,14 @@ pub struct RsmpArgs {
     /// front-door run side by side, summed, then gated.
     #[arg(long, conflicts_with = "no_causal")]
     gated_causal: bool,
+    /// How a ghost seen from here takes its candidates' local logits: mean (every
+    /// checkpoint so far) or sum (CLASH's released code). A new network only.
+    #[arg(long, value_enum, default_value_t = D.candidate_logits)]
+    candidate_logits: clash_rsmp::CandidateLogits,
+    /// Trainable self-attention layers over the frozen text encoder's states (CLASH fine-tunes
+    /// its BERT; 0: none, the shipped network). A new network only.
+    #[arg(long, default_value_t = D.text_layers)]
+    text_layers: usize,
     /// Train without the local branch (ablation).
     #[arg(long)]
     no_local: bool,
@@ -204,6 +212,8 @@ impl RsmpArgs {
             checkpoint_every: self.checkpoint_every,
             causal: !self.no_causal,
             gated_causal: self.gated_causal,
+            candidate_logits: self.candidate_logits,
+            text_layers: self.text_layers,
             local_branch: !self.no_local,
             seed: self.seed,
             render_rgb_px: self.render_rgb_px,
