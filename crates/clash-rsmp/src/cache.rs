@@ -40,7 +40,7 @@ impl CacheKey {
             reason: format!("reading the view CNN to hash it: {e}"),
         })?;
         Ok(Self {
-            cnn_sha256: hex(&Sha256::digest(&bytes)),
+            cnn_sha256: sha256_hex(&bytes),
             recipe: recipe.into(),
         })
     }
@@ -53,6 +53,11 @@ impl CacheKey {
         h.update(self.recipe.as_bytes());
         hex(&h.finalize()[..8])
     }
+}
+
+/// SHA-256 of `bytes` in hex (what a cache key's recipe names its inputs by).
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    hex(&Sha256::digest(bytes))
 }
 
 fn hex(bytes: &[u8]) -> String {

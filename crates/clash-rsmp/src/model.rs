@@ -781,8 +781,8 @@ impl Rsmp {
         };
 
         // d. Local candidate logits onto map slots: a ghost seen now takes the mean (or sum,
-        // `candidate_logits`) of its candidates' logits; every other slot gets no local term (CLASH: the way-back sum
-        // goes to visited slots only, and those are masked).
+        // `candidate_logits`) of its candidates' logits; every other slot gets no local term
+        // (CLASH: the way-back sum goes to visited slots only, and those are masked).
         let local_slots = match (&local_stop, &cand_logits) {
             (Some(stop), Some(cl)) => {
                 let cl = (cl * &b.cand_mask)?;

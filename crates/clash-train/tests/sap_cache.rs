@@ -43,7 +43,7 @@ fn cached_samples_equal_fresh_rollouts_and_are_not_rolled_out_twice() {
     let cache = dir.path().join("cache");
     let got = sap_samples(&planner, &source, &cfg, &cache, &Silent).expect("samples");
     let key = cache_key(&planner, &source, &cfg).expect("key");
-    assert!(cache_files(&cache, &source, &key)
+    assert!(cache_files(&cache, "augment", &key, 2)
         .iter()
         .all(|f| f.is_file()));
 
@@ -107,7 +107,9 @@ fn cached_samples_equal_fresh_rollouts_and_are_not_rolled_out_twice() {
 
     // Filled already: nothing is rolled out again.
     assert_eq!(
-        fill_cache(&planner, &source, &cfg, &cache, &Silent).expect("refill"),
+        fill_cache(&planner, &source, &cfg, &cache, &Silent)
+            .expect("refill")
+            .rolled,
         0
     );
 }

@@ -6,7 +6,7 @@ use std::process::Output;
 use std::sync::OnceLock;
 
 mod common;
-use common::{bin, copy_dir, generate, ok};
+use common::{bin, copy_dir, generate, ok, weights};
 
 const SMALL: &str = r#"{
   "scene_sets": [["train", 4], ["val_unseen", 2], ["test", 1]],
@@ -1510,20 +1510,6 @@ fn train_rsmp_twice_gives_the_same_weights() {
             .expect("run"));
         weights(&out.join("rsmp.safetensors"))
     };
-    // Every tensor's values by name (the file's order of tensors is a hash map's).
-    fn weights(path: &Path) -> std::collections::BTreeMap<String, Vec<f32>> {
-        candle_core::safetensors::load(path, &candle_core::Device::Cpu)
-            .expect("weights")
-            .into_iter()
-            .map(|(k, t)| {
-                let v = t
-                    .flatten_all()
-                    .and_then(|t| t.to_dtype(candle_core::DType::F32)?.to_vec1::<f32>())
-                    .expect("tensor");
-                (k, v)
-            })
-            .collect()
-    }
     let (a, b) = (train(&f.root.join("same-a")), train(&f.root.join("same-b")));
     let shipped = weights(&init.join("rsmp.safetensors"));
     assert_ne!(

@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{bin, copy_dir, generate, ok};
+use common::{bin, copy_dir, generate, ok, weights};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
@@ -16,21 +16,6 @@ const TINY: &str = r#"{
     {"name": "test", "scene_set": "test", "paths_per_scene": 1, "hide_goals": true}
   ]
 }"#;
-
-/// Every tensor's values by name (the file's order of tensors is a hash map's).
-fn weights(path: &Path) -> std::collections::BTreeMap<String, Vec<f32>> {
-    candle_core::safetensors::load(path, &candle_core::Device::Cpu)
-        .expect("weights")
-        .into_iter()
-        .map(|(k, t)| {
-            let v = t
-                .flatten_all()
-                .and_then(|t| t.to_dtype(candle_core::DType::F32)?.to_vec1::<f32>())
-                .expect("tensor");
-            (k, v)
-        })
-        .collect()
-}
 
 fn read_json(p: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(p).expect("read")).expect("json")

@@ -17,13 +17,12 @@ use crate::rollouts::rollouts_each;
 use crate::{Progress, TrainError};
 use clash_agent::rsmp::{RevertedTeacher, RsmpMode};
 use clash_core::Episode;
-use clash_rsmp::cache::{read_key, read_samples, write_samples, CacheKey};
+use clash_rsmp::cache::{read_key, read_samples, sha256_hex, write_samples, CacheKey};
 use clash_rsmp::{DecisionSample, Planner, PlannerFiles, TextStates};
 use clash_world::SceneLibrary;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use sha2::{Digest, Sha256};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -63,46 +62,51 @@ pub fn cache_key(
     cfg: &RsmpTrainConfig,
 ) -> Result<CacheKey, TrainError> {
     let file = std::fs::read(source.episodes_file).map_err(TrainError::io(source.episodes_file))?;
-    let episodes: String = Sha256::digest(&file)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect();
     // The episodes taken from the file (the train split less its calibration scenes).
-    let mut ids = Sha256::new();
-    for e in source.episodes {
-        ids.update(e.episode_id.to_le_bytes());
-    }
-    let ids: String = ids.finalize()[..8]
+    let ids: Vec<u8> = source
+        .episodes
         .iter()
-        .map(|b| format!("{b:02x}"))
+        .flat_map(|e| e.episode_id.to_le_bytes())
         .collect();
     let recipe = format!(
-        "sap teacher-forced v1; lidar waypoints, map controller; rgb {} px, depth {} px; teacher stop {} m; {} decisions; {CHUNK_PATHS} paths a file; episodes sha256 {episodes}, ids {ids}",
-        cfg.render_rgb_px, cfg.render_depth_px, cfg.teacher_stop_distance, cfg.max_decisions
+        "sap teacher-forced v1; lidar waypoints, map controller; rgb {} px, depth {} px; teacher stop {} m; {} decisions; {CHUNK_PATHS} paths a file; episodes sha256 {}, ids {}",
+        cfg.render_rgb_px,
+        cfg.render_depth_px,
+        cfg.teacher_stop_distance,
+        cfg.max_decisions,
+        sha256_hex(&file),
+        &sha256_hex(&ids)[..16]
     );
     Ok(CacheKey::new(&planner.dir.join(PlannerFiles::CNN), recipe)?)
 }
 
-/// The cache files of `source`, one per [`CHUNK_PATHS`] paths.
-pub fn cache_files(dir: &Path, source: &SapSource, key: &CacheKey) -> Vec<PathBuf> {
-    let n = paths_of(source.episodes).len().div_ceil(CHUNK_PATHS);
-    (0..n)
-        .map(|c| dir.join(format!("sap-{}-{}-{c:04}.bin", source.name, key.short())))
+/// The cache files of a source named `name` with `paths` paths, one per [`CHUNK_PATHS`].
+pub fn cache_files(dir: &Path, name: &str, key: &CacheKey, paths: usize) -> Vec<PathBuf> {
+    (0..paths.div_ceil(CHUNK_PATHS))
+        .map(|c| dir.join(format!("sap-{name}-{}-{c:04}.bin", key.short())))
         .collect()
 }
 
+/// A source's cache, filled.
+pub struct Filled {
+    pub key: CacheKey,
+    pub files: Vec<PathBuf>,
+    /// Paths rolled out now (the rest were in the cache).
+    pub rolled: usize,
+}
+
 /// Roll out every path of `source` not yet in `cache_dir` (teacher-forced, its first
-/// instruction) and write its samples there; returns how many paths were rolled out now.
+/// instruction) and write its samples there.
 pub fn fill_cache(
     planner: &Arc<Planner>,
     source: &SapSource,
     cfg: &RsmpTrainConfig,
     cache_dir: &Path,
     progress: &dyn Progress,
-) -> Result<usize, TrainError> {
+) -> Result<Filled, TrainError> {
     let key = cache_key(planner, source, cfg)?;
     let paths = paths_of(source.episodes);
-    let files = cache_files(cache_dir, source, &key);
+    let files = cache_files(cache_dir, source.name, &key, paths.len());
     let mut rolled = 0;
     for (c, file) in files.iter().enumerate() {
         if read_key(file)?.as_ref() == Some(&key) {
@@ -130,7 +134,7 @@ pub fn fill_cache(
         write_samples(file, &key, &tagged)?;
         rolled += chunk.len();
     }
-    Ok(rolled)
+    Ok(Filled { key, files, rolled })
 }
 
 /// Every SAP sample of `source`, from its cache (filled first where needed): each path's
@@ -143,9 +147,7 @@ pub fn sap_samples(
     progress: &dyn Progress,
 ) -> Result<Vec<DecisionSample>, TrainError> {
     let t = std::time::Instant::now();
-    let rolled = fill_cache(planner, source, cfg, cache_dir, progress)?;
-    let key = cache_key(planner, source, cfg)?;
-    let paths = paths_of(source.episodes);
+    let filled = fill_cache(planner, source, cfg, cache_dir, progress)?;
     progress.begin(&format!("text {}", source.name), source.episodes.len());
     let encoded: Result<HashMap<u64, Arc<TextStates>>, TrainError> = source
         .episodes
@@ -159,16 +161,19 @@ pub fn sap_samples(
     progress.end();
     let encoded = encoded?;
     // The rolled-out episode of a path → the states of each of the path's instructions.
-    let mut by_first: HashMap<u64, Vec<Arc<TextStates>>> = HashMap::new();
-    for p in &paths {
-        let states = p
-            .iter()
-            .filter_map(|e| encoded.get(&e.episode_id).cloned())
-            .collect();
-        by_first.insert(p[0].episode_id, states);
-    }
+    let paths = paths_of(source.episodes);
+    let by_first: HashMap<u64, Vec<Arc<TextStates>>> = paths
+        .iter()
+        .map(|p| {
+            let states = p
+                .iter()
+                .filter_map(|e| encoded.get(&e.episode_id).cloned())
+                .collect();
+            (p[0].episode_id, states)
+        })
+        .collect();
     let mut out = Vec::new();
-    for file in cache_files(cache_dir, source, &key) {
+    for file in &filled.files {
         let mut text = |id: u64| {
             by_first
                 .get(&id)
@@ -181,14 +186,15 @@ pub fn sap_samples(
                     ),
                 })
         };
-        out.extend(read_samples(&file, &key, &mut text)?);
+        out.extend(read_samples(file, &filled.key, &mut text)?);
     }
     progress.report(&format!(
-        "sap {}: {} samples of {} paths ({} instructions; {rolled} paths rolled out now, the rest read from {}) in {:.0} s",
+        "sap {}: {} samples of {} paths ({} instructions; {} paths rolled out now, the rest read from {}) in {:.0} s",
         source.name,
         out.len(),
         paths.len(),
         source.episodes.len(),
+        filled.rolled,
         cache_dir.display(),
         t.elapsed().as_secs_f64()
     ));

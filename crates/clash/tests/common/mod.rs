@@ -59,3 +59,19 @@ pub fn copy_dir(src: &Path, dst: &Path) {
         }
     }
 }
+
+/// Every tensor's values of a safetensors file by name (the file's order of tensors is a hash
+/// map's, so two saves of the same weights compare equal only this way).
+pub fn weights(path: &Path) -> std::collections::BTreeMap<String, Vec<f32>> {
+    candle_core::safetensors::load(path, &candle_core::Device::Cpu)
+        .expect("weights")
+        .into_iter()
+        .map(|(k, t)| {
+            let v = t
+                .flatten_all()
+                .and_then(|t| t.to_dtype(candle_core::DType::F32)?.to_vec1::<f32>())
+                .expect("tensor");
+            (k, v)
+        })
+        .collect()
+}
