@@ -44,6 +44,118 @@ pub const KEYWORDS: &[&str] = &[
     "chair",
 ];
 
+/// Direction words of GOAT's text back-door dictionary (`action_list` in VLN-GOAT's
+/// `map_nav_src/do_utils/do_intervention.py`, commit d278b41).
+pub const DIRECTIONS: &[&str] = &[
+    "right", "left", "down", "up", "forward", "around", "straight", "into", "front", "behind",
+    "exit", "enter", "besides", "through", "stop", "out", "wait", "passed", "climb", "leave",
+    "past", "before", "after", "between", "in", "along", "cross", "end", "head", "inside",
+    "outside", "across", "towards", "face", "ahead", "toward",
+];
+
+/// Where the words occur in a tokenised text: `(word, first token, tokens)` for every
+/// occurrence of a word's word pieces (`words[w]`, without `##` on the first) that starts
+/// and ends on word boundaries (neither its first token nor the token after it is a `##`
+/// continuation). Longer words are matched first, and occurrences do not overlap.
+pub fn word_spans(tokens: &[String], words: &[Vec<String>]) -> Vec<(usize, usize, usize)> {
+    let mut by_len: Vec<usize> = (0..words.len()).filter(|&w| !words[w].is_empty()).collect();
+    by_len.sort_by_key(|&w| std::cmp::Reverse(words[w].len()));
+    let cont = |i: usize| tokens.get(i).is_some_and(|t| t.starts_with("##"));
+    let mut taken = vec![false; tokens.len()];
+    let mut out = Vec::new();
+    for w in by_len {
+        let n = words[w].len();
+        for start in 0..tokens.len().saturating_sub(n - 1) {
+            let span = start..start + n;
+            if tokens[span.clone()] == words[w][..]
+                && !cont(start)
+                && !cont(start + n)
+                && !taken[span.clone()].iter().any(|&t| t)
+            {
+                taken[span].iter_mut().for_each(|t| *t = true);
+                out.push((w, start, n));
+            }
+        }
+    }
+    out.sort_by_key(|&(_, start, _)| start);
+    out
+}
+
+/// Mean contextual states of words and how often they occur (GOAT's back-door dictionaries:
+/// each word's encoder states averaged over every occurrence in the training instructions,
+/// with its share of all occurrences as the prior P(z)).
+#[derive(Debug, Clone, PartialEq)]
+pub struct WordMeans {
+    /// The words that occurred, in the order asked.
+    pub words: Vec<String>,
+    /// `[k][dim]`: the mean state of each (a word of several tokens: their mean).
+    pub rows: Vec<f32>,
+    /// Occurrences of each.
+    pub counts: Vec<usize>,
+}
+
+impl WordMeans {
+    /// Each word's share of the occurrences (sums to 1).
+    pub fn prior(&self) -> Vec<f32> {
+        let total = self.counts.iter().sum::<usize>().max(1) as f32;
+        self.counts.iter().map(|&c| c as f32 / total).collect()
+    }
+}
+
+/// Accumulates [`WordMeans`] over texts.
+#[derive(Debug, Clone)]
+pub struct WordMeanSums {
+    words: Vec<String>,
+    pieces: Vec<Vec<String>>,
+    dim: usize,
+    sums: Vec<f32>,
+    counts: Vec<usize>,
+}
+
+impl WordMeanSums {
+    /// `pieces[w]`: word `w` as the tokenizer splits it.
+    pub fn new(words: &[&str], pieces: Vec<Vec<String>>, dim: usize) -> Self {
+        Self {
+            words: words.iter().map(|w| w.to_string()).collect(),
+            sums: vec![0.0; words.len() * dim],
+            counts: vec![0; words.len()],
+            pieces,
+            dim,
+        }
+    }
+
+    /// One text's tokens and its states (`[tokens][dim]`).
+    pub fn add(&mut self, tokens: &[String], states: &[f32]) {
+        let d = self.dim;
+        for (w, start, n) in word_spans(tokens, &self.pieces) {
+            let sum = &mut self.sums[w * d..(w + 1) * d];
+            for t in start..start + n {
+                for (a, v) in sum.iter_mut().zip(&states[t * d..(t + 1) * d]) {
+                    *a += v / n as f32;
+                }
+            }
+            self.counts[w] += 1;
+        }
+    }
+
+    /// The words that occurred at least once.
+    pub fn finish(self) -> WordMeans {
+        let d = self.dim;
+        let mut out = WordMeans {
+            words: Vec::new(),
+            rows: Vec::new(),
+            counts: Vec::new(),
+        };
+        for (w, &c) in self.counts.iter().enumerate().filter(|(_, &c)| c > 0) {
+            out.words.push(self.words[w].clone());
+            out.rows
+                .extend(self.sums[w * d..(w + 1) * d].iter().map(|s| s / c as f32));
+            out.counts.push(c);
+        }
+        out
+    }
+}
+
 /// K-means++ with Lloyd iterations on rows of `data` (`[n][dim]`), seeded; returns `k`
 /// centres `[k][dim]` (fewer rows than `k` give duplicates of existing rows). Hand-written:
 /// 30 lines, and the clustering crates pull in linear-algebra stacks for this one call.
@@ -113,6 +225,78 @@ pub fn kmeans(data: &[f32], dim: usize, k: usize, iters: usize, seed: u64) -> Ve
     centres.concat()
 }
 
+/// Index of the nearest of `centres` (`[k][dim]`) for every row of `data` (`[n][dim]`).
+pub fn nearest(data: &[f32], centres: &[f32], dim: usize) -> Vec<usize> {
+    let d2 = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>();
+    data.chunks_exact(dim)
+        .map(|r| {
+            centres
+                .chunks_exact(dim)
+                .enumerate()
+                .map(|(j, c)| (j, d2(r, c)))
+                .fold((0, f32::INFINITY), |m, x| if x.1 < m.1 { x } else { m })
+                .0
+        })
+        .collect()
+}
+
+/// CLASH's front-door dictionary as its trainer makes it (`KMeansPicker` in the released
+/// `vlnce_baselines/causal/data_utils.py`): trajectory-level rows clustered by K-means into
+/// `k` clusters, and the dictionary one randomly drawn member of each cluster, drawn again
+/// on a schedule ([`FrontDoorPool::draw`]). A cluster left without members (fewer distinct
+/// rows than clusters) keeps its centre.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrontDoorPool {
+    /// `[n][dim]` row-major.
+    pub rows: Vec<f32>,
+    pub dim: usize,
+    /// `[k][dim]`: the K-means centres.
+    pub centres: Vec<f32>,
+    /// Cluster of every row.
+    pub labels: Vec<usize>,
+}
+
+impl FrontDoorPool {
+    /// Cluster `rows` (`[n][dim]`) into `k` (30 Lloyd iterations, seeded).
+    pub fn new(rows: Vec<f32>, dim: usize, k: usize, seed: u64) -> Self {
+        let centres = kmeans(&rows, dim, k, 30, seed);
+        let labels = nearest(&rows, &centres, dim);
+        Self {
+            rows,
+            dim,
+            centres,
+            labels,
+        }
+    }
+
+    pub fn clusters(&self) -> usize {
+        self.centres.len().checked_div(self.dim).unwrap_or(0)
+    }
+
+    /// One member of every cluster, drawn with `rng` (`[k][dim]`).
+    pub fn draw(&self, rng: &mut impl Rng) -> Vec<f32> {
+        let k = self.clusters();
+        let mut members: Vec<Vec<usize>> = vec![Vec::new(); k];
+        for (i, &l) in self.labels.iter().enumerate() {
+            members[l].push(i);
+        }
+        let dim = self.dim;
+        members
+            .iter()
+            .enumerate()
+            .flat_map(|(j, m)| {
+                let row = if m.is_empty() {
+                    &self.centres[j * dim..(j + 1) * dim]
+                } else {
+                    let i = m[rng.gen_range(0..m.len())];
+                    &self.rows[i * dim..(i + 1) * dim]
+                };
+                row.to_vec()
+            })
+            .collect()
+    }
+}
+
 /// Mean of the rows of each class (`labels[i] < classes`); empty classes get the overall mean.
 pub fn class_means(data: &[f32], dim: usize, labels: &[usize], classes: usize) -> Vec<f32> {
     let mut sums = vec![0f32; classes * dim];
@@ -161,6 +345,60 @@ mod tests {
         for (x, want) in xs.iter().zip([0.2f32, 10.2, 20.2]) {
             assert!((x - want).abs() < 1e-4, "{xs:?}");
         }
+    }
+
+    #[test]
+    fn a_front_door_draw_takes_one_member_of_every_cluster() {
+        let mut rows = Vec::new();
+        for c in [0.0f32, 100.0, 200.0] {
+            for k in 0..10 {
+                rows.extend([c + k as f32, 1.0]);
+            }
+        }
+        let pool = FrontDoorPool::new(rows.clone(), 2, 3, 4);
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let draws: Vec<Vec<f32>> = (0..20).map(|_| pool.draw(&mut rng)).collect();
+        for d in &draws {
+            let mut xs: Vec<f32> = d.chunks(2).map(|r| r[0]).collect();
+            xs.sort_by(f32::total_cmp);
+            // One row of each blob, and a row of the pool (not a centre).
+            for (x, lo) in xs.iter().zip([0.0f32, 100.0, 200.0]) {
+                assert!((lo..lo + 10.0).contains(x) && x.fract() == 0.0, "{xs:?}");
+            }
+        }
+        assert!(
+            draws.iter().any(|d| d != &draws[0]),
+            "20 draws were all the same"
+        );
+    }
+
+    fn pieces(s: &str) -> Vec<String> {
+        s.split(' ').map(String::from).collect()
+    }
+
+    #[test]
+    fn words_match_whole_words_longest_first() {
+        let tokens =
+            pieces("[CLS] turn left into the living room , not the left ##over room [SEP]");
+        let words = [pieces("left"), pieces("room"), pieces("living room")];
+        let spans = word_spans(&tokens, &words);
+        // "left" twice? No: "left ##over" is another word; "room" once alone, once inside
+        // "living room", which wins.
+        assert_eq!(spans, vec![(0, 2, 1), (2, 5, 2), (1, 12, 1)]);
+    }
+
+    #[test]
+    fn word_means_average_each_occurrence_and_give_priors() {
+        let words = ["left", "living room", "stairs"];
+        let mut sums = WordMeanSums::new(&words, words.iter().map(|w| pieces(w)).collect(), 1);
+        sums.add(&pieces("left living room left"), &[1.0, 2.0, 4.0, 3.0]);
+        sums.add(&pieces("left"), &[5.0]);
+        let m = sums.finish();
+        assert_eq!(m.words, vec!["left", "living room"]);
+        // left: (1 + 3 + 5) / 3; living room: the mean of its two tokens.
+        assert_eq!(m.rows, vec![3.0, 3.0]);
+        assert_eq!(m.counts, vec![3, 1]);
+        assert_eq!(m.prior(), vec![0.75, 0.25]);
     }
 
     #[test]

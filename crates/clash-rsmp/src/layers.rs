@@ -220,9 +220,10 @@ impl BackDoor {
             norm: ln(hidden, vb.pp("ln"))?,
         })
     }
-    /// `x`: `[B, L, H]`; `dict`: `[K, dict_dim]`.
-    pub fn forward(&self, x: &Tensor, dict: &Tensor) -> Result<Tensor> {
-        self.forward_kv(x, &self.dict_kv(dict, x.dim(0)?)?)
+    /// `x`: `[B, L, H]`; `dict`: `[K, dict_dim]`; `log_prior`: `log P(z)` of the entries as
+    /// an additive bias on the attention logits (`[1, 1, 1, K]`; `None`: uniform).
+    pub fn forward(&self, x: &Tensor, dict: &Tensor, log_prior: Option<&Tensor>) -> Result<Tensor> {
+        self.forward_prior(x, &self.dict_kv(dict, x.dim(0)?)?, log_prior)
     }
 
     /// The dictionary's keys and values for a batch of `b` (constants of the network: the
@@ -234,8 +235,18 @@ impl BackDoor {
 
     /// [`BackDoor::forward`] on keys and values from [`BackDoor::dict_kv`].
     pub fn forward_kv(&self, x: &Tensor, dict_kv: &KeysValues) -> Result<Tensor> {
+        self.forward_prior(x, dict_kv, None)
+    }
+
+    /// [`BackDoor::forward_kv`] with the entries' `log P(z)` on the attention logits.
+    pub fn forward_prior(
+        &self,
+        x: &Tensor,
+        dict_kv: &KeysValues,
+        log_prior: Option<&Tensor>,
+    ) -> Result<Tensor> {
         let hx = self.fx.forward(x)?;
-        let ez = self.attn.forward_kv(&hx, dict_kv, None)?;
+        let ez = self.attn.forward_kv(&hx, dict_kv, log_prior)?;
         let out = (x + self.psi.forward(&(hx + ez)?)?)?;
         self.norm.forward(&out)
     }

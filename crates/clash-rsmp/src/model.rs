@@ -245,6 +245,11 @@ pub struct Dictionaries {
     pub text_frontdoor: Tensor,
     pub view_frontdoor: Tensor,
     pub node_frontdoor: Tensor,
+    /// `[K_t]`: P(z) of each text back-door entry (GOAT's word frequencies; `clash train
+    /// rsmp --text-dicts contextual`), entering the back-door attention as log P(z) on its
+    /// logits, so the attention weights are ∝ P(z)·exp(q·k). `None`: uniform (dictionaries
+    /// written without it).
+    pub text_backdoor_prior: Option<Tensor>,
 }
 
 impl Dictionaries {
@@ -265,11 +270,12 @@ impl Dictionaries {
             text_frontdoor: Tensor::zeros((k, cfg.text_dim), DType::F32, dev)?,
             view_frontdoor: Tensor::zeros((k, cfg.view_dim), DType::F32, dev)?,
             node_frontdoor: Tensor::zeros((k, cfg.view_dim), DType::F32, dev)?,
+            text_backdoor_prior: None,
         })
     }
 
     pub fn to_map(&self) -> std::collections::HashMap<String, Tensor> {
-        [
+        let mut m: std::collections::HashMap<String, Tensor> = [
             ("text_backdoor", &self.text_backdoor),
             ("visual_backdoor", &self.visual_backdoor),
             ("text_frontdoor", &self.text_frontdoor),
@@ -278,7 +284,25 @@ impl Dictionaries {
         ]
         .into_iter()
         .map(|(k, v)| (k.to_string(), v.clone()))
-        .collect()
+        .collect();
+        if let Some(p) = &self.text_backdoor_prior {
+            m.insert(Self::TEXT_PRIOR.to_string(), p.clone());
+        }
+        m
+    }
+
+    /// The optional tensor of [`Dictionaries::text_backdoor_prior`].
+    pub const TEXT_PRIOR: &'static str = "text_backdoor_prior";
+
+    /// `log P(z)` of the text back-door entries as an additive attention bias `[1, 1, 1, K]`.
+    pub fn text_backdoor_log_prior(&self) -> Result<Option<Tensor>> {
+        self.text_backdoor_prior
+            .as_ref()
+            .map(|p| {
+                let k = p.dim(0)?;
+                p.clamp(1e-12, 1.0)?.log()?.reshape((1, 1, 1, k))
+            })
+            .transpose()
     }
 
     /// Check widths against the config; the error names the dictionary.
@@ -296,6 +320,25 @@ impl Dictionaries {
                 return Err(crate::RsmpError::Config(format!(
                     "dictionary {name} has shape {dims:?}, expected [K, {dim}]"
                 )));
+            }
+        }
+        if let Some(p) = &self.text_backdoor_prior {
+            let k = self.text_backdoor.dims()[0];
+            let bad = |why: String| {
+                crate::RsmpError::Config(format!("dictionary {}: {why}", Self::TEXT_PRIOR))
+            };
+            if p.dims() != [k] {
+                return Err(bad(format!(
+                    "shape {:?}, expected [{k}] (one per text_backdoor row)",
+                    p.dims()
+                )));
+            }
+            let v = p
+                .to_dtype(DType::F32)
+                .and_then(|p| p.to_vec1::<f32>())
+                .map_err(|e| bad(e.to_string()))?;
+            if v.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
+                return Err(bad("every P(z) must be positive and finite".into()));
             }
         }
         Ok(())
@@ -571,7 +614,11 @@ impl Rsmp {
         for l in &self.text_layers {
             t = l.forward(&t, Some(&text_bias), train)?;
         }
-        let bd = |t: &Tensor| self.text_bd.forward(t, &dicts.text_backdoor);
+        let prior = dicts.text_backdoor_log_prior()?;
+        let bd = |t: &Tensor| {
+            self.text_bd
+                .forward(t, &dicts.text_backdoor, prior.as_ref())
+        };
         let fd = |t: &Tensor| {
             self.fd_text
                 .forward(t, &dicts.text_frontdoor, Some(&text_bias))

@@ -160,6 +160,40 @@ impl TextEncoder {
         })
     }
 
+    /// Word pieces of `word` (no `[CLS]`/`[SEP]`).
+    pub fn word_pieces(&self, word: &str) -> Result<Vec<String>, RsmpError> {
+        let enc = self
+            .tokenizer
+            .encode(word, false)
+            .map_err(|e| RsmpError::Text(format!("tokenizing {word:?}: {e}")))?;
+        Ok(enc.get_tokens().to_vec())
+    }
+
+    /// The mean contextual state of each of `words` over its occurrences in `texts`, with
+    /// its count ([`crate::dict::WordMeans`]; words that never occur are left out).
+    pub fn word_means(
+        &self,
+        texts: &[&str],
+        words: &[&str],
+    ) -> Result<crate::dict::WordMeans, RsmpError> {
+        let pieces = words
+            .iter()
+            .map(|w| self.word_pieces(w))
+            .collect::<Result<Vec<_>, _>>()?;
+        let dim = self.hidden();
+        let mut sums = crate::dict::WordMeanSums::new(words, pieces, dim);
+        for batch in texts.chunks(32) {
+            let e = self.encode(batch)?;
+            let states = e.states.to_vec3::<f32>()?;
+            for ((text, st), &len) in batch.iter().zip(&states).zip(&e.lengths) {
+                let tokens = self.tokens(text)?;
+                let flat: Vec<f32> = st[..len].iter().flatten().copied().collect();
+                sums.add(&tokens[..len.min(tokens.len())], &flat);
+            }
+        }
+        Ok(sums.finish())
+    }
+
     /// Mean-pooled sentence embedding (sentence-transformers' pooling for this model).
     pub fn embed_mean(&self, texts: &[&str]) -> Result<Tensor, RsmpError> {
         let e = self.encode(texts)?;

@@ -100,6 +100,7 @@ fn dicts(cfg: &RsmpConfig, seed: u64) -> Dictionaries {
         text_frontdoor: t(&mut rng, k, cfg.text_dim),
         view_frontdoor: t(&mut rng, k, cfg.view_dim),
         node_frontdoor: t(&mut rng, k, cfg.view_dim),
+        text_backdoor_prior: None,
     }
 }
 
@@ -528,6 +529,35 @@ fn closed_gates_leave_the_features_unchanged() {
         .remove("gated");
     let old: RsmpConfig = serde_json::from_value(json).expect("old config");
     assert!(!old.causal.gated);
+}
+
+/// GOAT's prior P(z) on the text back-door: a uniform one is the same as none (a constant on
+/// every logit leaves the softmax unchanged), a skewed one changes the output, and one of the
+/// wrong length or with a zero is rejected by name.
+#[test]
+fn a_uniform_text_prior_changes_nothing_and_a_skewed_one_does() {
+    let cfg = small_config();
+    let (_vm, m) = model(&cfg);
+    let d = dicts(&cfg, 3);
+    let s = [sample(1, 2, 3, 7), sample(2, 1, 2, 5)];
+    let refs: Vec<&DecisionSample> = s.iter().collect();
+    let with = |p: Vec<f32>| Dictionaries {
+        text_backdoor_prior: Some(Tensor::from_vec(p.clone(), p.len(), &Device::Cpu).expect("t")),
+        ..d.clone()
+    };
+    let none = logits(&m, &d, &refs);
+    let uniform = logits(&m, &with(vec![1.0 / 6.0; 6]), &refs);
+    assert!(
+        max_abs_diff(&none, &uniform) < 1e-5,
+        "{}",
+        max_abs_diff(&none, &uniform)
+    );
+    let skewed = logits(&m, &with(vec![0.9, 0.02, 0.02, 0.02, 0.02, 0.02]), &refs);
+    assert!(max_abs_diff(&none, &skewed) > 1e-3, "the prior did nothing");
+    for bad in [vec![0.5; 5], vec![0.5, 0.5, 0.0, 0.0, 0.0, 0.0]] {
+        let e = with(bad).check(&cfg).expect_err("a bad prior").to_string();
+        assert!(e.contains("text_backdoor_prior"), "{e}");
+    }
 }
 
 #[test]

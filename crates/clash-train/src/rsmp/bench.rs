@@ -165,7 +165,15 @@ pub fn bench_training_steps(
                 .map(|_| &buffer[rng.gen_range(0..buffer.len())])
                 .collect();
             let clock = std::time::Instant::now();
-            let done = optimiser_step(&planner, &varmap, &cfg, &idx, step, &mut opt)?;
+            let done = optimiser_step(
+                &planner,
+                &planner.dicts,
+                &varmap,
+                &cfg,
+                &idx,
+                step,
+                &mut opt,
+            )?;
             let whole = clock.elapsed().as_secs_f64();
             t.losses
                 .push([done.losses[0], done.losses[1], done.losses[2]]);

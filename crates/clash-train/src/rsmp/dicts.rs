@@ -58,7 +58,69 @@ pub fn build_dictionaries(
         text_frontdoor: Tensor::from_vec(text_fd, (k, td), &dev)?,
         view_frontdoor: Tensor::from_vec(view_fd, (k, vd), &dev)?,
         node_frontdoor: Tensor::from_vec(node_fd, (k, vd), &dev)?,
+        text_backdoor_prior: None,
     };
     d.check(cfg)?;
     Ok(d)
+}
+
+/// Which text back-door dictionary the trainer builds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "kebab-case")]
+pub enum TextDicts {
+    /// The encoder's embeddings of [`KEYWORDS`], each encoded alone (every checkpoint so far).
+    #[default]
+    Keywords,
+    /// GOAT's: the mean contextual state of every direction word ([`clash_rsmp::dict::DIRECTIONS`])
+    /// and every landmark word ([`landmarks`]) over all train instructions, each with its
+    /// share of the occurrences as its prior P(z) (VLN-GOAT `do_intervention.py`,
+    /// `TextReader.build_zdict_and_pz`). The two lists are rows of one dictionary here, with
+    /// one attention over both (CLASH attends to each with its own).
+    Contextual,
+}
+
+/// Landmark words of the contextual text dictionary: the built-in world's room types and
+/// object categories, and the house's parts an instruction names.
+pub fn landmarks() -> Vec<&'static str> {
+    use clash_world::scene::{Category, RoomType};
+    let mut w: Vec<&'static str> = RoomType::ALL.iter().map(|r| r.words()).collect();
+    w.extend(Category::ALL.iter().map(|c| c.words()));
+    for extra in [
+        "door", "doorway", "stairs", "room", "hall", "corridor", "window", "wall",
+    ] {
+        if !w.contains(&extra) {
+            w.push(extra);
+        }
+    }
+    w
+}
+
+/// `d` with GOAT's contextual text back-door dictionary over `instructions`: direction rows,
+/// then landmark rows, and their priors (each word's share of all their occurrences).
+pub fn contextual_text_backdoor(
+    text: &clash_rsmp::text::TextEncoder,
+    cfg: &RsmpConfig,
+    instructions: &[&str],
+    d: Dictionaries,
+) -> Result<Dictionaries, TrainError> {
+    let mut words: Vec<&str> = clash_rsmp::dict::DIRECTIONS.to_vec();
+    words.extend(landmarks());
+    let means = text.word_means(instructions, &words)?;
+    if means.words.is_empty() {
+        return Err(TrainError::Setting(format!(
+            "none of the {} direction and landmark words occurs in the {} train instructions",
+            words.len(),
+            instructions.len()
+        )));
+    }
+    let (k, dim) = (means.words.len(), text.hidden());
+    let dev = Device::Cpu;
+    let out = Dictionaries {
+        text_backdoor: Tensor::from_vec(means.rows.clone(), (k, dim), &dev)?,
+        text_backdoor_prior: Some(Tensor::from_vec(means.prior(), k, &dev)?),
+        ..d
+    };
+    out.check(cfg)?;
+    Ok(out)
 }

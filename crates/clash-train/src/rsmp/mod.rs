@@ -25,6 +25,7 @@
 pub mod bench;
 pub mod cnn;
 pub mod dicts;
+pub mod frontdoor;
 /// The planner's initial weights live with the model ([`clash_rsmp::init`]); re-exported
 /// here, where the trainer's configuration names them.
 pub use clash_rsmp::init;
@@ -123,6 +124,12 @@ pub struct RsmpTrainConfig {
     /// CLASH's gates on the causal modules ([`clash_rsmp::CausalConfig::gated`]; a network
     /// trained from scratch only: `init` brings its own).
     pub gated_causal: bool,
+    /// Front-door dictionaries as CLASH's trainer makes them ([`frontdoor`]): one random
+    /// member of each K-means cluster of trajectory-level rows, drawn again every this many
+    /// optimiser steps (CLASH: 3000). 0: the K-means centres, fixed (the shipped recipe).
+    pub frontdoor_redraw_every: usize,
+    /// The text back-door dictionary ([`dicts::TextDicts`]).
+    pub text_dicts: dicts::TextDicts,
     /// The local branch (off: the ablation).
     pub local_branch: bool,
     pub seed: u64,
@@ -259,6 +266,8 @@ impl RsmpTrainConfig {
         checkpoint_every: 500,
         causal: true,
         gated_causal: false,
+        frontdoor_redraw_every: 0,
+        text_dicts: dicts::TextDicts::Keywords,
         candidate_logits: clash_rsmp::CandidateLogits::Mean,
         text_layers: 0,
         local_branch: true,
@@ -297,6 +306,15 @@ impl RsmpTrainConfig {
         }
         if self.gated_causal {
             s.push_str(" --gated-causal");
+        }
+        if self.text_dicts == dicts::TextDicts::Contextual {
+            s.push_str(" --text-dicts contextual");
+        }
+        if self.frontdoor_redraw_every > 0 {
+            s.push_str(&format!(
+                " --frontdoor-redraw-every {}",
+                self.frontdoor_redraw_every
+            ));
         }
         if self.candidate_logits == clash_rsmp::CandidateLogits::Sum {
             s.push_str(" --candidate-logits sum");
@@ -502,6 +520,8 @@ pub(crate) struct Setup {
     /// (the dictionaries are built from them); `None` when it was reused.
     pub views_for_dicts: Option<(Vec<f32>, Vec<usize>)>,
     pub probe: Option<probe::InstructionProbe>,
+    /// With `frontdoor_redraw_every`: the pools the front-door members are drawn from.
+    pub frontdoor: Option<frontdoor::FrontDoorPools>,
 }
 
 /// Train RSMP into `out` on the dataset at `data` (its train split; val_unseen for the
@@ -605,7 +625,37 @@ pub(crate) fn optimise_round(
     out: &Path,
     progress: &dyn Progress,
 ) -> Result<(), TrainError> {
-    let run = RoundRun {
+    // The state is taken out while `run` borrows the rest of `su`.
+    let mut state = std::mem::take(&mut su.state);
+    let steps_before = state.step;
+    let tt = std::time::Instant::now();
+    let run = round_run(su, out);
+    let (times, drawn) = train_round(&run, cfg, round, buffer, opt, rng, &mut state, progress)?;
+    progress.report(&format!(
+        "round {round}: {} optimiser steps in {:.0} s (buffer {} steps; per step: collate {:.1} ms, forward + backward {:.1} ms per half-batch, both halves on the two cores, then gradient sum + AdamW {:.1} ms)",
+        state.step - steps_before,
+        tt.elapsed().as_secs_f64(),
+        buffer.len(),
+        times.collate_ms, times.forward_ms, times.backward_ms
+    ));
+    // The front-door draw in force now is the one the next rollouts, the validation and
+    // the checkpoint use (CLASH's inference reads its trainer's last draw).
+    if let Some(d) = drawn {
+        su.planner = Arc::new(with_dicts(&su.planner, d)?);
+    }
+    let run = round_run(su, out);
+    validate(&run, cfg, round, true, &mut state, progress)?;
+    su.state = state;
+    save(out, &su.varmap, &su.planner_cfg, &su.state)?;
+    if su.state.best.is_some_and(|b| b.step == su.state.step) {
+        let (from, to) = (out.join(PlannerFiles::RSMP), out.join(BEST_WEIGHTS));
+        std::fs::copy(&from, &to).map_err(TrainError::io(&to))?;
+    }
+    Ok(())
+}
+
+fn round_run<'a>(su: &'a Setup, out: &'a Path) -> RoundRun<'a> {
+    RoundRun {
         planner: &su.planner,
         varmap: &su.varmap,
         planner_cfg: &su.planner_cfg,
@@ -613,26 +663,22 @@ pub(crate) fn optimise_round(
         val: &su.val,
         select: &su.select,
         probe: su.probe.as_ref(),
+        frontdoor: su.frontdoor.as_ref(),
         out,
         t0: su.t0,
-    };
-    let steps_before = su.state.step;
-    let tt = std::time::Instant::now();
-    let times = train_round(&run, cfg, round, buffer, opt, rng, &mut su.state, progress)?;
-    progress.report(&format!(
-        "round {round}: {} optimiser steps in {:.0} s (buffer {} steps; per step: collate {:.1} ms, forward + backward {:.1} ms per half-batch, both halves on the two cores, then gradient sum + AdamW {:.1} ms)",
-        su.state.step - steps_before,
-        tt.elapsed().as_secs_f64(),
-        buffer.len(),
-        times.collate_ms, times.forward_ms, times.backward_ms
-    ));
-    validate(&run, cfg, round, true, &mut su.state, progress)?;
-    save(out, &su.varmap, &su.planner_cfg, &su.state)?;
-    if su.state.best.is_some_and(|b| b.step == su.state.step) {
-        let (from, to) = (out.join(PlannerFiles::RSMP), out.join(BEST_WEIGHTS));
-        std::fs::copy(&from, &to).map_err(TrainError::io(&to))?;
     }
-    Ok(())
+}
+
+/// `planner` with other dictionaries (its network, CNN and text encoder reloaded or shared).
+fn with_dicts(planner: &Planner, dicts: Dictionaries) -> Result<Planner, TrainError> {
+    Ok(Planner {
+        config: planner.config.clone(),
+        rsmp: planner.rsmp.clone(),
+        cnn: planner.cnn.clone(),
+        dicts,
+        text: TextEncoder::load(&planner.text.dir, planner.text.max_len)?,
+        dir: planner.dir.clone(),
+    })
 }
 
 /// `keep_best`'s copy of the best round's weights (kept: a rerun with more rounds may find
@@ -660,6 +706,23 @@ pub(crate) fn with_dictionaries(
         }
         None => clash_rsmp::checkpoint::load_dictionaries(&dict_path, &su.rcfg)?,
     };
+    // GOAT's text dictionary, unless the folder's dictionaries already are (a resumed run).
+    let dicts =
+        if cfg.text_dicts == dicts::TextDicts::Contextual && dicts.text_backdoor_prior.is_none() {
+            let texts: Vec<&str> = su
+                .train
+                .iter()
+                .map(|e| e.instruction.instruction_text.as_str())
+                .collect();
+            let d = dicts::contextual_text_backdoor(&su.planner.text, &su.rcfg, &texts, dicts)?;
+            save_dictionaries(&dict_path, &d)?;
+            d
+        } else {
+            dicts
+        };
+    if cfg.frontdoor_redraw_every > 0 && su.rcfg.causal.frontdoor {
+        su.frontdoor = Some(frontdoor_pools(su, buffer, cfg, out)?);
+    }
     su.planner = Arc::new(Planner {
         config: su.planner_cfg.clone(),
         rsmp: su.planner.rsmp.clone(),
@@ -669,6 +732,30 @@ pub(crate) fn with_dictionaries(
         dir: out.to_path_buf(),
     });
     Ok(())
+}
+
+/// The pools of `frontdoor_redraw_every`: the folder's, else built from `buffer` and kept
+/// there (a resumed run, whose buffer is collected again, draws from the same pools).
+fn frontdoor_pools(
+    su: &Setup,
+    buffer: &[DecisionSample],
+    cfg: &RsmpTrainConfig,
+    out: &Path,
+) -> Result<frontdoor::FrontDoorPools, TrainError> {
+    let path = out.join(frontdoor::POOL_FILE);
+    if path.is_file() {
+        return frontdoor::FrontDoorPools::load(&path);
+    }
+    let c = &su.rcfg;
+    let pools = frontdoor::FrontDoorPools::from_samples(
+        buffer,
+        c.text_dim,
+        c.view_dim,
+        c.causal.frontdoor_clusters,
+        cfg.seed,
+    )?;
+    pools.save(&path)?;
+    Ok(pools)
 }
 
 /// The final configuration (with the learning curve and the time) and a check that the
@@ -930,6 +1017,7 @@ pub(crate) fn setup(
         state,
         views_for_dicts,
         probe,
+        frontdoor: None,
     }))
 }
 
@@ -944,6 +1032,8 @@ pub struct RoundRun<'a> {
     pub select: &'a [Episode],
     /// The instruction probe scored at every validation, if on.
     pub probe: Option<&'a probe::InstructionProbe>,
+    /// The pools of `frontdoor_redraw_every`.
+    pub frontdoor: Option<&'a frontdoor::FrontDoorPools>,
     pub out: &'a Path,
     pub t0: std::time::Instant,
 }
@@ -1049,6 +1139,8 @@ fn validate(
 /// weighted fused + global + local cross entropies of [`clash_rsmp::Rsmp::losses`]) until
 /// `state.step` reaches the round's end, at the learning rate of [`RsmpTrainConfig::lr_at`],
 /// with checkpoints (and the val_unseen success rate every `eval_every` steps if set).
+/// With `frontdoor_redraw_every`, the front-door members are drawn again on schedule (each
+/// draw written to the folder's dictionaries at once); the last draw is returned.
 #[allow(clippy::too_many_arguments)]
 pub fn train_round(
     run: &RoundRun,
@@ -1059,8 +1151,9 @@ pub fn train_round(
     rng: &mut ChaCha8Rng,
     state: &mut TrainState,
     progress: &dyn Progress,
-) -> Result<StepTimes, TrainError> {
+) -> Result<(StepTimes, Option<Dictionaries>), TrainError> {
     let planner = run.planner;
+    let mut drawn: Option<(u64, Dictionaries)> = None;
     let total_steps = cfg.rounds * cfg.steps_per_round;
     let round_end = (round + 1) * cfg.steps_per_round;
     if buffer.is_empty() {
@@ -1078,10 +1171,19 @@ pub fn train_round(
     let (mut tc, mut tf, mut tb, mut n) = (0f64, 0f64, 0f64, 0usize);
     while state.step < round_end {
         opt.set_learning_rate(cfg.lr_at(state.step));
+        if let (Some(pools), true) = (run.frontdoor, cfg.frontdoor_redraw_every > 0) {
+            let index = frontdoor::draw_index(state.step, cfg.frontdoor_redraw_every);
+            if drawn.as_ref().is_none_or(|(i, _)| *i != index) {
+                let d = pools.dictionaries(&planner.dicts, index, cfg.seed)?;
+                save_dictionaries(&run.out.join(PlannerFiles::DICTS), &d)?;
+                drawn = Some((index, d));
+            }
+        }
+        let dicts = drawn.as_ref().map_or(&planner.dicts, |(_, d)| d);
         let idx: Vec<&DecisionSample> = (0..cfg.batch)
             .map(|_| &buffer[rng.gen_range(0..buffer.len())])
             .collect();
-        let done = step::optimiser_step(planner, run.varmap, cfg, &idx, state.step, opt)?;
+        let done = step::optimiser_step(planner, dicts, run.varmap, cfg, &idx, state.step, opt)?;
         let l = done.losses;
         (tc, tf, tb, n) = (
             tc + done.collate_s,
@@ -1134,11 +1236,12 @@ pub fn train_round(
     progress.end();
     state.last_loss = ema.map(|e| [e[0], e[1], e[2]]);
     let per = |t: f64| 1e3 * t / n.max(1) as f64;
-    Ok(StepTimes {
+    let times = StepTimes {
         collate_ms: per(tc),
         forward_ms: per(tf),
         backward_ms: per(tb),
-    })
+    };
+    Ok((times, drawn.map(|(_, d)| d)))
 }
 
 fn save(

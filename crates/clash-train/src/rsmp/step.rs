@@ -8,7 +8,7 @@ use crate::TrainError;
 use candle_core::backprop::GradStore;
 use candle_core::Var;
 use candle_nn::{Optimizer, ParamsAdamW, VarMap};
-use clash_rsmp::{DecisionSample, Planner};
+use clash_rsmp::{DecisionSample, Dictionaries, Planner};
 use std::sync::Arc;
 
 /// The update rule's implementation.
@@ -85,10 +85,12 @@ pub struct StepDone {
     pub optimiser_s: f64,
 }
 
-/// One step on `batch` (optimiser step number `step`: it seeds the dropout masks), the two
-/// halves at once on the two cores.
+/// One step on `batch` (optimiser step number `step`: it seeds the dropout masks) with the
+/// confounder dictionaries `dicts`, the two halves at once on the two cores.
+#[allow(clippy::too_many_arguments)]
 pub fn optimiser_step(
     planner: &Arc<Planner>,
+    dicts: &Dictionaries,
     varmap: &VarMap,
     cfg: &RsmpTrainConfig,
     batch: &[&DecisionSample],
@@ -117,7 +119,7 @@ pub fn optimiser_step(
             Vec::new()
         };
         let t1 = t.elapsed().as_secs_f64();
-        let out = planner.rsmp.forward(&batch, &planner.dicts, true)?;
+        let out = planner.rsmp.forward(&batch, dicts, true)?;
         let losses = planner.rsmp.losses(&out, &batch, &targets)?;
         // Fix 2 reverted: the fused loss alone.
         let mut total = if cfg.reverted(revert::Revert::BranchLosses) {
@@ -128,9 +130,7 @@ pub fn optimiser_step(
         let mut match_loss = 0f32;
         if !negatives.is_empty() {
             let refs: Vec<&DecisionSample> = negatives.iter().collect();
-            let neg = planner
-                .rsmp
-                .forward(&planner.batch(&refs)?, &planner.dicts, true)?;
+            let neg = planner.rsmp.forward(&planner.batch(&refs)?, dicts, true)?;
             let (Some(p), Some(n)) = (&out.match_logit, &neg.match_logit) else {
                 return Err(TrainError::Setting(
                     "match_weight is on but the network has no matching head".into(),

@@ -112,6 +112,19 @@ pub struct RsmpArgs {
     /// front-door run side by side, summed, then gated.
     #[arg(long, conflicts_with = "no_causal")]
     gated_causal: bool,
+    /// Front-door dictionaries as CLASH's trainer makes them: one random member of each of
+    /// the 24 K-means clusters of trajectory-level rows (mean instruction state, mean view
+    /// feature, mean map-node feature of each training trajectory), drawn again every N
+    /// optimiser steps (CLASH: 3000); the checkpoint keeps the last draw. 0: the K-means
+    /// centres of token, view and node rows, fixed (the shipped recipe).
+    #[arg(long, default_value_t = D.frontdoor_redraw_every, conflicts_with = "no_causal")]
+    frontdoor_redraw_every: usize,
+    /// The text back-door dictionary: keywords (each encoded alone; every checkpoint so far)
+    /// or contextual (GOAT's: the mean contextual state of each direction and landmark word
+    /// over all train instructions, with its frequency as the prior P(z), which weighs the
+    /// back-door attention). Rebuilt over an --init planner's.
+    #[arg(long, value_enum, default_value_t = D.text_dicts, conflicts_with = "no_causal")]
+    text_dicts: clash_train::rsmp::dicts::TextDicts,
     /// How a ghost seen from here takes its candidates' local logits: mean (every
     /// checkpoint so far) or sum (CLASH's released code). A new network only.
     #[arg(long, value_enum, default_value_t = D.candidate_logits)]
@@ -212,6 +225,8 @@ impl RsmpArgs {
             checkpoint_every: self.checkpoint_every,
             causal: !self.no_causal,
             gated_causal: self.gated_causal,
+            frontdoor_redraw_every: self.frontdoor_redraw_every,
+            text_dicts: self.text_dicts,
             candidate_logits: self.candidate_logits,
             text_layers: self.text_layers,
             local_branch: !self.no_local,
