@@ -77,6 +77,7 @@ pub fn load_dictionaries(path: &Path, cfg: &RsmpConfig) -> Result<Dictionaries, 
         view_frontdoor: take("view_frontdoor")?,
         node_frontdoor: take("node_frontdoor")?,
         text_backdoor_prior: t.remove(Dictionaries::TEXT_PRIOR),
+        visual_backdoor_prior: t.remove(Dictionaries::VISUAL_PRIOR),
     };
     d.check(cfg).map_err(|e| err(path, e.to_string()))?;
     Ok(d)

@@ -252,6 +252,50 @@ impl BackDoor {
     }
 }
 
+/// CLASH's visual back-door (the released `vilmodel_scalevln.py`, `ImageEmbeddings`, the
+/// type-1 intervention it runs): on every view's embedding `e`, before the panorama encoder,
+/// `LN[W_e·e + W_z·Σ_z P(z)·LN(W_b·z)]` over the room-type dictionary `z` with its prior —
+/// the back-door expectation over the confounder, one vector for every view.
+#[derive(Debug, Clone)]
+pub struct ViewBackDoor {
+    before: Linear,
+    before_ln: LayerNorm,
+    after_z: Linear,
+    after_e: Linear,
+    norm: LayerNorm,
+}
+
+impl ViewBackDoor {
+    pub fn new(hidden: usize, dict_dim: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            before: linear(dict_dim, hidden, vb.pp("before"))?,
+            before_ln: ln(hidden, vb.pp("before_ln"))?,
+            after_z: linear(hidden, hidden, vb.pp("after_z"))?,
+            after_e: linear(hidden, hidden, vb.pp("after_e"))?,
+            norm: ln(hidden, vb.pp("ln"))?,
+        })
+    }
+
+    /// `e`: `[B, V, H]`; `dict`: `[K, dict_dim]`; `prior`: `[K]`, summing to 1.
+    pub fn forward(&self, e: &Tensor, dict: &Tensor, prior: &Tensor) -> Result<Tensor> {
+        self.apply(e, &self.adjustment(dict, prior)?)
+    }
+
+    /// `W_z·Σ_z P(z)·LN(W_b·z)` as `[1, 1, H]`: a constant of the network, computed once per
+    /// episode with the instruction's memory.
+    pub fn adjustment(&self, dict: &Tensor, prior: &Tensor) -> Result<Tensor> {
+        let z = self.before_ln.forward(&self.before.forward(dict)?)?;
+        let expected = prior.unsqueeze(0)?.matmul(&z)?;
+        self.after_z.forward(&expected)?.unsqueeze(0)
+    }
+
+    /// [`ViewBackDoor::forward`] with the adjustment from [`ViewBackDoor::adjustment`].
+    pub fn apply(&self, e: &Tensor, adjustment: &Tensor) -> Result<Tensor> {
+        self.norm
+            .forward(&self.after_e.forward(e)?.broadcast_add(adjustment)?)
+    }
+}
+
 /// Front-door adjustment (paper Eq. 2): `FA(x, x') = E_x'[x'] + E_m|x[m]`, cross-sampling the
 /// global K-means dictionary with cross-attention and in-sampling the current input with
 /// self-attention.

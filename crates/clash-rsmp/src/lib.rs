@@ -30,7 +30,7 @@ pub mod visual;
 pub use checkpoint::{Planner, PlannerFiles};
 pub use model::{
     Batch, CandidateLogits, CausalConfig, Dictionaries, InstructionMemory, Rsmp, RsmpConfig,
-    RsmpOutput,
+    RsmpOutput, VisualBackdoorAt,
 };
 pub use sample::{DecisionSample, TextStates};
 

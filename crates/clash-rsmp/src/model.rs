@@ -15,7 +15,7 @@
 
 use crate::layers::{
     key_bias, ln, BackDoor, CrossLayer, FrontDoor, Gate, KeysValues, LayerNorm, ScoreHead,
-    SelfLayer,
+    SelfLayer, ViewBackDoor,
 };
 use candle_core::{DType, Device, Module, Result, Tensor, D};
 use candle_nn::{embedding, Embedding, VarBuilder};
@@ -40,6 +40,31 @@ pub struct CausalConfig {
     /// and replace their input (every checkpoint before the gates, whose configs lack it).
     #[serde(default)]
     pub gated: bool,
+    /// Where the visual back-door acts ([`VisualBackdoorAt`]); configs without the field:
+    /// after the panorama encoder.
+    #[serde(default, skip_serializing_if = "VisualBackdoorAt::is_default")]
+    pub visual_backdoor_at: VisualBackdoorAt,
+}
+
+/// Where the visual back-door acts, and how.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+pub enum VisualBackdoorAt {
+    /// Attention from each encoded view to the room-type dictionary, after the panorama
+    /// encoder (every checkpoint so far).
+    #[default]
+    Panorama,
+    /// CLASH's: the prior-weighted mean of the room-type dictionary added to every view's
+    /// embedding before the panorama encoder ([`crate::layers::ViewBackDoor`]; ungated, as
+    /// in CLASH).
+    Views,
+}
+
+impl VisualBackdoorAt {
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 impl CausalConfig {
@@ -50,6 +75,7 @@ impl CausalConfig {
             frontdoor: on,
             frontdoor_clusters: 24,
             gated: false,
+            visual_backdoor_at: VisualBackdoorAt::Panorama,
         }
     }
 }
@@ -250,6 +276,10 @@ pub struct Dictionaries {
     /// logits, so the attention weights are ∝ P(z)·exp(q·k). `None`: uniform (dictionaries
     /// written without it).
     pub text_backdoor_prior: Option<Tensor>,
+    /// `[K_r]`: P(z) of each room type (its share of the CNN's training views, Laplace
+    /// smoothed), which the views back-door ([`VisualBackdoorAt::Views`]) weighs the room
+    /// prototypes by. `None`: uniform.
+    pub visual_backdoor_prior: Option<Tensor>,
 }
 
 impl Dictionaries {
@@ -271,6 +301,7 @@ impl Dictionaries {
             view_frontdoor: Tensor::zeros((k, cfg.view_dim), DType::F32, dev)?,
             node_frontdoor: Tensor::zeros((k, cfg.view_dim), DType::F32, dev)?,
             text_backdoor_prior: None,
+            visual_backdoor_prior: None,
         })
     }
 
@@ -288,7 +319,24 @@ impl Dictionaries {
         if let Some(p) = &self.text_backdoor_prior {
             m.insert(Self::TEXT_PRIOR.to_string(), p.clone());
         }
+        if let Some(p) = &self.visual_backdoor_prior {
+            m.insert(Self::VISUAL_PRIOR.to_string(), p.clone());
+        }
         m
+    }
+
+    /// The optional tensor of [`Dictionaries::visual_backdoor_prior`].
+    pub const VISUAL_PRIOR: &'static str = "visual_backdoor_prior";
+
+    /// The room types' prior, uniform without one.
+    pub fn visual_prior(&self) -> Result<Tensor> {
+        match &self.visual_backdoor_prior {
+            Some(p) => Ok(p.clone()),
+            None => {
+                let k = self.visual_backdoor.dim(0)?;
+                Tensor::full(1.0 / k as f32, k, self.visual_backdoor.device())
+            }
+        }
     }
 
     /// The optional tensor of [`Dictionaries::text_backdoor_prior`].
@@ -322,14 +370,25 @@ impl Dictionaries {
                 )));
             }
         }
-        if let Some(p) = &self.text_backdoor_prior {
-            let k = self.text_backdoor.dims()[0];
-            let bad = |why: String| {
-                crate::RsmpError::Config(format!("dictionary {}: {why}", Self::TEXT_PRIOR))
-            };
+        let priors = [
+            (
+                Self::TEXT_PRIOR,
+                &self.text_backdoor_prior,
+                &self.text_backdoor,
+            ),
+            (
+                Self::VISUAL_PRIOR,
+                &self.visual_backdoor_prior,
+                &self.visual_backdoor,
+            ),
+        ];
+        for (name, prior, dict) in priors {
+            let Some(p) = prior else { continue };
+            let k = dict.dims()[0];
+            let bad = |why: String| crate::RsmpError::Config(format!("dictionary {name}: {why}"));
             if p.dims() != [k] {
                 return Err(bad(format!(
-                    "shape {:?}, expected [{k}] (one per text_backdoor row)",
+                    "shape {:?}, expected [{k}] (one per dictionary row)",
                     p.dims()
                 )));
             }
@@ -409,6 +468,8 @@ pub struct InstructionMemory {
     /// the local and global front-doors attend to: constants of the network, so with the
     /// instruction they are computed once per episode (`None` where the module is off).
     visual_backdoor_kv: Option<KeysValues>,
+    /// The views back-door's adjustment ([`VisualBackdoorAt::Views`]; `[1, 1, H]`).
+    view_backdoor: Option<Tensor>,
     view_frontdoor_kv: Option<KeysValues>,
     node_frontdoor_kv: Option<KeysValues>,
 }
@@ -465,7 +526,11 @@ pub struct Rsmp {
     dir_proj: Linear,
     view_ln: LayerNorm,
     pano_layers: Vec<SelfLayer>,
-    vis_bd: BackDoor,
+    /// [`VisualBackdoorAt::Panorama`]'s module (made whether or not the module is on, as
+    /// every checkpoint has it).
+    vis_bd: Option<BackDoor>,
+    /// [`VisualBackdoorAt::Views`]'s.
+    view_bd: Option<ViewBackDoor>,
     local_cls: Tensor,
     nav_type: Embedding,
     cand_pos: Linear,
@@ -493,16 +558,20 @@ pub struct Rsmp {
 #[derive(Debug, Clone)]
 struct CausalGates {
     text: Gate,
-    visual: Gate,
+    /// On the panorama's back-door (CLASH's views back-door has none).
+    visual: Option<Gate>,
     view_frontdoor: Gate,
     node_frontdoor: Gate,
 }
 
 impl CausalGates {
-    fn new(h: usize, vb: VarBuilder) -> Result<Self> {
+    fn new(h: usize, at: VisualBackdoorAt, vb: VarBuilder) -> Result<Self> {
         Ok(Self {
             text: Gate::new(h, vb.pp("text"))?,
-            visual: Gate::new(h, vb.pp("visual"))?,
+            visual: match at {
+                VisualBackdoorAt::Panorama => Some(Gate::new(h, vb.pp("visual"))?),
+                VisualBackdoorAt::Views => None,
+            },
             view_frontdoor: Gate::new(h, vb.pp("view_frontdoor"))?,
             node_frontdoor: Gate::new(h, vb.pp("node_frontdoor"))?,
         })
@@ -536,7 +605,18 @@ impl Rsmp {
             dir_proj: linear(4, h, vb.pp("dir_proj"))?,
             view_ln: ln(h, vb.pp("view_ln"))?,
             pano_layers: layers(c.pano_layers, "pano_layers")?,
-            vis_bd: BackDoor::new(h, c.view_dim, nh, vb.pp("visual_backdoor"))?,
+            vis_bd: match c.causal.visual_backdoor_at {
+                VisualBackdoorAt::Panorama => {
+                    Some(BackDoor::new(h, c.view_dim, nh, vb.pp("visual_backdoor"))?)
+                }
+                VisualBackdoorAt::Views => None,
+            },
+            view_bd: match c.causal.visual_backdoor_at {
+                VisualBackdoorAt::Views => {
+                    Some(ViewBackDoor::new(h, c.view_dim, vb.pp("view_backdoor"))?)
+                }
+                VisualBackdoorAt::Panorama => None,
+            },
             local_cls: vb.get_with_hints(
                 h,
                 "local_cls",
@@ -565,7 +645,11 @@ impl Rsmp {
                 None
             },
             gates: if c.causal.gated {
-                Some(CausalGates::new(h, vb.pp("gate"))?)
+                Some(CausalGates::new(
+                    h,
+                    c.causal.visual_backdoor_at,
+                    vb.pp("gate"),
+                )?)
             } else {
                 None
             },
@@ -653,11 +737,16 @@ impl Rsmp {
         Ok(InstructionMemory {
             local_kv: kv(&self.local_layers, c.local_branch)?,
             global_kv: kv(&self.global_layers, c.global_branch)?,
-            visual_backdoor_kv: c
-                .causal
-                .visual_backdoor
-                .then(|| self.vis_bd.dict_kv(&dicts.visual_backdoor, b))
-                .transpose()?,
+            visual_backdoor_kv: match (&self.vis_bd, c.causal.visual_backdoor) {
+                (Some(bd), true) => Some(bd.dict_kv(&dicts.visual_backdoor, b)?),
+                _ => None,
+            },
+            view_backdoor: match (&self.view_bd, c.causal.visual_backdoor) {
+                (Some(bd), true) => {
+                    Some(bd.adjustment(&dicts.visual_backdoor, &dicts.visual_prior()?)?)
+                }
+                _ => None,
+            },
             view_frontdoor_kv: (fd && c.local_branch)
                 .then(|| self.fd_view.dict_kv(&dicts.view_frontdoor, b))
                 .transpose()?,
@@ -705,9 +794,19 @@ impl Rsmp {
             }
         };
         let views = drop(&b.views)?;
+        let mut e = self.view_proj.forward(&views)?;
+        // CLASH's visual back-door acts here, on each view before the panorama encoder.
+        if let (Some(bd), true) = (&self.view_bd, c.causal.visual_backdoor) {
+            let adj = memory.view_backdoor.as_ref().ok_or_else(|| {
+                candle_core::Error::Msg(
+                    "instruction memory lacks the views back-door's adjustment: it was made by another network".into(),
+                )
+            })?;
+            e = bd.apply(&e, adj)?;
+        }
         let mut v = self
             .view_ln
-            .forward(&(self.view_proj.forward(&views)? + self.dir_proj.forward(&b.view_dir)?)?)?;
+            .forward(&(e + self.dir_proj.forward(&b.view_dir)?)?)?;
         for l in &self.pano_layers {
             v = l.forward(&v, None, train)?;
         }
@@ -718,12 +817,15 @@ impl Rsmp {
                 ))
             })
         };
-        if c.causal.visual_backdoor {
-            let a = self.vis_bd.forward_kv(
+        if let (Some(bd), true) = (&self.vis_bd, c.causal.visual_backdoor) {
+            let a = bd.forward_kv(
                 &v,
                 &dict_kv(&memory.visual_backdoor_kv, "visual back-door")?,
             )?;
-            v = self.gated(|g| &g.visual, &v, a)?;
+            v = match self.gates.as_ref().and_then(|g| g.visual.as_ref()) {
+                Some(g) => g.forward(&v, &a)?,
+                None => a,
+            };
         }
         let dev = v.device().clone();
         let ones = |n: usize| Tensor::ones((bsz, n), DType::F32, &dev);

@@ -7,6 +7,7 @@ use clash_rsmp::init::{initialise, WeightInit};
 use clash_rsmp::sample::{collate, CandSlot, NodeSlot};
 use clash_rsmp::{
     CandidateLogits, CausalConfig, DecisionSample, Dictionaries, Rsmp, RsmpConfig, TextStates,
+    VisualBackdoorAt,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -101,6 +102,7 @@ fn dicts(cfg: &RsmpConfig, seed: u64) -> Dictionaries {
         view_frontdoor: t(&mut rng, k, cfg.view_dim),
         node_frontdoor: t(&mut rng, k, cfg.view_dim),
         text_backdoor_prior: None,
+        visual_backdoor_prior: None,
     }
 }
 
@@ -560,6 +562,57 @@ fn a_uniform_text_prior_changes_nothing_and_a_skewed_one_does() {
     }
 }
 
+/// CLASH's visual back-door on the views: the prior weighs the room prototypes (a prior on
+/// one room is that room's prototype alone), the module changes the output, and a config
+/// without the field is the panorama back-door, written without it.
+#[test]
+fn the_views_back_door_takes_the_prior_weighted_room_prototype() {
+    let dev = Device::Cpu;
+    let vm = VarMap::new();
+    let bd =
+        clash_rsmp::layers::ViewBackDoor::new(8, 5, VarBuilder::from_varmap(&vm, DType::F32, &dev))
+            .expect("module");
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let e = Tensor::from_vec(randv(&mut rng, 2 * 3 * 8), (2, 3, 8), &dev).expect("e");
+    let dict = Tensor::from_vec(randv(&mut rng, 4 * 5), (4, 5), &dev).expect("dict");
+    let one_hot = Tensor::from_vec(vec![0.0f32, 0.0, 1.0, 0.0], 4, &dev).expect("prior");
+    let alone = Tensor::from_vec(vec![1.0f32], 1, &dev).expect("prior");
+    let a = bd.forward(&e, &dict, &one_hot).expect("forward");
+    let b = bd
+        .forward(&e, &dict.narrow(0, 2, 1).expect("row"), &alone)
+        .expect("forward");
+    let diff = (a - b)
+        .expect("diff")
+        .abs()
+        .expect("abs")
+        .max_all()
+        .expect("max");
+    assert!(diff.to_scalar::<f32>().expect("scalar") < 1e-5);
+
+    let mut cfg = small_config();
+    cfg.causal.visual_backdoor_at = VisualBackdoorAt::Views;
+    let (_vm, m) = model(&cfg);
+    let d = dicts(&cfg, 2);
+    let s = sample(3, 1, 2, 6);
+    let on = logits(&m, &d, &[&s]);
+    let mut off_cfg = cfg.clone();
+    off_cfg.causal.visual_backdoor = false;
+    let off = Rsmp::new(
+        &off_cfg,
+        VarBuilder::from_varmap(&_vm, DType::F32, &Device::Cpu),
+    )
+    .expect("same weights, module off");
+    assert!(
+        max_abs_diff(&on, &logits(&off, &d, &[&s])) > 1e-4,
+        "the module did nothing"
+    );
+
+    let json = serde_json::to_string(&small_config().causal).expect("json");
+    assert!(!json.contains("visual_backdoor_at"), "{json}");
+    let old: CausalConfig = serde_json::from_str(&json).expect("old config");
+    assert_eq!(old.visual_backdoor_at, VisualBackdoorAt::Panorama);
+}
+
 #[test]
 fn causal_switches_and_the_local_branch_change_the_output() {
     let cfg = small_config();
@@ -730,7 +783,16 @@ fn training_learns_a_rule_that_the_node_features_reveal() {
 /// differentiable versions, so every parameter must receive a gradient.
 #[test]
 fn every_parameter_receives_a_gradient() {
-    let cfg = small_config();
+    every_parameter_of(&small_config());
+    // CLASH's layout: gates, and the visual back-door on the views (ungated).
+    let mut c = small_config();
+    c.causal.gated = true;
+    c.causal.visual_backdoor_at = VisualBackdoorAt::Views;
+    every_parameter_of(&c);
+}
+
+fn every_parameter_of(cfg: &RsmpConfig) {
+    let cfg = cfg.clone();
     let (vm, m) = model(&cfg);
     let d = dicts(&cfg, 5);
     // In half the samples g0 is not a candidate of this step and there is no way back, so g0's

@@ -52,6 +52,15 @@ pub fn build_dictionaries(
     if tokens.is_empty() || nodes.is_empty() {
         return Err(TrainError::NothingCollected);
     }
+    // Each room type's share of the renders, Laplace smoothed (a type no render showed keeps
+    // a small positive P(z); its prototype is the mean of all views).
+    let classes = clash_rsmp::visual::ROOM_CLASSES;
+    let mut counts = vec![1f32; classes];
+    for &r in rooms.iter().filter(|&&r| r < classes) {
+        counts[r] += 1.0;
+    }
+    let total: f32 = counts.iter().sum();
+    let room_prior: Vec<f32> = counts.iter().map(|c| c / total).collect();
     let d = Dictionaries {
         text_backdoor: text_bd,
         visual_backdoor: Tensor::from_vec(vis_bd, (clash_rsmp::visual::ROOM_CLASSES, vd), &dev)?,
@@ -59,6 +68,7 @@ pub fn build_dictionaries(
         view_frontdoor: Tensor::from_vec(view_fd, (k, vd), &dev)?,
         node_frontdoor: Tensor::from_vec(node_fd, (k, vd), &dev)?,
         text_backdoor_prior: None,
+        visual_backdoor_prior: Some(Tensor::from_vec(room_prior, classes, &dev)?),
     };
     d.check(cfg)?;
     Ok(d)

@@ -130,6 +130,9 @@ pub struct RsmpTrainConfig {
     pub frontdoor_redraw_every: usize,
     /// The text back-door dictionary ([`dicts::TextDicts`]).
     pub text_dicts: dicts::TextDicts,
+    /// Where the visual back-door acts ([`clash_rsmp::VisualBackdoorAt`]; a network trained
+    /// from scratch only: `init` brings its own).
+    pub visual_backdoor_at: clash_rsmp::VisualBackdoorAt,
     /// The local branch (off: the ablation).
     pub local_branch: bool,
     pub seed: u64,
@@ -268,6 +271,7 @@ impl RsmpTrainConfig {
         gated_causal: false,
         frontdoor_redraw_every: 0,
         text_dicts: dicts::TextDicts::Keywords,
+        visual_backdoor_at: clash_rsmp::VisualBackdoorAt::Panorama,
         candidate_logits: clash_rsmp::CandidateLogits::Mean,
         text_layers: 0,
         local_branch: true,
@@ -306,6 +310,9 @@ impl RsmpTrainConfig {
         }
         if self.gated_causal {
             s.push_str(" --gated-causal");
+        }
+        if self.visual_backdoor_at == clash_rsmp::VisualBackdoorAt::Views {
+            s.push_str(" --visual-backdoor-at views");
         }
         if self.text_dicts == dicts::TextDicts::Contextual {
             s.push_str(" --text-dicts contextual");
@@ -892,6 +899,7 @@ pub(crate) fn setup(
         rcfg.causal = clash_rsmp::CausalConfig::all(false);
     }
     rcfg.causal.gated = cfg.gated_causal && cfg.causal;
+    rcfg.causal.visual_backdoor_at = cfg.visual_backdoor_at;
     rcfg.candidate_logits = cfg.candidate_logits;
     rcfg.text_layers = cfg.text_layers;
     rcfg.local_branch = cfg.local_branch;
@@ -913,6 +921,15 @@ pub(crate) fn setup(
                 cfg.init.as_deref().unwrap_or(Path::new("")).display(),
                 c.rsmp.candidate_logits,
                 c.rsmp.text_layers
+            )));
+        }
+        if !cfg.visual_backdoor_at.is_default()
+            && cfg.visual_backdoor_at != c.rsmp.causal.visual_backdoor_at
+        {
+            return Err(TrainError::Setting(format!(
+                "--visual-backdoor-at changes the network, and the --init planner {} has its visual back-door at {:?}",
+                cfg.init.as_deref().unwrap_or(Path::new("")).display(),
+                c.rsmp.causal.visual_backdoor_at
             )));
         }
         if cfg.gated_causal && !c.rsmp.causal.gated {

@@ -125,6 +125,12 @@ pub struct RsmpArgs {
     /// back-door attention). Rebuilt over an --init planner's.
     #[arg(long, value_enum, default_value_t = D.text_dicts, conflicts_with = "no_causal")]
     text_dicts: clash_train::rsmp::dicts::TextDicts,
+    /// Where the visual back-door acts: panorama (attention from each encoded view to the
+    /// room-type prototypes, after the panorama encoder; every checkpoint so far) or views
+    /// (CLASH's: the prior-weighted mean of the prototypes added to every view's embedding
+    /// before the panorama encoder). A new network only.
+    #[arg(long, value_enum, default_value_t = D.visual_backdoor_at, conflicts_with = "no_causal")]
+    visual_backdoor_at: clash_rsmp::VisualBackdoorAt,
     /// How a ghost seen from here takes its candidates' local logits: mean (every
     /// checkpoint so far) or sum (CLASH's released code). A new network only.
     #[arg(long, value_enum, default_value_t = D.candidate_logits)]
@@ -227,6 +233,7 @@ impl RsmpArgs {
             gated_causal: self.gated_causal,
             frontdoor_redraw_every: self.frontdoor_redraw_every,
             text_dicts: self.text_dicts,
+            visual_backdoor_at: self.visual_backdoor_at,
             candidate_logits: self.candidate_logits,
             text_layers: self.text_layers,
             local_branch: !self.no_local,
