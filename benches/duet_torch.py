@@ -130,6 +130,10 @@ class Rsmp:
 
     def step(self, b, d, memory, causal):
         """One decision step given the instruction memory: fused logits `[B, 1+N]`."""
+        return self.step_outputs(b, d, memory, causal)["fused"]
+
+    def step_outputs(self, b, d, memory, causal):
+        """The step's fused, global and local-token logits (clash's `RsmpOutput`)."""
         t, text_bias, kv = memory
         c, h = self.c, self.h
         bsz = b["views"].shape[0]
@@ -177,7 +181,12 @@ class Rsmp:
         local_slots = torch.cat([local_stop, s / count], 1)
         w = torch.sigmoid(self.lin("fuse", torch.cat([g[:, 0], local_cls], 1)))
         fused = local_slots * w + glog * (1 - w)
-        return fused + (b["nav_mask"] - 1.0) * -NEG
+        local_tokens = torch.cat([local_stop, cand_logits + (b["cand_mask"] - 1.0) * -NEG], 1)
+        return {
+            "fused": fused + (b["nav_mask"] - 1.0) * -NEG,
+            "global": glog,
+            "local_tokens": local_tokens,
+        }
 
 
 def timed(iters, f):

@@ -1791,6 +1791,21 @@ fn bench_train_times_both_implementations_of_the_same_step() {
             "{part}: {m}"
         );
     }
+    // Every row carries its median; the PyTorch row (when python3 has torch) its torch
+    // median and the ratio, after the two first-step losses agreed.
+    let rows = v["rows"].as_array().expect("rows");
+    assert!(rows.iter().any(|r| r["what"] == "step"), "{rows:?}");
+    for r in rows {
+        assert!(r["median_ms"].as_f64().is_some_and(|m| m > 0.0), "{r}");
+        if let Some(t) = r["torch_median_ms"].as_f64() {
+            let ratio = r["ratio"].as_f64().expect("ratio");
+            let m = r["median_ms"].as_f64().unwrap_or(f64::NAN);
+            assert!(t > 0.0 && (ratio - m / t).abs() < 1e-9, "{r}");
+            assert!(v["torch"]["first_step_loss_rel_diff"]
+                .as_f64()
+                .is_some_and(|d| d < 1e-3));
+        }
+    }
     // Where candle counts two physical cores or more, the pool-on baseline ran in a child
     // process (on one there is no pool to turn off, and the field is absent).
     let pool = &v["pool_baseline"];

@@ -51,6 +51,8 @@ pub struct TrainBench {
     pub fused: ModeTimes,
     /// Largest relative difference of the first step's three losses between the two.
     pub first_step_loss_rel_diff: f64,
+    /// The same step in PyTorch, when asked for and torch is there.
+    pub torch: Option<super::bench_torch::TorchStep>,
 }
 
 /// A trainable copy of the planner in `dir`: its network's weights in a `VarMap`.
@@ -94,6 +96,7 @@ fn restore(vm: &VarMap, from: &HashMap<String, Tensor>) -> Result<(), TrainError
 /// Roll out the teacher on the first `episodes` train episodes of `data`, then time
 /// `warmup + steps` optimiser steps of batch `batch` with each implementation, each from
 /// the planner's own weights.
+#[allow(clippy::too_many_arguments)]
 pub fn bench_training_steps(
     planner_dir: &Path,
     data: &Path,
@@ -101,6 +104,7 @@ pub fn bench_training_steps(
     batch: usize,
     warmup: usize,
     steps: usize,
+    torch: Option<&super::bench_torch::TorchRun>,
     progress: &dyn Progress,
 ) -> Result<TrainBench, TrainError> {
     let (planner, varmap) = trainable_planner(planner_dir)?;
@@ -209,7 +213,21 @@ pub fn bench_training_steps(
             "the one-pass kernels' first-step losses {b:?} differ from the composed ops' {a:?} (relative {rel:.2e}): no timing is reported for a step that computes something else"
         )));
     }
+    let torch = match torch {
+        Some(t) => super::bench_torch::torch_training_step(
+            planner_dir,
+            &buffer,
+            batch,
+            warmup,
+            steps,
+            cfg.seed,
+            t,
+            progress,
+        )?,
+        None => None,
+    };
     Ok(TrainBench {
+        torch,
         planner: planner_dir.display().to_string(),
         episodes: eps.len(),
         buffer: buffer.len(),

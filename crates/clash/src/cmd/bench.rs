@@ -78,6 +78,9 @@ pub enum Command {
         /// (the thread setting's baseline).
         #[arg(long)]
         no_pool_baseline: bool,
+        /// Skip the PyTorch comparison (benches/train_torch.py).
+        #[arg(long)]
+        no_python: bool,
     },
     /// The learned point-goal controller (DD-PPO) per low-level step: its front depth view,
     /// its forward pass, a whole step; the panorama-cut depth view as the baseline.
@@ -136,7 +139,16 @@ pub fn run(c: Command) -> Result<()> {
             steps,
             json,
             no_pool_baseline,
-        } => super::bench_train::run(planner, data, episodes, steps, json, no_pool_baseline),
+            no_python,
+        } => super::bench_train::run(super::bench_train::TrainArgs {
+            planner,
+            data,
+            episodes,
+            steps,
+            json,
+            no_pool_baseline,
+            no_python,
+        }),
     }
 }
 

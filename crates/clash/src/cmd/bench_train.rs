@@ -29,7 +29,13 @@ fn pool_baseline(
     }
     let exe = std::env::current_exe().context("locating the clash binary")?;
     let out = std::process::Command::new(&exe)
-        .args(["bench", "train", "--json", "--no-pool-baseline"])
+        .args([
+            "bench",
+            "train",
+            "--json",
+            "--no-pool-baseline",
+            "--no-python",
+        ])
         .args([
             "--episodes",
             &episodes.to_string(),
@@ -52,14 +58,27 @@ fn pool_baseline(
     Ok(Some((cores, v)))
 }
 
-pub fn run(
-    planner: Option<PathBuf>,
-    data: Option<PathBuf>,
-    episodes: usize,
-    steps: usize,
-    json: bool,
-    no_pool_baseline: bool,
-) -> Result<()> {
+/// `clash bench train`'s arguments.
+pub struct TrainArgs {
+    pub planner: Option<PathBuf>,
+    pub data: Option<PathBuf>,
+    pub episodes: usize,
+    pub steps: usize,
+    pub json: bool,
+    pub no_pool_baseline: bool,
+    pub no_python: bool,
+}
+
+pub fn run(a: TrainArgs) -> Result<()> {
+    let TrainArgs {
+        planner,
+        data,
+        episodes,
+        steps,
+        json,
+        no_pool_baseline,
+        no_python,
+    } = a;
     let planner = planner.unwrap_or_else(clash_agent::default_rsmp_checkpoint);
     let data = match data {
         Some(d) => d,
@@ -67,8 +86,23 @@ pub fn run(
     };
     // Bars draw on standard error; with --json standard output holds the object alone.
     let bars = Bars::default();
+    let torch_dir = tempfile::tempdir().context("temporary folder for the PyTorch comparison")?;
+    let runner = |dir: &std::path::Path| {
+        super::bench::run_script("train_torch.py", dir, "PyTorch training-step")
+    };
+    let torch = clash_train::rsmp::bench_torch::TorchRun {
+        dir: torch_dir.path(),
+        run_script: &runner,
+    };
     let b = clash_train::rsmp::bench::bench_training_steps(
-        &planner, &data, episodes, 16, 3, steps, &bars,
+        &planner,
+        &data,
+        episodes,
+        16,
+        3,
+        steps,
+        (!no_python).then_some(&torch),
+        &bars,
     )?;
     let rows = [
         ("step", &b.composed.step_ms, &b.fused.step_ms),
@@ -104,6 +138,19 @@ pub fn run(
                 "speedup_over_composed": c / now,
             });
         }
+        let mut rows: Vec<serde_json::Value> = medians
+            .iter()
+            .map(|(id, _, f)| serde_json::json!({"what": id, "median_ms": f}))
+            .collect();
+        if let Some(t) = &b.torch {
+            rows.push(serde_json::json!({
+                "what": "step_same_batch_no_dropout",
+                "median_ms": t.median_ms,
+                "torch_median_ms": t.torch_median_ms,
+                "ratio": t.ratio,
+            }));
+        }
+        v["rows"] = serde_json::Value::Array(rows);
         v["median_ms"] = serde_json::json!(medians
             .iter()
             .map(|(id, c, f)| (
@@ -135,6 +182,16 @@ pub fn run(
         println!(
             "before (composed ops, pool on) → now (one-pass kernels, pool off): {c:.1} → {now:.1} ms a step, {:.2}×",
             c / now
+        );
+    }
+    if let Some(t) = &b.torch {
+        println!(
+            "\n| same batch every step, dropout off (median ms) | clash | PyTorch {} ({} threads) | ratio |\n|---|---:|---:|---:|\n| whole step (both halves, AdamW) | {:.1} | {:.1} | {:.2} |",
+            t.torch_version, t.torch_threads, t.median_ms, t.torch_median_ms, t.ratio
+        );
+        println!(
+            "first step's losses: clash {:?}, PyTorch {:?} (relative {:.1e})",
+            t.first_losses, t.torch_first_losses, t.first_step_loss_rel_diff
         );
     }
     println!(
