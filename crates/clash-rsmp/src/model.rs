@@ -439,6 +439,31 @@ pub struct Batch {
     pub nav_mask: Tensor,
 }
 
+impl Batch {
+    /// Every field with its name (as `benches/duet_torch.py` reads them).
+    pub fn named_tensors(&self) -> [(&'static str, &Tensor); 17] {
+        [
+            ("text", &self.text),
+            ("text_mask", &self.text_mask),
+            ("views", &self.views),
+            ("view_dir", &self.view_dir),
+            ("cand_interp", &self.cand_interp),
+            ("cand_pos", &self.cand_pos),
+            ("cand_mask", &self.cand_mask),
+            ("cand_type", &self.cand_type),
+            ("cand_to_node", &self.cand_to_node),
+            ("start_pos", &self.start_pos),
+            ("node_feat", &self.node_feat),
+            ("node_pos", &self.node_pos),
+            ("node_step", &self.node_step),
+            ("node_type", &self.node_type),
+            ("node_mask", &self.node_mask),
+            ("pair_dist", &self.pair_dist),
+            ("nav_mask", &self.nav_mask),
+        ]
+    }
+}
+
 /// Navigation type of a local-branch token (the `nav_type` embedding's rows).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]

@@ -55,6 +55,20 @@ pub struct TrainBench {
     pub torch: Option<super::bench_torch::TorchStep>,
 }
 
+/// The largest relative difference of three losses (`b` against `a`), NaN if any is NaN
+/// (`f64::max` would drop a NaN loss).
+pub(crate) fn max_rel_diff(a: [f32; 3], b: [f32; 3]) -> f64 {
+    (0..3)
+        .map(|i| ((a[i] - b[i]).abs() / a[i].abs().max(1e-6)) as f64)
+        .fold(0f64, |m, r| {
+            if m.is_nan() || r.is_nan() {
+                f64::NAN
+            } else {
+                m.max(r)
+            }
+        })
+}
+
 /// A trainable copy of the planner in `dir`: its network's weights in a `VarMap`.
 pub fn trainable_planner(dir: &Path) -> Result<(Planner, VarMap), TrainError> {
     let mut planner = Planner::load(dir)?;
@@ -69,7 +83,7 @@ pub fn trainable_planner(dir: &Path) -> Result<(Planner, VarMap), TrainError> {
     Ok((planner, varmap))
 }
 
-fn snapshot(vm: &VarMap) -> Result<HashMap<String, Tensor>, TrainError> {
+pub(crate) fn snapshot(vm: &VarMap) -> Result<HashMap<String, Tensor>, TrainError> {
     let vars = vm
         .data()
         .lock()
@@ -198,16 +212,7 @@ pub fn bench_training_steps(
     restore(&varmap, &start)?;
     let (composed, fused) = (composed?, fused?);
     let (a, b) = (composed.losses[0], fused.losses[0]);
-    let rel = (0..3)
-        .map(|i| ((a[i] - b[i]).abs() / a[i].abs().max(1e-6)) as f64)
-        // NaN-keeping: `f64::max` would drop a NaN loss.
-        .fold(0f64, |m, r| {
-            if m.is_nan() || r.is_nan() {
-                f64::NAN
-            } else {
-                m.max(r)
-            }
-        });
+    let rel = max_rel_diff(a, b);
     if rel.is_nan() || rel > 1e-3 {
         return Err(TrainError::Setting(format!(
             "the one-pass kernels' first-step losses {b:?} differ from the composed ops' {a:?} (relative {rel:.2e}): no timing is reported for a step that computes something else"

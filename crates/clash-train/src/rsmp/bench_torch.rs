@@ -4,13 +4,13 @@
 //! two half-batches, dropout off on both sides so the first step's losses can be compared;
 //! they must agree before a ratio is reported.
 
-use super::bench::trainable_planner;
+use super::bench::{max_rel_diff, snapshot, trainable_planner};
 use super::step::{optimiser_step, Optimiser};
 use super::RsmpTrainConfig;
 use crate::{Progress, TrainError};
 use candle_core::{DType, Tensor};
 use candle_nn::{ParamsAdamW, VarBuilder};
-use clash_rsmp::{Batch, DecisionSample, Rsmp};
+use clash_rsmp::{DecisionSample, Rsmp};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -47,28 +47,6 @@ struct Report {
     p99_ms: f64,
 }
 
-fn batch_tensors(b: &Batch) -> [(&'static str, &Tensor); 17] {
-    [
-        ("text", &b.text),
-        ("text_mask", &b.text_mask),
-        ("views", &b.views),
-        ("view_dir", &b.view_dir),
-        ("cand_interp", &b.cand_interp),
-        ("cand_pos", &b.cand_pos),
-        ("cand_mask", &b.cand_mask),
-        ("cand_type", &b.cand_type),
-        ("cand_to_node", &b.cand_to_node),
-        ("start_pos", &b.start_pos),
-        ("node_feat", &b.node_feat),
-        ("node_pos", &b.node_pos),
-        ("node_step", &b.node_step),
-        ("node_type", &b.node_type),
-        ("node_mask", &b.node_mask),
-        ("pair_dist", &b.pair_dist),
-        ("nav_mask", &b.nav_mask),
-    ]
-}
-
 fn median_p99(mut v: Vec<f64>) -> (f64, f64) {
     v.sort_by(f64::total_cmp);
     let pick = |q: f64| v[((q * v.len() as f64) as usize).min(v.len().saturating_sub(1))];
@@ -92,7 +70,7 @@ fn write_inputs(
         let b = planner.batch(part)?;
         let t = clash_rsmp::sample::targets(part)?;
         let mut m: HashMap<String, Tensor> = HashMap::new();
-        for (k, v) in batch_tensors(&b) {
+        for (k, v) in b.named_tensors() {
             m.insert(k.to_string(), v.to_dtype(DType::F32)?);
         }
         for (k, v) in [
@@ -142,15 +120,7 @@ pub fn torch_training_step(
         VarBuilder::from_varmap(&varmap, DType::F32, &candle_core::Device::Cpu),
     )?;
     planner.config.rsmp = rcfg.clone();
-    let weights: HashMap<String, Tensor> = {
-        let vars = varmap
-            .data()
-            .lock()
-            .map_err(|_| TrainError::Setting("the VarMap's lock is poisoned".into()))?;
-        vars.iter()
-            .map(|(k, v)| Ok((k.clone(), v.as_tensor().copy()?)))
-            .collect::<Result<_, TrainError>>()?
-    };
+    let weights = snapshot(&varmap)?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let idx: Vec<&DecisionSample> = (0..batch)
         .map(|_| &buffer[rng.gen_range(0..buffer.len())])
@@ -209,15 +179,7 @@ pub fn torch_training_step(
         TrainError::Setting(format!("benches/train_torch.py printed no report: {e}"))
     })?;
     let ours = first.unwrap_or([f32::NAN; 3]);
-    let rel = (0..3)
-        .map(|i| ((ours[i] - r.first_losses[i]).abs() / ours[i].abs().max(1e-6)) as f64)
-        .fold(0f64, |m, x| {
-            if m.is_nan() || x.is_nan() {
-                f64::NAN
-            } else {
-                m.max(x)
-            }
-        });
+    let rel = max_rel_diff(ours, r.first_losses);
     if rel.is_nan() || rel > 1e-3 {
         return Err(TrainError::Setting(format!(
             "PyTorch's first-step losses {:?} differ from clash's {ours:?} (relative {rel:.2e}) on the same weights and batch: benches/train_torch.py is not the same computation, and no ratio is reported",

@@ -157,28 +157,11 @@ fn torch_baseline(
 ) -> Result<Option<TorchReport>> {
     let dir = tempfile::tempdir().context("temporary folder for the PyTorch comparison")?;
     candle_core::safetensors::save(weights, dir.path().join("weights.safetensors"))?;
-    let mut inputs: HashMap<String, Tensor> = [
-        ("text", &batch.text),
-        ("text_mask", &batch.text_mask),
-        ("views", &batch.views),
-        ("view_dir", &batch.view_dir),
-        ("cand_interp", &batch.cand_interp),
-        ("cand_pos", &batch.cand_pos),
-        ("cand_mask", &batch.cand_mask),
-        ("cand_type", &batch.cand_type),
-        ("cand_to_node", &batch.cand_to_node),
-        ("start_pos", &batch.start_pos),
-        ("node_feat", &batch.node_feat),
-        ("node_pos", &batch.node_pos),
-        ("node_step", &batch.node_step),
-        ("node_type", &batch.node_type),
-        ("node_mask", &batch.node_mask),
-        ("pair_dist", &batch.pair_dist),
-        ("nav_mask", &batch.nav_mask),
-    ]
-    .into_iter()
-    .map(|(k, t)| Ok((k.to_string(), t.to_dtype(DType::F32)?)))
-    .collect::<Result<_>>()?;
+    let mut inputs: HashMap<String, Tensor> = batch
+        .named_tensors()
+        .into_iter()
+        .map(|(k, t)| Ok((k.to_string(), t.to_dtype(DType::F32)?)))
+        .collect::<Result<_>>()?;
     for (k, t) in dicts.to_map() {
         inputs.insert(format!("dict.{k}"), t);
     }
