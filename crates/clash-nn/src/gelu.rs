@@ -1,4 +1,5 @@
-//! GELU, tanh approximation, vectorised, with its derivative; and the exponential they use.
+//! GELU, tanh approximation, vectorised, with its derivative; the exact (erf) GELU at
+//! inference; and the exponential they use.
 //!
 //! candle 0.11 computes `0.5·x·(1 + tanh(√(2/π)·x·(1 + 0.044715·x²)))` one element at a
 //! time through libm's `tanhf`: 8 % of a `base` planner step under `perf` once the linear
@@ -32,6 +33,65 @@ impl pulp::WithSimd for Gelu<'_> {
 }
 
 const SQRT_2_OVER_PI: f32 = 0.797_884_6;
+
+/// Replaces each `v` by the exact GELU `½·v·(1 + erf(v/√2))` (BERT's `gelu`, candle's
+/// `gelu_erf`), with erf as PyTorch's vectorised CPU kernel computes it (`Vectorized<float>
+/// ::erf`, Abramowitz–Stegun 7.1.26: `1 − t·P(t)·e^(−z²)`, `t = 1/(1 + 0.3275911·|z|)`,
+/// absolute error below 1.5e-7). candle's `gelu_erf` calls libm's `erff` one element at a
+/// time: 10 % of encoding one instruction with MiniLM under `perf`.
+pub fn gelu_erf_in_place(values: &mut [f32]) {
+    pulp::Arch::new().dispatch(GeluErf(values));
+}
+
+struct GeluErf<'a>(&'a mut [f32]);
+
+impl pulp::WithSimd for GeluErf<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        let (head, tail) = S::as_mut_simd_f32s(self.0);
+        for v in head {
+            *v = gelu_erf_lanes(simd, *v);
+        }
+        if !tail.is_empty() {
+            let v = gelu_erf_lanes(simd, simd.partial_load_f32s(tail));
+            simd.partial_store_f32s(tail, v);
+        }
+    }
+}
+
+#[inline(always)]
+fn gelu_erf_lanes<S: pulp::Simd>(simd: S, x: S::f32s) -> S::f32s {
+    const A: [f32; 5] = [
+        0.254_829_6,
+        -0.284_496_74,
+        1.421_413_7,
+        -1.453_152,
+        1.061_405_4,
+    ];
+    let one = simd.splat_f32s(1.0);
+    let z = simd.mul_f32s(x, simd.splat_f32s(std::f32::consts::FRAC_1_SQRT_2));
+    let az = simd.abs_f32s(z);
+    let t = simd.div_f32s(
+        one,
+        simd.mul_add_e_f32s(simd.splat_f32s(0.327_591_1), az, one),
+    );
+    let mut p = simd.splat_f32s(A[4]);
+    for a in [A[3], A[2], A[1], A[0]] {
+        p = simd.mul_add_e_f32s(p, t, simd.splat_f32s(a));
+    }
+    let e = exp_flushed_lanes(simd, simd.neg_f32s(simd.mul_f32s(az, az)));
+    // erfc(|z|) = t·P(t)·e^(−z²), so 1 + erf(z) is erfc(|z|) for z < 0 (no cancellation
+    // in the negative tail) and 2 − erfc(|z|) otherwise.
+    let erfc = simd.mul_f32s(simd.mul_f32s(t, p), e);
+    let one_plus_erf = simd.select_f32s(
+        simd.less_than_f32s(z, simd.splat_f32s(0.0)),
+        erfc,
+        simd.sub_f32s(simd.splat_f32s(2.0), erfc),
+    );
+    simd.mul_f32s(simd.mul_f32s(simd.splat_f32s(0.5), x), one_plus_erf)
+}
 
 /// The derivative of [`gelu_tanh_in_place`]'s function times `grad`, into `out` (the
 /// backward pass of the training graph's GELU, [`crate::fused::gelu`]): with
@@ -226,6 +286,28 @@ mod tests {
                 assert!(
                     (*g as f64 - want).abs() <= (2e-6 + 1.2e-7 * t) * want.abs() + 1e-36,
                     "gelu({v}) = {g}, want {want}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_erf_gelu_matches_the_formula_in_double_precision() {
+        let mut values: Vec<f32> = (0..4001).map(|i| (i as f32 - 2000.0) * 0.005).collect();
+        values.extend([-1e30, -100.0, -30.0, 30.0, 100.0, 1e30, 0.0, -0.0, 1e-30]);
+        for len in [1, 5, 16, 17, 33, values.len()] {
+            let mut got = values[..len].to_vec();
+            gelu_erf_in_place(&mut got);
+            for (v, g) in values.iter().zip(&got) {
+                let x = *v as f64;
+                let want = 0.5 * x * (1.0 + libm::erf(x / std::f64::consts::SQRT_2));
+                assert!(g.is_finite(), "gelu_erf({v}) = {g}");
+                // erf to 1.5e-7 absolute (Abramowitz–Stegun 7.1.26) and 2 − erfc rounded
+                // to f32 (1.2e-7), both times ½|x|; then the products' rounding.
+                let tol = 0.5 * x.abs() * 2.7e-7 + 4e-7 * want.abs() + 1e-30;
+                assert!(
+                    (*g as f64 - want).abs() <= tol,
+                    "gelu_erf({v}) = {g}, want {want}"
                 );
             }
         }

@@ -95,7 +95,7 @@ impl Linear {
         shape.push(out);
         let x2 = x.contiguous()?.reshape((n, k))?;
         if n <= rows_gemm::MAX_ROWS && !tracks_grad(&[&x2, &self.weight]) {
-            if let Some(y) = self.forward_rows(&x2, n, k, out, false)? {
+            if let Some(y) = self.forward_rows(&x2, n, k, out, None)? {
                 return y.reshape(shape);
             }
         }
@@ -119,6 +119,16 @@ impl Linear {
     /// `gelu(forward(x))`, tanh approximation (candle's `gelu`); at inference on the
     /// few-rows path the activation runs vectorised on the output ([`gelu`]).
     pub fn forward_gelu(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_then(x, Activation::GeluTanh)
+    }
+
+    /// `gelu_erf(forward(x))`, the exact GELU (BERT's), inference only: vectorised on the
+    /// output ([`gelu::gelu_erf_in_place`]); with a gradient graph, candle's `gelu_erf`.
+    pub fn forward_gelu_erf(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_then(x, Activation::GeluErf)
+    }
+
+    fn forward_then(&self, x: &Tensor, act: Activation) -> Result<Tensor> {
         // Few rows at inference: the activation on the kernel's output buffer, before it
         // becomes a tensor (no second copy).
         let dims = x.dims();
@@ -126,7 +136,7 @@ impl Linear {
             let n: usize = lead.iter().product();
             if n <= rows_gemm::MAX_ROWS && !tracks_grad(&[x, &self.weight]) {
                 let x2 = x.contiguous()?.reshape((n, k))?;
-                if let Some(y) = self.forward_rows(&x2, n, k, self.weight.dim(0)?, true)? {
+                if let Some(y) = self.forward_rows(&x2, n, k, self.weight.dim(0)?, Some(act))? {
                     let mut shape = lead.to_vec();
                     shape.push(self.weight.dim(0)?);
                     return y.reshape(shape);
@@ -135,15 +145,15 @@ impl Linear {
         }
         let y = self.forward(x)?;
         if y.track_op() {
-            return if fused::applies(&[&y]) {
-                fused::gelu(&y)
-            } else {
-                y.gelu()
+            return match act {
+                Activation::GeluTanh if fused::applies(&[&y]) => fused::gelu(&y),
+                Activation::GeluTanh => y.gelu(),
+                Activation::GeluErf => y.gelu_erf(),
             };
         }
         let shape = y.shape().clone();
         let mut v = y.flatten_all()?.to_vec1::<f32>()?;
-        gelu::gelu_tanh_in_place(&mut v);
+        act.in_place(&mut v);
         Tensor::from_vec(v, shape, y.device())
     }
 
@@ -156,7 +166,7 @@ impl Linear {
         n: usize,
         k: usize,
         out: usize,
-        gelu: bool,
+        act: Option<Activation>,
     ) -> Result<Option<Tensor>> {
         if self.bias.as_ref().is_some_and(|b| b.track_op()) {
             return Ok(None);
@@ -177,10 +187,26 @@ impl Linear {
         if done != Some(Some(true)) {
             return Ok(None);
         }
-        if gelu {
-            gelu::gelu_tanh_in_place(&mut y);
+        if let Some(act) = act {
+            act.in_place(&mut y);
         }
         Tensor::from_vec(y, (n, out), x.device()).map(Some)
+    }
+}
+
+/// The activation a [`Linear`] applies to its output.
+#[derive(Debug, Clone, Copy)]
+enum Activation {
+    GeluTanh,
+    GeluErf,
+}
+
+impl Activation {
+    fn in_place(self, v: &mut [f32]) {
+        match self {
+            Self::GeluTanh => gelu::gelu_tanh_in_place(v),
+            Self::GeluErf => gelu::gelu_erf_in_place(v),
+        }
     }
 }
 

@@ -16,6 +16,7 @@
 //! - [`dict`]: building the confounder dictionaries (K-means with 24 clusters);
 //! - [`init`]: seeded initial weights for training from scratch (BERT's, as DUET and CLASH).
 
+pub mod bert;
 pub mod cache;
 pub mod checkpoint;
 pub mod dict;

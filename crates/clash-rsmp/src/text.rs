@@ -6,10 +6,11 @@
 //! instruction. A checkpoint ships a copy pruned to the word pieces the data uses and stored
 //! in f16 ([`export_pruned`]); its outputs match the full model on those texts (tested).
 
+use crate::bert::Bert;
 use crate::RsmpError;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
-use candle_transformers::models::bert::{BertModel, Config as BertConfig};
+use candle_transformers::models::bert::Config as BertConfig;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 use tokenizers::Tokenizer;
@@ -44,7 +45,7 @@ pub struct EncodedText {
 /// A frozen BERT encoder with its tokenizer.
 pub struct TextEncoder {
     tokenizer: Tokenizer,
-    bert: BertModel,
+    bert: Bert,
     pub config: BertConfig,
     pub max_len: usize,
     pub dir: PathBuf,
@@ -100,7 +101,7 @@ impl TextEncoder {
             }
         }
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
-        let bert = BertModel::load(vb, &config).map_err(|e| ckpt_err(&w_path, e.to_string()))?;
+        let bert = Bert::new(vb, &config).map_err(|e| ckpt_err(&w_path, e.to_string()))?;
         Ok(Self {
             tokenizer,
             bert,
@@ -150,9 +151,8 @@ impl TextEncoder {
         }
         let dev = Device::Cpu;
         let input = Tensor::from_vec(flat, (b, l), &dev)?;
-        let types = input.zeros_like()?;
         let mask_t = Tensor::from_vec(mask, (b, l), &dev)?;
-        let states = self.bert.forward(&input, &types, Some(&mask_t))?;
+        let states = self.bert.forward(&input, &mask_t)?;
         Ok(EncodedText {
             states,
             mask: mask_t,

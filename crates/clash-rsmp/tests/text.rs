@@ -83,3 +83,52 @@ fn pruned_f16_encoder_matches_the_full_model() {
         assert!(cos > 0.9999 && max < 0.01, "{t}: cos {cos}, max diff {max}");
     }
 }
+
+/// clash's BERT forward pass (`clash_rsmp::bert`) against candle-transformers' `BertModel` on
+/// the same weights: two instructions of different lengths in one batch, so the shorter one's
+/// padding is masked; every token state of every layer stack agrees to float rounding.
+#[test]
+fn the_bert_forward_pass_matches_candle_transformers() {
+    use candle_core::{DType, Device, Tensor};
+    use candle_nn::VarBuilder;
+    use candle_transformers::models::bert::{BertModel, Config};
+    let dir = shipped_text_dir();
+    let enc = TextEncoder::load(&dir, 80).expect("shipped text encoder");
+    let texts = [INSTRUCTIONS[0], INSTRUCTIONS[1]];
+    let ours = enc.encode(&texts).expect("clash's encoding");
+    let cfg: Config = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("config.json")).expect("config.json"),
+    )
+    .expect("config");
+    let weights = clash_rsmp::text::load_f32(&dir.join("model.safetensors")).expect("weights");
+    let vb = VarBuilder::from_tensors(weights, DType::F32, &Device::Cpu);
+    let reference = BertModel::load(vb, &cfg).expect("candle-transformers' BertModel");
+    let (b, l) = ours.mask.dims2().expect("mask");
+    assert_ne!(ours.lengths[0], ours.lengths[1], "the batch needs padding");
+    let ids: Vec<u32> = texts
+        .iter()
+        .flat_map(|t| {
+            let mut v = enc.token_ids(t).expect("ids");
+            v.resize(l, 0);
+            v
+        })
+        .collect();
+    let ids = Tensor::from_vec(ids, (b, l), &Device::Cpu).expect("ids");
+    let want = reference
+        .forward(&ids, &ids.zeros_like().expect("types"), Some(&ours.mask))
+        .expect("reference forward")
+        .to_vec3::<f32>()
+        .expect("reference states");
+    let got = ours.states.to_vec3::<f32>().expect("states");
+    for (i, &len) in ours.lengths.iter().enumerate() {
+        // Padded positions are never read (the planner masks them): compare the tokens.
+        for j in 0..len {
+            for (a, w) in got[i][j].iter().zip(&want[i][j]) {
+                assert!(
+                    (a - w).abs() <= 2e-5 * w.abs().max(1.0),
+                    "text {i} token {j}: clash {a}, candle-transformers {w}"
+                );
+            }
+        }
+    }
+}

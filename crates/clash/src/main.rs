@@ -75,24 +75,44 @@ enum Command {
     },
 }
 
+impl Command {
+    /// Whether the command makes one decision at a time (an agent on a robot, a latency
+    /// benchmark), so candle's ops may split over the cores themselves. Every other command
+    /// runs its parallel work (episodes, rollouts, half-batches) one per core, above candle.
+    fn one_stream(&self) -> bool {
+        use cmd::bench::Command as Bench;
+        matches!(
+            self,
+            Command::Robot(_)
+                | Command::Bench {
+                    command: Bench::Rsmp { .. } | Bench::Robot { .. }
+                }
+        )
+    }
+}
+
 fn main() {
+    // Parsing starts no thread, so the variables below are still set before any pool starts.
+    let cli = Cli::parse();
     // candle 0.11 sizes each CPU matmul with `num_cpus::get_physical()`, which parses
     // /proc/cpuinfo, unless RAYON_NUM_THREADS is set: ~8 % of a planner step under perf.
     // Setting it once to candle's own count (physical cores) keeps the threads and drops
-    // the file reads; rayon's pool takes the same count. Done first, while the process has
-    // one thread (`--threads` sets it again before any pool starts).
+    // the file reads; rayon's pool takes the same count (`--threads` sets it again before
+    // any pool starts).
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         std::env::set_var(
             "RAYON_NUM_THREADS",
             candle_core::utils::get_num_threads().to_string(),
         );
     }
-    // clash runs its parallel work a level above candle's ops (episodes in rollouts and in
-    // eval, half-batches in training), one per core. candle 0.11 also splits every
-    // elementwise op of 64k values or more over its own pool of spinning workers, and both
-    // half-batches then queue for that one pool: training steps took 15-25 % longer with it
-    // (the note of issue 11). One thread for candle's elementwise ops, unless set.
-    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+    // candle 0.11 splits every elementwise op of 64k values or more, and clash's few-row
+    // matmuls (`clash_nn::rows_gemm`), over its barrier pool of spinning workers, sized by
+    // CANDLE_NUM_THREADS. Where clash runs its parallel work a level above candle's ops, one
+    // per core, both workers queued for that one pool: training steps took 15-25 % longer
+    // with it (the note of issue 11); there one thread, unless set. A one-stream command
+    // keeps the pool: with one thread the `base` instruction memory took 53 ms instead of
+    // 35 ms and the decision step 113 ms instead of 64 ms (issue 40).
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() && !cli.command.one_stream() {
         std::env::set_var("CANDLE_NUM_THREADS", "1");
     }
     tracing_subscriber::fmt()
@@ -105,7 +125,6 @@ fn main() {
         .with_target(false)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
-    let cli = Cli::parse();
     let result = match cli.command {
         Command::Gen(a) => cmd::gen::run(a),
         Command::Data { command } => cmd::data::run(command),
