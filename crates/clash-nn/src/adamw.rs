@@ -76,54 +76,71 @@ impl AdamW {
         let scale_v = (1.0 / (1.0 - p.beta2.powi(self.step_t))) as f32;
         let decay = (1.0 - p.lr * p.weight_decay) as f32;
         let (lr, eps) = (p.lr as f32, p.eps as f32);
-        let k = grads.len() as f32;
-        let mut g = Vec::new();
-        for slot in &mut self.slots {
-            let n = slot.m.len();
-            let mut seen = false;
-            g.clear();
-            g.resize(n, 0f32);
-            for store in grads {
-                let Some(t) = store.get(slot.var.as_tensor()) else {
-                    continue;
-                };
-                seen = true;
-                let values = t.flatten_all()?.to_vec1::<f32>()?;
-                if values.len() != n {
-                    candle_core::bail!(
-                        "AdamW: a gradient of {} values for a parameter of {n}",
-                        values.len()
-                    );
+        let c = Coefficients {
+            inv_k: 1.0 / grads.len() as f32,
+            b1,
+            b2,
+            scale_m,
+            scale_v,
+            decay,
+            lr,
+            eps,
+        };
+        // Parameters are independent: the rayon pool's threads take them in turn (a `base`
+        // planner's update moves 100 M parameters, memory-bound work for both cores).
+        use rayon::prelude::*;
+        self.slots
+            .par_iter_mut()
+            .try_for_each_init(Vec::new, |g, slot| slot.update(grads, c, g))
+    }
+}
+
+impl Slot {
+    /// This parameter's update from the mean of its gradients in `grads`; `g` is scratch.
+    fn update(&mut self, grads: &[&GradStore], c: Coefficients, g: &mut Vec<f32>) -> Result<()> {
+        let n = self.m.len();
+        let mut seen = false;
+        g.clear();
+        g.resize(n, 0f32);
+        for store in grads {
+            let Some(t) = store.get(self.var.as_tensor()) else {
+                continue;
+            };
+            seen = true;
+            if t.elem_count() != n {
+                candle_core::bail!(
+                    "AdamW: a gradient of {} values for a parameter of {n}",
+                    t.elem_count()
+                );
+            }
+            let add = |values: &[f32]| {
+                for (a, b) in g.iter_mut().zip(values) {
+                    *a += b;
                 }
+            };
+            // In place where the gradient is a contiguous f32 CPU tensor (always, from
+            // candle's backward); a copy otherwise.
+            if crate::with_cpu_f32(t, add).is_none() {
+                let values = t.flatten_all()?.to_vec1::<f32>()?;
                 for (a, b) in g.iter_mut().zip(&values) {
                     *a += b;
                 }
             }
-            if !seen {
-                continue;
-            }
-            let mut next = slot.var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
-            pulp::Arch::new().dispatch(Update {
-                theta: &mut next,
-                m: &mut slot.m,
-                v: &mut slot.v,
-                grad_sum: &g,
-                c: Coefficients {
-                    inv_k: 1.0 / k,
-                    b1,
-                    b2,
-                    scale_m,
-                    scale_v,
-                    decay,
-                    lr,
-                    eps,
-                },
-            });
-            let shape = slot.var.shape().clone();
-            slot.var
-                .set(&Tensor::from_vec(next, shape, slot.var.device())?)?;
         }
-        Ok(())
+        if !seen {
+            return Ok(());
+        }
+        let mut next = self.var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
+        pulp::Arch::new().dispatch(Update {
+            theta: &mut next,
+            m: &mut self.m,
+            v: &mut self.v,
+            grad_sum: g,
+            c,
+        });
+        let shape = self.var.shape().clone();
+        self.var
+            .set(&Tensor::from_vec(next, shape, self.var.device())?)
     }
 }
 

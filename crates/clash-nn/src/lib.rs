@@ -211,7 +211,7 @@ impl Activation {
 }
 
 /// `f` on the contiguous f32 values of a CPU tensor; `None` for any other tensor.
-fn with_cpu_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Option<R> {
+pub(crate) fn with_cpu_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Option<R> {
     let (storage, layout) = t.storage_and_layout();
     let candle_core::Storage::Cpu(candle_core::CpuStorage::F32(v)) = &*storage else {
         return None;

@@ -1,5 +1,6 @@
 //! Time training steps of the tiny config (forward + backward + AdamW) at batch 32, with
-//! typical decision-step sizes: `cargo run --release -p clash-rsmp --example train_step`.
+//! typical decision-step sizes: `cargo run --release -p clash-rsmp --example train_step`
+//! (`BASE=1`: DUET's sizes; `BATCH`, `STEPS`, `TEXTLEN`, `NODES` set the shapes).
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
 use clash_rsmp::sample::{collate, heading_weights, CandSlot, NodeSlot};
@@ -9,6 +10,18 @@ use std::time::Instant;
 
 fn main() -> anyhow::Result<()> {
     let mut cfg = RsmpConfig::tiny(80, 384);
+    if std::env::var("BASE").is_ok() {
+        // DUET's sizes on the tiny planner's features (`clash bench train --size base`).
+        let b = RsmpConfig::base(80);
+        cfg = RsmpConfig {
+            hidden: b.hidden,
+            heads: b.heads,
+            intermediate: b.intermediate,
+            pano_layers: b.pano_layers,
+            cross_layers: b.cross_layers,
+            ..cfg
+        };
+    }
     if std::env::var("NOCAUSAL").is_ok() {
         cfg.causal = clash_rsmp::CausalConfig::all(false);
     }
@@ -58,11 +71,12 @@ fn main() -> anyhow::Result<()> {
             weight: 1.0,
         }
     };
-    let samples: Vec<DecisionSample> = (0..16).map(mk).collect();
+    let batch = env("BATCH", 16);
+    let samples: Vec<DecisionSample> = (0..batch).map(mk).collect();
     let refs: Vec<&DecisionSample> = samples.iter().collect();
     let mut opt = AdamW::new(vm.all_vars(), ParamsAdamW::default())?;
-    let labels = Tensor::from_vec(vec![5u32; 16], 16, &Device::Cpu)?;
-    for i in 0..6 {
+    let labels = Tensor::from_vec(vec![5u32; batch], batch, &Device::Cpu)?;
+    for i in 0..env("STEPS", 6) {
         let t = Instant::now();
         let b = collate(&refs, 12, 80, 384)?;
         let t1 = t.elapsed();

@@ -83,6 +83,52 @@ pub fn trainable_planner(dir: &Path) -> Result<(Planner, VarMap), TrainError> {
     Ok((planner, varmap))
 }
 
+/// Write into `out` a planner of DUET's sizes (`RsmpConfig::base`: hidden 768, 12 heads,
+/// 3072 intermediate, 2 panorama and 4 cross-modal layers) with fresh random weights, on the
+/// planner in `from`'s features, dictionaries, text encoder and every other choice: the
+/// `base` network of `clash bench train`, which nobody ships.
+pub fn base_sized_copy(from: &Path, out: &Path) -> Result<(), TrainError> {
+    let mut cfg = clash_rsmp::checkpoint::read_config(from)?;
+    let sizes = clash_rsmp::RsmpConfig::base(cfg.rsmp.view_dim);
+    cfg.rsmp = clash_rsmp::RsmpConfig {
+        hidden: sizes.hidden,
+        heads: sizes.heads,
+        intermediate: sizes.intermediate,
+        pano_layers: sizes.pano_layers,
+        cross_layers: sizes.cross_layers,
+        ..cfg.rsmp
+    };
+    cfg.provenance = serde_json::json!({
+        "made_by": "clash bench train --size base: random weights, not a trained planner",
+        "from": from.display().to_string(),
+    });
+    let text_out = out.join(PlannerFiles::TEXT);
+    std::fs::create_dir_all(&text_out).map_err(TrainError::io(&text_out))?;
+    for name in [PlannerFiles::CNN, PlannerFiles::DICTS] {
+        copy_file(&from.join(name), &out.join(name))?;
+    }
+    for entry in std::fs::read_dir(from.join(PlannerFiles::TEXT))
+        .map_err(TrainError::io(from.join(PlannerFiles::TEXT)))?
+    {
+        let entry = entry.map_err(TrainError::io(from.join(PlannerFiles::TEXT)))?;
+        copy_file(&entry.path(), &text_out.join(entry.file_name()))?;
+    }
+    clash_rsmp::checkpoint::write_config(out, &cfg)?;
+    let vm = VarMap::new();
+    Rsmp::new(
+        &cfg.rsmp,
+        VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu),
+    )?;
+    vm.save(out.join(PlannerFiles::RSMP))?;
+    Ok(())
+}
+
+fn copy_file(from: &Path, to: &Path) -> Result<(), TrainError> {
+    std::fs::copy(from, to)
+        .map(drop)
+        .map_err(TrainError::io(from))
+}
+
 pub(crate) fn snapshot(vm: &VarMap) -> Result<HashMap<String, Tensor>, TrainError> {
     let vars = vm
         .data()

@@ -62,6 +62,11 @@ pub enum Command {
         /// Planner folder (default: the shipped models/rsmp-tiny).
         #[arg(long)]
         planner: Option<std::path::PathBuf>,
+        /// The network to train: the planner's own (`planner`), or DUET's sizes (`base`:
+        /// hidden 768, 12 heads, 2 panorama and 4 cross-modal layers) with random weights on
+        /// the planner's features and dictionaries.
+        #[arg(long, value_enum, default_value_t = crate::cmd::bench_train::Size::Planner)]
+        size: crate::cmd::bench_train::Size,
         /// Dataset directory; the built-in default when left out.
         #[arg(long)]
         data: Option<std::path::PathBuf>,
@@ -134,6 +139,7 @@ pub fn run(c: Command) -> Result<()> {
         } => super::bench_ddppo::run(iters, checkpoint, json),
         Command::Train {
             planner,
+            size,
             data,
             episodes,
             steps,
@@ -142,6 +148,7 @@ pub fn run(c: Command) -> Result<()> {
             no_python,
         } => super::bench_train::run(super::bench_train::TrainArgs {
             planner,
+            size,
             data,
             episodes,
             steps,

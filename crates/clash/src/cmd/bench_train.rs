@@ -58,9 +58,19 @@ fn pool_baseline(
     Ok(Some((cores, v)))
 }
 
+/// Which network `clash bench train` trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Size {
+    /// The planner folder's own network.
+    Planner,
+    /// DUET's sizes, random weights ([`clash_train::rsmp::bench::base_sized_copy`]).
+    Base,
+}
+
 /// `clash bench train`'s arguments.
 pub struct TrainArgs {
     pub planner: Option<PathBuf>,
+    pub size: Size,
     pub data: Option<PathBuf>,
     pub episodes: usize,
     pub steps: usize,
@@ -72,6 +82,7 @@ pub struct TrainArgs {
 pub fn run(a: TrainArgs) -> Result<()> {
     let TrainArgs {
         planner,
+        size,
         data,
         episodes,
         steps,
@@ -80,6 +91,15 @@ pub fn run(a: TrainArgs) -> Result<()> {
         no_python,
     } = a;
     let planner = planner.unwrap_or_else(clash_agent::default_rsmp_checkpoint);
+    // Lives until the end of the run: the pool baseline's child reads it too.
+    let base_dir = tempfile::tempdir().context("temporary folder for the base-sized planner")?;
+    let planner = match size {
+        Size::Planner => planner,
+        Size::Base => {
+            clash_train::rsmp::bench::base_sized_copy(&planner, base_dir.path())?;
+            base_dir.path().to_path_buf()
+        }
+    };
     let data = match data {
         Some(d) => d,
         None => crate::dataset::ensure_builtin()?,
