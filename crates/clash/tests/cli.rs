@@ -1730,6 +1730,47 @@ fn instruction_ablations_are_recorded_named_and_leave_the_scoring_alone() {
     );
 }
 
+/// `clash bench rsmp --json`: every row carries its median; a ratio (rows PyTorch measured
+/// in the same run, when python3 has torch) is clash's median over the `torch_median_ms`
+/// beside it — on a clash row its own median, on a PyTorch row its baseline clash row's.
+#[test]
+fn bench_rsmp_rows_carry_medians_and_their_ratios() {
+    let out = ok(bin()
+        .args(["bench", "rsmp", "--iters", "2", "--json"])
+        .output()
+        .expect("run"));
+    let rows: Vec<serde_json::Value> = serde_json::from_str(&out).expect("a JSON array of rows");
+    let median = |id: &str| {
+        rows.iter()
+            .find(|r| r["id"] == id)
+            .and_then(|r| r["median_ms"].as_f64())
+    };
+    for id in [
+        "base_step",
+        "base_instruction_memory",
+        "shipped_text_encoder",
+    ] {
+        assert!(median(id).is_some_and(|m| m > 0.0), "{id}: {rows:?}");
+    }
+    for r in &rows {
+        assert!(r["median_ms"].as_f64().is_some_and(|m| m > 0.0), "{r}");
+        let Some(ratio) = r["ratio"].as_f64() else {
+            continue;
+        };
+        let torch = r["torch_median_ms"].as_f64().expect("torch_median_ms");
+        let id = r["id"].as_str().unwrap_or_default();
+        let base = r["baseline"].as_str().expect("baseline");
+        let clash = if id.starts_with("torch_") {
+            assert_eq!(r["median_ms"].as_f64(), Some(torch), "{r}");
+            median(base).expect("the baseline row")
+        } else {
+            assert_eq!(median(base), Some(torch), "{r}");
+            r["median_ms"].as_f64().unwrap_or(f64::NAN)
+        };
+        assert!((ratio - clash / torch).abs() < 1e-9, "{r}");
+    }
+}
+
 /// `clash bench train`: both implementations take the same steps (their first losses agree,
 /// and both go on to train), and the JSON carries every timing and the ratios.
 #[test]

@@ -27,6 +27,7 @@ pub mod bench_torch;
 pub mod cnn;
 pub mod dicts;
 pub mod frontdoor;
+pub mod kept_rollouts;
 /// The planner's initial weights live with the model ([`clash_rsmp::init`]); re-exported
 /// here, where the trainer's configuration names them.
 pub use clash_rsmp::init;
@@ -36,11 +37,10 @@ pub mod probe;
 pub mod revert;
 pub mod step;
 
-use crate::rollouts::{rollouts_reverted, val_success};
+use crate::rollouts::val_success;
 use crate::{Progress, TrainError};
 use candle_core::{DType, Device};
 use candle_nn::{ParamsAdamW, VarBuilder, VarMap};
-use clash_agent::rsmp::RsmpMode;
 use clash_core::{Episode, SensorConfig};
 use clash_data::Dataset;
 use clash_rsmp::checkpoint::{
@@ -82,6 +82,9 @@ pub struct RsmpTrainConfig {
     pub steps_per_round: usize,
     /// Which decision steps a round's optimisation samples from ([`Replay`]).
     pub replay: Replay,
+    /// Keep every round's rollouts in `OUT/rollouts/` so a resumed run reads the finished
+    /// rounds instead of rolling them out again ([`kept_rollouts`]; ~50 MB a round).
+    pub keep_rollouts: bool,
     /// EnvDrop's probability in the DAgger rollouts (CLASH: 0.3; 0: off, the shipped
     /// recipe): one mask over the view features' channels per episode
     /// ([`clash_agent::rsmp::RsmpPolicy::with_env_drop`]).
@@ -252,6 +255,7 @@ impl RsmpTrainConfig {
         rounds: 4,
         steps_per_round: 950,
         replay: Replay::All,
+        keep_rollouts: false,
         env_drop: 0.0,
         batch: 16,
         lr: 5e-4,
@@ -317,6 +321,9 @@ impl RsmpTrainConfig {
         }
         if self.text_dicts == dicts::TextDicts::Contextual {
             s.push_str(" --text-dicts contextual");
+        }
+        if self.keep_rollouts {
+            s.push_str(" --keep-rollouts");
         }
         if self.frontdoor_redraw_every > 0 {
             s.push_str(&format!(
@@ -550,6 +557,10 @@ pub fn train_rsmp(
     let mut order: Vec<usize> = (0..su.train.len()).collect();
     rand::seq::SliceRandom::shuffle(order.as_mut_slice(), &mut rng);
     let mut opt = optimiser(&su.varmap, cfg, su.state.step)?;
+    let kept = cfg
+        .keep_rollouts
+        .then(|| kept_rollouts::prepare(out, su.state.step == 0, progress))
+        .transpose()?;
     for round in 0..cfg.rounds {
         let round_end = (round + 1) * cfg.steps_per_round;
         let eps: Vec<Episode> = (0..cfg.episodes_per_round)
@@ -568,28 +579,30 @@ pub fn train_rsmp(
         if cfg.replay == Replay::Round {
             buffer.clear();
         }
-        for (teacher_prob, weight) in plan {
+        for (index, (teacher_prob, weight)) in plan.into_iter().enumerate() {
             let tc = std::time::Instant::now();
-            let mut collected = rollouts_reverted(
+            let r = kept_rollouts::RoundRollout {
+                round,
+                index,
+                teacher_prob,
+                weight,
+                episodes: &eps,
+            };
+            let (collected, read) = kept_rollouts::collect(
                 &su.planner,
                 &su.lib,
                 sensors,
-                &eps,
-                RsmpMode::Dagger { teacher_prob },
-                (cfg.teacher_stop(), revert::Revert::teacher(&cfg.reverts)),
-                cfg.env_drop as f32,
-                cfg.max_decisions,
-                &format!("round {round} p={teacher_prob:.2}"),
+                cfg,
+                &r,
+                out,
+                kept.as_deref(),
                 progress,
-            )?
-            .samples;
-            for s in &mut collected {
-                s.weight = weight as f32;
-            }
+            )?;
             progress.report(&format!(
-                "round {round}: {} decision steps from {} episodes (teacher p = {teacher_prob:.3}, weight {weight}) in {:.0} s",
+                "round {round}: {} decision steps from {} episodes (teacher p = {teacher_prob:.3}, weight {weight}) {} in {:.0} s",
                 collected.len(),
                 eps.len(),
+                if read { "read from the kept rollouts" } else { "rolled out" },
                 tc.elapsed().as_secs_f64()
             ));
             buffer.extend(collected);

@@ -87,6 +87,9 @@ struct Row {
     /// `baseline` row, on a PyTorch row the `baseline` clash row against this one.
     #[serde(skip_serializing_if = "Option::is_none")]
     ratio: Option<f64>,
+    /// The PyTorch median `ratio` divides by (this row's own on a PyTorch row).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    torch_median_ms: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     baseline: Option<String>,
 }
@@ -100,8 +103,17 @@ impl Row {
             median_ms,
             p99_ms,
             ratio: None,
+            torch_median_ms: None,
             baseline: None,
         }
+    }
+
+    /// `clash_ms` (a clash median) over `torch_ms`, the median of the PyTorch row
+    /// `baseline` (or of this PyTorch row, `baseline` then the clash row).
+    fn set_ratio(&mut self, clash_ms: f64, torch_ms: f64, baseline: &str) {
+        self.ratio = Some(clash_ms / torch_ms);
+        self.torch_median_ms = Some(torch_ms);
+        self.baseline = Some(baseline.into());
     }
 }
 
@@ -334,15 +346,12 @@ pub fn run(iters: usize, json: bool, no_python: bool) -> Result<()> {
                         (r.median_ms, r.p99_ms),
                     );
                     if r.what == "duet_kv_cached" {
-                        step_row.ratio = Some(step.0 / r.median_ms);
-                        step_row.baseline = Some(row.id.clone());
+                        step_row.set_ratio(step.0, r.median_ms, &row.id);
                     }
                     if r.what == "instruction_memory" {
-                        extra[0].ratio = Some(mem.0 / r.median_ms);
-                        extra[0].baseline = Some(row.id.clone());
+                        extra[0].set_ratio(mem.0, r.median_ms, &row.id);
                     } else if r.what != "duet_kv_cached" {
-                        row.ratio = Some(step.0 / r.median_ms);
-                        row.baseline = Some(step_row.id.clone());
+                        row.set_ratio(step.0, r.median_ms, &step_row.id);
                     }
                     extra.push(row);
                 }
@@ -414,8 +423,7 @@ pub fn run(iters: usize, json: bool, no_python: bool) -> Result<()> {
                 torch_text_encoder(&planner, text, iters.min(30))?
             };
             if let Some((version, threads, t)) = torch {
-                row.ratio = Some(median_ms / t.0);
-                row.baseline = Some("torch_text_encoder".into());
+                row.set_ratio(median_ms, t.0, "torch_text_encoder");
                 rows.push(row);
                 rows.push(Row::new(
                     "torch_text_encoder",

@@ -51,6 +51,11 @@ pub struct RsmpArgs {
     /// online rule).
     #[arg(long, value_enum, default_value_t = D.replay)]
     replay: clash_train::rsmp::Replay,
+    /// Keep every round's rollouts in OUT/rollouts/ (the features in f16, ~50 MB a round), so
+    /// a resumed run reads the finished rounds instead of rolling them out again; a run that
+    /// starts from step 0 empties the folder.
+    #[arg(long)]
+    keep_rollouts: bool,
     /// EnvDrop in the DAgger rollouts (CLASH: 0.3; 0: off): one dropout mask over the view
     /// features' channels per episode, on every view the episode sees.
     #[arg(long, default_value_t = D.env_drop, value_parser = crate::cmd::numeric::unit)]
@@ -214,6 +219,7 @@ impl RsmpArgs {
             rounds: self.rounds,
             steps_per_round: self.steps_per_round,
             replay: self.replay,
+            keep_rollouts: self.keep_rollouts,
             env_drop: self.env_drop,
             batch: self.batch,
             lr: self.lr,
