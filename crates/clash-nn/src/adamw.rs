@@ -87,7 +87,7 @@ impl AdamW {
             eps,
         };
         // Parameters are independent: the rayon pool's threads take them in turn (a `base`
-        // planner's update moves 100 M parameters, memory-bound work for both cores).
+        // planner's update moves over 100 M parameters, memory-bound work for both cores).
         use rayon::prelude::*;
         self.slots
             .par_iter_mut()
