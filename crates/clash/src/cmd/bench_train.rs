@@ -93,6 +93,14 @@ pub fn run(a: TrainArgs) -> Result<()> {
     let planner = planner.unwrap_or_else(clash_agent::default_rsmp_checkpoint);
     // Lives until the end of the run: the pool baseline's child reads it too.
     let base_dir = tempfile::tempdir().context("temporary folder for the base-sized planner")?;
+    // What the table names as the network.
+    let network = match size {
+        Size::Planner => planner.display().to_string(),
+        Size::Base => format!(
+            "base sizes, random weights, on {}'s features",
+            planner.display()
+        ),
+    };
     let planner = match size {
         Size::Planner => planner,
         Size::Base => {
@@ -150,6 +158,11 @@ pub fn run(a: TrainArgs) -> Result<()> {
     let now = medians[0].2;
     if json {
         let mut v = serde_json::to_value(&b)?;
+        v["size"] = serde_json::json!(match size {
+            Size::Planner => "planner",
+            Size::Base => "base",
+        });
+        v["network"] = serde_json::json!(network);
         if let Some((n, c, f)) = pool_steps {
             v["pool_baseline"] = serde_json::json!({
                 "candle_num_threads": n,
@@ -183,7 +196,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
     }
     println!(
         "RSMP optimiser step, batch {} (two halves on the two cores), {} timed steps after {} warm-up, buffer of {} teacher decision steps from {} train episodes; planner {}; CANDLE_NUM_THREADS={}",
-        b.batch, b.steps, b.warmup_steps, b.buffer, b.episodes, b.planner, b.candle_num_threads
+        b.batch, b.steps, b.warmup_steps, b.buffer, b.episodes, network, b.candle_num_threads
     );
     println!("| part (median ms) | composed ops + candle-nn AdamW | one-pass kernels + AdamW | speed-up |\n|---|---:|---:|---:|");
     let names = [
