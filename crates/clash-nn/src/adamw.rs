@@ -113,18 +113,15 @@ impl Slot {
                     t.elem_count()
                 );
             }
-            let add = |values: &[f32]| {
+            let add = |g: &mut [f32], values: &[f32]| {
                 for (a, b) in g.iter_mut().zip(values) {
                     *a += b;
                 }
             };
             // In place where the gradient is a contiguous f32 CPU tensor (always, from
             // candle's backward); a copy otherwise.
-            if crate::with_cpu_f32(t, add).is_none() {
-                let values = t.flatten_all()?.to_vec1::<f32>()?;
-                for (a, b) in g.iter_mut().zip(&values) {
-                    *a += b;
-                }
+            if crate::with_cpu_f32(t, |values| add(g, values)).is_none() {
+                add(g, &t.flatten_all()?.to_vec1::<f32>()?);
             }
         }
         if !seen {

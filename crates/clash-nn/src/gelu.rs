@@ -9,27 +9,45 @@
 //! lanes chosen at run time. It agrees with candle's `gelu` to a few float roundings
 //! (tested to 2e-6 relative over ±10).
 
-/// Replaces each `v` by GELU(`v`), tanh approximation (as `candle_core::Tensor::gelu`).
-pub fn gelu_tanh_in_place(values: &mut [f32]) {
-    pulp::Arch::new().dispatch(Gelu(values));
+/// A function of SIMD lanes, applied in place to a slice by [`map_in_place`]. A trait with a
+/// generic method, not a closure: a closure inside `with_simd` is compiled without the
+/// target's features and calls each intrinsic out of line (seen under perf).
+trait Lanes {
+    fn lanes<S: pulp::Simd>(simd: S, v: S::f32s) -> S::f32s;
 }
 
-struct Gelu<'a>(&'a mut [f32]);
+/// Replaces each value `v` of `values` by `F::lanes(v)`, a vector at a time, the tail with a
+/// partial load and store.
+fn map_in_place<F: Lanes>(values: &mut [f32]) {
+    struct Map<'a, F>(&'a mut [f32], std::marker::PhantomData<F>);
+    impl<F: Lanes> pulp::WithSimd for Map<'_, F> {
+        type Output = ();
 
-impl pulp::WithSimd for Gelu<'_> {
-    type Output = ();
-
-    #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, simd: S) {
-        let (head, tail) = S::as_mut_simd_f32s(self.0);
-        for v in head {
-            *v = gelu_lanes(simd, *v);
-        }
-        if !tail.is_empty() {
-            let v = gelu_lanes(simd, simd.partial_load_f32s(tail));
-            simd.partial_store_f32s(tail, v);
+        #[inline(always)]
+        fn with_simd<S: pulp::Simd>(self, simd: S) {
+            let (head, tail) = S::as_mut_simd_f32s(self.0);
+            for v in head {
+                *v = F::lanes(simd, *v);
+            }
+            if !tail.is_empty() {
+                let v = F::lanes(simd, simd.partial_load_f32s(tail));
+                simd.partial_store_f32s(tail, v);
+            }
         }
     }
+    pulp::Arch::new().dispatch(Map::<F>(values, std::marker::PhantomData));
+}
+
+/// Replaces each `v` by GELU(`v`), tanh approximation (as `candle_core::Tensor::gelu`).
+pub fn gelu_tanh_in_place(values: &mut [f32]) {
+    struct GeluTanh;
+    impl Lanes for GeluTanh {
+        #[inline(always)]
+        fn lanes<S: pulp::Simd>(simd: S, v: S::f32s) -> S::f32s {
+            gelu_lanes(simd, v)
+        }
+    }
+    map_in_place::<GeluTanh>(values);
 }
 
 const SQRT_2_OVER_PI: f32 = 0.797_884_6;
@@ -40,25 +58,14 @@ const SQRT_2_OVER_PI: f32 = 0.797_884_6;
 /// absolute error below 1.5e-7). candle's `gelu_erf` calls libm's `erff` one element at a
 /// time: 10 % of encoding one instruction with MiniLM under `perf`.
 pub fn gelu_erf_in_place(values: &mut [f32]) {
-    pulp::Arch::new().dispatch(GeluErf(values));
-}
-
-struct GeluErf<'a>(&'a mut [f32]);
-
-impl pulp::WithSimd for GeluErf<'_> {
-    type Output = ();
-
-    #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, simd: S) {
-        let (head, tail) = S::as_mut_simd_f32s(self.0);
-        for v in head {
-            *v = gelu_erf_lanes(simd, *v);
-        }
-        if !tail.is_empty() {
-            let v = gelu_erf_lanes(simd, simd.partial_load_f32s(tail));
-            simd.partial_store_f32s(tail, v);
+    struct GeluErf;
+    impl Lanes for GeluErf {
+        #[inline(always)]
+        fn lanes<S: pulp::Simd>(simd: S, v: S::f32s) -> S::f32s {
+            gelu_erf_lanes(simd, v)
         }
     }
+    map_in_place::<GeluErf>(values);
 }
 
 #[inline(always)]
@@ -163,25 +170,14 @@ fn gelu_derivative_lanes<S: pulp::Simd>(simd: S, x: S::f32s) -> S::f32s {
 /// `e^v` leaves the normal floats, become exactly 0 (the softmax of a masked key), values
 /// above 88 are clamped there.
 pub fn exp_in_place(values: &mut [f32]) {
-    pulp::Arch::new().dispatch(Exp(values));
-}
-
-struct Exp<'a>(&'a mut [f32]);
-
-impl pulp::WithSimd for Exp<'_> {
-    type Output = ();
-
-    #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, simd: S) {
-        let (head, tail) = S::as_mut_simd_f32s(self.0);
-        for v in head {
-            *v = exp_flushed_lanes(simd, *v);
-        }
-        if !tail.is_empty() {
-            let v = exp_flushed_lanes(simd, simd.partial_load_f32s(tail));
-            simd.partial_store_f32s(tail, v);
+    struct Exp;
+    impl Lanes for Exp {
+        #[inline(always)]
+        fn lanes<S: pulp::Simd>(simd: S, v: S::f32s) -> S::f32s {
+            exp_flushed_lanes(simd, v)
         }
     }
+    map_in_place::<Exp>(values);
 }
 
 // A function, not a closure: a closure inside `with_simd` is compiled without the target's

@@ -12,15 +12,7 @@ fn main() -> anyhow::Result<()> {
     let mut cfg = RsmpConfig::tiny(80, 384);
     if std::env::var("BASE").is_ok() {
         // DUET's sizes on the tiny planner's features (`clash bench train --size base`).
-        let b = RsmpConfig::base(80);
-        cfg = RsmpConfig {
-            hidden: b.hidden,
-            heads: b.heads,
-            intermediate: b.intermediate,
-            pano_layers: b.pano_layers,
-            cross_layers: b.cross_layers,
-            ..cfg
-        };
+        cfg = cfg.with_base_sizes();
     }
     if std::env::var("NOCAUSAL").is_ok() {
         cfg.causal = clash_rsmp::CausalConfig::all(false);

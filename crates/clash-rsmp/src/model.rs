@@ -205,6 +205,21 @@ impl RsmpConfig {
         }
     }
 
+    /// This configuration with DUET's sizes ([`RsmpConfig::base`]: hidden, heads,
+    /// intermediate, panorama and cross-modal layers) and every other choice kept.
+    #[must_use]
+    pub fn with_base_sizes(self) -> Self {
+        let b = Self::base(self.view_dim);
+        Self {
+            hidden: b.hidden,
+            heads: b.heads,
+            intermediate: b.intermediate,
+            pano_layers: b.pano_layers,
+            cross_layers: b.cross_layers,
+            ..self
+        }
+    }
+
     pub fn validate(&self) -> std::result::Result<(), crate::RsmpError> {
         use crate::RsmpError::Config;
         if self.heads == 0 || !self.hidden.is_multiple_of(self.heads) {

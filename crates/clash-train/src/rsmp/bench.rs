@@ -89,15 +89,7 @@ pub fn trainable_planner(dir: &Path) -> Result<(Planner, VarMap), TrainError> {
 /// `base` network of `clash bench train`, which nobody ships.
 pub fn base_sized_copy(from: &Path, out: &Path) -> Result<(), TrainError> {
     let mut cfg = clash_rsmp::checkpoint::read_config(from)?;
-    let sizes = clash_rsmp::RsmpConfig::base(cfg.rsmp.view_dim);
-    cfg.rsmp = clash_rsmp::RsmpConfig {
-        hidden: sizes.hidden,
-        heads: sizes.heads,
-        intermediate: sizes.intermediate,
-        pano_layers: sizes.pano_layers,
-        cross_layers: sizes.cross_layers,
-        ..cfg.rsmp
-    };
+    cfg.rsmp = cfg.rsmp.with_base_sizes();
     cfg.provenance = serde_json::json!({
         "made_by": "clash bench train --size base: random weights, not a trained planner",
         "from": from.display().to_string(),

@@ -21,10 +21,8 @@ use clash_agent::rsmp::RsmpMode;
 use clash_core::{Episode, SensorConfig};
 use clash_rsmp::cache::{read_key, read_samples, write_samples, CacheKey};
 use clash_rsmp::checkpoint::PlannerFiles;
-use clash_rsmp::{DecisionSample, Planner, TextStates};
+use clash_rsmp::{DecisionSample, Planner};
 use clash_world::SceneLibrary;
-use rayon::prelude::*;
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -146,18 +144,12 @@ fn read(
     what: &str,
     progress: &dyn Progress,
 ) -> Result<Vec<DecisionSample>, TrainError> {
-    progress.begin(&format!("{what}: instructions"), r.episodes.len());
-    let encoded: Result<HashMap<u64, Arc<TextStates>>, TrainError> = r
-        .episodes
-        .par_iter()
-        .map(|e| {
-            let s = planner.encode_text(&e.instruction.instruction_text)?;
-            progress.advance(1);
-            Ok((e.episode_id, s))
-        })
-        .collect();
-    progress.end();
-    let encoded = encoded?;
+    let encoded = super::encode_instructions(
+        planner,
+        r.episodes,
+        &format!("{what}: instructions"),
+        progress,
+    )?;
     let mut text = |id: u64| {
         encoded
             .get(&id)

@@ -620,6 +620,28 @@ pub fn train_rsmp(
     finish(su, out, progress)
 }
 
+/// Each of `episodes`' instruction states by episode id, encoded in parallel under a progress
+/// bar named `what` (the sample caches store no text: it is encoded again on reading).
+pub(crate) fn encode_instructions(
+    planner: &Planner,
+    episodes: &[Episode],
+    what: &str,
+    progress: &dyn Progress,
+) -> Result<std::collections::HashMap<u64, Arc<clash_rsmp::TextStates>>, TrainError> {
+    use rayon::prelude::*;
+    progress.begin(what, episodes.len());
+    let encoded = episodes
+        .par_iter()
+        .map(|e| {
+            let s = planner.encode_text(&e.instruction.instruction_text)?;
+            progress.advance(1);
+            Ok((e.episode_id, s))
+        })
+        .collect();
+    progress.end();
+    encoded
+}
+
 /// AdamW on every variable of `varmap`, at the learning rate of `step`.
 pub(crate) fn optimiser(
     varmap: &VarMap,

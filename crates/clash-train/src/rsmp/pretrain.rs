@@ -22,7 +22,6 @@ use clash_rsmp::{DecisionSample, Planner, PlannerFiles, TextStates};
 use clash_world::SceneLibrary;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rayon::prelude::*;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -148,18 +147,12 @@ pub fn sap_samples(
 ) -> Result<Vec<DecisionSample>, TrainError> {
     let t = std::time::Instant::now();
     let filled = fill_cache(planner, source, cfg, cache_dir, progress)?;
-    progress.begin(&format!("text {}", source.name), source.episodes.len());
-    let encoded: Result<HashMap<u64, Arc<TextStates>>, TrainError> = source
-        .episodes
-        .par_iter()
-        .map(|e| {
-            let s = planner.encode_text(&e.instruction.instruction_text)?;
-            progress.advance(1);
-            Ok((e.episode_id, s))
-        })
-        .collect();
-    progress.end();
-    let encoded = encoded?;
+    let encoded = super::encode_instructions(
+        planner,
+        source.episodes,
+        &format!("text {}", source.name),
+        progress,
+    )?;
     // The rolled-out episode of a path → the states of each of the path's instructions.
     let paths = paths_of(source.episodes);
     let by_first: HashMap<u64, Vec<Arc<TextStates>>> = paths
