@@ -83,6 +83,38 @@ pub trait Environment {
     }
 }
 
+/// A borrowed environment is one: wrappers that own theirs (the episode recorder) also take
+/// one borrowed for an episode.
+impl<T: Environment + ?Sized> Environment for &mut T {
+    fn reset(&mut self, episode: &Episode) -> Result<(), CoreError> {
+        (**self).reset(episode)
+    }
+    fn step(&mut self, action: Action) -> Result<StepOutcome, CoreError> {
+        (**self).step(action)
+    }
+    fn pose(&self) -> Pose {
+        (**self).pose()
+    }
+    fn observe(&mut self) -> Result<Observation, CoreError> {
+        (**self).observe()
+    }
+    fn observe_parts(&mut self, panorama: bool, lidar: bool) -> Result<Observation, CoreError> {
+        (**self).observe_parts(panorama, lidar)
+    }
+    fn front_depth(&mut self, size_px: usize) -> Result<DepthImage, CoreError> {
+        (**self).front_depth(size_px)
+    }
+    fn equirect_rgb(&mut self, width: usize, height: usize) -> Result<RgbImage, CoreError> {
+        (**self).equirect_rgb(width, height)
+    }
+    fn action_config(&self) -> ActionConfig {
+        (**self).action_config()
+    }
+    fn oracle(&mut self) -> Option<&mut dyn GeodesicOracle> {
+        (**self).oracle()
+    }
+}
+
 /// Privileged knowledge of a simulated world: geodesics over its navigation mesh.
 pub trait GeodesicOracle {
     /// Shortest navigable distance (metres) between two points; `f64::INFINITY` when no path

@@ -16,12 +16,18 @@ pub struct Episode {
     pub start_rotation: [f64; 4],
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub info: Option<EpisodeInfo>,
-    /// Absent on the test split.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    /// Empty on the test split (R2R-CE's test file has no `goals` key; files clash writes
+    /// have `"goals": []`, which habitat-lab's `R2RVLN-v1` reader needs).
+    #[serde(default)]
     pub goals: Vec<Goal>,
     pub instruction: Instruction,
-    /// Absent on the test split.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// `None` on the test split. Read from a missing key or `[]`; written as `[]` when
+    /// `None`, since habitat-lab's `R2RVLN-v1` reader needs the key on every episode.
+    #[serde(
+        default,
+        deserialize_with = "empty_as_none",
+        serialize_with = "none_as_empty"
+    )]
     pub reference_path: Option<Vec<[f64; 3]>>,
     /// Object-goal (REVERIE-style) episodes: the target object's id, unique within its scene
     /// (REVERIE's `objId`); absent on R2R episodes.
@@ -102,4 +108,15 @@ pub struct GroundTruthPath {
     pub locations: Vec<[f64; 3]>,
     pub forward_steps: usize,
     pub actions: Vec<u8>,
+}
+
+fn empty_as_none<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<Option<Vec<[f64; 3]>>, D::Error> {
+    let v: Option<Vec<[f64; 3]>> = serde::Deserialize::deserialize(d)?;
+    Ok(v.filter(|p| !p.is_empty()))
+}
+
+fn none_as_empty<S: serde::Serializer>(p: &Option<Vec<[f64; 3]>>, s: S) -> Result<S::Ok, S::Error> {
+    serde::Serialize::serialize(p.as_deref().unwrap_or(&[]), s)
 }

@@ -7,22 +7,20 @@ use clash_core::{
     GeodesicOracle, Observation, Pose, RgbImage, StepOutcome, Vec3,
 };
 
-/// Wraps an environment for one episode.
-pub struct Recorder<'a> {
-    inner: &'a mut dyn Environment,
+/// Wraps an environment for one episode. `E` is the environment itself (the Python
+/// package's `VlnEnv` owns one across episodes) or a `&mut dyn Environment` borrowed for the
+/// episode (the runner).
+pub struct Recorder<E> {
+    inner: E,
     goal: Option<Vec3>,
     max_steps: usize,
     pub trace: EpisodeTrace,
     over: bool,
 }
 
-impl<'a> Recorder<'a> {
+impl<E: Environment> Recorder<E> {
     /// Reset `inner` to `episode` and start recording.
-    pub fn start(
-        inner: &'a mut dyn Environment,
-        episode: &Episode,
-        max_steps: usize,
-    ) -> Result<Self, CoreError> {
+    pub fn start(mut inner: E, episode: &Episode, max_steps: usize) -> Result<Self, CoreError> {
         inner.reset(episode)?;
         let goal = episode.goal_position();
         let mut r = Self {
@@ -50,7 +48,7 @@ impl<'a> Recorder<'a> {
         self.trace.headings.push(pose.heading_rad);
         if let Some(goal) = self.goal {
             // The distance measures (NE, SR, SPL, OSR) are geodesic: privileged.
-            let d = require_oracle(self.inner, "the distance-to-goal measures")?
+            let d = require_oracle(&mut self.inner, "the distance-to-goal measures")?
                 .geodesic_distance(pose.position, goal)?;
             self.trace.distances.push(d);
         }
@@ -64,9 +62,19 @@ impl<'a> Recorder<'a> {
     pub fn finish(self) -> EpisodeTrace {
         self.trace
     }
+
+    /// The trace so far and the environment, for its next episode.
+    pub fn into_parts(self) -> (EpisodeTrace, E) {
+        (self.trace, self.inner)
+    }
+
+    /// The wrapped environment (its privileged queries, for a caller outside the episode).
+    pub fn inner_mut(&mut self) -> &mut E {
+        &mut self.inner
+    }
 }
 
-impl Environment for Recorder<'_> {
+impl<E: Environment> Environment for Recorder<E> {
     fn reset(&mut self, _episode: &Episode) -> Result<(), CoreError> {
         Err(CoreError::ResetByAgent)
     }

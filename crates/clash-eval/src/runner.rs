@@ -218,7 +218,7 @@ pub fn read_records(path: &Path, repair: bool) -> Result<Vec<EpisodeRecord>, Eva
     Ok(out)
 }
 
-fn seed_for(seed: u64, episode_id: u64) -> u64 {
+pub fn seed_for(seed: u64, episode_id: u64) -> u64 {
     let mut h = seed ^ episode_id.wrapping_mul(0x9E37_79B9_7F4A_7C15);
     h ^= h >> 30;
     h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);

@@ -209,7 +209,7 @@ pub fn serve(
     for (index, ep) in episodes.iter().enumerate() {
         progress(index, episodes.len());
         let t0 = Instant::now();
-        let mut rec = Recorder::start(env, ep, cfg.max_steps)?;
+        let mut rec = Recorder::start(&mut *env, ep, cfg.max_steps)?;
         controller.reset();
         let announce = Announcement {
             episode_id: ep.episode_id,

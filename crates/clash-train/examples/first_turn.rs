@@ -1,7 +1,7 @@
 //! Diagnostic: at each episode's first decision, which side is the teacher's ghost on, by the
 //! side the instruction's first clause names? `cargo run --release -p clash-train --example
 //! first_turn -- DATA SPLIT N [CHECKPOINT]` (DATA: a dataset folder, e.g.
-//! ~/.cache/clash/builtin-v2-seed0).
+//! ~/.cache/clash/builtin-v3-seed0).
 use clash_agent::rsmp::RsmpMode;
 use clash_core::SensorConfig;
 use clash_data::Dataset;

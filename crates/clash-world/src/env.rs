@@ -4,7 +4,7 @@ use crate::geodesic::DistanceField;
 use crate::world::{SceneLibrary, World};
 use crate::WorldError;
 use clash_core::geometry::forward_from_heading;
-use clash_core::observation::{DepthImage, LidarScan, Panorama, View};
+use clash_core::observation::{DepthImage, LidarScan, Panorama, RgbImage, View};
 use clash_core::{
     Action, ActionConfig, CoreError, Environment, Episode, GeodesicOracle, Observation, Pose,
     SensorConfig, StepOutcome, Vec3,
@@ -143,6 +143,47 @@ impl WorldEnv {
             })
             .collect();
         Ok(Panorama { views })
+    }
+
+    /// One camera `yaw_rad` to the left of the agent's heading (habitat's sensor
+    /// orientation: yaw turns the camera counter-clockwise seen from above), at the sensors'
+    /// height and depth range; an image of size 0 is skipped.
+    pub fn render_camera(
+        &self,
+        yaw_rad: f64,
+        hfov_deg: f64,
+        rgb_px: usize,
+        depth_px: usize,
+    ) -> Result<(Option<RgbImage>, Option<DepthImage>), CoreError> {
+        let world = self.world()?;
+        let s = &self.sensors;
+        Ok(world.renderer.render_view(
+            self.eye(world),
+            self.pose.heading_rad + yaw_rad,
+            hfov_deg,
+            rgb_px,
+            depth_px,
+            (s.depth_min_m, s.depth_max_m),
+        ))
+    }
+
+    /// A navigable point of the current scene drawn from `seed` (uniform over the house's
+    /// bounds, rejecting points where the agent cannot stand); `None` after 10 000 misses.
+    pub fn sample_navigable(&self, seed: u64) -> Result<Option<Vec3>, CoreError> {
+        use rand::{Rng, SeedableRng};
+        let world = self.world()?;
+        let b = world.nav.bounds;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        for _ in 0..10_000 {
+            let p = DVec2::new(
+                rng.gen_range(b.min[0]..b.max[0]),
+                rng.gen_range(b.min[1]..b.max[1]),
+            );
+            if world.nav.is_navigable(p) {
+                return Ok(Some(Vec3::new(p.x, world.nav.floor_y, p.y)));
+            }
+        }
+        Ok(None)
     }
 
     /// Render only the LiDAR scan.

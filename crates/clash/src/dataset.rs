@@ -6,8 +6,10 @@ use clash_data::{split_paths, write_gt, write_split, SplitFile, Vocab};
 use clash_world::episodes::{generate_dataset, DatasetConfig};
 use std::path::{Path, PathBuf};
 
-/// Version of the built-in dataset; bump when generation changes so caches regenerate.
-pub const BUILTIN_VERSION: &str = "v2";
+/// Version of the built-in dataset; bump when generation changes so caches regenerate (v3:
+/// test episodes carry `"goals": []` and `"reference_path": []`, as habitat-lab's reader
+/// needs).
+pub const BUILTIN_VERSION: &str = "v3";
 
 /// Where the built-in default dataset is cached: `$CLASH_DATA_DIR`, else
 /// `$XDG_CACHE_HOME/clash/builtin-<version>-seed0`, else `~/.cache/clash/…`.

@@ -6,6 +6,7 @@
 use crate::dataset::ensure_builtin;
 use crate::progress::bar;
 use anyhow::{bail, Context, Result};
+use clash_agent::ucm::TraceStep;
 use clash_agent::{make_agent, AgentSpec, WaypointKind};
 use clash_core::{ActionConfig, CoreError, Environment, SensorConfig};
 use clash_data::Dataset;
@@ -13,6 +14,8 @@ use clash_eval::runner::shard;
 use clash_eval::{run_eval, EvalSpec, InstructionSource, RunManifest};
 use clash_world::{SceneLibrary, WorldEnv};
 use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::Path;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
@@ -139,6 +142,38 @@ fn done_episodes(run: &std::path::Path) -> Result<std::collections::BTreeSet<u64
             .map(|r| r.episode_id)
             .collect(),
     )
+}
+
+/// Take episode `episode_id`'s steps out of the collected trace and append them, in step
+/// order, to `path` (the other episodes' steps stay: their episodes are still running).
+pub fn append_trace(
+    path: &Path,
+    trace: &Arc<Mutex<Vec<TraceStep>>>,
+    episode_id: u64,
+) -> Result<()> {
+    let mut steps: Vec<TraceStep> = {
+        let mut all = trace
+            .lock()
+            .map_err(|_| anyhow::anyhow!("trace sink poisoned"))?;
+        let (mine, rest) = std::mem::take(&mut *all)
+            .into_iter()
+            .partition(|s| s.episode_id == episode_id);
+        *all = rest;
+        mine
+    };
+    steps.sort_by_key(|s| s.step);
+    let mut f = std::io::BufWriter::new(
+        std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .with_context(|| format!("writing {}", path.display()))?,
+    );
+    for s in &steps {
+        writeln!(f, "{}", serde_json::to_string(s)?)?;
+    }
+    f.flush()?;
+    Ok(())
 }
 
 /// Keep the JSONL lines of `path` whose `episode_id` is in `keep`; a line cut by a crash or
@@ -309,8 +344,7 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
     // The clash agent's trace lines go out with their episode, before its record.
     let trace_path = job.out.join("trace.jsonl");
     let flush_trace = |episode_id: u64| -> Result<(), String> {
-        crate::cmd::rlmr_args::append_trace(&trace_path, &trace, episode_id)
-            .map_err(|e| format!("{e:#}"))
+        append_trace(&trace_path, &trace, episode_id).map_err(|e| format!("{e:#}"))
     };
     let spec = EvalSpec {
         manifest,

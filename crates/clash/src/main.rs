@@ -1,9 +1,8 @@
 //! `clash`: the command-line front end. Each subcommand is a thin layer over the libraries.
 
 mod cmd;
-mod dataset;
-mod job;
-mod progress;
+
+use clash::{dataset, job, progress};
 
 use clap::{Parser, Subcommand};
 

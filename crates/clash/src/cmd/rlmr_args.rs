@@ -1,12 +1,9 @@
 //! Command-line options of the large reasoner and the collaboration strategy (`--agent clash`).
 
 use anyhow::{bail, Context, Result};
-use clash_agent::ucm::TraceStep;
 use clash_agent::RlmrSpec;
 use clash_ucm::{Strategy, StrategyKind};
-use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
 
 /// The reasoner and the strategy (`clash eval --agent clash`).
 #[derive(clap::Args, Clone, Debug)]
@@ -247,36 +244,4 @@ impl ReasonerArgs {
             o.insert("rlmr_prompts".to_string(), dir.display().to_string());
         }
     }
-}
-
-/// Take episode `episode_id`'s steps out of the collected trace and append them, in step
-/// order, to `path` (the other episodes' steps stay: their episodes are still running).
-pub fn append_trace(
-    path: &Path,
-    trace: &Arc<Mutex<Vec<TraceStep>>>,
-    episode_id: u64,
-) -> Result<()> {
-    let mut steps: Vec<TraceStep> = {
-        let mut all = trace
-            .lock()
-            .map_err(|_| anyhow::anyhow!("trace sink poisoned"))?;
-        let (mine, rest) = std::mem::take(&mut *all)
-            .into_iter()
-            .partition(|s| s.episode_id == episode_id);
-        *all = rest;
-        mine
-    };
-    steps.sort_by_key(|s| s.step);
-    let mut f = std::io::BufWriter::new(
-        std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)
-            .with_context(|| format!("writing {}", path.display()))?,
-    );
-    for s in &steps {
-        writeln!(f, "{}", serde_json::to_string(s)?)?;
-    }
-    f.flush()?;
-    Ok(())
 }
