@@ -47,20 +47,26 @@ def main() -> None:
     p.add_argument("--limit", type=int, default=20)
     p.add_argument("--rgb-px", type=int, default=224)
     p.add_argument("--depth-px", type=int, default=256)
+    p.add_argument("--repeats", type=int, default=5, help="alternating Rust/Python runs; medians are reported")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
     acts = _actions(a.steps)
     kw = dict(limit=a.limit, rgb_px=a.rgb_px, depth_px=a.depth_px)
     rows = []
     for name, n in (("VlnEnv.step", 1), ("VectorVlnEnv.step", a.num_envs)):
-        rust = clash.rust_steps_per_second(acts, None, "val_unseen", a.limit, 12, a.rgb_px, a.depth_px, True, n)
-        py = _python_single(acts, **kw) if n == 1 else _python_vector(acts, n, **kw)
+        # Alternate the two so that a change in the machine's load hits both alike.
+        rusts, pys = [], []
+        for _ in range(a.repeats):
+            rusts.append(clash.rust_steps_per_second(acts, None, "val_unseen", a.limit, 12, a.rgb_px, a.depth_px, True, n))
+            pys.append(_python_single(acts, **kw) if n == 1 else _python_vector(acts, n, **kw))
+        rust, py = float(np.median(rusts)), float(np.median(pys))
         rows.append({"row": name, "num_envs": n, "python_steps_per_s": py, "rust_steps_per_s": rust,
-                     "python_ms_per_step": 1e3 / py, "rust_ms_per_step": 1e3 / rust, "ratio": rust / py})
+                     "python_ms_per_step": 1e3 / py, "rust_ms_per_step": 1e3 / rust, "ratio": rust / py,
+                     "repeats": a.repeats, "steps": a.steps})
     if a.json:
         print(json.dumps(rows, indent=2))
         return
-    print(f"{a.steps} steps, 12 views, RGB {a.rgb_px} px, depth {a.depth_px} px, LiDAR; ratio = Python step time / Rust step time")
+    print(f"medians of {a.repeats} alternating runs of {a.steps} steps, 12 views, RGB {a.rgb_px} px, depth {a.depth_px} px, LiDAR; ratio = Python step time / Rust step time")
     print("| row | envs | Python steps/s | Rust steps/s | Python ms/step | Rust ms/step | ratio |")
     print("|---|---:|---:|---:|---:|---:|---:|")
     for r in rows:

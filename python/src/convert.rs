@@ -14,23 +14,87 @@ use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray4, PyUnty
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-/// The RGB of every view, concatenated (`None` when the panorama has none).
-fn rgb_bytes(p: &Panorama, out: &mut Vec<u8>) -> Option<[usize; 3]> {
-    let first = p.views.first()?.rgb.as_ref()?;
-    let (h, w) = (first.height, first.width);
-    for v in &p.views {
-        out.extend_from_slice(&v.rgb.as_ref()?.data);
-    }
-    Some([h, w, 3])
+/// Observations flattened into the buffers NumPy will own, made without the GIL (the copy of
+/// the views is the only copy).
+pub struct Packed {
+    n: usize,
+    views: usize,
+    rgb: Option<(Vec<u8>, [usize; 3])>,
+    depth: Option<(Vec<f32>, [usize; 3])>,
+    lidar: Option<(Vec<f32>, usize)>,
+    positions: Vec<f64>,
+    headings: Vec<f64>,
 }
 
-fn depth_floats(p: &Panorama, out: &mut Vec<f32>) -> Option<[usize; 3]> {
-    let first = p.views.first()?.depth.as_ref()?;
-    let (h, w) = (first.height, first.width);
-    for v in &p.views {
-        out.extend_from_slice(&v.depth.as_ref()?.data_m);
+/// `[h, w]` of a part every view of every observation has, with the same size.
+fn common_size(
+    obs: &[&Observation],
+    size: impl Fn(&View) -> Option<[usize; 2]>,
+) -> Option<[usize; 2]> {
+    let first = size(obs.first()?.panorama.views.first()?)?;
+    obs.iter()
+        .all(|o| o.panorama.views.iter().all(|v| size(v) == Some(first)))
+        .then_some(first)
+}
+
+pub fn pack(obs: &[&Observation]) -> Packed {
+    let views = obs.first().map_or(0, |o| o.panorama.views.len());
+    let all_views = || obs.iter().flat_map(|o| o.panorama.views.iter());
+    let rgb = common_size(obs, |v| v.rgb.as_ref().map(|i| [i.height, i.width])).map(|[h, w]| {
+        let parts: Vec<&[u8]> = all_views()
+            .map(|v| v.rgb.as_ref().map_or(&[][..], |i| &i.data[..]))
+            .collect();
+        (concat(&parts, h * w * 3), [h, w, 3])
+    });
+    let depth = common_size(obs, |v| v.depth.as_ref().map(|i| [i.height, i.width])).map(|[h, w]| {
+        let parts: Vec<&[f32]> = all_views()
+            .map(|v| v.depth.as_ref().map_or(&[][..], |i| &i.data_m[..]))
+            .collect();
+        (concat(&parts, h * w), [h, w, 1])
+    });
+    let rays = obs
+        .first()
+        .and_then(|o| o.lidar.as_ref())
+        .map(|l| l.ranges_m.len());
+    let lidar = rays
+        .filter(|&r| {
+            obs.iter()
+                .all(|o| o.lidar.as_ref().map(|l| l.ranges_m.len()) == Some(r))
+        })
+        .map(|r| {
+            let mut buf = Vec::with_capacity(r * obs.len());
+            for o in obs {
+                buf.extend_from_slice(o.lidar.as_ref().map_or(&[][..], |l| &l.ranges_m));
+            }
+            (buf, r)
+        });
+    Packed {
+        n: obs.len(),
+        views,
+        rgb,
+        depth,
+        lidar,
+        positions: obs
+            .iter()
+            .flat_map(|o| o.pose.position.to_array())
+            .collect(),
+        headings: obs.iter().map(|o| o.pose.heading_rad).collect(),
     }
-    Some([h, w, 1])
+}
+
+/// `parts` (each `len` long) one after another, copied on rayon's threads: the buffer comes
+/// zeroed from the allocator's fresh pages, and its page faults spread over the cores too.
+fn concat<T: Copy + Default + Send + Sync>(parts: &[&[T]], len: usize) -> Vec<T> {
+    use rayon::prelude::*;
+    let mut buf = vec![T::default(); parts.len() * len];
+    buf.par_chunks_mut(len.max(1))
+        .zip(parts.par_iter())
+        .for_each(|(dst, src)| {
+            // Equal lengths (common_size checked every view); min() keeps a bug from panicking.
+            let n = src.len().min(dst.len());
+            dst[..n].copy_from_slice(&src[..n]);
+        });
+    buf
 }
 
 fn instruction<'py>(py: Python<'py>, e: &Episode) -> PyResult<Bound<'py, PyDict>> {
@@ -47,104 +111,67 @@ fn instruction<'py>(py: Python<'py>, e: &Episode) -> PyResult<Bound<'py, PyDict>
     Ok(d)
 }
 
-/// One observation as a dict.
+/// One packed observation as a dict.
 pub fn observation_dict<'py>(
     py: Python<'py>,
-    o: &Observation,
+    p: Packed,
     episode: Option<&Episode>,
     pose: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
-    stacked_dict_inner(
-        py,
-        std::slice::from_ref(o),
-        &[episode.cloned()],
-        pose,
-        false,
-    )
+    packed_dict(py, p, &[episode.cloned()], pose, false)
 }
 
 /// Observations of several environments, each array with a leading `(N,)` axis; the
 /// instructions and episode ids as lists.
 pub fn stacked_dict<'py>(
     py: Python<'py>,
-    obs: &[Observation],
+    p: Packed,
     episodes: &[Option<Episode>],
     pose: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
-    stacked_dict_inner(py, obs, episodes, pose, true)
+    packed_dict(py, p, episodes, pose, true)
 }
 
-fn stacked_dict_inner<'py>(
+fn packed_dict<'py>(
     py: Python<'py>,
-    obs: &[Observation],
+    p: Packed,
     episodes: &[Option<Episode>],
     pose: bool,
     stacked: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    let lead = |shape: [usize; 3], views: usize| -> Vec<usize> {
-        let mut s = Vec::with_capacity(5);
+    let lead = |rest: &[usize]| -> Vec<usize> {
+        let mut s = Vec::with_capacity(rest.len() + 1);
         if stacked {
-            s.push(obs.len());
+            s.push(p.n);
         }
-        s.extend([views, shape[0], shape[1], shape[2]]);
+        s.extend_from_slice(rest);
         s
     };
-    let views = obs.first().map_or(0, |o| o.panorama.views.len());
-    let mut rgb = Vec::new();
-    let mut shape = None;
-    for o in obs {
-        shape = rgb_bytes(&o.panorama, &mut rgb);
+    if let Some((buf, [h, w, c])) = p.rgb {
+        d.set_item(
+            "rgb",
+            PyArray1::from_vec(py, buf).reshape(lead(&[p.views, h, w, c]))?,
+        )?;
     }
-    if let Some(s) = shape {
-        d.set_item("rgb", PyArray1::from_vec(py, rgb).reshape(lead(s, views))?)?;
-    }
-    let mut depth = Vec::new();
-    let mut shape = None;
-    for o in obs {
-        shape = depth_floats(&o.panorama, &mut depth);
-    }
-    if let Some(s) = shape {
+    if let Some((buf, [h, w, c])) = p.depth {
         d.set_item(
             "depth",
-            PyArray1::from_vec(py, depth).reshape(lead(s, views))?,
+            PyArray1::from_vec(py, buf).reshape(lead(&[p.views, h, w, c]))?,
         )?;
     }
-    if let Some(rays) = obs
-        .first()
-        .and_then(|o| o.lidar.as_ref())
-        .map(|l| l.ranges_m.len())
-    {
-        let mut ranges = Vec::with_capacity(rays * obs.len());
-        for o in obs {
-            ranges.extend_from_slice(o.lidar.as_ref().map_or(&[][..], |l| &l.ranges_m));
-        }
-        let a = PyArray1::from_vec(py, ranges);
-        d.set_item(
-            "lidar",
-            if stacked {
-                a.reshape([obs.len(), rays])?.into_any()
-            } else {
-                a.into_any()
-            },
-        )?;
+    if let Some((buf, rays)) = p.lidar {
+        d.set_item("lidar", PyArray1::from_vec(py, buf).reshape(lead(&[rays]))?)?;
     }
     if pose {
-        let mut positions = Vec::with_capacity(3 * obs.len());
-        let mut headings = Vec::with_capacity(obs.len());
-        for o in obs {
-            positions.extend(o.pose.position.to_array());
-            headings.push(o.pose.heading_rad);
-        }
+        d.set_item(
+            "position",
+            PyArray1::from_vec(py, p.positions).reshape(lead(&[3]))?,
+        )?;
         if stacked {
-            d.set_item(
-                "position",
-                PyArray1::from_vec(py, positions).reshape([obs.len(), 3])?,
-            )?;
-            d.set_item("heading", PyArray1::from_vec(py, headings))?;
+            d.set_item("heading", PyArray1::from_vec(py, p.headings))?;
         } else {
-            d.set_item("position", PyArray1::from_vec(py, positions))?;
-            d.set_item("heading", headings.first().copied().unwrap_or_default())?;
+            d.set_item("heading", p.headings.first().copied().unwrap_or_default())?;
         }
     }
     let mut instructions = Vec::new();

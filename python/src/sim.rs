@@ -142,51 +142,28 @@ impl SimCore {
         hfov_deg: f64,
         rgb_px: usize,
         depth_px: usize,
-    ) -> PyResult<(Option<Bound<'py, PyAny>>, Option<Bound<'py, PyAny>>)> {
+    ) -> PyResult<Images<'py>> {
         self.need_scene()?;
-        if !(hfov_deg > 0.0 && hfov_deg < 180.0) || !yaw_deg.is_finite() {
-            return Err(errors::value(format!(
-                "camera yaw {yaw_deg}° / hfov {hfov_deg}° out of range"
-            )));
-        }
+        check_camera(yaw_deg, hfov_deg)?;
         let env = &self.env;
         let (rgb, depth) = py
             .detach(|| env.render_camera(yaw_deg.to_radians(), hfov_deg, rgb_px, depth_px))
             .map_err(errors::clash)?;
-        let rgb = rgb
-            .map(|i| {
-                PyArray1::from_vec(py, i.data)
-                    .reshape([i.height, i.width, 3])
-                    .map(|a| a.into_any())
-            })
-            .transpose()?;
-        let depth = depth
-            .map(|i| {
-                PyArray1::from_vec(py, i.data_m)
-                    .reshape([i.height, i.width, 1])
-                    .map(|a| a.into_any())
-            })
-            .transpose()?;
-        Ok((rgb, depth))
+        to_numpy(py, rgb, depth)
     }
 
     /// Several cameras at once, rendered in parallel with the GIL released: `cameras` is a
     /// list of `(yaw_deg, hfov_deg, rgb_px, depth_px)`; the result a list of `(rgb, depth)`
     /// as `render` gives them.
-    #[allow(clippy::type_complexity)]
     fn render_cameras<'py>(
         &self,
         py: Python<'py>,
         cameras: Vec<(f64, f64, usize, usize)>,
-    ) -> PyResult<Vec<(Option<Bound<'py, PyAny>>, Option<Bound<'py, PyAny>>)>> {
+    ) -> PyResult<Vec<Images<'py>>> {
         use rayon::prelude::*;
         self.need_scene()?;
         for &(yaw, hfov, _, _) in &cameras {
-            if !(hfov > 0.0 && hfov < 180.0) || !yaw.is_finite() {
-                return Err(errors::value(format!(
-                    "camera yaw {yaw}° / hfov {hfov}° out of range"
-                )));
-            }
+            check_camera(yaw, hfov)?;
         }
         let env = &self.env;
         let images = py
@@ -201,23 +178,7 @@ impl SimCore {
             .map_err(errors::clash)?;
         images
             .into_iter()
-            .map(|(rgb, depth)| {
-                let rgb = rgb
-                    .map(|i| {
-                        PyArray1::from_vec(py, i.data)
-                            .reshape([i.height, i.width, 3])
-                            .map(|a| a.into_any())
-                    })
-                    .transpose()?;
-                let depth = depth
-                    .map(|i| {
-                        PyArray1::from_vec(py, i.data_m)
-                            .reshape([i.height, i.width, 1])
-                            .map(|a| a.into_any())
-                    })
-                    .transpose()?;
-                Ok((rgb, depth))
-            })
+            .map(|(rgb, depth)| to_numpy(py, rgb, depth))
             .collect()
     }
 
@@ -277,6 +238,41 @@ impl SimCore {
     fn scene(&self) -> Option<String> {
         self.scene.clone()
     }
+}
+
+/// A camera's RGB and depth images as NumPy arrays (`None` where not rendered).
+type Images<'py> = (Option<Bound<'py, PyAny>>, Option<Bound<'py, PyAny>>);
+
+fn check_camera(yaw_deg: f64, hfov_deg: f64) -> PyResult<()> {
+    if hfov_deg > 0.0 && hfov_deg < 180.0 && yaw_deg.is_finite() {
+        Ok(())
+    } else {
+        Err(errors::value(format!(
+            "camera yaw {yaw_deg}° / hfov {hfov_deg}° out of range (hfov in (0, 180))"
+        )))
+    }
+}
+
+fn to_numpy<'py>(
+    py: Python<'py>,
+    rgb: Option<clash_core::RgbImage>,
+    depth: Option<clash_core::DepthImage>,
+) -> PyResult<Images<'py>> {
+    let rgb = rgb
+        .map(|i| {
+            PyArray1::from_vec(py, i.data)
+                .reshape([i.height, i.width, 3])
+                .map(|a| a.into_any())
+        })
+        .transpose()?;
+    let depth = depth
+        .map(|i| {
+            PyArray1::from_vec(py, i.data_m)
+                .reshape([i.height, i.width, 1])
+                .map(|a| a.into_any())
+        })
+        .transpose()?;
+    Ok((rgb, depth))
 }
 
 impl SimCore {

@@ -3,7 +3,7 @@
 //! (`clash_eval::Recorder`, `record_from_trace`), so `info` holds the numbers `clash eval`
 //! writes for the same trajectory.
 
-use crate::convert::{observation_dict, record_dict};
+use crate::convert::{observation_dict, pack, record_dict, Packed};
 use crate::errors;
 use clash_core::{Action, ActionConfig, Environment, Episode, Observation, SensorConfig};
 use clash_data::{Dataset, GtFile};
@@ -368,9 +368,11 @@ impl VlnEnv {
         index: Option<usize>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let core = &mut self.core;
-        let obs = py.detach(|| core.reset(index)).map_err(errors::clash)?;
+        let obs = py
+            .detach(|| core.reset(index).map(|o| pack(&[&o])))
+            .map_err(errors::clash)?;
         let episode = self.core.episode().cloned();
-        let d = observation_dict(py, &obs, episode.as_ref(), self.pose)?;
+        let d = observation_dict(py, obs, episode.as_ref(), self.pose)?;
         d.set_item("collided", false)?;
         Ok(d)
     }
@@ -385,18 +387,24 @@ impl VlnEnv {
         let action = errors::action(action)?;
         let episode = self.core.episode().cloned();
         let core = &mut self.core;
-        let out = py.detach(|| core.step(action))?;
-        stepped_tuple(py, out, episode.as_ref(), self.pose)
+        let (out, packed) = py.detach(|| {
+            core.step(action).map(|s| {
+                let p = pack(&[&s.observation]);
+                (s, p)
+            })
+        })?;
+        stepped_tuple(py, out, packed, episode.as_ref(), self.pose)
     }
 }
 
 fn stepped_tuple<'py>(
     py: Python<'py>,
     out: Stepped,
+    packed: Packed,
     episode: Option<&Episode>,
     pose: bool,
 ) -> PyResult<Bound<'py, pyo3::types::PyTuple>> {
-    let obs = observation_dict(py, &out.observation, episode, pose)?;
+    let obs = observation_dict(py, packed, episode, pose)?;
     obs.set_item("collided", out.collided)?;
     let info = match &out.record {
         Some(r) => record_dict(py, r)?,
@@ -467,17 +475,19 @@ impl VectorVlnEnv {
     /// Reset every environment to its next episode: the stacked observation dict.
     fn reset<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let envs = &mut self.envs;
-        let obs: Vec<Observation> = py
+        let obs = py
             .detach(|| {
                 envs.par_iter_mut()
                     .map(|e| e.reset(None))
-                    .collect::<anyhow::Result<_>>()
+                    .collect::<anyhow::Result<Vec<_>>>()
+                    .map(|o| pack(&o.iter().collect::<Vec<_>>()))
             })
             .map_err(errors::clash)?;
         let episodes: Vec<Option<Episode>> =
             self.envs.iter().map(|e| e.episode().cloned()).collect();
-        let d = crate::convert::stacked_dict(py, &obs, &episodes, self.pose)?;
-        d.set_item("collided", PyArray1::from_vec(py, vec![false; obs.len()]))?;
+        let n = episodes.len();
+        let d = crate::convert::stacked_dict(py, obs, &episodes, self.pose)?;
+        d.set_item("collided", PyArray1::from_vec(py, vec![false; n]))?;
         Ok(d)
     }
 
@@ -500,39 +510,40 @@ impl VectorVlnEnv {
             .map(errors::action)
             .collect::<PyResult<Vec<_>>>()?;
         let envs = &mut self.envs;
-        let results: Vec<Result<(Stepped, Option<Observation>), StepError>> = py.detach(|| {
-            envs.par_iter_mut()
+        let (steps, packed) = py.detach(|| -> Result<_, StepError> {
+            let results = envs
+                .par_iter_mut()
                 .zip(actions)
                 .map(|(e, a)| {
-                    let s = e.step(a)?;
-                    let next = match s.record {
-                        Some(_) => Some(e.reset(None).map_err(StepError::Env)?),
-                        None => None,
-                    };
-                    Ok((s, next))
+                    let mut s = e.step(a)?;
+                    if s.record.is_some() {
+                        // Its next episode's first observation; nothing collided there.
+                        s.observation = e.reset(None).map_err(StepError::Env)?;
+                        s.collided = false;
+                    }
+                    Ok(s)
                 })
-                .collect()
-        });
-        let mut obs = Vec::with_capacity(results.len());
-        let mut collided = Vec::with_capacity(results.len());
-        let (mut rewards, mut term, mut trunc) = (Vec::new(), Vec::new(), Vec::new());
+                .collect::<Result<Vec<Stepped>, StepError>>()?;
+            let obs: Vec<&Observation> = results.iter().map(|s| &s.observation).collect();
+            let packed = pack(&obs);
+            Ok((results, packed))
+        })?;
+        let (mut rewards, mut term, mut trunc, mut collided) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let infos = PyList::empty(py);
-        for r in results {
-            let (s, next) = r?;
+        for s in &steps {
             rewards.push(s.reward);
             term.push(s.terminated);
             trunc.push(s.truncated);
+            collided.push(s.collided);
             infos.append(match &s.record {
                 Some(r) => record_dict(py, r)?,
                 None => PyDict::new(py),
             })?;
-            // A reset environment's observation is its next episode's first: nothing collided.
-            collided.push(s.collided && next.is_none());
-            obs.push(next.unwrap_or(s.observation));
         }
         let episodes: Vec<Option<Episode>> =
             self.envs.iter().map(|e| e.episode().cloned()).collect();
-        let obs = crate::convert::stacked_dict(py, &obs, &episodes, self.pose)?;
+        let obs = crate::convert::stacked_dict(py, packed, &episodes, self.pose)?;
         obs.set_item("collided", PyArray1::from_vec(py, collided))?;
         let rewards = PyArray1::from_vec(py, rewards);
         let term = PyArray1::from_vec(py, term);
