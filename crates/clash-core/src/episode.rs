@@ -120,3 +120,51 @@ fn empty_as_none<'de, D: serde::Deserializer<'de>>(
 fn none_as_empty<S: serde::Serializer>(p: &Option<Vec<[f64; 3]>>, s: S) -> Result<S::Ok, S::Error> {
     serde::Serialize::serialize(p.as_deref().unwrap_or(&[]), s)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn test_split_episode() -> Episode {
+        Episode {
+            episode_id: 7,
+            trajectory_id: 3,
+            scene_id: "clash/test-000/test-000.json".into(),
+            start_position: [1.0, 0.0, 2.0],
+            start_rotation: [0.0, 0.0, 0.0, 1.0],
+            info: None,
+            goals: Vec::new(),
+            instruction: Instruction {
+                instruction_text: "Walk to the lamp.".into(),
+                instruction_tokens: vec![4, 5],
+            },
+            reference_path: None,
+            obj_id: None,
+            object_category: None,
+            object_position: None,
+        }
+    }
+
+    /// habitat-lab's `VLNEpisode` needs both keys on every episode, a goal-hidden one too.
+    #[test]
+    fn a_test_split_episode_writes_empty_goals_and_path_and_reads_back_without_them() {
+        let json = serde_json::to_value(test_split_episode()).expect("json");
+        assert_eq!(json["goals"], serde_json::json!([]));
+        assert_eq!(json["reference_path"], serde_json::json!([]));
+        let back: Episode = serde_json::from_value(json).expect("read");
+        assert!(back.goals.is_empty() && back.reference_path.is_none());
+        // R2R-CE's own test file has neither key.
+        let mut raw = serde_json::to_value(test_split_episode()).expect("json");
+        let obj = raw.as_object_mut().expect("object");
+        obj.remove("goals");
+        obj.remove("reference_path");
+        let back: Episode = serde_json::from_value(raw).expect("read");
+        assert!(back.goals.is_empty() && back.reference_path.is_none());
+        // A real path reads back as itself.
+        let mut with_path = test_split_episode();
+        with_path.reference_path = Some(vec![[1.0, 0.0, 2.0], [3.0, 0.0, 2.0]]);
+        let back: Episode =
+            serde_json::from_value(serde_json::to_value(&with_path).expect("json")).expect("read");
+        assert_eq!(back.reference_path, with_path.reference_path);
+    }
+}
