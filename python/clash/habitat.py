@@ -160,59 +160,39 @@ class _Camera(Sensor):
         return depth
 
 
-class _Lidar(Sensor):
-    def __init__(self, sim: "ClashSim", config: Any) -> None:
-        self._sim = sim
+class _ClashSensor(Sensor):
+    """One of clash's non-camera sensors: ``read(core)`` gives its observation."""
+
+    def __init__(self, sim: "ClashSim", config: Any, sensor_type: SensorTypes, space: Any, read: Any) -> None:
+        self._sim, self._type, self._space, self._read = sim, sensor_type, space, read
         super().__init__(config=config)
 
     def _get_uuid(self, *args: Any, **kwargs: Any) -> str:
         return self.config.uuid
 
     def _get_sensor_type(self, *args: Any, **kwargs: Any) -> SensorTypes:
-        return SensorTypes.MEASUREMENT
+        return self._type
 
     def _get_observation_space(self, *args: Any, **kwargs: Any):
-        return spaces.Box(0.0, np.inf, (360,), np.float32)
+        return self._space
 
-    def get_observation(self, *args: Any, **kwargs: Any) -> np.ndarray:
-        return self._sim.core.lidar()
-
-
-class _Pose(Sensor):
-    def __init__(self, sim: "ClashSim", config: Any) -> None:
-        self._sim = sim
-        super().__init__(config=config)
-
-    def _get_uuid(self, *args: Any, **kwargs: Any) -> str:
-        return self.config.uuid
-
-    def _get_sensor_type(self, *args: Any, **kwargs: Any) -> SensorTypes:
-        return SensorTypes.POSITION
-
-    def _get_observation_space(self, *args: Any, **kwargs: Any):
-        return spaces.Box(-np.inf, np.inf, (4,), np.float64)
-
-    def get_observation(self, *args: Any, **kwargs: Any) -> np.ndarray:
-        position, _, heading = self._sim.core.agent_state()
-        return np.array([*position, heading], dtype=np.float64)
+    def get_observation(self, *args: Any, **kwargs: Any) -> Any:
+        return self._read(self._sim.core)
 
 
-class _Collided(Sensor):
-    def __init__(self, sim: "ClashSim", config: Any) -> None:
-        self._sim = sim
-        super().__init__(config=config)
+def _pose(core: "_clash.SimCore") -> np.ndarray:
+    position, _, heading = core.agent_state()
+    return np.array([*position, heading], dtype=np.float64)
 
-    def _get_uuid(self, *args: Any, **kwargs: Any) -> str:
-        return self.config.uuid
 
-    def _get_sensor_type(self, *args: Any, **kwargs: Any) -> SensorTypes:
-        return SensorTypes.MEASUREMENT
-
-    def _get_observation_space(self, *args: Any, **kwargs: Any):
-        return spaces.Discrete(2)
-
-    def get_observation(self, *args: Any, **kwargs: Any) -> bool:
-        return bool(self._sim.core.previous_step_collided)
+#: type -> (habitat sensor type, observation space, reading)
+_CLASH_SENSORS = {
+    "ClashLidarSensor": (SensorTypes.MEASUREMENT, spaces.Box(0.0, np.inf, (360,), np.float32),
+                         lambda core: core.lidar()),
+    "ClashPoseSensor": (SensorTypes.POSITION, spaces.Box(-np.inf, np.inf, (4,), np.float64), _pose),
+    "ClashCollisionSensor": (SensorTypes.MEASUREMENT, spaces.Discrete(2),
+                             lambda core: bool(core.previous_step_collided)),
+}
 
 
 def _scenes_dir(scene: str) -> str:
@@ -242,12 +222,8 @@ class ClashSim(Simulator):
                 sensors.append(_Camera(self, cfg, "rgb"))
             elif cfg.type in _DEPTH_TYPES:
                 sensors.append(_Camera(self, cfg, "depth"))
-            elif cfg.type == "ClashLidarSensor":
-                sensors.append(_Lidar(self, cfg))
-            elif cfg.type == "ClashPoseSensor":
-                sensors.append(_Pose(self, cfg))
-            elif cfg.type == "ClashCollisionSensor":
-                sensors.append(_Collided(self, cfg))
+            elif cfg.type in _CLASH_SENSORS:
+                sensors.append(_ClashSensor(self, cfg, *_CLASH_SENSORS[cfg.type]))
             else:
                 raise ValueError(f"sensor {cfg.uuid}: type {cfg.type} is not one ClashSim renders "
                                  "(HabitatSimRGBSensor, HabitatSimDepthSensor, ClashLidarSensor, ClashPoseSensor, ClashCollisionSensor)")
@@ -460,8 +436,8 @@ class ClashAgent(habitat.Agent):
         self._collided = next((c.uuid for c in sensors.values() if c.type == "ClashCollisionSensor"), None)
         if self._pose is None:
             raise ValueError("ClashAgent needs a ClashPoseSensor in the agent's sim_sensors (vln_config adds one)")
-        rgb_px = int(sensors_cfg(sensors, self._rgb[0]).width) if self._rgb else 0
-        depth_px = int(sensors_cfg(sensors, self._depth[0]).width) if self._depth else 0
+        rgb_px = int(_sensor_cfg(sensors, self._rgb[0]).width) if self._rgb else 0
+        depth_px = int(_sensor_cfg(sensors, self._depth[0]).width) if self._depth else 0
         self._core = _clash.Agent(agent, rgb_px=rgb_px, depth_px=depth_px, **kwargs)
 
     @staticmethod
@@ -512,6 +488,6 @@ class ClashAgent(habitat.Agent):
         return {"action": self._core.act(o)}
 
 
-def sensors_cfg(sensors: Any, ring_entry: tuple) -> Any:
+def _sensor_cfg(sensors: Any, ring_entry: tuple) -> Any:
     uuid = ring_entry[0]
     return next(c for c in sensors.values() if c.uuid == uuid)

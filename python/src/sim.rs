@@ -132,29 +132,10 @@ impl SimCore {
         )
     }
 
-    /// One camera `yaw_deg` to the left of the agent's heading: `(rgb (H, W, 3) uint8 or None,
-    /// depth (H, W, 1) float32 or None)`. Square images only (the built-in renderer's).
-    #[pyo3(signature = (yaw_deg, hfov_deg, rgb_px, depth_px))]
-    fn render<'py>(
-        &self,
-        py: Python<'py>,
-        yaw_deg: f64,
-        hfov_deg: f64,
-        rgb_px: usize,
-        depth_px: usize,
-    ) -> PyResult<Images<'py>> {
-        self.need_scene()?;
-        check_camera(yaw_deg, hfov_deg)?;
-        let env = &self.env;
-        let (rgb, depth) = py
-            .detach(|| env.render_camera(yaw_deg.to_radians(), hfov_deg, rgb_px, depth_px))
-            .map_err(errors::clash)?;
-        to_numpy(py, rgb, depth)
-    }
-
     /// Several cameras at once, rendered in parallel with the GIL released: `cameras` is a
     /// list of `(yaw_deg, hfov_deg, rgb_px, depth_px)`; the result a list of `(rgb, depth)`
-    /// as `render` gives them.
+    /// (`rgb` (H, W, 3) uint8, `depth` (H, W, 1) float32, `None` where a size is 0; square
+    /// images only, the built-in renderer's).
     fn render_cameras<'py>(
         &self,
         py: Python<'py>,

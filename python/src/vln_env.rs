@@ -5,6 +5,7 @@
 
 use crate::convert::{observation_dict, pack, record_dict, Packed};
 use crate::errors;
+// `Environment`: the recorder's methods are the trait's.
 use clash_core::{Action, ActionConfig, Environment, Episode, Observation, SensorConfig};
 use clash_data::{Dataset, GtFile};
 use clash_eval::runner::{record_from_trace, EpisodeRecord};
@@ -122,6 +123,14 @@ impl EnvCore {
             next: 0,
             phase: Phase::Idle,
         }
+    }
+
+    /// `n` environments over one source: environment `i` walks episodes `i, i + n, …`.
+    pub fn interleaved(source: &Arc<Source>, settings: Settings, n: usize) -> Vec<Self> {
+        let total = source.episodes.len();
+        (0..n)
+            .map(|i| Self::new(source.clone(), settings, (i..total).step_by(n).collect()))
+            .collect()
     }
 
     pub fn episode(&self) -> Option<&Episode> {
@@ -461,10 +470,10 @@ impl VectorVlnEnv {
                 "num_envs {num_envs} must be between 1 and the split's {n} episodes"
             )));
         }
-        let envs = (0..num_envs)
-            .map(|i| EnvCore::new(source.clone(), s, (i..n).step_by(num_envs).collect()))
-            .collect();
-        Ok(Self { envs, pose })
+        Ok(Self {
+            envs: EnvCore::interleaved(&source, s, num_envs),
+            pose,
+        })
     }
 
     #[getter]
@@ -579,9 +588,7 @@ pub fn rust_steps_per_second(
     let source = py.detach(|| load_source(data, &split, limit, true))?;
     let n = source.episodes.len();
     let num_envs = num_envs.clamp(1, n);
-    let mut envs: Vec<EnvCore> = (0..num_envs)
-        .map(|i| EnvCore::new(source.clone(), s, (i..n).step_by(num_envs).collect()))
-        .collect();
+    let mut envs = EnvCore::interleaved(&source, s, num_envs);
     py.detach(|| -> anyhow::Result<f64> {
         for e in envs.iter_mut() {
             e.reset(None)?;
@@ -611,7 +618,3 @@ pub fn rust_steps_per_second(
 pub fn builtin_dir() -> PathBuf {
     clash::dataset::builtin_dir()
 }
-
-// `Environment` is used through the recorder's methods.
-#[allow(unused_imports)]
-use Environment as _;
