@@ -23,6 +23,14 @@ pub enum EvalError {
     },
     #[error("bad --shard `{0}`: expected i/n with 0 ≤ i < n")]
     BadShard(String),
+    #[error("run folder {dir} is being written by another process ({holder}); wait for it to finish, or stop it, or use another --out")]
+    Locked { dir: PathBuf, holder: String },
+    #[error(
+        "{what}: episode {episode_id} is in the records twice; a summary counts each episode once"
+    )]
+    Duplicate { what: String, episode_id: u64 },
+    #[error("--shard auto: {0}")]
+    Slurm(String),
     #[error("merge: {0}")]
     Merge(String),
     #[error("--instructions shuffled cannot give each of the {planned} planned episodes another route's instruction: too many follow trajectory {trajectory} of {scene} (raise --limit)")]

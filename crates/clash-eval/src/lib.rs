@@ -10,6 +10,7 @@ pub mod instructions;
 pub mod measures;
 pub mod recorder;
 pub mod report;
+pub mod run_dir;
 pub mod runner;
 
 pub use error::EvalError;
@@ -17,7 +18,8 @@ pub use instructions::{ablate_instructions, Ablation, InstructionSource};
 pub use measures::{dtw, registry, EpisodeTrace, Measure, MeasureInput};
 pub use recorder::Recorder;
 pub use report::{markdown_table, Summary};
+pub use run_dir::{read_run_records, RunDir, RunRecords};
 pub use runner::{
-    merge_runs, read_records, record_from_trace, run_eval, write_outputs, EpisodeRecord, EvalSpec,
-    RunManifest, TrajectoryPoint, VLNCE_MAX_STEPS,
+    merge_runs, record_from_trace, run_eval, write_outputs, EpisodeRecord, EvalSpec, RunManifest,
+    TrajectoryPoint, VLNCE_MAX_STEPS,
 };

@@ -9,12 +9,13 @@ use crate::error::EvalError;
 use crate::measures::{registry, MeasureInput};
 use crate::recorder::Recorder;
 use crate::report::Summary;
+use crate::run_dir::RunDir;
 use clash_core::{Agent, AgentError};
 use clash_core::{CoreError, Environment, Episode, GroundTruthPath};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
-use std::io::{BufRead, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::Instant;
@@ -146,7 +147,8 @@ fn differences(stored: &RunManifest, now: &RunManifest, (at_a, at_b): (&str, &st
 /// Inputs of an evaluation.
 pub struct EvalSpec<'a> {
     pub manifest: RunManifest,
-    pub out_dir: PathBuf,
+    /// The run folder, locked by the caller (who may repair its side files first).
+    pub run: &'a RunDir,
     pub episodes: &'a [Episode],
     pub gt: Option<&'a BTreeMap<String, GroundTruthPath>>,
     /// Called with an episode's id after it ran and before its record is written, one call
@@ -176,46 +178,75 @@ pub fn parse_shard(s: &str) -> Result<(usize, usize), EvalError> {
     Ok((i, n))
 }
 
+/// Parse `--shard`: `i/n`, or `auto`, the shard of a Slurm array task (read through `var`,
+/// `std::env::var` in the binary).
+pub fn parse_shard_arg(
+    s: &str,
+    var: &dyn Fn(&str) -> Option<String>,
+) -> Result<(usize, usize), EvalError> {
+    if s.trim() == "auto" {
+        slurm_array_shard(var)
+    } else {
+        parse_shard(s)
+    }
+}
+
+/// The shard of this Slurm array task: index `(SLURM_ARRAY_TASK_ID − MIN) / STEP` of
+/// `SLURM_ARRAY_TASK_COUNT` (or `(MAX − MIN) / STEP + 1`). The array must be a range
+/// (`--array=0-7`, `1-8`, `0-14:2`; a `%` limit is fine): a list such as `1,4,9` has no
+/// shard order and is refused.
+pub fn slurm_array_shard(
+    var: &dyn Fn(&str) -> Option<String>,
+) -> Result<(usize, usize), EvalError> {
+    let num = |name: &str| -> Result<Option<usize>, EvalError> {
+        match var(name) {
+            None => Ok(None),
+            Some(v) => v
+                .trim()
+                .parse()
+                .map(Some)
+                .map_err(|_| EvalError::Slurm(format!("{name}={v} is not a whole number"))),
+        }
+    };
+    let Some(id) = num("SLURM_ARRAY_TASK_ID")? else {
+        return Err(EvalError::Slurm(
+            "--shard auto takes the shard from Slurm's SLURM_ARRAY_TASK_ID, which is not set here: run it as a task of an `sbatch --array` job (scripts/slurm/eval-array.sbatch), or give --shard i/n".into(),
+        ));
+    };
+    let min = num("SLURM_ARRAY_TASK_MIN")?.unwrap_or(0);
+    let step = num("SLURM_ARRAY_TASK_STEP")?.unwrap_or(1).max(1);
+    let max = num("SLURM_ARRAY_TASK_MAX")?;
+    let count = num("SLURM_ARRAY_TASK_COUNT")?;
+    let span = max.map(|m| m.saturating_sub(min) / step + 1);
+    let n = match (count, span) {
+        (Some(c), Some(s)) if c != s => {
+            return Err(EvalError::Slurm(format!(
+                "the array's {c} tasks are not the range {min}-{}:{step}: --shard auto needs --array=A-B (optionally :STEP)",
+                max.unwrap_or(min)
+            )))
+        }
+        (Some(c), _) => c,
+        (None, Some(s)) => s,
+        (None, None) => {
+            return Err(EvalError::Slurm(
+                "SLURM_ARRAY_TASK_ID is set but neither SLURM_ARRAY_TASK_COUNT nor SLURM_ARRAY_TASK_MAX: cannot tell how many shards".into(),
+            ))
+        }
+    };
+    if id < min || (id - min) % step != 0 || (id - min) / step >= n {
+        return Err(EvalError::Slurm(format!(
+            "SLURM_ARRAY_TASK_ID={id} is not in the array {min}-{}:{step}",
+            min + (n - 1) * step
+        )));
+    }
+    Ok(((id - min) / step, n))
+}
+
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> EvalError + '_ {
     move |source| EvalError::Io {
         path: path.into(),
         source,
     }
-}
-
-/// Read the records of a run. A last line cut by a crash is dropped and the file truncated to
-/// the last complete line, so appending continues cleanly.
-pub fn read_records(path: &Path, repair: bool) -> Result<Vec<EpisodeRecord>, EvalError> {
-    if !path.exists() {
-        return Ok(Vec::new());
-    }
-    let bytes = std::fs::read(path).map_err(io(path))?;
-    let complete = bytes
-        .iter()
-        .rposition(|b| *b == b'\n')
-        .map(|i| i + 1)
-        .unwrap_or(0);
-    if complete < bytes.len() && repair {
-        let f = std::fs::OpenOptions::new()
-            .write(true)
-            .open(path)
-            .map_err(io(path))?;
-        f.set_len(complete as u64).map_err(io(path))?;
-    }
-    let mut out = Vec::new();
-    for (k, line) in bytes[..complete].lines().enumerate() {
-        let line = line.map_err(io(path))?;
-        if line.trim().is_empty() {
-            continue;
-        }
-        let rec: EpisodeRecord = serde_json::from_str(&line).map_err(|e| EvalError::BadRecord {
-            path: path.into(),
-            line: k + 1,
-            reason: e.to_string(),
-        })?;
-        out.push(rec);
-    }
-    Ok(out)
 }
 
 pub fn seed_for(seed: u64, episode_id: u64) -> u64 {
@@ -313,7 +344,7 @@ pub struct EvalOutcome {
     pub wall_time_s: f64,
 }
 
-/// Run (or resume) an evaluation into `spec.out_dir`: `run.json`, `episodes.jsonl`,
+/// Run (or resume) an evaluation into the run folder `spec.run`: `run.json`, `episodes.jsonl`,
 /// `summary.json`, `predictions.json`, `timing.json`.
 pub fn run_eval(
     spec: &EvalSpec,
@@ -322,31 +353,10 @@ pub fn run_eval(
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<EvalOutcome, EvalError> {
     let t0 = Instant::now();
-    let dir = &spec.out_dir;
-    std::fs::create_dir_all(dir).map_err(io(dir))?;
-    let manifest_path = dir.join("run.json");
-    if manifest_path.exists() {
-        let text = std::fs::read_to_string(&manifest_path).map_err(io(&manifest_path))?;
-        let old: RunManifest = serde_json::from_str(&text).map_err(|e| EvalError::BadRecord {
-            path: manifest_path.clone(),
-            line: 1,
-            reason: e.to_string(),
-        })?;
-        if old != spec.manifest {
-            return Err(EvalError::ManifestMismatch {
-                dir: dir.clone(),
-                what: manifest_differences(&old, &spec.manifest).join("; "),
-            });
-        }
-    } else {
-        let text = serde_json::to_string_pretty(&spec.manifest).unwrap_or_default();
-        std::fs::write(&manifest_path, text).map_err(io(&manifest_path))?;
-    }
-    let jsonl = dir.join("episodes.jsonl");
-    let done: BTreeSet<u64> = read_records(&jsonl, true)?
-        .iter()
-        .map(|r| r.episode_id)
-        .collect();
+    let dir = spec.run.path();
+    spec.run.check_manifest(&spec.manifest)?;
+    let jsonl = spec.run.episodes_path();
+    let done = spec.run.resume()?.done;
     let todo: Vec<&Episode> = spec
         .episodes
         .iter()
@@ -415,7 +425,7 @@ pub fn run_eval(
     }
     let mut failed = failed.into_inner().unwrap_or_default();
     failed.sort();
-    let records = read_records(&jsonl, false)?;
+    let records = crate::run_dir::read_run_records(&jsonl)?.records;
     let summary = write_outputs(
         dir,
         &spec.manifest,
@@ -439,6 +449,13 @@ pub fn write_outputs(
     planned: usize,
     failed: usize,
 ) -> Result<Summary, EvalError> {
+    let mut ids = BTreeSet::new();
+    if let Some(r) = records.iter().find(|r| !ids.insert(r.episode_id)) {
+        return Err(EvalError::Duplicate {
+            what: dir.display().to_string(),
+            episode_id: r.episode_id,
+        });
+    }
     let summary = Summary::from_records(
         &manifest.split,
         &manifest.agent_label(),
@@ -503,13 +520,7 @@ pub fn merge_runs(
     let mut n_shards: Option<usize> = None;
     let mut planned = 0;
     for dir in inputs {
-        let mp = dir.join("run.json");
-        let text = std::fs::read_to_string(&mp).map_err(io(&mp))?;
-        let m: RunManifest = serde_json::from_str(&text).map_err(|e| EvalError::BadRecord {
-            path: mp.clone(),
-            line: 1,
-            reason: e.to_string(),
-        })?;
+        let m = crate::run_dir::read_manifest(&dir.join(RunDir::MANIFEST))?;
         if let Some(prev) = &manifest {
             let mut a = prev.clone();
             let mut b = m.clone();
@@ -554,7 +565,15 @@ pub fn merge_runs(
         }
         let want: BTreeSet<u64> = expected_ids(&m)?.into_iter().collect();
         planned += want.len();
-        let records = read_records(&jsonl, false)?;
+        let read = crate::run_dir::read_run_records(&jsonl)?;
+        if let Some(id) = read.duplicates.first() {
+            return Err(EvalError::Merge(format!(
+                "shard {i}/{n} ({}) has episode {id} more than once ({} such episodes): resume it with its command first, which keeps one line of each",
+                dir.display(),
+                read.duplicates.len()
+            )));
+        }
+        let records = read.records;
         let have: BTreeSet<u64> = records.iter().map(|r| r.episode_id).collect();
         let lacking: Vec<u64> = want.difference(&have).copied().collect();
         if !lacking.is_empty() {
@@ -598,7 +617,7 @@ pub fn merge_runs(
         )));
     }
     manifest.shard = None;
-    std::fs::create_dir_all(out).map_err(io(out))?;
+    let _writer = RunDir::lock(out)?;
     let mp = out.join("run.json");
     std::fs::write(
         &mp,
@@ -617,11 +636,60 @@ pub fn merge_runs(
 }
 
 /// `3, 5, 8, … (12 in all)`.
-fn id_list(ids: &[u64]) -> String {
+pub fn id_list(ids: &[u64]) -> String {
     let head: Vec<String> = ids.iter().take(8).map(u64::to_string).collect();
     if ids.len() > 8 {
         format!("{}, … ({} in all)", head.join(", "), ids.len())
     } else {
         head.join(", ")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn env<'a>(vars: &'a [(&'a str, &'a str)]) -> impl Fn(&str) -> Option<String> + 'a {
+        move |k| {
+            vars.iter()
+                .find(|(name, _)| *name == k)
+                .map(|(_, v)| v.to_string())
+        }
+    }
+
+    #[test]
+    fn shard_auto_reads_the_array_task_and_its_range() {
+        let task = |id: &str, min: &str, max: &str, count: &str| {
+            let vars = [
+                ("SLURM_ARRAY_TASK_ID", id),
+                ("SLURM_ARRAY_TASK_MIN", min),
+                ("SLURM_ARRAY_TASK_MAX", max),
+                ("SLURM_ARRAY_TASK_COUNT", count),
+            ];
+            let r = parse_shard_arg("auto", &env(&vars));
+            r
+        };
+        assert_eq!(task("0", "0", "3", "4").expect("0-3"), (0, 4));
+        assert_eq!(task("3", "0", "3", "4").expect("0-3"), (3, 4));
+        assert_eq!(task("5", "1", "8", "8").expect("1-8"), (4, 8));
+        let step = [
+            ("SLURM_ARRAY_TASK_ID", "4"),
+            ("SLURM_ARRAY_TASK_MIN", "0"),
+            ("SLURM_ARRAY_TASK_MAX", "6"),
+            ("SLURM_ARRAY_TASK_STEP", "2"),
+        ];
+        assert_eq!(parse_shard_arg("auto", &env(&step)).expect("0-6:2"), (2, 4));
+        // A list is no range; an id outside it is refused.
+        let list = task("4", "1", "9", "3").expect_err("1,4,9");
+        assert!(list.to_string().contains("--array=A-B"), "{list}");
+        assert!(task("9", "0", "3", "4").is_err());
+        // The explicit form still works beside it.
+        assert_eq!(parse_shard_arg("1/3", &env(&[])).expect("1/3"), (1, 3));
+    }
+
+    #[test]
+    fn shard_auto_outside_slurm_is_an_error_naming_slurm() {
+        let e = parse_shard_arg("auto", &env(&[])).expect_err("not under Slurm");
+        assert!(e.to_string().contains("SLURM_ARRAY_TASK_ID"), "{e}");
     }
 }

@@ -1155,10 +1155,8 @@ pub fn run(
     interrupt: Arc<AtomicBool>,
     progress: &dyn Fn(usize, Option<usize>, &str),
 ) -> Result<RobotReport, RosError> {
-    std::fs::create_dir_all(&cfg.out).map_err(|source| RosError::Io {
-        path: cfg.out.clone(),
-        source,
-    })?;
+    // One writer per run folder: a second robot (or eval) on it is refused at once.
+    let _writer = clash_eval::RunDir::lock(&cfg.out)?;
     let out = cfg.out.clone();
     let bridge = Bridge::connect(cfg, interrupt)?;
     let cfg = &bridge.cfg;

@@ -10,8 +10,8 @@ use clash_agent::ucm::TraceStep;
 use clash_agent::{make_agent, AgentSpec, WaypointKind};
 use clash_core::{ActionConfig, CoreError, Environment, SensorConfig};
 use clash_data::Dataset;
-use clash_eval::runner::shard;
-use clash_eval::{run_eval, EvalSpec, InstructionSource, RunManifest};
+use clash_eval::runner::{id_list, shard};
+use clash_eval::{run_eval, EvalSpec, InstructionSource, RunDir, RunManifest};
 use clash_world::{SceneLibrary, WorldEnv};
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -134,16 +134,6 @@ impl EvalJob {
     }
 }
 
-/// Ids of the episodes written to `RUN/episodes.jsonl` (none when there is no such file).
-fn done_episodes(run: &std::path::Path) -> Result<std::collections::BTreeSet<u64>> {
-    Ok(
-        clash_eval::runner::read_records(&run.join("episodes.jsonl"), false)?
-            .iter()
-            .map(|r| r.episode_id)
-            .collect(),
-    )
-}
-
 /// Take episode `episode_id`'s steps out of the collected trace and append them, in step
 /// order, to `path` (the other episodes' steps stay: their episodes are still running).
 pub fn append_trace(
@@ -174,41 +164,6 @@ pub fn append_trace(
     }
     f.flush()?;
     Ok(())
-}
-
-/// Keep the JSONL lines of `path` whose `episode_id` is in `keep`; a line cut by a crash or
-/// without an id goes too. Rewritten through a temporary file; returns the lines dropped.
-pub fn retain_episode_lines(
-    path: &std::path::Path,
-    keep: &std::collections::BTreeSet<u64>,
-) -> Result<usize> {
-    let Ok(text) = std::fs::read_to_string(path) else {
-        return Ok(0);
-    };
-    let mut kept = String::with_capacity(text.len());
-    let mut dropped = 0;
-    for line in text.split_inclusive('\n') {
-        let id = line
-            .ends_with('\n')
-            .then(|| serde_json::from_str::<serde_json::Value>(line).ok())
-            .flatten()
-            .and_then(|v| v.get("episode_id").and_then(|x| x.as_u64()));
-        match id {
-            Some(id) if keep.contains(&id) => kept.push_str(line),
-            _ if line.trim().is_empty() => {}
-            _ => dropped += 1,
-        }
-    }
-    if dropped > 0 {
-        let tmp = path.with_extension("jsonl.tmp");
-        std::fs::write(&tmp, kept).with_context(|| format!("writing {}", tmp.display()))?;
-        std::fs::rename(&tmp, path).with_context(|| format!("replacing {}", path.display()))?;
-        tracing::info!(
-            "{}: dropped {dropped} lines of episodes that were not finished (they run again)",
-            path.display()
-        );
-    }
-    Ok(dropped)
 }
 
 /// A checkpoint folder as `run.json` keeps it: the absolute path with links and `..` resolved,
@@ -257,12 +212,28 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
     let mut agent_spec = job.agent.clone();
     let is_clash = agent_spec.kind == clash_agent::AgentKind::Clash;
     let trace = Arc::new(Mutex::new(Vec::new()));
+    // One writer per run folder, from here until the summary is written.
+    let run = RunDir::lock(&job.out)?;
+    let resume = run.resume()?;
+    if !resume.collapsed.is_empty() {
+        eprintln!(
+            "note: {} had {} episodes written more than once (ids {}); kept the first line of each",
+            run.episodes_path().display(),
+            resume.collapsed.len(),
+            id_list(&resume.collapsed)
+        );
+    }
     if is_clash {
         // Lines of episodes that are not in episodes.jsonl (in flight at a kill, or failed)
         // go: their episodes run again and write them anew.
-        let done = done_episodes(&job.out)?;
         for name in ["trace.jsonl", clash_rlmr::record::CallRecorder::CALLS_FILE] {
-            retain_episode_lines(&job.out.join(name), &done)?;
+            let dropped = run.retain_episode_lines(name, &resume.done)?;
+            if dropped > 0 {
+                tracing::info!(
+                    "{}: dropped {dropped} lines of episodes that were not finished (they run again)",
+                    job.out.join(name).display()
+                );
+            }
         }
         agent_spec.rlmr.trace = Some(trace.clone());
         if job.trace_pvp {
@@ -348,7 +319,7 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
     };
     let spec = EvalSpec {
         manifest,
-        out_dir: job.out.clone(),
+        run: &run,
         episodes: &episodes,
         gt: gt.as_ref(),
         before_record: if is_clash { Some(&flush_trace) } else { None },
@@ -385,29 +356,4 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
         wall_time_s: outcome.wall_time_s,
         failed: outcome.failed,
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::retain_episode_lines;
-
-    #[test]
-    fn lines_of_unfinished_episodes_and_cut_lines_are_dropped() {
-        let tmp = tempfile::tempdir().expect("tmp");
-        let p = tmp.path().join("rlmr_calls.jsonl");
-        std::fs::write(
-            &p,
-            "{\"episode_id\": 1, \"step\": 0}\n{\"episode_id\": 2, \"step\": 0}\n{\"episode_id\": 1, \"step\": 1}\n{\"episode_id\": 3, \"st",
-        )
-        .expect("write");
-        let keep = [1u64].into_iter().collect();
-        assert_eq!(retain_episode_lines(&p, &keep).expect("retain"), 2);
-        assert_eq!(
-            std::fs::read_to_string(&p).expect("read"),
-            "{\"episode_id\": 1, \"step\": 0}\n{\"episode_id\": 1, \"step\": 1}\n"
-        );
-        assert_eq!(retain_episode_lines(&p, &keep).expect("again"), 0);
-        let absent = tmp.path().join("none.jsonl");
-        assert_eq!(retain_episode_lines(&absent, &keep).expect("absent"), 0);
-    }
 }

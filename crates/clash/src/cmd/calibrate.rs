@@ -82,6 +82,12 @@ pub fn run(a: Args) -> Result<()> {
         Some(d) => d.clone(),
         None => ensure_builtin()?,
     };
+    // One calibration per output folder at a time: a second would interleave the records.
+    let records_dir = match a.records.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    let _writer = clash_eval::RunDir::lock(&records_dir)?;
     let ds = Dataset::new(&data);
     let split = ds.split(&a.split)?;
     let dir = a

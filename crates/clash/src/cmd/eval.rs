@@ -5,7 +5,7 @@ use anyhow::{Context, Result};
 use clash_agent::{AgentKind, AgentSpec, WaypointKind};
 use clash_control::ControllerKind;
 use clash_eval::report::sweep_table;
-use clash_eval::runner::parse_shard;
+use clash_eval::runner::parse_shard_arg;
 use clash_eval::InstructionSource;
 use clash_eval::{markdown_table, merge_runs};
 use std::path::PathBuf;
@@ -41,7 +41,8 @@ pub struct Args {
     /// Only the first N episodes of the split, in file order.
     #[arg(long, value_parser = crate::cmd::numeric::at_least_one)]
     pub(crate) limit: Option<usize>,
-    /// Run slice i of n (0 ≤ i < n) of the (limited) episode list.
+    /// Run slice i of n (0 ≤ i < n) of the (limited) episode list; `auto`: the shard of this
+    /// Slurm array task (SLURM_ARRAY_TASK_ID of the array's range; docs/cluster.md).
     #[arg(long)]
     pub(crate) shard: Option<String>,
     /// Run directory; rerunning into it resumes.
@@ -141,7 +142,11 @@ impl Args {
             record_calls: self.rlmr.reasoner.rlmr_record,
             trace_pvp: self.rlmr.reasoner.trace_pvp,
             limit: self.limit,
-            shard: self.shard.as_deref().map(parse_shard).transpose()?,
+            shard: self
+                .shard
+                .as_deref()
+                .map(|s| parse_shard_arg(s, &|k| std::env::var(k).ok()))
+                .transpose()?,
             out: self.out.clone(),
             max_steps: self.max_steps,
             seed: self.seed,

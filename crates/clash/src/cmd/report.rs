@@ -20,7 +20,7 @@
 
 use anyhow::{bail, Context, Result};
 use clash_agent::ucm::TraceStep;
-use clash_eval::runner::{read_records, EpisodeRecord, TrajectoryPoint};
+use clash_eval::runner::{EpisodeRecord, TrajectoryPoint};
 use serde_json::Value;
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
@@ -186,10 +186,16 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
     if !path.is_file() {
         bail!("{} not found: not a finished run", path.display());
     }
-    let mut episodes: Vec<EpisodeLine> = read_records(&path, false)?
-        .into_iter()
-        .map(EpisodeLine::from)
-        .collect();
+    let read = clash_eval::read_run_records(&path)?;
+    if !read.duplicates.is_empty() {
+        bail!(
+            "{} has {} episodes more than once (ids {}): resume the run with its command first (it keeps one line of each and rewrites summary.json)",
+            path.display(),
+            read.duplicates.len(),
+            clash_eval::runner::id_list(&read.duplicates)
+        );
+    }
+    let mut episodes: Vec<EpisodeLine> = read.records.into_iter().map(EpisodeLine::from).collect();
     episodes.sort_by_key(|e| e.episode_id);
     let path = dir.join("trace.jsonl");
     let trace = if path.is_file() {
@@ -1067,6 +1073,7 @@ pub fn run(a: Args) -> Result<()> {
     let study = a.run.join("study.json");
     if study.is_file() && !a.run.join("summary.json").is_file() {
         let out = a.out.clone().unwrap_or_else(|| a.run.join("report"));
+        let _writer = clash_eval::RunDir::lock(&out)?;
         return study_site(&a.run, &read_json(&study)?, &out, a.data.as_deref());
     }
     let data = load_run(&a.run)?;
@@ -1087,6 +1094,7 @@ pub fn run(a: Args) -> Result<()> {
     for l in &data.lacks {
         eprintln!("report: the run lacks {l}");
     }
+    let _writer = clash_eval::RunDir::lock(&out)?;
     let (files, bytes) = write_site(&data, data_dir.as_deref(), &out)?;
     println!(
         "wrote {} ({} episodes, {files} files, {:.1} MB): open {}",

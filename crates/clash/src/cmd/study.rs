@@ -92,7 +92,8 @@ fn ucm(a: UcmArgs) -> Result<()> {
         .clone()
         .unwrap_or_else(clash_agent::default_rsmp_checkpoint);
     let planned = plan(&a, &checkpoint)?;
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    // study.md and study.json are the study folder's; each row's run folder has its own lock.
+    let _writer = clash_eval::RunDir::lock(&a.out)?;
     // The reasoner's table name, from the same spec the runs use.
     let reasoner = a
         .reasoner
