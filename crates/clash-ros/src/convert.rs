@@ -132,23 +132,9 @@ pub fn from_laser_scan(
     msg: &sensor_msgs::LaserScan,
     rays: usize,
 ) -> Result<(LidarScan, ScanRepairs), String> {
+    check_scan_geometry(msg)?;
     let n = msg.ranges.len();
     let inc = msg.angle_increment as f64;
-    if n == 0 {
-        return Err("the scan has no ranges".into());
-    }
-    if !(inc.is_finite() && inc.abs() > 1e-9 && (msg.angle_min as f64).is_finite()) {
-        return Err(format!(
-            "angle_min {} / angle_increment {} cannot place the rays",
-            msg.angle_min, msg.angle_increment
-        ));
-    }
-    if !(msg.range_min.is_finite() && msg.range_max.is_finite() && msg.range_max > msg.range_min) {
-        return Err(format!(
-            "range_min {} / range_max {} are not a range",
-            msg.range_min, msg.range_max
-        ));
-    }
     if rays == 0 {
         return Err("asked for a scan of 0 rays".into());
     }
@@ -190,22 +176,66 @@ pub fn from_laser_scan(
     ))
 }
 
-/// An RGB image as a ROS `Image` (`rgb8`).
-pub fn to_image(img: &RgbImage, frame: &str, t: f64) -> sensor_msgs::Image {
-    sensor_msgs::Image {
-        header: header(frame, t),
-        height: img.height as u32,
-        width: img.width as u32,
-        encoding: "rgb8".into(),
-        is_bigendian: 0,
-        step: (img.width * 3) as u32,
-        data: img.data.clone(),
+/// Whether a scan's rays can be placed: some ranges, a finite non-zero angle increment that
+/// does not sweep more than one turn, finite range limits.
+fn check_scan_geometry(msg: &sensor_msgs::LaserScan) -> Result<(), String> {
+    let n = msg.ranges.len();
+    let inc = msg.angle_increment as f64;
+    if n == 0 {
+        return Err("the scan has no ranges".into());
     }
+    if !(inc.is_finite() && inc.abs() > 1e-9 && (msg.angle_min as f64).is_finite()) {
+        return Err(format!(
+            "angle_min {} / angle_increment {} cannot place the rays",
+            msg.angle_min, msg.angle_increment
+        ));
+    }
+    // An increment against the scan's own direction (angle_min → angle_max) is impossible.
+    let sweep = msg.angle_max as f64 - msg.angle_min as f64;
+    if sweep.is_finite() && sweep.abs() > inc.abs() && sweep * inc < 0.0 {
+        return Err(format!(
+            "angle_increment {} runs against angle_min {} → angle_max {}",
+            msg.angle_increment, msg.angle_min, msg.angle_max
+        ));
+    }
+    // A sweep over more than a turn (1 % slack for rounding) has an impossible increment.
+    if inc.abs() * (n - 1) as f64 > TAU * 1.01 {
+        return Err(format!(
+            "{n} rays of angle_increment {} sweep {:.1} rad, more than one turn",
+            msg.angle_increment,
+            inc.abs() * (n - 1) as f64
+        ));
+    }
+    if !(msg.range_min.is_finite() && msg.range_max.is_finite() && msg.range_max > msg.range_min) {
+        return Err(format!(
+            "range_min {} / range_max {} are not a range",
+            msg.range_min, msg.range_max
+        ));
+    }
+    Ok(())
 }
 
-/// A ROS `Image` in `rgb8`, `bgr8`, `rgba8`, `bgra8` or `mono8` as an RGB image; errors name
-/// what does not fit (unknown encoding, a step or data length that cannot hold the image).
-pub fn from_image(msg: &sensor_msgs::Image) -> Result<RgbImage, String> {
+/// Whether a received `LaserScan` is worth keeping: its rays can be placed
+/// ([`from_laser_scan`] would accept it) and at least one is a reading (a range or +inf, not
+/// NaN or −inf): a scan of no readings would turn into walls all around the robot.
+pub fn check_laser_scan(msg: &sensor_msgs::LaserScan) -> Result<(), String> {
+    check_scan_geometry(msg)?;
+    if msg
+        .ranges
+        .iter()
+        .all(|r| r.is_nan() || *r == f32::NEG_INFINITY)
+    {
+        return Err(format!(
+            "none of its {} ranges is a reading (all NaN or −inf)",
+            msg.ranges.len()
+        ));
+    }
+    Ok(())
+}
+
+/// Whether a received `Image` can be read by [`from_image`]: its size, a known encoding, and a
+/// step and data length that hold it. Returns the bytes per pixel and the channel order.
+pub fn check_image(msg: &sensor_msgs::Image) -> Result<(usize, [usize; 3]), String> {
     let (w, h) = (msg.width as usize, msg.height as usize);
     if w == 0 || h == 0 {
         return Err(format!("the image is {w}×{h}"));
@@ -228,12 +258,37 @@ pub fn from_image(msg: &sensor_msgs::Image) -> Result<RgbImage, String> {
             "step {step} is shorter than a row of {w} × {channels} bytes"
         ));
     }
-    if msg.data.len() < step * (h - 1) + w * channels {
+    // Checked arithmetic: a huge height or step in a corrupt header must not overflow.
+    let need = step
+        .checked_mul(h - 1)
+        .and_then(|b| b.checked_add(w * channels));
+    if need.is_none_or(|need| msg.data.len() < need) {
         return Err(format!(
             "{} bytes of data cannot hold {h} rows of step {step}",
             msg.data.len()
         ));
     }
+    Ok((channels, order))
+}
+
+/// An RGB image as a ROS `Image` (`rgb8`).
+pub fn to_image(img: &RgbImage, frame: &str, t: f64) -> sensor_msgs::Image {
+    sensor_msgs::Image {
+        header: header(frame, t),
+        height: img.height as u32,
+        width: img.width as u32,
+        encoding: "rgb8".into(),
+        is_bigendian: 0,
+        step: (img.width * 3) as u32,
+        data: img.data.clone(),
+    }
+}
+
+/// A ROS `Image` in `rgb8`, `bgr8`, `rgba8`, `bgra8` or `mono8` as an RGB image; errors name
+/// what does not fit (unknown encoding, a step or data length that cannot hold the image).
+pub fn from_image(msg: &sensor_msgs::Image) -> Result<RgbImage, String> {
+    let (channels, order) = check_image(msg)?;
+    let (w, h, step) = (msg.width as usize, msg.height as usize, msg.step as usize);
     let mut out = RgbImage::new(w, h);
     for y in 0..h {
         let row = &msg.data[y * step..];

@@ -112,6 +112,10 @@ pub struct RobotCounters {
     pub sensor_waits: usize,
     pub stale_pose_waits: usize,
     pub scan_invalid_rays: usize,
+    /// Scans dropped on receipt as malformed (`robot_scan_invalid`): the last valid one stays.
+    pub scan_invalid: usize,
+    /// Panorama images dropped on receipt as malformed (`robot_image_invalid`).
+    pub image_invalid: usize,
     pub scan_unseen_rays: usize,
     pub master_reconnects: usize,
 }
@@ -186,7 +190,7 @@ pub struct Bridge {
     cfg: RobotConfig,
     latest: Arc<Mutex<Latest>>,
     link: Mutex<Link>,
-    counters: Mutex<RobotCounters>,
+    counters: Arc<Mutex<RobotCounters>>,
     interrupt: Arc<AtomicBool>,
     /// Which readings are newer than the robot's last move.
     fresh_after: Mutex<Fresh>,
@@ -223,14 +227,67 @@ macro_rules! sub {
     }};
 }
 
-async fn build_link(cfg: &RobotConfig, latest: &Arc<Mutex<Latest>>) -> Result<Link, RosError> {
+/// A warning that repeats at most every ten seconds, with the count it held back.
+#[derive(Default)]
+struct RateLimitedWarn {
+    last: Option<Instant>,
+    held_back: usize,
+}
+
+impl RateLimitedWarn {
+    const PERIOD: Duration = Duration::from_secs(10);
+
+    fn warn(&mut self, topic: &str, what: &str, reason: &str) {
+        if self.last.is_some_and(|t| t.elapsed() < Self::PERIOD) {
+            self.held_back += 1;
+            return;
+        }
+        let more = match self.held_back {
+            0 => String::new(),
+            k => format!(" ({k} more since the last warning)"),
+        };
+        tracing::warn!(
+            "{topic}: dropped a malformed {what}{more}: {reason}; keeping the last valid one"
+        );
+        self.last = Some(Instant::now());
+        self.held_back = 0;
+    }
+}
+
+async fn build_link(
+    cfg: &RobotConfig,
+    latest: &Arc<Mutex<Latest>>,
+    counters: &Arc<Mutex<RobotCounters>>,
+) -> Result<Link, RosError> {
     let nh = connect(&cfg.master, &cfg.node_name, Duration::from_secs(10)).await?;
     let t = &cfg.topics;
+    // A malformed reading is dropped on receipt and counted: a driver's glitch must not end
+    // the mission, and the last valid reading (or the next) serves instead.
+    let (scan_counters, scan_topic) = (counters.clone(), t.scan.clone());
+    let mut scan_warn = RateLimitedWarn::default();
     sub!(nh, sensor_msgs::LaserScan, t.scan, latest, |l, m| {
-        l.scan = Some((Instant::now(), convert::seconds(&m.header.stamp), m));
+        match convert::check_laser_scan(&m) {
+            Ok(()) => l.scan = Some((Instant::now(), convert::seconds(&m.header.stamp), m)),
+            Err(reason) => {
+                if let Ok(mut c) = scan_counters.lock() {
+                    c.scan_invalid += 1;
+                }
+                scan_warn.warn(&scan_topic, "LaserScan", &reason);
+            }
+        }
     });
+    let (image_counters, image_topic) = (counters.clone(), t.panorama.clone());
+    let mut image_warn = RateLimitedWarn::default();
     sub!(nh, sensor_msgs::Image, t.panorama, latest, |l, m| {
-        l.image = Some((Instant::now(), convert::seconds(&m.header.stamp), m));
+        match convert::check_image(&m) {
+            Ok(_) => l.image = Some((Instant::now(), convert::seconds(&m.header.stamp), m)),
+            Err(reason) => {
+                if let Ok(mut c) = image_counters.lock() {
+                    c.image_invalid += 1;
+                }
+                image_warn.warn(&image_topic, "Image", &reason);
+            }
+        }
     });
     sub!(nh, nav_msgs::Odometry, t.odom, latest, |l, m| {
         l.odom = Some((
@@ -327,7 +384,8 @@ impl Bridge {
             .build()
             .map_err(RosError::Runtime)?;
         let latest = Arc::new(Mutex::new(Latest::default()));
-        let link = rt.block_on(build_link(&cfg, &latest))?;
+        let counters = Arc::new(Mutex::new(RobotCounters::default()));
+        let link = rt.block_on(build_link(&cfg, &latest, &counters))?;
         let flag = interrupt.clone();
         rt.spawn(async move {
             if tokio::signal::ctrl_c().await.is_ok() {
@@ -339,7 +397,7 @@ impl Bridge {
             cfg,
             latest,
             link: Mutex::new(link),
-            counters: Mutex::new(RobotCounters::default()),
+            counters,
             interrupt,
             fresh_after: Mutex::new(Fresh::now(0.0)),
             trajectory: Mutex::new(Vec::new()),
@@ -408,7 +466,9 @@ impl Bridge {
                         "ROS master at {} was restarted; registering again",
                         self.cfg.master
                     );
-                    let link = self.rt.block_on(build_link(&self.cfg, &self.latest))?;
+                    let link =
+                        self.rt
+                            .block_on(build_link(&self.cfg, &self.latest, &self.counters))?;
                     if let Ok(mut l) = self.link.lock() {
                         *l = link;
                     }

@@ -107,6 +107,85 @@ fn roscore() -> Option<Roscore> {
     Some(r)
 }
 
+/// The rospy side's modules and the Debian package of each.
+const ROSPY_MODULES: [(&str, &str); 7] = [
+    ("rospy", "python3-rospy"),
+    ("actionlib_msgs.msg", "python3-actionlib-msgs"),
+    ("geometry_msgs.msg", "python3-geometry-msgs"),
+    ("move_base_msgs.msg", "python3-move-base-msgs"),
+    ("nav_msgs.msg", "python3-nav-msgs"),
+    ("sensor_msgs.msg", "python3-sensor-msgs"),
+    ("tf2_msgs.msg", "python3-tf2-msgs"),
+];
+
+/// Whether `/usr/bin/python3` imports every module a rospy node of these tests needs; when
+/// one is missing the test is skipped naming the Debian packages to install (it fails so
+/// under `CLASH_REQUIRE_ROS=1`), rather than failing later for a reason that hides this.
+fn rospy_ready(modules: &[(&str, &str)]) -> bool {
+    rospy_has(
+        modules,
+        std::env::var("CLASH_REQUIRE_ROS").as_deref() == Ok("1"),
+    )
+}
+
+fn rospy_has(modules: &[(&str, &str)], required: bool) -> bool {
+    let missing: Vec<&str> = modules
+        .iter()
+        .filter(|(m, _)| {
+            !Command::new("/usr/bin/python3")
+                .args(["-c", &format!("import {m}")])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success())
+        })
+        .map(|(_, pkg)| *pkg)
+        .collect();
+    if missing.is_empty() {
+        return true;
+    }
+    let what = format!(
+        "the rospy side cannot import what it needs: apt-get install {}",
+        missing.join(" ")
+    );
+    assert!(!required, "CLASH_REQUIRE_ROS=1 but {what}");
+    eprintln!("skipped: {what}");
+    false
+}
+
+/// A helper process's end for a failure message: its exit status (it is killed first if it
+/// still runs) and the last lines of its stderr.
+fn helper_end(name: &str, mut child: Child) -> String {
+    // A helper that is dying gets a moment to finish, so its own status is the one shown.
+    let t0 = Instant::now();
+    while matches!(child.try_wait(), Ok(None)) && t0.elapsed() < Duration::from_millis(500) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let running = matches!(child.try_wait(), Ok(None));
+    if running {
+        let _ = child.kill();
+    }
+    let out = child.wait_with_output();
+    let (status, err) = match &out {
+        Ok(o) => (
+            o.status.to_string(),
+            String::from_utf8_lossy(&o.stderr).to_string(),
+        ),
+        Err(e) => (format!("unknown ({e})"), String::new()),
+    };
+    let tail: Vec<&str> = err.lines().rev().take(15).collect();
+    let tail: Vec<&str> = tail.into_iter().rev().collect();
+    format!(
+        "{name} {} ({status}); the tail of its stderr:\n{}",
+        if running {
+            "was still running"
+        } else {
+            "had exited"
+        },
+        tail.join("\n")
+    )
+}
+
 /// Wait until `clash robot` has connected (it creates `RUN/episodes.jsonl` right after
 /// registering with the master and installing its Ctrl-C handler).
 fn wait_connected(run: &Path) {
@@ -240,12 +319,37 @@ fn robot_over_ros_scores_as_eval_does_on_the_same_episodes() {
 }
 
 #[test]
+fn a_missing_message_package_is_named_and_a_dead_helper_shows_its_stderr() {
+    // Not ROS itself: the checks that keep a half-installed ROS from failing for another reason.
+    assert!(!rospy_has(
+        &[("clash_test_no_such_module", "python3-clash-test-no-such")],
+        false
+    ));
+    let msg = helper_end(
+        "the helper",
+        Command::new("sh")
+            .args([
+                "-c",
+                "echo 'ModuleNotFoundError: move_base_msgs' >&2; exit 3",
+            ])
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("sh"),
+    );
+    assert!(msg.contains("exit status: 3"), "{msg}");
+    assert!(msg.contains("ModuleNotFoundError: move_base_msgs"), "{msg}");
+}
+
+#[test]
 fn a_rospy_robot_gets_move_base_goals_from_clash_robot() {
     let Some(core) = roscore() else { return };
+    if !rospy_ready(&ROSPY_MODULES) {
+        return;
+    }
     let dir = tempfile::tempdir().expect("tempdir");
     let goals = dir.path().join("goals.jsonl");
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/ros/rospy_robot.py");
-    let mut py = Command::new("/usr/bin/python3")
+    let py = Command::new("/usr/bin/python3")
         .arg(&script)
         .arg(&goals)
         .arg("120")
@@ -269,10 +373,16 @@ fn a_rospy_robot_gets_move_base_goals_from_clash_robot() {
         ])
         .output()
         .expect("robot");
-    let _ = py.kill();
-    let _ = py.wait();
-    let text = ok(out);
-    let lines = std::fs::read_to_string(&goals).expect("the rospy side wrote its goals");
+    let py = helper_end("the rospy robot (tests/ros/rospy_robot.py)", py);
+    assert!(
+        out.status.success(),
+        "clash robot failed ({}): {}\n{py}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    let lines = std::fs::read_to_string(&goals)
+        .unwrap_or_else(|e| panic!("the rospy side wrote no goals ({e}); {py}"));
     let first: Value =
         serde_json::from_str(lines.lines().next().expect("at least one goal")).expect("json");
     assert_eq!(first["frame"], "map");
@@ -343,6 +453,53 @@ fn scan_dropouts_are_held_through_then_reported_by_topic() {
         1,
         "the episode is recorded as it stood"
     );
+}
+
+#[test]
+fn malformed_sensor_messages_are_dropped_counted_and_the_run_goes_on() {
+    let Some(core) = roscore() else { return };
+    if !rospy_ready(&[
+        ("rospy", "python3-rospy"),
+        ("sensor_msgs.msg", "python3-sensor-msgs"),
+    ]) {
+        return;
+    }
+    let n = 3;
+    let clean_dir = tempfile::tempdir().expect("tempdir");
+    let (clean, _, _) = over_ros(&core, clean_dir.path(), n, &[], &[]);
+    // The same episodes with a glitching driver beside the sim's valid readings.
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/ros/inject_malformed.py");
+    let injector = Command::new("/usr/bin/python3")
+        .arg(&script)
+        .arg("20")
+        .env("ROS_MASTER_URI", core.uri())
+        .env("ROS_HOME", core.home.path())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start the glitching driver");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (run, _, robot_out) = over_ros(&core, dir.path(), n, &[], &[]);
+    let injector = helper_end(
+        "the glitching driver (tests/ros/inject_malformed.py)",
+        injector,
+    );
+    assert!(injector.contains("was still running"), "{injector}");
+    let (a, b) = (records(&clean), records(&run));
+    assert_eq!(b.len(), n, "every planned episode completes: {robot_out}");
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x["episode_id"], y["episode_id"]);
+        assert_eq!(x["sr"], y["sr"], "episode {}", y["episode_id"]);
+        assert_eq!(stat(y, "robot_episode_errors"), 0.0, "{y}");
+    }
+    assert_eq!(metric(&summary(&clean), "sr"), metric(&summary(&run), "sr"));
+    let scans: f64 = b.iter().map(|r| stat(r, "robot_scan_invalid")).sum();
+    let images: f64 = b.iter().map(|r| stat(r, "robot_image_invalid")).sum();
+    assert!(
+        scans >= 1.0 && images >= 1.0,
+        "dropped {scans} scans, {images} images"
+    );
+    assert!(a.iter().all(|r| stat(r, "robot_scan_invalid") == 0.0));
 }
 
 #[test]
