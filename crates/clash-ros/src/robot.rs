@@ -643,7 +643,7 @@ impl Bridge {
 
     fn record_pose(&self, p: Pose) {
         if let Ok(mut t) = self.trajectory.lock() {
-            if t.last().map_or(true, |q| {
+            if t.last().is_none_or(|q| {
                 (q.position - p.position).length() > 1e-6
                     || (q.heading_rad - p.heading_rad).abs() > 1e-9
             }) {

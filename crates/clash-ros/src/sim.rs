@@ -250,7 +250,7 @@ pub fn serve(
                     let abort = cfg
                         .faults
                         .abort_every
-                        .is_some_and(|n| n > 0 && state.goals % n == 0);
+                        .is_some_and(|n| n > 0 && state.goals.is_multiple_of(n));
                     let (status, text) = if rec.is_over() {
                         (
                             actionlib_msgs::GoalStatus::ABORTED,
@@ -328,7 +328,7 @@ pub fn serve(
                     std::thread::sleep(Duration::from_millis(200));
                 }
             }
-            let stale = state.last_sensors.map_or(true, |t: Instant| {
+            let stale = state.last_sensors.is_none_or(|t: Instant| {
                 t.elapsed().as_secs_f64() >= cfg.republish_s
             });
             if stale {
