@@ -34,7 +34,12 @@ pub enum RsmpMode {
     /// Record RSMP's probabilities with the teacher's action as the label at each state.
     /// `teacher_forced: false` acts as the agent does at test time (argmax), so the states are
     /// exchangeable with evaluation; `true` follows the teacher (the old, optimistic records).
-    Calibrate { teacher_forced: bool },
+    /// `mc_samples` dropout passes per state also vote (the records' `mc_votes`, for the
+    /// MC-dropout trigger's operating points); 0 runs none.
+    Calibrate {
+        teacher_forced: bool,
+        mc_samples: usize,
+    },
 }
 
 /// Teacher and rollout behaviours that issue 11's fixes replaced, kept only to measure what
@@ -65,6 +70,9 @@ pub struct CalibrationRecord {
     /// ghost, or stop within the teacher's radius). Empty in records written before it.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub goal_distances_m: Vec<Option<f64>>,
+    /// Per candidate, how many of the MC-dropout passes chose it (empty when none ran).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub mc_votes: Vec<usize>,
 }
 
 /// What a run collects for training or calibration.
@@ -448,11 +456,26 @@ impl HighLevelPolicy for RsmpPolicy {
             (
                 RsmpMode::Calibrate {
                     teacher_forced: true,
+                    ..
                 },
                 Some(t),
             ) => t as usize,
             _ => argmax(&probs),
         };
+        // The votes UCM's MC-dropout trigger would count at this state (calibration only).
+        let mut mc_votes = Vec::new();
+        if let (RsmpMode::Calibrate { mc_samples, .. }, true, Some(_)) =
+            (self.mode, self.sink.is_some(), teacher)
+        {
+            if mc_samples > 0 {
+                mc_votes = vec![0usize; selectable.len()];
+                for _ in 0..mc_samples {
+                    let pass = self.score(input, true, true)?;
+                    let q: Vec<f32> = pass.selectable.iter().map(|&i| pass.probs[i]).collect();
+                    mc_votes[argmax(&q)] += 1;
+                }
+            }
+        }
         if let (Some(sink), Some(t)) = (&self.sink, teacher) {
             let mut s = sink
                 .lock()
@@ -475,6 +498,7 @@ impl HighLevelPolicy for RsmpPolicy {
                         .iter()
                         .map(|&i| slot_m.get(i).copied().flatten())
                         .collect(),
+                    mc_votes,
                 });
             }
             if self.keep_samples {

@@ -224,7 +224,11 @@ impl UcmPolicy {
             Strategy::RsmpOnly => None,
             Strategy::RlmrDirect | Strategy::Arbiter => Some(all),
             Strategy::Entropy { threshold, mass } => clash_ucm::entropy_set(p, *threshold, *mass),
-            Strategy::McDropout { samples, agreement } => {
+            Strategy::McDropout {
+                samples,
+                agreement,
+                tie_top_p,
+            } => {
                 let mut votes = vec![0usize; k];
                 for _ in 0..(*samples).max(1) {
                     let Scored {
@@ -233,7 +237,11 @@ impl UcmPolicy {
                     let q: Vec<f32> = selectable.iter().map(|&i| probs[i]).collect();
                     votes[argmax(&q)] += 1;
                 }
-                clash_ucm::mc_dropout_set(p, &votes, *agreement)
+                clash_ucm::mc_dropout_set_tied(p, &votes, *agreement, *tie_top_p)
+            }
+            Strategy::RandomAsk { rate } => {
+                clash_ucm::random_ask(*rate, self.episode_id, self.stats.decisions as u64)
+                    .then_some(all)
             }
             Strategy::Conformal { tau } => match clash_ucm::conformal_set(p, *tau) {
                 ConformalChoice::AskAllEmpty => {

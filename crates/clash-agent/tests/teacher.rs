@@ -74,6 +74,7 @@ fn label(goal_m: f64, stop_m: f64, reachable: bool) -> Option<u32> {
         planner(),
         RsmpMode::Calibrate {
             teacher_forced: true,
+            mc_samples: 0,
         },
     )
     .with_teacher_stop(stop_m);
@@ -365,6 +366,7 @@ fn reverted_dagger_rollouts_take_the_argmax() {
 fn calibration_records(lib: &Arc<SceneLibrary>, ep: &Episode) -> Vec<CalibrationRecord> {
     let mode = RsmpMode::Calibrate {
         teacher_forced: false,
+        mc_samples: 0,
     };
     rollout(lib, ep, mode, true, RevertedTeacher::default())
         .0

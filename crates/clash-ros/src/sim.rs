@@ -328,9 +328,9 @@ pub fn serve(
                     std::thread::sleep(Duration::from_millis(200));
                 }
             }
-            let stale = state.last_sensors.is_none_or(|t: Instant| {
-                t.elapsed().as_secs_f64() >= cfg.republish_s
-            });
+            let stale = state
+                .last_sensors
+                .is_none_or(|t: Instant| t.elapsed().as_secs_f64() >= cfg.republish_s);
             if stale {
                 publish_sensors(&rt, &link, cfg, &mut rec, &mut state)?;
             }

@@ -51,13 +51,15 @@ impl States {
 }
 
 /// Run RSMP on `episodes` with the `states` policy acting and the teacher (stopping within
-/// `teacher_stop_m`) labelling; returns the records, ordered by episode and step.
+/// `teacher_stop_m`) labelling; returns the records, ordered by episode and step. With
+/// `mc_samples > 0` each record also holds that many MC-dropout passes' votes.
 pub fn collect_records(
     planner: &Arc<clash_rsmp::Planner>,
     lib: &Arc<SceneLibrary>,
     episodes: &[Episode],
     teacher_stop_m: f64,
     states: States,
+    mc_samples: usize,
     progress: &dyn Progress,
 ) -> Result<Vec<CalibrationRecord>, TrainError> {
     let mut records = rollouts(
@@ -67,6 +69,7 @@ pub fn collect_records(
         episodes,
         RsmpMode::Calibrate {
             teacher_forced: states == States::Teacher,
+            mc_samples,
         },
         teacher_stop_m,
         clash_agent::hierarchical::HierarchicalConfig::default().max_decisions,

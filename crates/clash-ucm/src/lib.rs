@@ -10,17 +10,20 @@
 //!   `p_RLMR` the reasoner's confidence on its choice and 0 elsewhere; the action is the argmax.
 //! - [`singleton_ceiling`]: how many singletons a predictor allows at a coverage at all (a
 //!   diagnostic, not in the paper): the most confident steps' misses must fit in `ε`.
+//! - [`operating`]: a trigger's threshold for a target call rate on calibration states
+//!   (`clash study ucm --call-rates`).
 //! - [`strategy`]: the strategies of the paper's collaboration table ([`Strategy`]) and the
 //!   set-selection rule of each ([`conformal_set`], [`entropy_set`], [`mc_dropout_set`]).
 
+pub mod operating;
 pub mod strategy;
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 pub use strategy::{
-    conformal_set, entropy_set, mc_dropout_set, ConformalChoice, Strategy, StrategyKind,
-    UnknownStrategy, ENTROPY_MASS,
+    conformal_set, entropy_set, mc_dropout_set, mc_dropout_set_tied, random_ask, ConformalChoice,
+    Strategy, StrategyKind, UnknownStrategy, ENTROPY_MASS,
 };
 
 #[derive(Debug, Error, PartialEq)]

@@ -25,11 +25,22 @@ pub enum Strategy {
     /// the candidates holding the top `mass` of probability ([`entropy_set`]).
     Entropy { threshold: f64, mass: f64 },
     /// Ask when fewer than `agreement` of `samples` dropout passes agree with the argmax; the
-    /// set is every candidate some pass chose ([`mc_dropout_set`]).
-    McDropout { samples: usize, agreement: f64 },
+    /// set is every candidate some pass chose ([`mc_dropout_set`]). With `tie_top_p`, a step
+    /// whose agreement equals `agreement` exactly asks too when RSMP's top probability is
+    /// below it: the agreement takes only `samples + 1` values, and this tie-break (the
+    /// operating points of `clash study ucm --call-rates`) lets a target call rate be met.
+    McDropout {
+        samples: usize,
+        agreement: f64,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        tie_top_p: Option<f64>,
+    },
     /// Split conformal prediction (paper UCM, Eq. 11–12): the set `{y : 1 − p(y) ≤ τ}`; ask
     /// when it has more than one member ([`conformal_set`]).
     Conformal { tau: f64 },
+    /// The baseline that ignores uncertainty: ask about every candidate at a random `rate`
+    /// of steps ([`random_ask`], seeded by episode and step, so reruns agree).
+    RandomAsk { rate: f64 },
 }
 
 impl Strategy {
@@ -40,10 +51,18 @@ impl Strategy {
             Strategy::RlmrDirect => "RLMR decides".into(),
             Strategy::Arbiter => "additional VLM arbitrates".into(),
             Strategy::Entropy { threshold, .. } => format!("UCM entropy > {threshold}"),
-            Strategy::McDropout { samples, agreement } => {
-                format!("UCM MC dropout ({samples} passes, agreement < {agreement})")
-            }
+            Strategy::McDropout {
+                samples,
+                agreement,
+                tie_top_p,
+            } => match tie_top_p {
+                None => format!("UCM MC dropout ({samples} passes, agreement < {agreement})"),
+                Some(b) => format!(
+                    "UCM MC dropout ({samples} passes, agreement < {agreement:.3}, or = and top p < {b:.3})"
+                ),
+            },
             Strategy::Conformal { tau } => format!("UCM conformal τ = {tau:.3}"),
+            Strategy::RandomAsk { rate } => format!("random ask ({:.1} % of steps)", 100.0 * rate),
         }
     }
 
@@ -56,6 +75,7 @@ impl Strategy {
             Strategy::Entropy { .. } => StrategyKind::Entropy,
             Strategy::McDropout { .. } => StrategyKind::McDropout,
             Strategy::Conformal { .. } => StrategyKind::Conformal,
+            Strategy::RandomAsk { .. } => StrategyKind::RandomAsk,
         }
     }
 }
@@ -77,16 +97,19 @@ pub enum StrategyKind {
     Arbiter,
     /// RSMP alone.
     RsmpOnly,
+    /// Ask about every candidate at a random share of steps (a baseline).
+    RandomAsk,
 }
 
 impl StrategyKind {
-    pub const ALL: [StrategyKind; 6] = [
+    pub const ALL: [StrategyKind; 7] = [
         StrategyKind::Conformal,
         StrategyKind::Entropy,
         StrategyKind::McDropout,
         StrategyKind::Rlmr,
         StrategyKind::Arbiter,
         StrategyKind::RsmpOnly,
+        StrategyKind::RandomAsk,
     ];
     /// The command-line name.
     pub fn as_str(self) -> &'static str {
@@ -97,6 +120,7 @@ impl StrategyKind {
             StrategyKind::Rlmr => "rlmr",
             StrategyKind::Arbiter => "arbiter",
             StrategyKind::RsmpOnly => "rsmp-only",
+            StrategyKind::RandomAsk => "random-ask",
         }
     }
 }
@@ -180,6 +204,45 @@ pub fn mc_dropout_set(p: &[f64], votes: &[usize], agreement: f64) -> Option<Vec<
         .filter(|&i| votes.get(i).copied().unwrap_or(0) > 0 || i == best)
         .collect();
     (agree < agreement && set.len() > 1).then_some(set)
+}
+
+/// [`mc_dropout_set`] with the tie-break of [`Strategy::McDropout`]'s `tie_top_p`: a step
+/// whose agreement is exactly `agreement` asks when `max p < tie_top_p`.
+pub fn mc_dropout_set_tied(
+    p: &[f64],
+    votes: &[usize],
+    agreement: f64,
+    tie_top_p: Option<f64>,
+) -> Option<Vec<usize>> {
+    if let Some(set) = mc_dropout_set(p, votes, agreement) {
+        return Some(set);
+    }
+    let b = tie_top_p?;
+    let best = argmax(p);
+    let n: usize = votes.iter().sum::<usize>().max(1);
+    let agree = votes.get(best).copied().unwrap_or(0) as f64 / n as f64;
+    let set: Vec<usize> = (0..p.len())
+        .filter(|&i| votes.get(i).copied().unwrap_or(0) > 0 || i == best)
+        .collect();
+    let top = p.get(best).copied().unwrap_or(0.0);
+    ((agree - agreement).abs() < 1e-12 && top < b && set.len() > 1).then_some(set)
+}
+
+/// Whether the random-ask baseline asks at step `step` of episode `episode_id`: a uniform
+/// draw from a hash of the two (SplitMix64), below `rate`. Independent of threads and of
+/// what the agent saw, so every rerun asks at the same steps.
+pub fn random_ask(rate: f64, episode_id: u64, step: u64) -> bool {
+    let mut z = episode_id
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(step)
+        .wrapping_add(0xA5A5_5A5A_C1A5_0001);
+    for _ in 0..2 {
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+    }
+    let u = (z >> 11) as f64 / (1u64 << 53) as f64;
+    u < rate
 }
 
 #[cfg(test)]

@@ -68,6 +68,11 @@ pub struct Args {
     /// (at ε = 0.1 unless `--epsilon` says otherwise).
     #[arg(long)]
     heldout_records: Option<PathBuf>,
+    /// Also run this many MC-dropout passes at each calibration state and keep their votes
+    /// (`mc_votes`), for the MC-dropout trigger's operating points (`clash study ucm
+    /// --call-rates`).
+    #[arg(long, default_value_t = 0)]
+    mc_samples: usize,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -95,39 +100,16 @@ pub fn run(a: Args) -> Result<()> {
         .clone()
         .unwrap_or_else(clash_agent::default_rsmp_checkpoint);
     let planner = clash_agent::load_planner(&dir)?;
-    let held_out: Vec<String> = match a.scenes {
-        Scenes::All => Vec::new(),
-        Scenes::Heldout => {
-            let listed = planner.config.provenance.get("calibration_scenes");
-            let names: Vec<String> = listed
-                .and_then(|v| serde_json::from_value(v.clone()).ok())
-                .unwrap_or_default();
-            if names.is_empty() {
-                anyhow::bail!(
-                    "checkpoint {} lists no held-out calibration scenes (provenance.calibration_scenes); retrain it with `clash train rsmp --calibration-scenes N`, or pass --scenes all to calibrate on scenes it was trained on (optimistic)",
-                    dir.display()
-                );
-            }
-            names
-        }
-    };
-    let pool = if held_out.is_empty() {
-        split.episodes
-    } else {
-        let (_, calib) = clash_train::scenes::split_by_scenes(split.episodes, &held_out);
-        if calib.is_empty() {
-            anyhow::bail!(
-                "split {} has no episodes in the checkpoint's {} held-out scenes",
-                a.split,
-                held_out.len()
-            );
-        }
-        calib
-    };
-    let mut episodes = calibration_episodes(&pool, a.fraction, a.seed);
-    if let Some(n) = a.limit {
-        episodes.truncate(n);
-    }
+    let (episodes, held_out) = calibration_set(
+        split.episodes,
+        &a.split,
+        &planner,
+        &dir,
+        a.scenes == Scenes::Heldout,
+        a.fraction,
+        a.seed,
+        a.limit,
+    )?;
     let lib = Arc::new(SceneLibrary::new(data.join("scenes"), Default::default()));
     let t0 = std::time::Instant::now();
     let bars = Bars::default();
@@ -137,6 +119,7 @@ pub fn run(a: Args) -> Result<()> {
         &episodes,
         a.teacher_stop_distance,
         a.states,
+        a.mc_samples,
         &bars,
     )?;
     write_records(&a.records, &records)?;
@@ -172,6 +155,7 @@ pub fn run(a: Args) -> Result<()> {
         &held_eps,
         a.teacher_stop_distance,
         a.states,
+        0,
         &bars,
     )?;
     if let Some(path) = &a.heldout_records {
@@ -245,4 +229,52 @@ fn write_records(path: &std::path::Path, records: &[CalibrationRecord]) -> Resul
     f.flush()
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
+}
+
+/// The calibration episodes of a split for a checkpoint: those of the scenes it was not
+/// trained on (its provenance's `calibration_scenes`; every scene with `heldout: false`),
+/// a seeded `fraction` of them, at most `limit`; and the scene names used.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn calibration_set(
+    episodes: Vec<clash_core::Episode>,
+    split_name: &str,
+    planner: &clash_rsmp::Planner,
+    dir: &std::path::Path,
+    heldout: bool,
+    fraction: f64,
+    seed: u64,
+    limit: Option<usize>,
+) -> Result<(Vec<clash_core::Episode>, Vec<String>)> {
+    let held_out: Vec<String> = if heldout {
+        let listed = planner.config.provenance.get("calibration_scenes");
+        let names: Vec<String> = listed
+            .and_then(|v| serde_json::from_value(v.clone()).ok())
+            .unwrap_or_default();
+        if names.is_empty() {
+            anyhow::bail!(
+                "checkpoint {} lists no held-out calibration scenes (provenance.calibration_scenes); retrain it with `clash train rsmp --calibration-scenes N`, or pass --scenes all to calibrate on scenes it was trained on (optimistic)",
+                dir.display()
+            );
+        }
+        names
+    } else {
+        Vec::new()
+    };
+    let pool = if held_out.is_empty() {
+        episodes
+    } else {
+        let (_, calib) = clash_train::scenes::split_by_scenes(episodes, &held_out);
+        if calib.is_empty() {
+            anyhow::bail!(
+                "split {split_name} has no episodes in the checkpoint's {} held-out scenes",
+                held_out.len()
+            );
+        }
+        calib
+    };
+    let mut episodes = calibration_episodes(&pool, fraction, seed);
+    if let Some(n) = limit {
+        episodes.truncate(n);
+    }
+    Ok((episodes, held_out))
 }

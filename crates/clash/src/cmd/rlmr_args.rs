@@ -91,6 +91,9 @@ pub struct StrategyArgs {
     pub mc_samples: usize,
     #[arg(long, default_value_t = 0.75, value_parser = crate::cmd::numeric::unit)]
     pub mc_agreement: f64,
+    /// Share of decision steps `--strategy random-ask` asks at (about every candidate).
+    #[arg(long, default_value_t = 0.25, value_parser = crate::cmd::numeric::unit)]
+    pub ask_rate: f64,
 }
 
 /// `--calibration`, else the checkpoint's `calibration.json`.
@@ -146,6 +149,9 @@ impl StrategyArgs {
             StrategyKind::Rlmr => Strategy::RlmrDirect,
             StrategyKind::Arbiter => Strategy::Arbiter,
             StrategyKind::RsmpOnly => Strategy::RsmpOnly,
+            StrategyKind::RandomAsk => Strategy::RandomAsk {
+                rate: self.ask_rate,
+            },
         })
     }
 
@@ -164,6 +170,7 @@ impl StrategyArgs {
         Strategy::McDropout {
             samples: self.mc_samples,
             agreement: self.mc_agreement,
+            tie_top_p: None,
         }
     }
 }

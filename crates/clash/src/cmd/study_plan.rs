@@ -100,6 +100,7 @@ pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Plan
             Strategy::McDropout {
                 samples: a.mc_samples,
                 agreement: a.mc_agreement,
+                tie_top_p: None,
             },
             None,
             None,
