@@ -12,6 +12,7 @@ pub mod recorder;
 pub mod report;
 pub mod run_dir;
 pub mod runner;
+pub mod stats;
 
 pub use error::EvalError;
 pub use instructions::{ablate_instructions, Ablation, InstructionSource};

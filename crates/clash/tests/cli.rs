@@ -1037,6 +1037,148 @@ fn f64s(v: &Value) -> Vec<f64> {
         .collect()
 }
 
+/// `clash study ucm --call-rates`: each trigger's threshold comes from the calibration states
+/// alone (the same thresholds whatever episodes are evaluated, and each asks at its target
+/// share of those states by the trigger's own rule, recomputed here); the rows carry the
+/// contract's fields, the endpoints run, the curve is drawn, and evaluating on the
+/// calibration split is refused.
+#[test]
+fn study_call_rates_choose_thresholds_on_calibration_states_only() {
+    let f = fixture();
+    // 400 synthetic states: distributions over 3–6 candidates of varied sharpness.
+    let states = f.root.join("states.jsonl");
+    let mut text = String::new();
+    let mut probs_of = Vec::new();
+    for i in 0..400u64 {
+        let k = 3 + (i % 4) as usize;
+        let sharp = 0.2 + (i % 17) as f64 * 0.35;
+        let w: Vec<f64> = (0..k)
+            .map(|j| (-(sharp * ((j as f64 + 1.0) + ((i * 7 + j as u64) % 5) as f64 * 0.3))).exp())
+            .collect();
+        let sum: f64 = w.iter().sum();
+        let p: Vec<f64> = w.iter().map(|x| x / sum).collect();
+        let ids: Vec<String> = (0..k).map(|j| format!("\"g{j}\"")).collect();
+        text.push_str(&format!(
+            "{{\"episode_id\":{},\"step\":{},\"candidates\":[{}],\"probs\":{:?},\"true_index\":0}}\n",
+            i / 5,
+            i % 5,
+            ids.join(","),
+            p
+        ));
+        probs_of.push(p);
+    }
+    std::fs::write(&states, text).expect("states");
+    let study = |split: &str, out: &Path| {
+        bin()
+            .args(["study", "ucm", "--data"])
+            .arg(&f.data)
+            .args([
+                "--split",
+                split,
+                "--limit",
+                "2",
+                "--rows",
+                "rsmp",
+                "--call-rates",
+                "0.5",
+                "--triggers",
+                "conformal,entropy,random-ask",
+                "--calibration-states",
+            ])
+            .arg(&states)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .expect("run")
+    };
+    let a = f.root.join("rates-unseen");
+    let b = f.root.join("rates-seen");
+    ok(study("val_unseen", &a));
+    ok(study("val_seen", &b));
+    let rows_of = |dir: &Path| read_json(&dir.join("study.json"))["rows"].clone();
+    let (ra, rb) = (rows_of(&a), rows_of(&b));
+    let ra = ra.as_array().expect("rows");
+    let rb = rb.as_array().expect("rows");
+    // RSMP alone, three triggers at 50 %, RLMR-direct.
+    assert_eq!(ra.len(), 5, "{ra:?}");
+    for (x, y) in ra.iter().zip(rb) {
+        for k in ["trigger", "target_call_rate", "call_rate", "sr", "spl"] {
+            assert!(!x[k].is_null(), "{k} in {x}");
+        }
+        // Thresholds do not depend on the evaluated episodes.
+        assert_eq!(x["strategy"], y["strategy"]);
+        assert_eq!(x["calibration_call_rate"], y["calibration_call_rate"]);
+    }
+    let by = |t: &str| {
+        ra.iter()
+            .find(|r| r["trigger"] == t)
+            .unwrap_or_else(|| panic!("{t} row"))
+    };
+    assert_eq!(by("never")["call_rate"].as_f64(), Some(0.0));
+    assert_eq!(by("always")["call_rate"].as_f64(), Some(1.0));
+    let tau = by("conformal")["strategy"]["Conformal"]["tau"]
+        .as_f64()
+        .expect("tau");
+    let asks = probs_of
+        .iter()
+        .filter(|p| p.iter().filter(|&&q| 1.0 - q <= tau).count() != 1)
+        .count();
+    assert!(
+        (asks as f64 / 400.0 - 0.5).abs() <= 1.0 / 400.0 + 1e-12,
+        "τ {tau} asks at {asks} of 400"
+    );
+    let th = by("entropy")["strategy"]["Entropy"]["threshold"]
+        .as_f64()
+        .expect("threshold");
+    let asks = probs_of
+        .iter()
+        .filter(|p| {
+            let h: f64 = p.iter().map(|&q| -q * q.ln()).sum::<f64>() / (p.len() as f64).ln();
+            let top = p.iter().cloned().fold(0.0, f64::max);
+            h > th && top < 0.9
+        })
+        .count();
+    // A state whose top probability reaches 0.9 never asks (its set is one candidate): the
+    // most entropy can ask at here is the share of the others.
+    let ceiling = probs_of
+        .iter()
+        .filter(|p| p.iter().cloned().fold(0.0, f64::max) < 0.9)
+        .count() as f64
+        / 400.0;
+    let reach = ceiling.min(0.5);
+    assert!(
+        (asks as f64 / 400.0 - reach).abs() <= 1.0 / 400.0 + 1e-12,
+        "entropy > {th} asks at {asks} of 400 (it can reach {reach})"
+    );
+    assert_eq!(
+        by("entropy")["calibration_call_rate"].as_f64(),
+        Some(asks as f64 / 400.0)
+    );
+    assert!(a.join("sr-vs-call-rate.svg").is_file());
+    let md = std::fs::read_to_string(a.join("study.md")).expect("md");
+    assert!(md.contains("exact McNemar p"), "{md}");
+    // Calibrating on the evaluated split is refused.
+    let out = bin()
+        .args(["study", "ucm", "--data"])
+        .arg(&f.data)
+        .args([
+            "--split",
+            "train",
+            "--limit",
+            "2",
+            "--rows",
+            "rsmp",
+            "--call-rates",
+            "0.5",
+            "--out",
+        ])
+        .arg(f.root.join("rates-bad"))
+        .output()
+        .expect("run");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("evaluated split"));
+}
+
 /// `clash study ucm`: one labelled row per strategy; the RSMP row is the plain `--agent rsmp`
 /// run; the conformal τ is the calibration quantile recomputed here; and every traced step
 /// of a conformal row follows Algorithm 1 (set, when to ask, α, fusion, argmax), recomputed

@@ -20,6 +20,8 @@ pub mod rlmr_args;
 pub mod robot;
 pub mod study;
 pub mod study_plan;
+pub mod study_plot;
+pub mod study_rates;
 pub mod study_table;
 pub mod train;
 pub mod train_ddppo;

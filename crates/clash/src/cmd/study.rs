@@ -6,7 +6,7 @@
 use super::eval::set_threads;
 use super::rlmr_args::ReasonerArgs;
 use super::study_plan::{job, plan, RowKind};
-use super::study_table::{row_of, table};
+use super::study_table::{paired_table, paired_tests, rates_table, row_of, successes, table};
 use crate::job::evaluate;
 use anyhow::{Context, Result};
 use clash_agent::WaypointKind;
@@ -78,6 +78,34 @@ pub struct UcmArgs {
     pub(crate) success_distance: f64,
     #[arg(long, default_value_t = 0)]
     pub(crate) seed: u64,
+    /// Equal-cost rows: for each target share of decision steps that ask the large model,
+    /// each of --triggers with its threshold chosen on calibration states (never on the
+    /// evaluated episodes) to ask at that share; RSMP alone and RLMR-direct run as the
+    /// endpoints.
+    #[arg(long, value_delimiter = ',', value_parser = crate::cmd::numeric::open_unit)]
+    pub(crate) call_rates: Vec<f64>,
+    /// The triggers of the --call-rates rows.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "conformal,entropy,mc-dropout,random-ask"
+    )]
+    pub(crate) triggers: Vec<super::study_rates::Trigger>,
+    /// Calibration states for the thresholds (JSONL of `clash calibrate --mc-samples N`);
+    /// default: collected once into OUT/calibration-states.jsonl from the checkpoint's
+    /// held-out scenes of --calibration-split, with --mc-samples dropout passes each.
+    #[arg(long)]
+    pub(crate) calibration_states: Option<PathBuf>,
+    #[arg(long, default_value = "train")]
+    pub(crate) calibration_split: String,
+    /// Share of the held-out scenes' episodes that give calibration states (as `clash
+    /// calibrate --fraction`).
+    #[arg(long, default_value_t = 0.5, value_parser = crate::cmd::numeric::share)]
+    pub(crate) calibration_fraction: f64,
+    /// At most this many calibration episodes.
+    #[arg(long, value_parser = crate::cmd::numeric::at_least_one)]
+    pub(crate) calibration_limit: Option<usize>,
     /// Worker threads (default: all cores).
     #[arg(long, value_parser = crate::cmd::numeric::at_least_one)]
     pub(crate) threads: Option<usize>,
@@ -91,9 +119,15 @@ fn ucm(a: UcmArgs) -> Result<()> {
         .checkpoint
         .clone()
         .unwrap_or_else(clash_agent::default_rsmp_checkpoint);
-    let planned = plan(&a, &checkpoint)?;
+    let mut planned = plan(&a, &checkpoint)?;
     // study.md and study.json are the study folder's; each row's run folder has its own lock.
     let _writer = clash_eval::RunDir::lock(&a.out)?;
+    let mut states_file = None;
+    if !a.call_rates.is_empty() {
+        let (records, file) = super::study_rates::calibration_states(&a, &checkpoint)?;
+        planned.extend(super::study_rates::plan_rates(&a, &records)?);
+        states_file = Some((file, records.len()));
+    }
     // The reasoner's table name, from the same spec the runs use.
     let reasoner = a
         .reasoner
@@ -102,6 +136,7 @@ fn ucm(a: UcmArgs) -> Result<()> {
     let privileged = reasoner.privileged();
     let reasoner = reasoner.name();
     let mut rows = Vec::new();
+    let mut wins = Vec::new();
     for (i, p) in planned.iter().enumerate() {
         eprintln!(
             "[{}/{}] {} ({} episodes of {}) → {}",
@@ -116,7 +151,11 @@ fn ucm(a: UcmArgs) -> Result<()> {
         let e = evaluate(&job, true).with_context(|| format!("row `{}`", p.method))?;
         e.check_failures(&job.out)
             .with_context(|| format!("row `{}`", p.method))?;
-        let r = row_of(i + 1, p, &reasoner, job.out.clone(), &e);
+        let mut r = row_of(i + 1, p, &reasoner, job.out.clone(), &e);
+        let w = successes(&job.out)?;
+        r.successes = w.values().filter(|&&x| x).count();
+        r.sr_ci95 = clash_eval::stats::wilson95(r.successes, w.len());
+        wins.push(w);
         eprintln!(
             "    SR {:.1} SPL {:.1} call rate {:.1} % ({} episodes run now, {:.0} s)",
             100.0 * r.sr.unwrap_or(0.0),
@@ -134,6 +173,24 @@ fn ucm(a: UcmArgs) -> Result<()> {
             a.reasoner.rlmr_p
         ));
     }
+    let paired = paired_tests(&rows, &wins);
+    if let Some((file, n)) = &states_file {
+        md.push_str(&format!(
+            "\n### At equal cost\n\nEach trigger's threshold is chosen on {n} calibration states ({}), RSMP's own states on the checkpoint's held-out train scenes, so that it asks at the target share of them; \"reached\" is the share of decision steps that asked on the evaluated episodes. SR intervals are Wilson's, over episodes.\n\n{}\nConformal against the others at each rate and against the endpoints, on the same episodes:\n\n{}",
+            file.display(),
+            rates_table(&rows, &a.split),
+            paired_table(&paired)
+        ));
+    }
+    let curve_path = a.out.join("sr-vs-call-rate.svg");
+    if states_file.is_some() {
+        let title = format!("{} episodes of {} · {reasoner}", a.limit, a.split);
+        super::study_plot::write_curve(&rows, &title, &curve_path)?;
+        md.push_str(&format!(
+            "\n![SR against call rate]({})\n",
+            "sr-vs-call-rate.svg"
+        ));
+    }
     let md_path = a.out.join("study.md");
     std::fs::write(&md_path, &md).with_context(|| format!("writing {}", md_path.display()))?;
     let json_path = a.out.join("study.json");
@@ -143,6 +200,8 @@ fn ucm(a: UcmArgs) -> Result<()> {
         "reasoner": reasoner,
         "reasoner_privileged": privileged,
         "rows": rows,
+        "calibration_states": states_file.as_ref().map(|(f, n)| serde_json::json!({"file": f, "states": n})),
+        "paired": paired,
     });
     std::fs::write(&json_path, serde_json::to_string_pretty(&json)?)
         .with_context(|| format!("writing {}", json_path.display()))?;

@@ -31,12 +31,26 @@ pub(crate) struct Planned {
     pub(crate) strategy: Strategy,
     pub(crate) tau: Option<f64>,
     pub(crate) epsilon: Option<f64>,
+    /// The equal-cost rows (`--call-rates`): the trigger, its target call rate and the rate
+    /// its threshold gives on the calibration states; the endpoints are `never` (RSMP
+    /// alone, 0) and `always` (RLMR decides, 1).
+    pub(crate) trigger: Option<String>,
+    pub(crate) target_call_rate: Option<f64>,
+    pub(crate) calibration_call_rate: Option<f64>,
 }
 
 pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Planned>> {
-    let want = |r: RowKind| a.rows.contains(&r);
+    // The curve's endpoints run whenever it does.
+    let curve = !a.call_rates.is_empty();
+    let want =
+        |r: RowKind| a.rows.contains(&r) || (curve && matches!(r, RowKind::Rsmp | RowKind::Rlmr));
     let mut out = Vec::new();
-    let mut row = |method: String, slug: String, agent, strategy, tau, epsilon| {
+    let mut row = |method: String, slug: String, agent, strategy: Strategy, tau, epsilon| {
+        let (trigger, target) = match (&strategy, curve) {
+            (Strategy::RsmpOnly, true) => (Some("never".to_string()), Some(0.0)),
+            (Strategy::RlmrDirect, true) => (Some("always".to_string()), Some(1.0)),
+            _ => (None, None),
+        };
         out.push(Planned {
             method,
             slug,
@@ -44,6 +58,9 @@ pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Plan
             strategy,
             tau,
             epsilon,
+            trigger,
+            target_call_rate: target,
+            calibration_call_rate: target,
         })
     };
     if want(RowKind::Rsmp) {
@@ -131,7 +148,7 @@ pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Plan
             );
         }
     }
-    if out.is_empty() {
+    if out.is_empty() && !curve {
         bail!("--rows selects nothing to run");
     }
     Ok(out)
