@@ -97,6 +97,8 @@ pub struct RlmrSpec {
     /// Probability that the simulated reasoner picks the geodesically best candidate.
     pub p_correct: f64,
     pub confidence: f64,
+    /// The simulated reasoner's margin-dependent accuracy (mean `p_correct`), if any.
+    pub margin: Option<clash_rlmr::MarginModel>,
     pub strategy: Strategy,
     /// Where per-step traces go (JSONL lines are appended by the caller).
     pub trace: Option<Arc<Mutex<Vec<ucm::TraceStep>>>>,
@@ -116,6 +118,7 @@ impl Default for RlmrSpec {
             client: Default::default(),
             p_correct: 0.8,
             confidence: 0.8,
+            margin: None,
             strategy: Strategy::Conformal { tau: 0.5 },
             trace: None,
             templates: Default::default(),
@@ -133,6 +136,7 @@ impl RlmrSpec {
                 p_correct: self.p_correct,
                 confidence: self.confidence,
                 success_distance_m,
+                margin: self.margin,
             })
         } else {
             let mut c = self.client.clone();

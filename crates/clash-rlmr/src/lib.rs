@@ -163,6 +163,84 @@ pub fn oracle_best(candidates: &[String], distances_m: &[f64], success_distance_
         .unwrap_or(0)
 }
 
+/// The goal-distance margin of a query: how much farther the oracle's second-best candidate
+/// is than its best, by [`oracle_best`]'s keys (a `stop` within the success distance counts
+/// as −1 m, outside it as unreachable; unreachable candidates are left out). Infinite when
+/// fewer than two candidates are reachable: nothing to confuse.
+pub fn oracle_margin(candidates: &[String], distances_m: &[f64], success_distance_m: f64) -> f64 {
+    let mut keys: Vec<f64> = candidates
+        .iter()
+        .zip(distances_m)
+        .map(|(id, &d)| match id.as_str() {
+            "stop" if d <= success_distance_m => -1.0,
+            "stop" => f64::INFINITY,
+            _ => d,
+        })
+        .filter(|k| k.is_finite())
+        .collect();
+    keys.sort_by(f64::total_cmp);
+    match keys.as_slice() {
+        [a, b, ..] => b - a,
+        _ => f64::INFINITY,
+    }
+}
+
+/// A simulated reasoner whose mistakes are not uniform: its error probability falls with the
+/// query's goal-distance margin `m` ([`oracle_margin`]) as `err(m) = min(1, c · e^(−m/s))`,
+/// so near-ties (the hard steps) are where it errs. `c` is fitted ([`MarginModel::fit`]) so
+/// that the mean accuracy over calibration states equals a given `p`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MarginModel {
+    /// The margin scale `s` (m).
+    pub scale_m: f64,
+    pub c: f64,
+}
+
+impl MarginModel {
+    /// The probability of answering right at margin `margin_m`.
+    pub fn accuracy(&self, margin_m: f64) -> f64 {
+        let m = if margin_m.is_nan() {
+            0.0
+        } else {
+            margin_m.max(0.0)
+        };
+        1.0 - (self.c * (-m / self.scale_m).exp()).min(1.0)
+    }
+
+    /// The `c` whose mean accuracy over `margins` is `p` (bisection: the mean falls
+    /// monotonically in `c`); `None` when no `c` reaches it (`p` above what the margins allow
+    /// with `c` → 0, i.e. `p` > 1, or the margins are empty).
+    pub fn fit(margins: &[f64], p: f64, scale_m: f64) -> Option<Self> {
+        if margins.is_empty() || !(0.0..=1.0).contains(&p) || scale_m <= 0.0 {
+            return None;
+        }
+        let mean = |c: f64| {
+            let m = MarginModel { scale_m, c };
+            margins.iter().map(|&x| m.accuracy(x)).sum::<f64>() / margins.len() as f64
+        };
+        // mean(0) = 1; grow the upper end until the mean is at or below p.
+        let (mut lo, mut hi) = (0.0f64, 1.0f64);
+        while mean(hi) > p {
+            hi *= 2.0;
+            if hi > 1e12 {
+                return None;
+            }
+        }
+        for _ in 0..200 {
+            let mid = 0.5 * (lo + hi);
+            if mean(mid) > p {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        Some(MarginModel {
+            scale_m,
+            c: 0.5 * (lo + hi),
+        })
+    }
+}
+
 /// A stand-in for a VLM on the built-in world only: with probability `p_correct` it picks
 /// the candidate geodesically closest to the goal (`stop` when the agent is within the
 /// success distance and `stop` is in the set), else a uniformly random other member of the
@@ -172,6 +250,9 @@ pub struct SimulatedReasoner {
     pub p_correct: f64,
     pub confidence: f64,
     pub success_distance_m: f64,
+    /// With a margin model, the chance of the right answer is `margin.accuracy(m)` at each
+    /// query instead of `p_correct` (which then names the mean it was fitted to).
+    pub margin: Option<MarginModel>,
 }
 
 impl Default for SimulatedReasoner {
@@ -180,13 +261,20 @@ impl Default for SimulatedReasoner {
             p_correct: 0.8,
             confidence: 0.8,
             success_distance_m: 3.0,
+            margin: None,
         }
     }
 }
 
 impl Reasoner for SimulatedReasoner {
     fn name(&self) -> String {
-        format!("simulated-oracle(p={})", self.p_correct)
+        match &self.margin {
+            None => format!("simulated-oracle(p={})", self.p_correct),
+            Some(m) => format!(
+                "simulated-oracle-margin(p={}, s={} m)",
+                self.p_correct, m.scale_m
+            ),
+        }
     }
     fn privileged(&self) -> bool {
         true
@@ -203,8 +291,12 @@ impl Reasoner for SimulatedReasoner {
             };
         };
         let best = oracle_best(&q.candidates, d, self.success_distance_m);
+        let p_right = match &self.margin {
+            Some(m) => m.accuracy(oracle_margin(&q.candidates, d, self.success_distance_m)),
+            None => self.p_correct,
+        };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(q.seed);
-        let pick = if q.candidates.len() < 2 || rng.gen::<f64>() < self.p_correct {
+        let pick = if q.candidates.len() < 2 || rng.gen::<f64>() < p_right {
             best
         } else {
             let k = rng.gen_range(0..q.candidates.len() - 1);
@@ -235,5 +327,36 @@ impl Reasoner for SimulatedReasoner {
             cached: false,
             truncated: false,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_margin_model_keeps_the_mean_accuracy_and_errs_on_near_ties() {
+        // Margins from near-ties to clear choices.
+        let margins: Vec<f64> = (0..500).map(|i| (i % 50) as f64 * 0.1).collect();
+        for p in [0.5, 0.8, 0.95] {
+            let m = MarginModel::fit(&margins, p, 1.0).expect("fits");
+            let mean = margins.iter().map(|&x| m.accuracy(x)).sum::<f64>() / 500.0;
+            assert!((mean - p).abs() < 1e-9, "{p}: {mean}");
+            assert!(m.accuracy(0.0) < p && m.accuracy(4.9) > p);
+        }
+        assert!(MarginModel::fit(&[], 0.8, 1.0).is_none());
+    }
+
+    #[test]
+    fn the_margin_is_between_the_oracles_best_two() {
+        let ids: Vec<String> = ["stop", "g0", "g1"].map(String::from).to_vec();
+        // Not within 3 m: stop is out; the ghosts at 4 and 6.5 m differ by 2.5 m.
+        assert_eq!(oracle_margin(&ids, &[5.0, 4.0, 6.5], 3.0), 2.5);
+        // Within 3 m: stop counts as −1 m, the nearest ghost at 2 m.
+        assert_eq!(oracle_margin(&ids, &[2.5, 2.0, 6.0], 3.0), 3.0);
+        assert_eq!(
+            oracle_margin(&ids[..2], &[5.0, f64::INFINITY], 3.0),
+            f64::INFINITY
+        );
     }
 }

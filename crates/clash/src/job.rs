@@ -33,6 +33,9 @@ pub struct EvalJob {
     pub trace_pvp: bool,
     /// Only the first N episodes of the split, in file order.
     pub limit: Option<usize>,
+    /// Only these episodes of the split (`clash study ucm`'s calibration episodes, for
+    /// `--rlmr-p auto`), before `limit`; recorded in run.json.
+    pub only_episodes: Option<std::collections::BTreeSet<u64>>,
     /// Slice `i` of `n` of the (limited) episode list.
     pub shard: Option<(usize, usize)>,
     pub out: PathBuf,
@@ -117,6 +120,10 @@ impl EvalJob {
         }
         if self.depth == DepthSource::Lidar {
             o.insert("depth".to_string(), "lidar".to_string());
+        }
+        if let Some(ids) = &self.only_episodes {
+            let list: Vec<String> = ids.iter().map(u64::to_string).collect();
+            o.insert("episodes".to_string(), list.join(","));
         }
         if self.instructions != InstructionSource::Given {
             o.insert("instructions".to_string(), self.instructions.to_string());
@@ -254,8 +261,19 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
         None => ensure_builtin()?,
     };
     let ds = Dataset::new(&data_dir);
-    let (episodes, ablation) =
+    let (mut episodes, ablation) =
         planned_with_instructions(&ds, &job.split, job.limit, job.shard, job.instructions)?;
+    if let Some(ids) = &job.only_episodes {
+        episodes.retain(|e| ids.contains(&e.episode_id));
+        if episodes.len() != ids.len() {
+            bail!(
+                "{} of the {} episodes asked for are not in split {} (within --limit)",
+                ids.len() - episodes.len(),
+                ids.len(),
+                job.split
+            );
+        }
+    }
     if ablation.other_scene > 0 {
         eprintln!(
             "note: {} of {} episodes read another scene's instruction (their scene has too few routes among the planned episodes)",

@@ -142,6 +142,7 @@ impl Args {
             record_calls: self.rlmr.reasoner.rlmr_record,
             trace_pvp: self.rlmr.reasoner.trace_pvp,
             limit: self.limit,
+            only_episodes: None,
             shard: self
                 .shard
                 .as_deref()

@@ -22,6 +22,7 @@ pub mod study;
 pub mod study_plan;
 pub mod study_plot;
 pub mod study_rates;
+pub mod study_reasoner;
 pub mod study_table;
 pub mod train;
 pub mod train_ddppo;

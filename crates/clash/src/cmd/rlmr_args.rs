@@ -24,9 +24,19 @@ pub struct ReasonerArgs {
     pub rlmr: String,
     #[arg(long, default_value = "Qwen2-VL-72B-Instruct")]
     pub rlmr_model: String,
-    /// Probability that the simulated reasoner picks the best candidate.
-    #[arg(long, default_value_t = 0.8, value_parser = crate::cmd::numeric::unit)]
-    pub rlmr_p: f64,
+    /// Probability that the simulated reasoner picks the best candidate; `auto` (`clash study
+    /// ucm` only): the p at which RLMR deciding every step is as good as RSMP alone on the
+    /// calibration episodes (the paper's regime), found by bisection.
+    #[arg(long, default_value = "0.8")]
+    pub rlmr_p: RlmrP,
+    /// The simulated reasoner errs more on near-ties: its error falls with the query's
+    /// goal-distance margin m as min(1, c·e^(−m/S)), S this scale (m); `clash study ucm`
+    /// fits c so that its mean accuracy on the calibration states is --rlmr-p.
+    #[arg(long, value_parser = crate::cmd::numeric::positive)]
+    pub rlmr_margin_scale: Option<f64>,
+    /// The margin model's c (`clash eval`; the study fits it). Needs --rlmr-margin-scale.
+    #[arg(long, value_parser = crate::cmd::numeric::non_negative)]
+    pub rlmr_margin_c: Option<f64>,
     /// Confidence the simulated reasoner reports.
     #[arg(long, default_value_t = 0.8, value_parser = crate::cmd::numeric::unit)]
     pub rlmr_confidence: f64,
@@ -94,6 +104,39 @@ pub struct StrategyArgs {
     /// Share of decision steps `--strategy random-ask` asks at (about every candidate).
     #[arg(long, default_value_t = 0.25, value_parser = crate::cmd::numeric::unit)]
     pub ask_rate: f64,
+}
+
+/// `--rlmr-p`: a probability, or `auto` (found by the study).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RlmrP {
+    Fixed(f64),
+    Auto,
+}
+
+impl std::str::FromStr for RlmrP {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s.trim() == "auto" {
+            return Ok(RlmrP::Auto);
+        }
+        let p: f64 = s
+            .trim()
+            .parse()
+            .map_err(|_| format!("`{s}` is neither a probability nor `auto`"))?;
+        if !(0.0..=1.0).contains(&p) {
+            return Err(format!("{p} is not in [0, 1]"));
+        }
+        Ok(RlmrP::Fixed(p))
+    }
+}
+
+impl std::fmt::Display for RlmrP {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RlmrP::Fixed(p) => write!(f, "{p}"),
+            RlmrP::Auto => f.write_str("auto"),
+        }
+    }
 }
 
 /// `--calibration`, else the checkpoint's `calibration.json`.
@@ -183,8 +226,22 @@ impl ReasonerArgs {
                 self.rlmr
             );
         }
-        if !(0.0..=1.0).contains(&self.rlmr_p) || !(0.0..=1.0).contains(&self.rlmr_confidence) {
-            bail!("--rlmr-p and --rlmr-confidence must lie in [0, 1]");
+        let RlmrP::Fixed(p_correct) = self.rlmr_p else {
+            bail!("--rlmr-p auto is found by `clash study ucm` (on its calibration episodes); give a probability here");
+        };
+        if !(0.0..=1.0).contains(&self.rlmr_confidence) {
+            bail!("--rlmr-confidence must lie in [0, 1]");
+        }
+        let margin = match (self.rlmr_margin_scale, self.rlmr_margin_c) {
+            (None, None) => None,
+            (Some(scale_m), Some(c)) => Some(clash_rlmr::MarginModel { scale_m, c }),
+            (Some(_), None) => bail!(
+                "--rlmr-margin-scale needs --rlmr-margin-c here (`clash study ucm` fits it on its calibration states)"
+            ),
+            (None, Some(_)) => bail!("--rlmr-margin-c needs --rlmr-margin-scale"),
+        };
+        if margin.is_some() && self.rlmr != "simulated" {
+            bail!("--rlmr-margin-scale is a setting of the simulated reasoner (--rlmr simulated)");
         }
         let templates = match &self.rlmr_prompts {
             Some(dir) => clash_rlmr::prompt::Templates::load(dir).context("--rlmr-prompts")?,
@@ -208,8 +265,9 @@ impl ReasonerArgs {
         Ok(RlmrSpec {
             endpoint: self.rlmr.clone(),
             client,
-            p_correct: self.rlmr_p,
+            p_correct,
             confidence: self.rlmr_confidence,
+            margin,
             strategy,
             trace: None,
             templates,
@@ -223,6 +281,10 @@ impl ReasonerArgs {
         o.insert("rlmr".to_string(), self.rlmr.clone());
         if self.rlmr == "simulated" {
             o.insert("rlmr_p".to_string(), self.rlmr_p.to_string());
+            if let (Some(s), Some(c)) = (self.rlmr_margin_scale, self.rlmr_margin_c) {
+                o.insert("rlmr_margin_scale".to_string(), s.to_string());
+                o.insert("rlmr_margin_c".to_string(), c.to_string());
+            }
             o.insert(
                 "rlmr_confidence".to_string(),
                 self.rlmr_confidence.to_string(),

@@ -106,6 +106,12 @@ pub struct UcmArgs {
     /// At most this many calibration episodes.
     #[arg(long, value_parser = crate::cmd::numeric::at_least_one)]
     pub(crate) calibration_limit: Option<usize>,
+    /// `--rlmr-p auto`: the calibration episodes its runs use (the first of them by id).
+    #[arg(long, default_value_t = 100, value_parser = crate::cmd::numeric::at_least_one)]
+    pub(crate) auto_p_episodes: usize,
+    /// `--rlmr-p auto`: bisection steps (each a run of RLMR-direct).
+    #[arg(long, default_value_t = 6, value_parser = crate::cmd::numeric::at_least_one)]
+    pub(crate) auto_p_iterations: usize,
     /// Worker threads (default: all cores).
     #[arg(long, value_parser = crate::cmd::numeric::at_least_one)]
     pub(crate) threads: Option<usize>,
@@ -113,21 +119,28 @@ pub struct UcmArgs {
     pub(crate) reasoner: ReasonerArgs,
 }
 
-fn ucm(a: UcmArgs) -> Result<()> {
+fn ucm(mut a: UcmArgs) -> Result<()> {
     set_threads(a.threads)?;
     let checkpoint = a
         .checkpoint
         .clone()
         .unwrap_or_else(clash_agent::default_rsmp_checkpoint);
-    let mut planned = plan(&a, &checkpoint)?;
     // study.md and study.json are the study folder's; each row's run folder has its own lock.
     let _writer = clash_eval::RunDir::lock(&a.out)?;
+    let needs_states = !a.call_rates.is_empty()
+        || a.reasoner.rlmr_p == super::rlmr_args::RlmrP::Auto
+        || (a.reasoner.rlmr_margin_scale.is_some() && a.reasoner.rlmr_margin_c.is_none());
     let mut states_file = None;
-    if !a.call_rates.is_empty() {
+    let mut auto_p = None;
+    let mut rate_rows = Vec::new();
+    if needs_states {
         let (records, file) = super::study_rates::calibration_states(&a, &checkpoint)?;
-        planned.extend(super::study_rates::plan_rates(&a, &records)?);
+        auto_p = super::study_reasoner::settle(&mut a, &records)?;
+        rate_rows = super::study_rates::plan_rates(&a, &records)?;
         states_file = Some((file, records.len()));
     }
+    let mut planned = plan(&a, &checkpoint)?;
+    planned.extend(rate_rows);
     // The reasoner's table name, from the same spec the runs use.
     let reasoner = a
         .reasoner
@@ -172,6 +185,22 @@ fn ucm(a: UcmArgs) -> Result<()> {
             "\nRLMR here is `{reasoner}`, a simulated stand-in for a vision-language model: it reads the simulator's geodesic distances (privileged) and picks the best member of the set with probability {}, else another member. Rows that use it measure the collaboration mechanism, not a real model.\n",
             a.reasoner.rlmr_p
         ));
+        if let (Some(s), Some(c)) = (a.reasoner.rlmr_margin_scale, a.reasoner.rlmr_margin_c) {
+            md.push_str(&format!(
+                "Its mistakes are not uniform: at a query whose best two candidates' goal distances differ by m metres it errs with probability min(1, {c:.4}·e^(−m/{s})), c fitted so that its mean accuracy over the calibration states is {}.\n",
+                a.reasoner.rlmr_p
+            ));
+        }
+        if let Some(found) = &auto_p {
+            md.push_str(&format!(
+                "p = {:.4} was found by `--rlmr-p auto`: RLMR deciding every step reaches SR {:.1} there against RSMP alone's {:.1} on {} calibration episodes of {}.\n",
+                found.p,
+                100.0 * found.rlmr_sr,
+                100.0 * found.rsmp_sr,
+                found.episodes,
+                found.split
+            ));
+        }
     }
     let paired = paired_tests(&rows, &wins);
     if let Some((file, n)) = &states_file {
@@ -202,6 +231,8 @@ fn ucm(a: UcmArgs) -> Result<()> {
         "rows": rows,
         "calibration_states": states_file.as_ref().map(|(f, n)| serde_json::json!({"file": f, "states": n})),
         "paired": paired,
+        "rlmr_p_auto": auto_p,
+        "rlmr_margin": a.reasoner.rlmr_margin_scale.map(|s| serde_json::json!({"scale_m": s, "c": a.reasoner.rlmr_margin_c})),
     });
     std::fs::write(&json_path, serde_json::to_string_pretty(&json)?)
         .with_context(|| format!("writing {}", json_path.display()))?;

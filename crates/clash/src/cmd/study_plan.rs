@@ -156,6 +156,18 @@ pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Plan
 
 /// The run of one row: the same episodes, parts and reasoner for every row.
 pub(crate) fn job(a: &UcmArgs, p: &Planned) -> Result<EvalJob> {
+    job_on(a, p, &a.split, Some(a.limit), None, a.out.join(&p.slug))
+}
+
+/// A row's run on other episodes (`--rlmr-p auto` runs on the calibration episodes).
+pub(crate) fn job_on(
+    a: &UcmArgs,
+    p: &Planned,
+    split: &str,
+    limit: Option<usize>,
+    only_episodes: Option<std::collections::BTreeSet<u64>>,
+    out: std::path::PathBuf,
+) -> Result<EvalJob> {
     let mut agent = AgentSpec::new(p.agent);
     agent.waypoints = a.waypoints;
     agent.controller = a.controller;
@@ -169,14 +181,15 @@ pub(crate) fn job(a: &UcmArgs, p: &Planned) -> Result<EvalJob> {
     }
     Ok(EvalJob {
         data: a.data.clone(),
-        split: a.split.clone(),
+        split: split.to_string(),
         agent,
         reasoner_options,
         record_calls: a.reasoner.rlmr_record,
         trace_pvp: a.reasoner.trace_pvp,
-        limit: Some(a.limit),
+        limit,
         shard: None,
-        out: a.out.join(&p.slug),
+        only_episodes,
+        out,
         max_steps: 500,
         seed: a.seed,
         sliding: true,

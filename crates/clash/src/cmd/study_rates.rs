@@ -184,11 +184,16 @@ pub(crate) fn operating_point(
         })?,
         Trigger::RandomAsk => {
             // Not a function of the state: its rate on the calibration steps is the draw's.
+            // The policy draws by (episode, decision number from 1); the records are in
+            // episode and step order.
             let strategy = Strategy::RandomAsk { rate: target };
-            let asked = records
-                .iter()
-                .filter(|r| clash_ucm::random_ask(target, r.episode_id, r.step as u64))
-                .count();
+            let mut asked = 0;
+            let mut decision = 0u64;
+            for (i, r) in records.iter().enumerate() {
+                let same = i > 0 && records[i - 1].episode_id == r.episode_id;
+                decision = if same { decision + 1 } else { 1 };
+                asked += usize::from(clash_ucm::random_ask(target, r.episode_id, decision));
+            }
             OperatingPoint {
                 strategy,
                 target,
