@@ -112,6 +112,43 @@ pub struct Agent {
     seed: u64,
 }
 
+/// `clash eval`'s reasoner and strategy flags, parsed by the command line's own definitions so
+/// that Python and the command line accept the same settings with the same checks.
+#[derive(clap::Parser)]
+#[command(name = "rlmr_options", no_binary_name = true)]
+struct ReasonerOptions {
+    #[command(flatten)]
+    rlmr: clash::rlmr_args::RlmrArgs,
+}
+
+/// The reasoner at `url` with `options` (flags of `clash eval --agent clash`, such as
+/// `["--tau", "0.99"]` or `["--rlmr-model", "qwen2-vl", "--rlmr-timeout", "60"]`).
+fn reasoner_spec(
+    url: &str,
+    options: Vec<String>,
+    spec: &AgentSpec,
+) -> PyResult<clash_agent::RlmrSpec> {
+    if !url.starts_with("http://") && !url.starts_with("https://") {
+        return Err(errors::value(format!(
+            "rlmr must be the http(s) base URL of an OpenAI-compatible server, got `{url}` (the simulated reasoner reads the world's geodesics, which an agent given habitat's observations does not have)"
+        )));
+    }
+    if options
+        .iter()
+        .any(|o| o == "--rlmr" || o.starts_with("--rlmr="))
+    {
+        return Err(errors::value(
+            "give the reasoner's URL as rlmr=, not in rlmr_options",
+        ));
+    }
+    let args = ["--rlmr".to_string(), url.to_string()]
+        .into_iter()
+        .chain(options);
+    let parsed = <ReasonerOptions as clap::Parser>::try_parse_from(args)
+        .map_err(|e| errors::value(format!("rlmr_options: {}", e.render().to_string().trim())))?;
+    parsed.rlmr.spec(&spec.planner_dir()).map_err(errors::clash)
+}
+
 fn parse<T: ValueEnum>(what: &str, s: &str) -> PyResult<T> {
     T::from_str(s, true).map_err(|_| {
         let names: Vec<String> = T::value_variants()
@@ -224,11 +261,14 @@ impl Inner {
 
 #[pymethods]
 impl Agent {
-    /// `agent`: `random`, `handcrafted`, `rsmp` (the agents of `clash eval --agent` that act
-    /// from their sensors); `checkpoint`: the RSMP folder (default: the shipped
+    /// `agent`: `random`, `handcrafted`, `rsmp` or `clash` (the agents of `clash eval --agent`
+    /// that act from their sensors); `checkpoint`: the RSMP folder (default: the shipped
     /// `models/rsmp-tiny`, found through `CLASH_MODELS_DIR` or beside the executable).
+    /// `clash` asks the large reasoner at `rlmr` (an OpenAI-compatible base URL) where UCM
+    /// says so; `rlmr_options` are `clash eval`'s reasoner and strategy flags
+    /// (`["--strategy", "entropy"]`, `["--tau", "0.99", "--rlmr-model", "qwen2-vl"]`).
     #[new]
-    #[pyo3(signature = (agent="rsmp", checkpoint=None, waypoints="lidar", controller="map", seed=0, rgb_px=224, depth_px=256, success_distance=3.0))]
+    #[pyo3(signature = (agent="rsmp", checkpoint=None, waypoints="lidar", controller="map", seed=0, rgb_px=224, depth_px=256, success_distance=3.0, rlmr=None, rlmr_options=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -240,14 +280,13 @@ impl Agent {
         rgb_px: usize,
         depth_px: usize,
         success_distance: f64,
+        rlmr: Option<String>,
+        rlmr_options: Option<Vec<String>>,
     ) -> PyResult<Self> {
         let kind: AgentKind = parse("agent", agent)?;
-        if matches!(
-            kind,
-            AgentKind::Oracle | AgentKind::OracleHier | AgentKind::Clash
-        ) {
+        if matches!(kind, AgentKind::Oracle | AgentKind::OracleHier) {
             return Err(errors::value(format!(
-                "agent `{agent}` is not available from Python yet: `oracle` and `oracle-hier` read the simulator's geodesics, and `clash` needs the reasoner's settings (use `clash eval --agent clash`)"
+                "agent `{agent}` is not available from Python: it reads the simulator's geodesics, which an agent given habitat's observations does not have"
             )));
         }
         let mut spec = AgentSpec::new(kind);
@@ -255,6 +294,27 @@ impl Agent {
         spec.controller = parse::<ControllerKind>("controller", controller)?;
         spec.checkpoint = checkpoint;
         spec.success_distance_m = success_distance;
+        match (kind, rlmr) {
+            (AgentKind::Clash, Some(url)) => {
+                spec.rlmr = reasoner_spec(&url, rlmr_options.unwrap_or_default(), &spec)?;
+            }
+            (AgentKind::Clash, None) => {
+                return Err(errors::value(
+                    "Agent(\"clash\") needs rlmr=\"http://host:port/v1\", the base URL of an OpenAI-compatible server with a vision-language model",
+                ))
+            }
+            (_, Some(_)) => {
+                return Err(errors::value(format!(
+                    "rlmr is a setting of agent `clash`, not of `{agent}`"
+                )))
+            }
+            (_, None) if rlmr_options.is_some() => {
+                return Err(errors::value(format!(
+                    "rlmr_options are settings of agent `clash`, not of `{agent}`"
+                )))
+            }
+            (_, None) => {}
+        }
         let built = py.detach(|| make_agent(&spec)).map_err(errors::clash)?;
         let name = built.name();
         let sensors = SensorConfig {

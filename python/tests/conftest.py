@@ -19,11 +19,11 @@ def clash_bin() -> str:
     return b
 
 
-def clash_eval(tmp: Path, agent: str, limit: int, split: str = "val_unseen") -> dict:
-    """Per-episode records of ``clash eval --agent AGENT --limit N``, by episode id."""
+def clash_eval(tmp: Path, agent: str, limit: int, split: str = "val_unseen", extra=()) -> dict:
+    """Per-episode records of ``clash eval --agent AGENT --limit N [EXTRA…]``, by episode id."""
     out = tmp / f"eval-{agent}-{split}-{limit}"
     subprocess.run([clash_bin(), "eval", "--split", split, "--agent", agent, "--limit", str(limit),
-                    "--out", str(out)], check=True, capture_output=True)
+                    "--out", str(out), *extra], check=True, capture_output=True)
     recs = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines() if line.strip()]
     return {r["episode_id"]: r for r in recs}
 

@@ -194,11 +194,28 @@ impl AgentSpec {
     }
 }
 
+/// The source tree's `models/` as it was when this crate was built: `cargo install --path
+/// crates/clash` copies only the executable, so an installed `clash` finds the shipped models
+/// in the checkout it was built from (`clash models install` copies them to
+/// [`user_models_dir`] so that the checkout can go).
+pub const SOURCE_MODELS_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../models");
+
+/// `$XDG_DATA_HOME/clash/models`, else `~/.local/share/clash/models`: where `clash models
+/// install` puts the shipped models for an installed `clash`.
+pub fn user_models_dir() -> Option<PathBuf> {
+    std::env::var_os("XDG_DATA_HOME")
+        .filter(|d| !d.is_empty())
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/share")))
+        .map(|d| d.join("clash/models"))
+}
+
 /// Where a shipped model folder is looked for, in order: `$CLASH_MODELS_DIR/<name>` alone when
 /// that variable is set; else `models/<name>` beside the executable and in each of its
 /// ancestors up to four levels (a binary in `target/release/` finds the source tree's
 /// `models/`), `share/clash/models/<name>` under the executable's parent (an installed
-/// layout: `~/.cargo/bin/clash` → `~/.cargo/share/clash/models`), and `./models/<name>`.
+/// layout: `~/.cargo/bin/clash` → `~/.cargo/share/clash/models`), [`user_models_dir`],
+/// the source tree it was built from ([`SOURCE_MODELS_DIR`]), and `./models/<name>`.
 pub fn shipped_model_candidates(name: &str) -> Vec<PathBuf> {
     if let Some(d) = std::env::var_os("CLASH_MODELS_DIR") {
         return vec![PathBuf::from(d).join(name)];
@@ -216,9 +233,27 @@ pub fn shipped_model_candidates(name: &str) -> Vec<PathBuf> {
             out.push(prefix.join("share/clash/models").join(name));
         }
     }
+    out.extend(user_models_dir().map(|d| d.join(name)));
+    let source = Path::new(SOURCE_MODELS_DIR);
+    out.push(
+        source
+            .canonicalize()
+            .unwrap_or_else(|_| source.to_path_buf())
+            .join(name),
+    );
     out.push(PathBuf::from("models").join(name));
+    out.dedup();
     out
 }
+
+/// The model folders `clash` ships (in the source tree's `models/`).
+pub const SHIPPED_MODELS: [&str; 5] = [
+    "cwp-tiny",
+    "ddppo-tiny",
+    "ddppo-tiny-no-sliding",
+    "rsmp-tiny",
+    "rsmp-tiny-reverie",
+];
 
 /// A shipped model folder: the first of [`shipped_model_candidates`] that exists, else the
 /// first candidate (loading it then fails with [`missing_shipped_model_hint`]).
@@ -244,7 +279,7 @@ pub fn missing_shipped_model_hint(dir: &Path) -> Option<String> {
         return None;
     }
     Some(format!(
-        "the shipped model `{name}` was not found; looked in {}. Set CLASH_MODELS_DIR to the folder that holds `{name}/` (the source tree's models/), or put models/ beside the executable",
+        "the shipped model `{name}` was not found; looked in {}. Set CLASH_MODELS_DIR to the folder that holds `{name}/` (the source tree's models/), run `clash models install` from a clash built in the source tree, or put models/ beside the executable",
         candidates
             .iter()
             .map(|c| c.display().to_string())

@@ -67,6 +67,12 @@ enum Command {
     /// The built-in world as a ROS 1 robot: a split's episodes served over the topics
     /// `clash robot` reads, with a move_base action server; scores each episode.
     RobotSim(cmd::robot::SimArgs),
+    /// The shipped models: where each is found (`list`), a copy for an installed `clash`
+    /// (`install`).
+    Models {
+        #[command(subcommand)]
+        command: cmd::models::Command,
+    },
     /// Benchmarks that print a table.
     Bench {
         #[command(subcommand)]
@@ -134,6 +140,7 @@ fn main() {
         Command::Render(a) => cmd::render::run(a),
         Command::Report(a) => cmd::report::run(a),
         Command::Bench { command } => cmd::bench::run(command),
+        Command::Models { command } => cmd::models::run(command),
         Command::Calibrate(a) => cmd::calibrate::run(a),
         Command::Probe(a) => cmd::probe::run(a),
         Command::Study { command } => cmd::study::run(command),

@@ -384,19 +384,19 @@ fn a_moved_binary_finds_its_models_or_says_where_it_looked() {
     let f = fixture();
     let place = f.root.join("moved");
     std::fs::create_dir_all(place.join("bin")).expect("mkdir");
+    std::fs::create_dir_all(place.join("empty")).expect("mkdir");
     let exe = place.join("bin/clash");
     std::fs::copy(env!("CARGO_BIN_EXE_clash"), &exe).expect("copy");
-    let run = |models: Option<&Path>, out: &str| {
+    // No user data folder of models: an empty XDG_DATA_HOME.
+    let run = |models: Option<&Path>, args: &[String]| {
         let mut c = Command::new(&exe);
-        c.current_dir(&place).env_remove("CLASH_MODELS_DIR");
+        c.current_dir(&place)
+            .env_remove("CLASH_MODELS_DIR")
+            .env("XDG_DATA_HOME", place.join("empty"))
+            .args(args);
         if let Some(m) = models {
             c.env("CLASH_MODELS_DIR", m);
         }
-        c.args(["eval", "--data"])
-            .arg(&f.data)
-            .args(["--split", "val_unseen", "--agent", "rsmp", "--limit", "1"])
-            .arg("--out")
-            .arg(place.join(out));
         // The copy was open for writing; a process another test forked meanwhile holds that
         // descriptor until it execs, and exec'ing the copy then fails with "text file
         // busy" (ETXTBSY). That clears within milliseconds: retry for up to two seconds.
@@ -410,21 +410,55 @@ fn a_moved_binary_finds_its_models_or_says_where_it_looked() {
         }
         panic!("{} stayed busy for two seconds", exe.display())
     };
-    let e = fails(run(None, "r0"));
+    let eval = |out: &str| -> Vec<String> {
+        let (data, out) = (f.data.display(), place.join(out).display().to_string());
+        format!("eval --data {data} --split val_unseen --agent rsmp --limit 1 --out {out}")
+            .split(' ')
+            .map(String::from)
+            .collect()
+    };
+    let list: Vec<String> = ["models", "list", "--json"].map(String::from).to_vec();
+    let e = fails(run(Some(&place.join("empty")), &eval("r0")));
     assert!(
-        e.contains("looked in") && e.contains("CLASH_MODELS_DIR"),
+        e.contains("looked in")
+            && e.contains("CLASH_MODELS_DIR")
+            && e.contains("clash models install"),
         "{e}"
     );
-    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models");
-    ok(run(Some(&models), "r1"));
-    // Installed layout: PREFIX/bin/clash with PREFIX/share/clash/models.
+    let models = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../models")
+        .canonicalize()
+        .expect("models");
+    ok(run(Some(&models), &eval("r1")));
+    // Where `models list` says the planner is read from.
+    #[derive(serde::Deserialize)]
+    struct Located {
+        name: String,
+        found: Option<PathBuf>,
+    }
+    let rsmp_from = |out: Output| -> PathBuf {
+        let text = ok(out);
+        text.lines()
+            .map(|l| serde_json::from_str::<Located>(l).expect("a models list line"))
+            .find(|m| m.name == "rsmp-tiny")
+            .and_then(|m| m.found)
+            .unwrap_or_else(|| panic!("rsmp-tiny not found: {text}"))
+    };
+    // Alone, a moved binary reads the source tree it was built from (what `cargo install
+    // --path` gives).
+    let from = rsmp_from(run(None, &list));
+    assert_eq!(from, models.join("rsmp-tiny"));
+    ok(run(None, &eval("r2")));
+    // Installed layout: PREFIX/bin/clash with PREFIX/share/clash/models comes first.
     std::fs::create_dir_all(place.join("share/clash")).expect("mkdir");
-    std::os::unix::fs::symlink(
-        models.canonicalize().expect("models"),
-        place.join("share/clash/models"),
-    )
-    .expect("link");
-    ok(run(None, "r2"));
+    std::os::unix::fs::symlink(&models, place.join("share/clash/models")).expect("link");
+    let from = rsmp_from(run(None, &list));
+    assert!(
+        from.ends_with("share/clash/models/rsmp-tiny"),
+        "{}",
+        from.display()
+    );
+    ok(run(None, &eval("r3")));
 }
 
 #[test]

@@ -32,27 +32,27 @@ pub struct ReasonerArgs {
     /// The simulated reasoner errs more on near-ties: its error falls with the query's
     /// goal-distance margin m as min(1, c·e^(−m/S)), S this scale (m); `clash study ucm`
     /// fits c so that its mean accuracy on the calibration states is --rlmr-p.
-    #[arg(long, value_parser = crate::cmd::numeric::positive)]
+    #[arg(long, value_parser = crate::numeric::positive)]
     pub rlmr_margin_scale: Option<f64>,
     /// The margin model's c (`clash eval`; the study fits it). Needs --rlmr-margin-scale.
-    #[arg(long, value_parser = crate::cmd::numeric::non_negative)]
+    #[arg(long, value_parser = crate::numeric::non_negative)]
     pub rlmr_margin_c: Option<f64>,
     /// Confidence the simulated reasoner reports.
-    #[arg(long, default_value_t = 0.8, value_parser = crate::cmd::numeric::unit)]
+    #[arg(long, default_value_t = 0.8, value_parser = crate::numeric::unit)]
     pub rlmr_confidence: f64,
     /// Send no image (text-only models).
     #[arg(long)]
     pub rlmr_no_images: bool,
-    #[arg(long, default_value_t = 120.0, value_parser = crate::cmd::numeric::seconds)]
+    #[arg(long, default_value_t = 120.0, value_parser = crate::numeric::seconds)]
     pub rlmr_timeout: f64,
     #[arg(long, default_value_t = 3)]
     pub rlmr_retries: usize,
-    #[arg(long, default_value_t = 1024, value_parser = crate::cmd::numeric::at_least_one)]
+    #[arg(long, default_value_t = 1024, value_parser = crate::numeric::at_least_one)]
     pub rlmr_max_tokens: usize,
-    #[arg(long, default_value_t = 0.0, value_parser = crate::cmd::numeric::non_negative)]
+    #[arg(long, default_value_t = 0.0, value_parser = crate::numeric::non_negative)]
     pub rlmr_temperature: f64,
     /// Requests in flight at once (over all worker threads).
-    #[arg(long, default_value_t = 4, value_parser = crate::cmd::numeric::at_least_one)]
+    #[arg(long, default_value_t = 4, value_parser = crate::numeric::at_least_one)]
     pub rlmr_max_in_flight: usize,
     /// Environment variable holding the API key (sent as a bearer token, never logged).
     #[arg(long, default_value = "OPENAI_API_KEY")]
@@ -85,24 +85,24 @@ pub struct StrategyArgs {
     #[arg(long, value_enum, default_value_t = StrategyKind::Conformal)]
     pub strategy: StrategyKind,
     /// Conformal threshold; default: from --epsilon and the checkpoint's calibration.json.
-    #[arg(long, value_parser = crate::cmd::numeric::unit)]
+    #[arg(long, value_parser = crate::numeric::unit)]
     pub tau: Option<f64>,
     /// Miscoverage rate for the conformal threshold.
-    #[arg(long, default_value_t = 0.1, value_parser = crate::cmd::numeric::open_unit)]
+    #[arg(long, default_value_t = 0.1, value_parser = crate::numeric::open_unit)]
     pub epsilon: f64,
     /// Calibration file (`clash calibrate --json`); default CHECKPOINT/calibration.json.
     #[arg(long)]
     pub calibration: Option<PathBuf>,
     /// Normalised-entropy threshold of `--strategy entropy`.
-    #[arg(long, default_value_t = 0.5, value_parser = crate::cmd::numeric::unit)]
+    #[arg(long, default_value_t = 0.5, value_parser = crate::numeric::unit)]
     pub entropy_threshold: f64,
     /// Dropout passes and agreement threshold of `--strategy mc-dropout`.
-    #[arg(long, default_value_t = 8, value_parser = crate::cmd::numeric::at_least_one)]
+    #[arg(long, default_value_t = 8, value_parser = crate::numeric::at_least_one)]
     pub mc_samples: usize,
-    #[arg(long, default_value_t = 0.75, value_parser = crate::cmd::numeric::unit)]
+    #[arg(long, default_value_t = 0.75, value_parser = crate::numeric::unit)]
     pub mc_agreement: f64,
     /// Share of decision steps `--strategy random-ask` asks at (about every candidate).
-    #[arg(long, default_value_t = 0.25, value_parser = crate::cmd::numeric::unit)]
+    #[arg(long, default_value_t = 0.25, value_parser = crate::numeric::unit)]
     pub ask_rate: f64,
 }
 
