@@ -8,6 +8,11 @@ pub enum EvalError {
         path: PathBuf,
         source: std::io::Error,
     },
+    #[error("{path}: could not write the record as JSON: {source}")]
+    Json {
+        path: PathBuf,
+        source: serde_json::Error,
+    },
     #[error("{path}: line {line}: {reason}")]
     BadRecord {
         path: PathBuf,
@@ -39,4 +44,23 @@ pub enum EvalError {
         trajectory: u64,
         scene: String,
     },
+}
+
+/// `value` as JSON (pretty when asked) for the file `path`; a value that cannot be written
+/// (a map with non-string keys, a failing `Serialize`) is an error naming the file, never
+/// an empty line.
+pub(crate) fn to_json<T: serde::Serialize + ?Sized>(
+    path: &std::path::Path,
+    value: &T,
+    pretty: bool,
+) -> Result<String, EvalError> {
+    let r = if pretty {
+        serde_json::to_string_pretty(value)
+    } else {
+        serde_json::to_string(value)
+    };
+    r.map_err(|source| EvalError::Json {
+        path: path.to_path_buf(),
+        source,
+    })
 }

@@ -135,7 +135,7 @@ impl RunDir {
             }
             Err(TryLockError::Error(e)) => return Err(io(&path)(e)),
         }
-        let me = serde_json::to_string(&LockHolder::this_process()).unwrap_or_default();
+        let me = crate::error::to_json(&path, &LockHolder::this_process(), false)?;
         file.set_len(0)
             .and_then(|_| file.rewind())
             .and_then(|_| file.write_all(me.as_bytes()))
@@ -159,7 +159,7 @@ impl RunDir {
     pub fn check_manifest(&self, manifest: &RunManifest) -> Result<(), EvalError> {
         let path = self.dir.join(Self::MANIFEST);
         if !path.exists() {
-            let text = serde_json::to_string_pretty(manifest).unwrap_or_default();
+            let text = crate::error::to_json(&path, manifest, true)?;
             return std::fs::write(&path, text).map_err(io(&path));
         }
         let old = read_manifest(&path)?;
@@ -187,7 +187,7 @@ impl RunDir {
         if !parsed.duplicates.is_empty() {
             let mut text = String::new();
             for r in &parsed.records {
-                text.push_str(&serde_json::to_string(r).unwrap_or_default());
+                text.push_str(&crate::error::to_json(&path, r, false)?);
                 text.push('\n');
             }
             replace(&path, text.as_bytes())?;

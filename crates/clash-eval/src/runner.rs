@@ -387,7 +387,15 @@ pub fn run_eval(
             };
             match result {
                 Ok(rec) => {
-                    let mut line = serde_json::to_string(&rec).unwrap_or_default();
+                    let mut line = match crate::error::to_json(&jsonl, &rec, false) {
+                        Ok(l) => l,
+                        Err(e) => {
+                            if let Ok(mut w) = write_err.lock() {
+                                w.get_or_insert(e);
+                            }
+                            return;
+                        }
+                    };
                     line.push('\n');
                     if let Ok(mut f) = writer.lock() {
                         // The hook's output first, then one write + flush per episode: a crash
@@ -420,10 +428,11 @@ pub fn run_eval(
             );
         },
     );
-    if let Some(e) = write_err.into_inner().ok().flatten() {
+    // A worker that panicked poisons the locks; what the others recorded still counts.
+    if let Some(e) = write_err.into_inner().unwrap_or_else(|p| p.into_inner()) {
         return Err(e);
     }
-    let mut failed = failed.into_inner().unwrap_or_default();
+    let mut failed = failed.into_inner().unwrap_or_else(|p| p.into_inner());
     failed.sort();
     let records = crate::run_dir::read_run_records(&jsonl)?.records;
     let summary = write_outputs(
@@ -464,11 +473,7 @@ pub fn write_outputs(
     )
     .with_plan(planned, failed);
     let p = dir.join("summary.json");
-    std::fs::write(
-        &p,
-        serde_json::to_string_pretty(&summary).unwrap_or_default(),
-    )
-    .map_err(io(&p))?;
+    std::fs::write(&p, crate::error::to_json(&p, &summary, true)?).map_err(io(&p))?;
     let mut preds: BTreeMap<u64, &Vec<TrajectoryPoint>> = BTreeMap::new();
     for r in records {
         preds.insert(r.episode_id, &r.trajectory);
@@ -476,7 +481,7 @@ pub fn write_outputs(
     let preds: BTreeMap<String, &Vec<TrajectoryPoint>> =
         preds.into_iter().map(|(k, v)| (k.to_string(), v)).collect();
     let p = dir.join("predictions.json");
-    std::fs::write(&p, serde_json::to_string(&preds).unwrap_or_default()).map_err(io(&p))?;
+    std::fs::write(&p, crate::error::to_json(&p, &preds, false)?).map_err(io(&p))?;
     let steps: f64 = records
         .iter()
         .filter_map(|r| r.measures.get("steps").copied().flatten())
@@ -489,11 +494,7 @@ pub fn write_outputs(
         "mean_step_ms": if steps > 0.0 { 1000.0 * time / steps } else { 0.0 },
     });
     let p = dir.join("timing.json");
-    std::fs::write(
-        &p,
-        serde_json::to_string_pretty(&timing).unwrap_or_default(),
-    )
-    .map_err(io(&p))?;
+    std::fs::write(&p, crate::error::to_json(&p, &timing, true)?).map_err(io(&p))?;
     Ok(summary)
 }
 
@@ -619,16 +620,12 @@ pub fn merge_runs(
     manifest.shard = None;
     let _writer = RunDir::lock(out)?;
     let mp = out.join("run.json");
-    std::fs::write(
-        &mp,
-        serde_json::to_string_pretty(&manifest).unwrap_or_default(),
-    )
-    .map_err(io(&mp))?;
+    std::fs::write(&mp, crate::error::to_json(&mp, &manifest, true)?).map_err(io(&mp))?;
     let records: Vec<EpisodeRecord> = by_id.into_values().collect();
     let jp = out.join("episodes.jsonl");
     let mut text = String::new();
     for r in &records {
-        text.push_str(&serde_json::to_string(r).unwrap_or_default());
+        text.push_str(&crate::error::to_json(&jp, r, false)?);
         text.push('\n');
     }
     std::fs::write(&jp, text).map_err(io(&jp))?;
