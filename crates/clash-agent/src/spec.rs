@@ -469,7 +469,7 @@ fn planner_policy(spec: &AgentSpec) -> Result<(Box<dyn HighLevelPolicy>, String)
                 .recorder(spec.rlmr.recorder.clone())
                 .trace_pvp(spec.rlmr.trace_pvp.clone())
                 .success_distance_m(spec.success_distance_m)
-                .build();
+                .build()?;
             Ok((Box::new(policy), name))
         }
         other => Err(AgentError::input(

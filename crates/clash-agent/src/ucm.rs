@@ -145,7 +145,9 @@ pub struct UcmPolicy {
 }
 
 /// Builds a [`UcmPolicy`]: conformal with τ = 0.5, the default panoramic prompt, a 90° view
-/// field, no trace, no recorder and a 3 m success distance unless set.
+/// field, no trace, no recorder and a 3 m success distance unless set; [`Self::build`]
+/// checks them.
+#[must_use = "a builder does nothing until build()"]
 pub struct UcmPolicyBuilder {
     policy: UcmPolicy,
 }
@@ -185,8 +187,29 @@ impl UcmPolicyBuilder {
         self.policy.hfov_deg = hfov_deg;
         self
     }
-    pub fn build(self) -> UcmPolicy {
-        self.policy
+    /// The policy, or an error naming the setting that means nothing (a strategy parameter
+    /// outside its range, a success distance or view field that is not positive).
+    pub fn build(self) -> Result<UcmPolicy, AgentError> {
+        let p = &self.policy;
+        p.strategy
+            .check()
+            .map_err(|e| AgentError::input("ucm strategy", e))?;
+        if !(p.success_distance_m.is_finite() && p.success_distance_m > 0.0) {
+            return Err(AgentError::input(
+                "ucm",
+                format!(
+                    "the success distance must be positive, got {} m",
+                    p.success_distance_m
+                ),
+            ));
+        }
+        if !(p.hfov_deg > 0.0 && p.hfov_deg <= 360.0) {
+            return Err(AgentError::input(
+                "ucm",
+                format!("the view field must lie in (0°, 360°], got {}°", p.hfov_deg),
+            ));
+        }
+        Ok(self.policy)
     }
 }
 

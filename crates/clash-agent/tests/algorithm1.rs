@@ -93,7 +93,8 @@ fn run(tau: f64, script: Vec<Option<(usize, f64)>>) -> Run {
     let policy = UcmPolicy::builder(RsmpPolicy::new(planner, RsmpMode::Greedy), reasoner.clone())
         .strategy(Strategy::Conformal { tau })
         .trace(Some(trace.clone()))
-        .build();
+        .build()
+        .expect("a valid policy");
     let mut agent = HierarchicalAgent::new(
         "clash-test",
         make_predictor(WaypointKind::Lidar, None).expect("lidar"),

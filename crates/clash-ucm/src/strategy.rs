@@ -44,6 +44,53 @@ pub enum Strategy {
 }
 
 impl Strategy {
+    /// Whether the parameters mean something: τ, the random-ask rate and the tie-break in
+    /// [0, 1], a top-mass in (0, 1], at least one dropout pass, finite thresholds (an entropy
+    /// or agreement threshold past either end is a rule that always or never asks, which the
+    /// operating-point choosers use); else what is wrong.
+    pub fn check(&self) -> Result<(), String> {
+        let unit = |what: &str, x: f64| {
+            if (0.0..=1.0).contains(&x) {
+                Ok(())
+            } else {
+                Err(format!("{what} must lie in [0, 1], got {x}"))
+            }
+        };
+        let finite = |what: &str, x: f64| {
+            if x.is_finite() {
+                Ok(())
+            } else {
+                Err(format!("{what} must be a number, got {x}"))
+            }
+        };
+        match *self {
+            Strategy::RsmpOnly | Strategy::RlmrDirect | Strategy::Arbiter => Ok(()),
+            Strategy::Entropy { threshold, mass } => {
+                finite("the entropy threshold", threshold)?;
+                if mass > 0.0 && mass <= 1.0 {
+                    Ok(())
+                } else {
+                    Err(format!(
+                        "the entropy set's mass must lie in (0, 1], got {mass}"
+                    ))
+                }
+            }
+            Strategy::McDropout {
+                samples,
+                agreement,
+                tie_top_p,
+            } => {
+                if samples == 0 {
+                    return Err("MC dropout needs at least one pass".into());
+                }
+                finite("the MC-dropout agreement", agreement)?;
+                tie_top_p.map_or(Ok(()), |b| unit("the MC-dropout tie-break", b))
+            }
+            Strategy::Conformal { tau } => unit("the conformal τ", tau),
+            Strategy::RandomAsk { rate } => unit("the random-ask rate", rate),
+        }
+    }
+
     /// The row label in tables and run files.
     pub fn label(&self) -> String {
         match self {
@@ -248,6 +295,34 @@ pub fn random_ask(rate: f64, episode_id: u64, step: u64) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn strategies_with_meaningless_parameters_say_which() {
+        assert!(Strategy::Conformal { tau: 0.99 }.check().is_ok());
+        let e = Strategy::Conformal { tau: 1.5 }
+            .check()
+            .expect_err("refused");
+        assert!(e.contains("τ") && e.contains("1.5"), "{e}");
+        let e = Strategy::RandomAsk { rate: f64::NAN }
+            .check()
+            .expect_err("refused");
+        assert!(e.contains("random-ask"), "{e}");
+        let e = Strategy::McDropout {
+            samples: 0,
+            agreement: 0.75,
+            tie_top_p: None,
+        }
+        .check()
+        .expect_err("refused");
+        assert!(e.contains("pass"), "{e}");
+        let e = Strategy::Entropy {
+            threshold: 0.5,
+            mass: 0.0,
+        }
+        .check()
+        .expect_err("refused");
+        assert!(e.contains("mass"), "{e}");
+    }
 
     #[test]
     fn conformal_rule_of_algorithm_1() {
