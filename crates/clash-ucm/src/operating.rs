@@ -8,7 +8,9 @@
 //! boundary. [`call_rate`] applies the strategy's own rule ([`conformal_set`],
 //! [`entropy_set`], [`mc_dropout_set_tied`]) to check what was chosen.
 
-use crate::strategy::{conformal_set, entropy_set, mc_dropout_set_tied, ConformalChoice};
+use crate::strategy::{
+    conformal_set, entropy_set, mc_dropout_set_tied, mc_votes, normalised_entropy, ConformalChoice,
+};
 use crate::{argmax, Strategy};
 
 /// One calibration state: RSMP's probabilities over the selectable candidates and, for the
@@ -129,17 +131,6 @@ pub fn conformal_for_rate(states: &[State], target: f64) -> OperatingPoint {
     point(Strategy::Conformal { tau: 1.0 - best_t }, target, states)
 }
 
-/// Normalised entropy of `p` (as [`entropy_set`] computes it).
-fn normalised_entropy(p: &[f64]) -> f64 {
-    let k = p.len();
-    let h: f64 = p.iter().filter(|&&x| x > 0.0).map(|&x| -x * x.ln()).sum();
-    if k > 1 {
-        h / (k as f64).ln()
-    } else {
-        0.0
-    }
-}
-
 /// Entropy: the threshold on the normalised entropy that leaves the target share of states
 /// above it. A state whose top probability reaches `mass` never asks (its set is one
 /// candidate), so the highest reachable rate is the share of the others.
@@ -175,10 +166,8 @@ pub fn mc_dropout_for_rate(states: &[State], target: f64) -> Option<OperatingPoi
         .iter()
         .filter(|s| mc_dropout_set_tied(s.probs, s.mc_votes, 1.0 + 1e-9, None).is_some())
         .map(|s| {
-            let best = argmax(s.probs);
-            let n = s.mc_votes.iter().sum::<usize>().max(1);
-            let agree = s.mc_votes.get(best).copied().unwrap_or(0) as f64 / n as f64;
-            (agree, s.probs.get(best).copied().unwrap_or(0.0))
+            let (agree, _) = mc_votes(s.probs, s.mc_votes);
+            (agree, s.probs.get(argmax(s.probs)).copied().unwrap_or(0.0))
         })
         .collect();
     keyed.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));

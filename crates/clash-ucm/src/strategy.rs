@@ -220,9 +220,7 @@ pub fn conformal_set(p: &[f64], tau: f64) -> ConformalChoice {
 /// or that set has one member.
 pub fn entropy_set(p: &[f64], threshold: f64, mass: f64) -> Option<Vec<usize>> {
     let k = p.len();
-    let h: f64 = p.iter().filter(|&&x| x > 0.0).map(|&x| -x * x.ln()).sum();
-    let hn = if k > 1 { h / (k as f64).ln() } else { 0.0 };
-    if hn <= threshold {
+    if normalised_entropy(p) <= threshold {
         return None;
     }
     let mut idx: Vec<usize> = (0..k).collect();
@@ -240,17 +238,35 @@ pub fn entropy_set(p: &[f64], threshold: f64, mass: f64) -> Option<Vec<usize>> {
     (set.len() > 1).then_some(set)
 }
 
+/// The entropy of `p` over the log of its size, in [0, 1] (0 for one candidate).
+pub(crate) fn normalised_entropy(p: &[f64]) -> f64 {
+    let k = p.len();
+    let h: f64 = p.iter().filter(|&&x| x > 0.0).map(|&x| -x * x.ln()).sum();
+    if k > 1 {
+        h / (k as f64).ln()
+    } else {
+        0.0
+    }
+}
+
 /// The MC-dropout baseline: `votes[i]` dropout passes chose candidate `i`. When fewer than
 /// `agreement` of the passes agree with the argmax of `p`, the set is every candidate some
 /// pass chose (and the argmax); `None` otherwise or when that set has one member.
 pub fn mc_dropout_set(p: &[f64], votes: &[usize], agreement: f64) -> Option<Vec<usize>> {
+    let (agree, set) = mc_votes(p, votes);
+    (agree < agreement && set.len() > 1).then_some(set)
+}
+
+/// The share of the dropout passes that chose `p`'s argmax, and the candidates some pass
+/// chose (with the argmax): what the MC-dropout rule reads.
+pub(crate) fn mc_votes(p: &[f64], votes: &[usize]) -> (f64, Vec<usize>) {
     let best = argmax(p);
     let n: usize = votes.iter().sum::<usize>().max(1);
     let agree = votes.get(best).copied().unwrap_or(0) as f64 / n as f64;
     let set: Vec<usize> = (0..p.len())
         .filter(|&i| votes.get(i).copied().unwrap_or(0) > 0 || i == best)
         .collect();
-    (agree < agreement && set.len() > 1).then_some(set)
+    (agree, set)
 }
 
 /// [`mc_dropout_set`] with the tie-break of [`Strategy::McDropout`]'s `tie_top_p`: a step
@@ -265,13 +281,8 @@ pub fn mc_dropout_set_tied(
         return Some(set);
     }
     let b = tie_top_p?;
-    let best = argmax(p);
-    let n: usize = votes.iter().sum::<usize>().max(1);
-    let agree = votes.get(best).copied().unwrap_or(0) as f64 / n as f64;
-    let set: Vec<usize> = (0..p.len())
-        .filter(|&i| votes.get(i).copied().unwrap_or(0) > 0 || i == best)
-        .collect();
-    let top = p.get(best).copied().unwrap_or(0.0);
+    let (agree, set) = mc_votes(p, votes);
+    let top = p.get(argmax(p)).copied().unwrap_or(0.0);
     ((agree - agreement).abs() < 1e-12 && top < b && set.len() > 1).then_some(set)
 }
 
