@@ -64,3 +64,11 @@ pub(crate) fn to_json<T: serde::Serialize + ?Sized>(
         source,
     })
 }
+
+/// `EvalError::Io` for `path`, for `map_err`.
+pub(crate) fn io(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> EvalError + '_ {
+    move |source| EvalError::Io {
+        path: path.into(),
+        source,
+    }
+}

@@ -7,7 +7,7 @@
 //! kernel releases it when the holder dies, so a SIGKILL, a crash or a preempted cluster job
 //! leaves no stale lock, and a second writer is refused at once naming the holder.
 
-use crate::error::EvalError;
+use crate::error::{io, EvalError};
 use crate::runner::{EpisodeRecord, RunManifest};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
@@ -214,8 +214,11 @@ impl RunDir {
         keep: &BTreeSet<u64>,
     ) -> Result<usize, EvalError> {
         let path = self.dir.join(name);
-        let Ok(text) = std::fs::read_to_string(&path) else {
-            return Ok(0);
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            // No side file: the run did not write this kind.
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+            Err(e) => return Err(io(&path)(e)),
         };
         #[derive(Deserialize)]
         struct Id {
@@ -310,13 +313,6 @@ fn replace(path: &Path, bytes: &[u8]) -> Result<(), EvalError> {
     let tmp = PathBuf::from(tmp);
     std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
     std::fs::rename(&tmp, path).map_err(io(path))
-}
-
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> EvalError + '_ {
-    move |source| EvalError::Io {
-        path: path.into(),
-        source,
-    }
 }
 
 #[cfg(test)]

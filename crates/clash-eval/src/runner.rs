@@ -5,7 +5,7 @@
 //! environment state, and the summary is computed from records sorted by id, so results do
 //! not depend on the number of threads or the order episodes finish in.
 
-use crate::error::EvalError;
+use crate::error::{io, EvalError};
 use crate::measures::{registry, MeasureInput};
 use crate::recorder::Recorder;
 use crate::report::Summary;
@@ -240,13 +240,6 @@ pub fn slurm_array_shard(
         )));
     }
     Ok(((id - min) / step, n))
-}
-
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> EvalError + '_ {
-    move |source| EvalError::Io {
-        path: path.into(),
-        source,
-    }
 }
 
 pub fn seed_for(seed: u64, episode_id: u64) -> u64 {
