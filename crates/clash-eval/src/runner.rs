@@ -149,6 +149,9 @@ pub struct EvalSpec<'a> {
     pub manifest: RunManifest,
     /// The run folder, locked by the caller (who may repair its side files first).
     pub run: &'a RunDir,
+    /// The episodes already in it: [`RunDir::resume`]'s `done`, which the caller ran (its
+    /// repairs are needed before the side files are trimmed to match).
+    pub done: &'a BTreeSet<u64>,
     pub episodes: &'a [Episode],
     pub gt: Option<&'a BTreeMap<String, GroundTruthPath>>,
     /// Called with an episode's id after it ran and before its record is written, one call
@@ -349,7 +352,7 @@ pub fn run_eval(
     let dir = spec.run.path();
     spec.run.check_manifest(&spec.manifest)?;
     let jsonl = spec.run.episodes_path();
-    let done = spec.run.resume()?.done;
+    let done = spec.done;
     let todo: Vec<&Episode> = spec
         .episodes
         .iter()
@@ -656,8 +659,9 @@ mod tests {
                 ("SLURM_ARRAY_TASK_MAX", max),
                 ("SLURM_ARRAY_TASK_COUNT", count),
             ];
-            let r = parse_shard_arg("auto", &env(&vars));
-            r
+            // A temporary borrowing `vars` would outlive it at the block's end.
+            let shard = parse_shard_arg("auto", &env(&vars));
+            shard
         };
         assert_eq!(task("0", "0", "3", "4").expect("0-3"), (0, 4));
         assert_eq!(task("3", "0", "3", "4").expect("0-3"), (3, 4));

@@ -338,6 +338,7 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
     let spec = EvalSpec {
         manifest,
         run: &run,
+        done: &resume.done,
         episodes: &episodes,
         gt: gt.as_ref(),
         before_record: if is_clash { Some(&flush_trace) } else { None },
