@@ -157,6 +157,27 @@ impl RsmpPolicy {
 
     /// RSMP's sample and slot probabilities for this step (zeros when `run_net` is false);
     /// `dropout` keeps dropout on (MC-dropout uncertainty).
+    /// How many of `samples` dropout passes chose each of the `k` selectable candidates (the
+    /// votes of UCM's MC-dropout trigger).
+    pub fn mc_votes(
+        &mut self,
+        input: &DecisionInput,
+        k: usize,
+        samples: usize,
+    ) -> Result<Vec<usize>, AgentError> {
+        let mut votes = vec![0usize; k];
+        for _ in 0..samples {
+            let Scored {
+                probs, selectable, ..
+            } = self.score(input, true, true)?;
+            let q: Vec<f32> = selectable.iter().map(|&i| probs[i]).collect();
+            if let Some(v) = votes.get_mut(argmax(&q)) {
+                *v += 1;
+            }
+        }
+        Ok(votes)
+    }
+
     pub fn score(
         &mut self,
         input: &DecisionInput,
@@ -468,12 +489,7 @@ impl HighLevelPolicy for RsmpPolicy {
             (self.mode, self.sink.is_some(), teacher)
         {
             if mc_samples > 0 {
-                mc_votes = vec![0usize; selectable.len()];
-                for _ in 0..mc_samples {
-                    let pass = self.score(input, true, true)?;
-                    let q: Vec<f32> = pass.selectable.iter().map(|&i| pass.probs[i]).collect();
-                    mc_votes[argmax(&q)] += 1;
-                }
+                mc_votes = self.mc_votes(input, selectable.len(), mc_samples)?;
             }
         }
         if let (Some(sink), Some(t)) = (&self.sink, teacher) {

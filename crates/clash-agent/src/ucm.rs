@@ -4,7 +4,7 @@
 //! fusion are the pure functions of `clash-ucm`; this is the glue that asks and records.
 
 use crate::hierarchical::{Choice, Decision, DecisionInput, HighLevelPolicy, MapFeatures};
-use crate::rsmp::{argmax, RsmpMode, RsmpPolicy, Scored};
+use crate::rsmp::{RsmpMode, RsmpPolicy, Scored};
 use crate::AgentError;
 use clash_core::{need_oracle, Episode, GeodesicOracle, Observation};
 use clash_rlmr::prompt::{CandidateInfo, HistoryStep, PromptInput};
@@ -252,14 +252,7 @@ impl UcmPolicy {
                 agreement,
                 tie_top_p,
             } => {
-                let mut votes = vec![0usize; k];
-                for _ in 0..(*samples).max(1) {
-                    let Scored {
-                        probs, selectable, ..
-                    } = self.rsmp.score(input, true, true)?;
-                    let q: Vec<f32> = selectable.iter().map(|&i| probs[i]).collect();
-                    votes[argmax(&q)] += 1;
-                }
+                let votes = self.rsmp.mc_votes(input, k, (*samples).max(1))?;
                 clash_ucm::mc_dropout_set_tied(p, &votes, *agreement, *tie_top_p)
             }
             Strategy::RandomAsk { rate } => {
