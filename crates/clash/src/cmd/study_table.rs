@@ -7,6 +7,11 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
+/// A share as a percentage with one decimal, `–` when absent.
+fn pct(v: Option<f64>) -> String {
+    v.map_or("–".into(), |x| format!("{:.1}", 100.0 * x))
+}
+
 /// One row of the table.
 #[derive(Debug, Clone, Serialize)]
 pub struct StudyRow {
@@ -120,7 +125,6 @@ pub(crate) fn paired_tests(rows: &[StudyRow], wins: &[BTreeMap<u64, bool>]) -> V
 /// The equal-cost table: the endpoints, then each target rate's triggers, SR with its
 /// interval, and the rate reached against the target.
 pub fn rates_table(rows: &[StudyRow], split: &str) -> String {
-    let pct = |v: Option<f64>| v.map_or("–".into(), |x| format!("{:.1}", 100.0 * x));
     let mut s = format!(
         "| trigger ({split}) | target call rate | on calibration states | reached | SR↑ [95 % CI] | SPL↑ | nDTW↑ | requests / episode |\n|---|---:|---:|---:|---|---:|---:|---:|\n"
     );
@@ -154,7 +158,6 @@ pub fn rates_table(rows: &[StudyRow], split: &str) -> String {
 
 /// The paired tests as a table.
 pub fn paired_table(tests: &[Paired]) -> String {
-    let pct = |v: Option<f64>| v.map_or("–".into(), |x| format!("{:.1}", 100.0 * x));
     let mut s = String::from(
         "| call rate | A | B | SR A | SR B | only A | only B | exact McNemar p |\n|---:|---|---|---:|---:|---:|---:|---:|\n",
     );
@@ -220,7 +223,6 @@ pub(crate) fn row_of(
 
 /// The table, each row labelled with its reasoner (simulated ones say so).
 pub fn table(rows: &[StudyRow], split: &str) -> String {
-    let pct = |v: Option<f64>| v.map_or("–".into(), |x| format!("{:.1}", 100.0 * x));
     let mut s = format!(
         "| # | method ({split}) | OSR↑ | SR↑ | SPL↑ | nDTW↑ | NE↓ (m) | LLM call rate | requests / episode | overrides | fallbacks |\n|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     );
