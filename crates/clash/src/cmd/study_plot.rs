@@ -39,7 +39,6 @@ pub(crate) fn write_curve(rows: &[StudyRow], title: &str, path: &Path) -> Result
         .filter_map(|r| r.trigger.as_deref())
         .filter(|t| !matches!(*t, "never" | "always"))
         .collect();
-    triggers.dedup();
     triggers.sort();
     triggers.dedup();
     let point = |r: &StudyRow| (100.0 * r.call_rate, 100.0 * r.sr.unwrap_or(0.0));
