@@ -7,12 +7,14 @@
 
 pub mod error;
 pub mod instructions;
+pub mod manifest;
 pub mod measures;
 pub mod recorder;
 pub mod report;
 pub mod run_dir;
 pub mod runner;
 pub mod stats;
+pub mod study;
 
 pub use error::EvalError;
 pub use instructions::{ablate_instructions, Ablation, InstructionSource};
@@ -22,5 +24,5 @@ pub use report::{markdown_table, Summary};
 pub use run_dir::{read_run_records, RunDir, RunRecords};
 pub use runner::{
     merge_runs, record_from_trace, run_eval, write_outputs, EpisodeRecord, EvalSpec, RunManifest,
-    TrajectoryPoint, VLNCE_MAX_STEPS,
+    RunOptions, TrajectoryPoint, VLNCE_MAX_STEPS,
 };

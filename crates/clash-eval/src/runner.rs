@@ -6,6 +6,8 @@
 //! not depend on the number of threads or the order episodes finish in.
 
 use crate::error::{io, EvalError};
+use crate::manifest::differences;
+pub use crate::manifest::{manifest_differences, RunManifest, RunOptions};
 use crate::measures::{registry, MeasureInput};
 use crate::recorder::Recorder;
 use crate::report::Summary;
@@ -53,96 +55,6 @@ pub struct EpisodeRecord {
 /// VLN-CE's limit of low-level actions per episode (`clash eval --max-steps`' default); an
 /// episode that reaches it without STOP fails.
 pub const VLNCE_MAX_STEPS: usize = 500;
-
-/// What was asked for; stored as `run.json` so a resumed run can check it is the same run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RunManifest {
-    pub split: String,
-    pub agent: String,
-    pub data: String,
-    pub limit: Option<usize>,
-    pub shard: Option<(usize, usize)>,
-    pub success_distance: f64,
-    pub max_steps: usize,
-    pub seed: u64,
-    /// Extra agent options that change results (parts, checkpoints, the reasoner, the
-    /// strategy), compared on resume.
-    #[serde(default)]
-    pub options: BTreeMap<String, String>,
-}
-
-impl RunManifest {
-    /// The agent with its parts, as tables show it: `oracle-hier[lidar,map]`.
-    pub fn agent_label(&self) -> String {
-        // A planner other than the shipped one shows its folder name: `rsmp:rsmp-nocausal`.
-        let agent = match self.options.get("planner") {
-            Some(p) if p != "rsmp-tiny" => format!("{}:{p}", self.agent),
-            _ => self.agent.clone(),
-        };
-        let label = match (
-            self.options.get("waypoints"),
-            self.options.get("controller"),
-        ) {
-            (Some(w), Some(c)) => format!("{agent}[{w},{c}]"),
-            _ => agent,
-        };
-        // An instruction ablation says so in every row.
-        match self.options.get("instructions") {
-            Some(how) => format!("{label} (instructions {how})"),
-            None => label,
-        }
-    }
-}
-
-/// The settings two manifests differ in, in words: `success_distance: 3 in the run directory,
-/// 2.5 now`, `rlmr_temperature: not set in the run directory, 0.7 now`.
-pub fn manifest_differences(stored: &RunManifest, now: &RunManifest) -> Vec<String> {
-    differences(stored, now, ("in the run directory", "now"))
-}
-
-/// As [`manifest_differences`], with the words that say where each value comes from.
-fn differences(stored: &RunManifest, now: &RunManifest, (at_a, at_b): (&str, &str)) -> Vec<String> {
-    fn opt<T: std::fmt::Debug>(v: &Option<T>) -> String {
-        match v {
-            Some(x) => format!("{x:?}"),
-            None => "not set".into(),
-        }
-    }
-    let mut out = Vec::new();
-    let mut field = |name: &str, a: String, b: String| {
-        if a != b {
-            out.push(format!("{name}: {a} {at_a}, {b} {at_b}"));
-        }
-    };
-    field("split", stored.split.clone(), now.split.clone());
-    field("agent", stored.agent.clone(), now.agent.clone());
-    field("data", stored.data.clone(), now.data.clone());
-    field("limit", opt(&stored.limit), opt(&now.limit));
-    field(
-        "shard",
-        stored
-            .shard
-            .map_or("none".into(), |(i, n)| format!("{i}/{n}")),
-        now.shard.map_or("none".into(), |(i, n)| format!("{i}/{n}")),
-    );
-    field(
-        "success_distance",
-        stored.success_distance.to_string(),
-        now.success_distance.to_string(),
-    );
-    field(
-        "max_steps",
-        stored.max_steps.to_string(),
-        now.max_steps.to_string(),
-    );
-    field("seed", stored.seed.to_string(), now.seed.to_string());
-    let keys: BTreeSet<&String> = stored.options.keys().chain(now.options.keys()).collect();
-    for k in keys {
-        let show = |m: &BTreeMap<String, String>| m.get(k).cloned().unwrap_or("not set".into());
-        field(k, show(&stored.options), show(&now.options));
-    }
-    out
-}
 
 /// Inputs of an evaluation.
 pub struct EvalSpec<'a> {

@@ -1408,10 +1408,11 @@ fn write_summary(
         success_distance: 3.0,
         max_steps: ActionConfig::default().max_steps,
         seed: cfg.seed,
-        options: BTreeMap::from([
-            ("controller".to_string(), "move_base".to_string()),
-            ("waypoints".to_string(), "lidar".to_string()),
-        ]),
+        options: clash_eval::RunOptions {
+            controller: Some("move_base".to_string()),
+            waypoints: Some("lidar".to_string()),
+            ..Default::default()
+        },
     };
     let p = out.join("run.json");
     std::fs::write(

@@ -41,9 +41,48 @@ pub struct PlannerConfig {
     pub format_version: u32,
     pub rsmp: RsmpConfig,
     pub visual: VisualConfig,
-    /// How it was made (command line, steps, data); informational.
+    /// How it was made (command line, steps, data).
     #[serde(default)]
-    pub provenance: serde_json::Value,
+    pub provenance: Provenance,
+}
+
+/// How a planner was made: informational, except `calibration_scenes`, which `clash
+/// calibrate` reads (the train scenes the planner never saw).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    /// The command that reproduces it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub command: Option<String>,
+    /// The dataset it was trained on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub data: Option<String>,
+    /// `pretrain` for a pretraining run (fine-tuning and the DAgger recipe leave it out).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stage: Option<String>,
+    /// The pretraining corpus (`clash gen --augment`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub augment: Option<String>,
+    /// Train scenes held out of training for calibration.
+    #[serde(default)]
+    pub calibration_scenes: Vec<String>,
+    /// Train scenes held out for checkpoint selection (`--keep-best`).
+    #[serde(default)]
+    pub selection_scenes: Vec<String>,
+    /// Wall time of the training run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seconds: Option<f64>,
+    /// The trainer's per-round log and the round `--keep-best` kept, as `clash-train`
+    /// writes them (its records; nothing reads them back but people and tests).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub history: Vec<serde_json::Value>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selected: Option<serde_json::Value>,
+    /// Who made it when it is not a training run (`clash bench train --size base`), and
+    /// from which planner.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub made_by: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub from: Option<String>,
 }
 
 fn err(path: &Path, reason: impl Into<String>) -> RsmpError {

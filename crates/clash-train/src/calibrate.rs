@@ -147,3 +147,56 @@ pub fn threshold(
         heldout_top1_rate: top1_rate(held),
     })
 }
+
+/// `clash calibrate --json FILE` (a checkpoint's `calibration.json`): τ at ε, how it was
+/// calibrated and how it covers held-out states, and the calibration scores `--epsilon`
+/// recomputes τ from. Fields are in the alphabetical order the file has always had.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationFile {
+    pub calibration_episodes: usize,
+    pub calibration_fraction: f64,
+    /// The checkpoint's held-out train scenes the calibration episodes come from.
+    pub calibration_scenes: Vec<String>,
+    pub calibration_split: String,
+    pub checkpoint: String,
+    pub epsilon: f64,
+    pub heldout_coverage: f64,
+    pub heldout_split: String,
+    pub heldout_steps: usize,
+    pub heldout_top1_rate: f64,
+    pub mean_set_size: f64,
+    pub n_calibration: usize,
+    pub rank: usize,
+    pub rsmp_top1_rate: f64,
+    /// Nonconformity scores 1 − p(true) of the calibration steps.
+    pub scores: Vec<f64>,
+    pub singleton_ceiling: f64,
+    pub singleton_rate: f64,
+    /// Whose states were calibrated on ([`States`]).
+    pub states: String,
+    pub tau: f64,
+    pub teacher_stop_distance: f64,
+}
+
+impl CalibrationFile {
+    /// Read a calibration file; an error names it and what is wrong.
+    pub fn read(path: &std::path::Path) -> Result<Self, TrainError> {
+        let text = std::fs::read_to_string(path).map_err(TrainError::io(path))?;
+        serde_json::from_str(&text).map_err(|source| TrainError::Json {
+            path: path.to_path_buf(),
+            source,
+        })
+    }
+
+    /// Write it (pretty, one trailing newline), its folder created.
+    pub fn write(&self, path: &std::path::Path) -> Result<(), TrainError> {
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent).map_err(TrainError::io(parent))?;
+        }
+        let text = serde_json::to_string_pretty(self).map_err(|source| TrainError::Json {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        std::fs::write(path, text + "\n").map_err(TrainError::io(path))
+    }
+}

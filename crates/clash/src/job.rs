@@ -13,7 +13,6 @@ use clash_data::Dataset;
 use clash_eval::runner::{id_list, shard};
 use clash_eval::{run_eval, EvalSpec, InstructionSource, RunDir, RunManifest};
 use clash_world::{SceneLibrary, WorldEnv};
-use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::Path;
 use std::path::PathBuf;
@@ -26,7 +25,7 @@ pub struct EvalJob {
     pub split: String,
     pub agent: AgentSpec,
     /// The reasoner's settings that change results (`--agent clash`), for `run.json`.
-    pub reasoner_options: BTreeMap<String, String>,
+    pub reasoner_options: clash_eval::RunOptions,
     /// Record every large-model call for `clash export sft`.
     pub record_calls: bool,
     /// Write each decision's panoramic visual prompt under `out/pvp/` (`--trace-pvp`).
@@ -85,59 +84,60 @@ impl Evaluated {
 
 impl EvalJob {
     /// The settings `run.json` keeps beyond the manifest's own fields.
-    fn options(&self) -> Result<BTreeMap<String, String>> {
+    fn options(&self) -> clash_eval::RunOptions {
         let a = &self.agent;
-        let mut o = BTreeMap::new();
+        let clash = a.kind == clash_agent::AgentKind::Clash;
+        // The reasoner's settings (`ReasonerArgs::options`) are the clash agent's only.
+        let mut o = if clash {
+            self.reasoner_options.clone()
+        } else {
+            clash_eval::RunOptions::default()
+        };
         if a.kind.is_hierarchical() {
-            o.insert("waypoints".to_string(), a.waypoints.to_string());
-            o.insert("controller".to_string(), a.controller.to_string());
+            o.waypoints = Some(a.waypoints.to_string());
+            o.controller = Some(a.controller.to_string());
             if a.controller.is_learned() {
                 let ckpt = a
                     .controller_checkpoint
                     .clone()
                     .unwrap_or_else(clash_agent::default_ddppo_checkpoint);
-                o.insert("controller_checkpoint".to_string(), canonical(&ckpt));
+                o.controller_checkpoint = Some(canonical(&ckpt));
             }
             if a.waypoints == WaypointKind::Learned {
                 let ckpt = a
                     .waypoint_checkpoint
                     .clone()
                     .unwrap_or_else(clash_agent::default_cwp_checkpoint);
-                o.insert("waypoint_checkpoint".to_string(), canonical(&ckpt));
+                o.waypoint_checkpoint = Some(canonical(&ckpt));
             }
         }
         if a.kind.uses_planner() {
             let ckpt = a.planner_dir();
-            o.insert("checkpoint".to_string(), canonical(&ckpt));
+            o.checkpoint = Some(canonical(&ckpt));
             let name = ckpt
                 .file_name()
                 .map(|n| n.to_string_lossy().into_owned())
                 .unwrap_or_default();
-            o.insert("planner".to_string(), name);
+            o.planner = Some(name);
         }
         if !self.sliding {
-            o.insert("sliding".to_string(), "off".to_string());
+            o.sliding = Some("off".to_string());
         }
         if self.depth == DepthSource::Lidar {
-            o.insert("depth".to_string(), "lidar".to_string());
+            o.depth = Some("lidar".to_string());
         }
         if let Some(ids) = &self.only_episodes {
             let list: Vec<String> = ids.iter().map(u64::to_string).collect();
-            o.insert("episodes".to_string(), list.join(","));
+            o.episodes = Some(list.join(","));
         }
         if self.instructions != InstructionSource::Given {
-            o.insert("instructions".to_string(), self.instructions.to_string());
+            o.instructions = Some(self.instructions.to_string());
         }
-        if a.kind == clash_agent::AgentKind::Clash {
-            o.extend(self.reasoner_options.clone());
-            o.insert("strategy".to_string(), a.rlmr.strategy.label());
-            // The label rounds τ; resuming must not mix runs whose τ differs beyond it.
-            o.insert(
-                "strategy_spec".to_string(),
-                serde_json::to_string(&a.rlmr.strategy)?,
-            );
+        if clash {
+            o.strategy = Some(a.rlmr.strategy.label());
+            o.strategy_spec = Some(a.rlmr.strategy.clone());
         }
-        Ok(o)
+        o
     }
 }
 
@@ -328,7 +328,7 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
         success_distance: agent_spec.success_distance_m,
         max_steps: job.max_steps,
         seed: job.seed,
-        options: job.options()?,
+        options: job.options(),
     };
     // The clash agent's trace lines go out with their episode, before its record.
     let trace_path = job.out.join("trace.jsonl");

@@ -148,22 +148,12 @@ pub fn calibration_file(calibration: Option<&Path>, checkpoint: &Path) -> PathBu
 
 /// τ for `epsilon` from a calibration file (`scores`: the calibration nonconformity scores).
 pub fn tau_from_file(path: &Path, epsilon: f64) -> Result<f64> {
-    let text = std::fs::read_to_string(path).with_context(|| {
+    let file = clash_train::calibrate::CalibrationFile::read(path).with_context(|| {
         format!(
-            "reading the calibration {} (make one with `clash calibrate --epsilon {epsilon} --json FILE`, or pass --tau)",
-            path.display()
+            "reading the calibration (make one with `clash calibrate --epsilon {epsilon} --json FILE`, or pass --tau)"
         )
     })?;
-    let v: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    let scores: Vec<f64> = v
-        .get("scores")
-        .and_then(|s| s.as_array())
-        .with_context(|| format!("{}: no `scores` array", path.display()))?
-        .iter()
-        .map(|x| x.as_f64())
-        .collect::<Option<_>>()
-        .with_context(|| format!("{}: `scores` must be numbers", path.display()))?;
+    let scores = file.scores;
     Ok(clash_ucm::calibrate(&scores, epsilon)
         .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
         .tau)
@@ -277,40 +267,28 @@ impl ReasonerArgs {
     }
 
     /// The reasoner's part of a run's options (what changes its results).
-    pub fn options(&self, o: &mut std::collections::BTreeMap<String, String>) {
-        o.insert("rlmr".to_string(), self.rlmr.clone());
+    pub fn options(&self, o: &mut clash_eval::RunOptions) {
+        o.rlmr = Some(self.rlmr.clone());
         if self.rlmr == "simulated" {
-            o.insert("rlmr_p".to_string(), self.rlmr_p.to_string());
+            o.rlmr_p = Some(self.rlmr_p.to_string());
             if let (Some(s), Some(c)) = (self.rlmr_margin_scale, self.rlmr_margin_c) {
-                o.insert("rlmr_margin_scale".to_string(), s.to_string());
-                o.insert("rlmr_margin_c".to_string(), c.to_string());
+                o.rlmr_margin_scale = Some(s.to_string());
+                o.rlmr_margin_c = Some(c.to_string());
             }
-            o.insert(
-                "rlmr_confidence".to_string(),
-                self.rlmr_confidence.to_string(),
-            );
+            o.rlmr_confidence = Some(self.rlmr_confidence.to_string());
         } else {
-            o.insert("rlmr_model".to_string(), self.rlmr_model.clone());
-            o.insert(
-                "rlmr_images".to_string(),
-                (!self.rlmr_no_images).to_string(),
-            );
+            o.rlmr_model = Some(self.rlmr_model.clone());
+            o.rlmr_images = Some((!self.rlmr_no_images).to_string());
             // Sampling settings change the answers. Timeouts, retries, streaming, the
             // in-flight bound and the cache change only how an answer is fetched (a failed
             // fetch is a counted fallback in the episode's record), so they may differ on
             // resume.
-            o.insert(
-                "rlmr_temperature".to_string(),
-                self.rlmr_temperature.to_string(),
-            );
-            o.insert(
-                "rlmr_max_tokens".to_string(),
-                self.rlmr_max_tokens.to_string(),
-            );
+            o.rlmr_temperature = Some(self.rlmr_temperature.to_string());
+            o.rlmr_max_tokens = Some(self.rlmr_max_tokens.to_string());
         }
         if let Some(dir) = &self.rlmr_prompts {
             let dir = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.clone());
-            o.insert("rlmr_prompts".to_string(), dir.display().to_string());
+            o.rlmr_prompts = Some(dir.display().to_string());
         }
     }
 }

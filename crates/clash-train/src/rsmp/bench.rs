@@ -90,10 +90,13 @@ pub fn trainable_planner(dir: &Path) -> Result<(Planner, VarMap), TrainError> {
 pub fn base_sized_copy(from: &Path, out: &Path) -> Result<(), TrainError> {
     let mut cfg = clash_rsmp::checkpoint::read_config(from)?;
     cfg.rsmp = cfg.rsmp.with_base_sizes();
-    cfg.provenance = serde_json::json!({
-        "made_by": "clash bench train --size base: random weights, not a trained planner",
-        "from": from.display().to_string(),
-    });
+    cfg.provenance = clash_rsmp::checkpoint::Provenance {
+        made_by: Some(
+            "clash bench train --size base: random weights, not a trained planner".into(),
+        ),
+        from: Some(from.display().to_string()),
+        ..Default::default()
+    };
     let text_out = out.join(PlannerFiles::TEXT);
     std::fs::create_dir_all(&text_out).map_err(TrainError::io(&text_out))?;
     for name in [PlannerFiles::CNN, PlannerFiles::DICTS] {

@@ -809,12 +809,8 @@ pub(crate) fn finish(
     progress: &dyn Progress,
 ) -> Result<TrainState, TrainError> {
     let mut final_cfg = su.planner_cfg.clone();
-    final_cfg.provenance["history"] =
-        serde_json::to_value(&su.state.history).map_err(|source| TrainError::Json {
-            path: out.join(PlannerFiles::CONFIG),
-            source,
-        })?;
-    final_cfg.provenance["seconds"] = serde_json::json!(su.t0.elapsed().as_secs_f64());
+    final_cfg.provenance.history.clone_from(&su.state.history);
+    final_cfg.provenance.seconds = Some(su.t0.elapsed().as_secs_f64());
     if let Some(best) = su.state.best {
         let (weights, best_file, last) = (
             out.join(PlannerFiles::RSMP),
@@ -825,11 +821,11 @@ pub(crate) fn finish(
         // `last`), so a rerun of a finished run writes the same files again.
         su.varmap.save(&last)?;
         std::fs::copy(&best_file, &weights).map_err(TrainError::io(&best_file))?;
-        final_cfg.provenance["selected"] =
-            serde_json::to_value(best).map_err(|source| TrainError::Json {
-                path: out.join(PlannerFiles::CONFIG),
-                source,
-            })?;
+        let best_json = serde_json::to_value(best).map_err(|source| TrainError::Json {
+            path: out.join(PlannerFiles::CONFIG),
+            source,
+        })?;
+        final_cfg.provenance.selected = Some(best_json);
         progress.report(&format!(
             "kept round {} (step {}): SR {:.3}, NE {:.2} m on the held-out selection episodes",
             best.round, best.step, best.sr, best.ne
@@ -989,12 +985,13 @@ pub(crate) fn setup(
         format_version: FORMAT_VERSION,
         rsmp: rcfg.clone(),
         visual,
-        provenance: serde_json::json!({
-            "command": cfg.command_line(out),
-            "data": data.display().to_string(),
-            "calibration_scenes": calibration_scenes,
-            "selection_scenes": select_scenes,
-        }),
+        provenance: clash_rsmp::checkpoint::Provenance {
+            command: Some(cfg.command_line(out)),
+            data: Some(data.display().to_string()),
+            calibration_scenes,
+            selection_scenes: select_scenes,
+            ..Default::default()
+        },
     };
     let planner = Arc::new(Planner {
         config: planner_cfg.clone(),

@@ -217,9 +217,8 @@ pub fn pretrain_rsmp(
     let Some(mut su) = setup(data, out, cfg, progress)? else {
         return Ok(super::TrainState::default());
     };
-    su.planner_cfg.provenance["stage"] = "pretrain".into();
-    su.planner_cfg.provenance["augment"] =
-        pre.augment.as_ref().map(|a| a.display().to_string()).into();
+    su.planner_cfg.provenance.stage = Some("pretrain".into());
+    su.planner_cfg.provenance.augment = pre.augment.as_ref().map(|a| a.display().to_string());
     let cache_dir = match (&pre.cache_dir, &pre.augment) {
         (Some(d), _) => d.clone(),
         (None, Some(a)) => a.join("cache"),

@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use clash_agent::rsmp::CalibrationRecord;
 use clash_data::Dataset;
 use clash_train::calibrate::{
-    calibration_episodes, collect_records, scores, threshold, top1_rate, States,
+    calibration_episodes, collect_records, scores, threshold, top1_rate, CalibrationFile, States,
 };
 use clash_world::SceneLibrary;
 use std::io::Write;
@@ -182,33 +182,29 @@ pub fn run(a: Args) -> Result<()> {
         1.0 - epsilon
     );
     if let Some(path) = &a.json {
-        if let Some(parent) = path.parent() {
-            std::fs::create_dir_all(parent).ok();
+        CalibrationFile {
+            calibration_episodes: episodes.len(),
+            calibration_fraction: a.fraction,
+            calibration_scenes: held_out,
+            calibration_split: a.split.clone(),
+            checkpoint: dir.display().to_string(),
+            epsilon,
+            heldout_coverage: t.heldout_coverage,
+            heldout_split: a.heldout_split.clone(),
+            heldout_steps: t.heldout_steps,
+            heldout_top1_rate: t.heldout_top1_rate,
+            mean_set_size: t.mean_set_size,
+            n_calibration: cal.n,
+            rank: cal.rank,
+            rsmp_top1_rate: top1_rate,
+            scores,
+            singleton_ceiling: t.singleton_ceiling,
+            singleton_rate: t.singleton_rate,
+            states: a.states.as_str().to_string(),
+            tau: cal.tau,
+            teacher_stop_distance: a.teacher_stop_distance,
         }
-        let v = serde_json::json!({
-            "epsilon": epsilon,
-            "tau": cal.tau,
-            "rank": cal.rank,
-            "n_calibration": cal.n,
-            "calibration_split": a.split,
-            "calibration_fraction": a.fraction,
-            "calibration_scenes": held_out,
-            "calibration_episodes": episodes.len(),
-            "states": a.states.as_str(),
-            "teacher_stop_distance": a.teacher_stop_distance,
-            "heldout_split": a.heldout_split,
-            "heldout_steps": t.heldout_steps,
-            "heldout_coverage": t.heldout_coverage,
-            "mean_set_size": t.mean_set_size,
-            "singleton_rate": t.singleton_rate,
-            "singleton_ceiling": t.singleton_ceiling,
-            "heldout_top1_rate": t.heldout_top1_rate,
-            "rsmp_top1_rate": top1_rate,
-            "checkpoint": dir.display().to_string(),
-            "scores": scores,
-        });
-        std::fs::write(path, serde_json::to_string_pretty(&v)? + "\n")
-            .with_context(|| format!("writing {}", path.display()))?;
+        .write(path)?;
     }
     Ok(())
 }
@@ -246,10 +242,7 @@ pub(crate) fn calibration_set(
     limit: Option<usize>,
 ) -> Result<(Vec<clash_core::Episode>, Vec<String>)> {
     let held_out: Vec<String> = if heldout {
-        let listed = planner.config.provenance.get("calibration_scenes");
-        let names: Vec<String> = listed
-            .and_then(|v| serde_json::from_value(v.clone()).ok())
-            .unwrap_or_default();
+        let names = planner.config.provenance.calibration_scenes.clone();
         if names.is_empty() {
             anyhow::bail!(
                 "checkpoint {} lists no held-out calibration scenes (provenance.calibration_scenes); retrain it with `clash train rsmp --calibration-scenes N`, or pass --scenes all to calibrate on scenes it was trained on (optimistic)",

@@ -129,7 +129,7 @@ impl Args {
         agent.checkpoint = self.checkpoint.clone();
         agent.controller_checkpoint = self.controller_checkpoint.clone();
         agent.success_distance_m = self.success_distance;
-        let mut reasoner_options = std::collections::BTreeMap::new();
+        let mut reasoner_options = clash_eval::RunOptions::default();
         if self.agent == AgentKind::Clash {
             agent.rlmr = self.rlmr.spec(&agent.planner_dir())?;
             self.rlmr.reasoner.options(&mut reasoner_options);

@@ -223,17 +223,28 @@ fn ucm(mut a: UcmArgs) -> Result<()> {
     let md_path = a.out.join("study.md");
     std::fs::write(&md_path, &md).with_context(|| format!("writing {}", md_path.display()))?;
     let json_path = a.out.join("study.json");
-    let json = serde_json::json!({
-        "split": a.split,
-        "episodes": a.limit,
-        "reasoner": reasoner,
-        "reasoner_privileged": privileged,
-        "rows": rows,
-        "calibration_states": states_file.as_ref().map(|(f, n)| serde_json::json!({"file": f, "states": n})),
-        "paired": paired,
-        "rlmr_p_auto": auto_p,
-        "rlmr_margin": a.reasoner.rlmr_margin_scale.map(|s| serde_json::json!({"scale_m": s, "c": a.reasoner.rlmr_margin_c})),
-    });
+    let json = clash_eval::study::StudyFile {
+        calibration_states: states_file.as_ref().map(|(file, states)| {
+            clash_eval::study::CalibrationStates {
+                file: file.clone(),
+                states: *states,
+            }
+        }),
+        episodes: a.limit,
+        paired,
+        reasoner: reasoner.clone(),
+        reasoner_privileged: privileged,
+        rlmr_margin: a
+            .reasoner
+            .rlmr_margin_scale
+            .map(|scale_m| clash_eval::study::MarginFit {
+                c: a.reasoner.rlmr_margin_c,
+                scale_m,
+            }),
+        rlmr_p_auto: auto_p,
+        rows,
+        split: a.split.clone(),
+    };
     std::fs::write(&json_path, serde_json::to_string_pretty(&json)?)
         .with_context(|| format!("writing {}", json_path.display()))?;
     println!("{md}");

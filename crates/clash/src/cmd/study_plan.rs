@@ -174,7 +174,7 @@ pub(crate) fn job_on(
     agent.controller_checkpoint = a.controller_checkpoint.clone();
     agent.checkpoint = a.checkpoint.clone();
     agent.success_distance_m = a.success_distance;
-    let mut reasoner_options = std::collections::BTreeMap::new();
+    let mut reasoner_options = clash_eval::RunOptions::default();
     if p.agent == AgentKind::Clash {
         agent.rlmr = a.reasoner.spec(p.strategy.clone())?;
         a.reasoner.options(&mut reasoner_options);

@@ -11,9 +11,9 @@ use crate::job::evaluate;
 use anyhow::{bail, Context, Result};
 use clash_agent::rsmp::CalibrationRecord;
 use clash_agent::AgentKind;
+use clash_eval::study::{AutoP, AutoStep};
 use clash_rlmr::MarginModel;
 use clash_ucm::Strategy;
-use serde::Serialize;
 use std::collections::BTreeSet;
 
 /// The margin model whose mean accuracy over `records` is `p`.
@@ -40,24 +40,6 @@ pub(crate) fn fit_margin(
     }
     MarginModel::fit(&margins, p, scale_m)
         .with_context(|| format!("no margin model reaches mean accuracy {p}"))
-}
-
-/// One step of the `--rlmr-p auto` bisection.
-#[derive(Debug, Clone, Serialize)]
-pub struct AutoStep {
-    pub p: f64,
-    pub sr: f64,
-}
-
-/// What `--rlmr-p auto` found.
-#[derive(Debug, Clone, Serialize)]
-pub struct AutoP {
-    pub p: f64,
-    pub rsmp_sr: f64,
-    pub rlmr_sr: f64,
-    pub episodes: usize,
-    pub split: String,
-    pub steps: Vec<AutoStep>,
 }
 
 /// Apply the study's reasoner settings to `a.reasoner`: fit the margin model, find `auto`.

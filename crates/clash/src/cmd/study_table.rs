@@ -3,53 +3,13 @@
 use super::study_plan::Planned;
 use crate::job::Evaluated;
 use clash_agent::AgentKind;
-use serde::Serialize;
+pub use clash_eval::study::{Paired, StudyRow};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 /// A share as a percentage with one decimal, `–` when absent.
 fn pct(v: Option<f64>) -> String {
     v.map_or("–".into(), |x| format!("{:.1}", 100.0 * x))
-}
-
-/// One row of the table.
-#[derive(Debug, Clone, Serialize)]
-pub struct StudyRow {
-    pub index: usize,
-    pub method: String,
-    /// The large reasoner (`simulated-oracle(p=…)` for the privileged stand-in), `–` for RSMP.
-    pub reasoner: String,
-    pub tau: Option<f64>,
-    pub epsilon: Option<f64>,
-    pub run: PathBuf,
-    pub episodes: usize,
-    pub osr: Option<f64>,
-    pub sr: Option<f64>,
-    pub spl: Option<f64>,
-    pub ndtw: Option<f64>,
-    pub ne: Option<f64>,
-    /// Share of decision steps that asked the large model.
-    pub rlmr_call_rate: f64,
-    /// Requests per episode (the arbiter sends two when the models disagree).
-    pub requests_per_episode: f64,
-    /// Share of decision steps whose final choice differs from RSMP's argmax.
-    pub override_rate: f64,
-    pub fallbacks: f64,
-    pub wall_time_s: f64,
-    /// The equal-cost rows (`--call-rates`; see [`Planned`]): trigger, target call rate, the
-    /// rate its threshold gives on the calibration states, and the rate it reached here.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub trigger: Option<String>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub target_call_rate: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub calibration_call_rate: Option<f64>,
-    pub call_rate: f64,
-    /// Episodes that succeeded, and the 95 % Wilson interval of SR over episodes.
-    pub successes: usize,
-    pub sr_ci95: (f64, f64),
-    /// The strategy as run (thresholds in full precision).
-    pub strategy: clash_ucm::Strategy,
 }
 
 /// Which episodes of a row's run succeeded (`sr` ≥ ½), by id.
@@ -63,19 +23,6 @@ pub(crate) fn successes(run: &std::path::Path) -> anyhow::Result<BTreeMap<u64, b
             (r.episode_id, sr >= 0.5)
         })
         .collect())
-}
-
-/// An exact McNemar test between two rows on the same episodes.
-#[derive(Debug, Clone, Serialize)]
-pub struct Paired {
-    pub target_call_rate: f64,
-    pub a: String,
-    pub b: String,
-    pub sr_a: Option<f64>,
-    pub sr_b: Option<f64>,
-    pub only_a: usize,
-    pub only_b: usize,
-    pub p_value: f64,
 }
 
 /// At each target call rate, conformal against every other trigger there and against the
