@@ -286,10 +286,19 @@ impl HighLevelPolicy for UcmPolicy {
         self.episode_id = episode.episode_id;
         self.stats = UcmStats::default();
         if let Some(run) = &self.trace_pvp {
-            // Images a killed run left for this episode: it runs again from the start.
-            let _ = std::fs::remove_dir_all(
-                run.join(TRACE_PVP_DIR).join(episode.episode_id.to_string()),
-            );
+            // Images a killed run left for this episode: it runs again from the start. Ones
+            // that cannot be removed are overwritten by name as the episode reruns, so this
+            // is said, not fatal (`reset` returns nothing to fail with).
+            let dir = run.join(TRACE_PVP_DIR).join(episode.episode_id.to_string());
+            match std::fs::remove_dir_all(&dir) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                    tracing::warn!(
+                        "removing {} (a killed run's visual prompts): {e}",
+                        dir.display()
+                    );
+                }
+                _ => {}
+            }
         }
     }
 

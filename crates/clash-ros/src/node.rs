@@ -53,6 +53,18 @@ pub enum RosError {
     },
     #[error(transparent)]
     Agent(#[from] clash_core::AgentError),
+    #[error("episode {episode_id} ended the run (what it recorded is written): {source}")]
+    Episode {
+        episode_id: u64,
+        #[source]
+        source: clash_core::AgentError,
+    },
+    #[error("{path}: {source}")]
+    Json {
+        path: std::path::PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
     #[error(transparent)]
     Env(#[from] clash_core::CoreError),
     #[error(transparent)]

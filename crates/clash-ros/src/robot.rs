@@ -35,8 +35,17 @@ use std::collections::{BTreeMap, VecDeque};
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
+
+/// Lock `m`, taking its data over from a holder that panicked. What these locks guard (the
+/// latest readings, counters, the trajectory, the pending goal) is whole after every
+/// statement that changes it, so a panic elsewhere leaves nothing half-written; that panic
+/// is reported by its own thread. Skipping the update instead would drop readings and
+/// counts without a word.
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
 
 /// Where the robot's pose comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -121,15 +130,41 @@ pub struct RobotCounters {
 }
 
 impl RobotCounters {
+    /// The counters as the record's `agent_stats`, each named `robot_<field>`.
     fn into_stats(self) -> BTreeMap<String, f64> {
-        let v = serde_json::to_value(self).unwrap_or_default();
-        v.as_object()
-            .map(|m| {
-                m.iter()
-                    .map(|(k, v)| (format!("robot_{k}"), v.as_f64().unwrap_or(0.0)))
-                    .collect()
-            })
-            .unwrap_or_default()
+        // Destructured, so a new counter cannot be left out.
+        let RobotCounters {
+            goals_sent,
+            goals_succeeded,
+            goals_aborted,
+            goals_rejected,
+            goals_timed_out,
+            sensor_waits,
+            stale_pose_waits,
+            scan_invalid_rays,
+            scan_invalid,
+            image_invalid,
+            scan_unseen_rays,
+            master_reconnects,
+        } = self;
+        let fields = [
+            ("goals_sent", goals_sent),
+            ("goals_succeeded", goals_succeeded),
+            ("goals_aborted", goals_aborted),
+            ("goals_rejected", goals_rejected),
+            ("goals_timed_out", goals_timed_out),
+            ("sensor_waits", sensor_waits),
+            ("stale_pose_waits", stale_pose_waits),
+            ("scan_invalid_rays", scan_invalid_rays),
+            ("scan_invalid", scan_invalid),
+            ("image_invalid", image_invalid),
+            ("scan_unseen_rays", scan_unseen_rays),
+            ("master_reconnects", master_reconnects),
+        ];
+        fields
+            .into_iter()
+            .map(|(k, v)| (format!("robot_{k}"), v as f64))
+            .collect()
     }
 }
 
@@ -216,9 +251,8 @@ macro_rules! sub {
             while let Some(m) = s.next().await {
                 match m {
                     Ok($m) => {
-                        if let Ok(mut $l) = latest.lock() {
-                            $body
-                        }
+                        let mut $l = lock(&latest);
+                        $body
                     }
                     Err(e) => tracing::warn!("{topic}: a message that does not decode: {e}"),
                 }
@@ -269,7 +303,8 @@ async fn build_link(
         match convert::check_laser_scan(&m) {
             Ok(()) => l.scan = Some((Instant::now(), convert::seconds(&m.header.stamp), m)),
             Err(reason) => {
-                if let Ok(mut c) = scan_counters.lock() {
+                {
+                    let mut c = lock(&scan_counters);
                     c.scan_invalid += 1;
                 }
                 scan_warn.warn(&scan_topic, "LaserScan", &reason);
@@ -282,7 +317,8 @@ async fn build_link(
         match convert::check_image(&m) {
             Ok(_) => l.image = Some((Instant::now(), convert::seconds(&m.header.stamp), m)),
             Err(reason) => {
-                if let Ok(mut c) = image_counters.lock() {
+                {
+                    let mut c = lock(&image_counters);
                     c.image_invalid += 1;
                 }
                 image_warn.warn(&image_topic, "Image", &reason);
@@ -423,20 +459,19 @@ impl Bridge {
     }
 
     fn set_fresh(&self, stamp: f64) {
-        if let Ok(mut f) = self.fresh_after.lock() {
+        {
+            let mut f = lock(&self.fresh_after);
             *f = Fresh::now(stamp);
         }
     }
 
     fn fresh(&self) -> Fresh {
-        self.fresh_after
-            .lock()
-            .map(|f| *f)
-            .unwrap_or_else(|_| Fresh::now(0.0))
+        *lock(&self.fresh_after)
     }
 
     fn count(&self, f: impl FnOnce(&mut RobotCounters)) {
-        if let Ok(mut c) = self.counters.lock() {
+        {
+            let mut c = lock(&self.counters);
             f(&mut c);
         }
     }
@@ -469,7 +504,8 @@ impl Bridge {
                     let link =
                         self.rt
                             .block_on(build_link(&self.cfg, &self.latest, &self.counters))?;
-                    if let Ok(mut l) = self.link.lock() {
+                    {
+                        let mut l = lock(&self.link);
                         *l = link;
                     }
                     self.count(|c| c.master_reconnects += 1);
@@ -500,7 +536,8 @@ impl Bridge {
         let msg = std_msgs::String {
             data: text.to_string(),
         };
-        if let Ok(l) = self.link.lock() {
+        {
+            let l = lock(&self.link);
             if let Err(e) = self.rt.block_on(l.status.publish(&msg)) {
                 tracing::warn!("{}: {e}", self.cfg.topics.status);
             }
@@ -511,7 +548,7 @@ impl Bridge {
     /// The robot's pose now, from TF or odometry; `None` when there is none or it is stale.
     fn pose_now(&self) -> Option<Pose> {
         let fresh = self.fresh();
-        let l = self.latest.lock().ok()?;
+        let l = lock(&self.latest);
         let stale = Duration::from_secs_f64(self.cfg.pose_stale_s);
         let f = &self.cfg.frames;
         // A pose must be recent, and (the part that moves) no older than the last result.
@@ -585,10 +622,7 @@ impl Bridge {
         let mut checked_master = Instant::now();
         loop {
             {
-                let l = self
-                    .latest
-                    .lock()
-                    .map_err(|_| RosError::poisoned("latest readings"))?;
+                let l = lock(&self.latest);
                 let scan = l
                     .scan
                     .as_ref()
@@ -620,12 +654,11 @@ impl Bridge {
                 self.check_master()?;
             }
             if t0.elapsed().as_secs_f64() > self.cfg.sensor_timeout_s {
-                let l = self.latest.lock().ok();
-                let has_scan = l.as_ref().is_some_and(|l| {
-                    l.scan
-                        .as_ref()
-                        .is_some_and(|(t, stamp, _)| since.admits(*t, *stamp))
-                });
+                let l = lock(&self.latest);
+                let has_scan = l
+                    .scan
+                    .as_ref()
+                    .is_some_and(|(t, stamp, _)| since.admits(*t, *stamp));
                 let (what, topic) = if !has_scan {
                     ("LaserScan", self.cfg.topics.scan.clone())
                 } else {
@@ -642,7 +675,8 @@ impl Bridge {
     }
 
     fn record_pose(&self, p: Pose) {
-        if let Ok(mut t) = self.trajectory.lock() {
+        {
+            let mut t = lock(&self.trajectory);
             if t.last().is_none_or(|q| {
                 (q.position - p.position).length() > 1e-6
                     || (q.heading_rad - p.heading_rad).abs() > 1e-9
@@ -663,10 +697,7 @@ impl Bridge {
             from.heading_rad
         };
         let id = {
-            let mut s = self
-                .goal_seq
-                .lock()
-                .map_err(|_| RosError::poisoned("goal counter"))?;
+            let mut s = lock(&self.goal_seq);
             *s += 1;
             format!(
                 "{}-{}-{}",
@@ -696,11 +727,10 @@ impl Bridge {
         let sent = Instant::now();
         // The first goal after an observation is that decision's answer (the others walk
         // a path over visited nodes).
-        if let Some((scan_in, ready, converted)) =
-            self.pending.lock().ok().and_then(|mut p| p.take())
-        {
+        if let Some((scan_in, ready, converted)) = lock(&self.pending).take() {
             let ms = |a: Instant, b: Instant| b.saturating_duration_since(a).as_secs_f64() * 1e3;
-            if let Ok(mut l) = self.latencies.lock() {
+            {
+                let mut l = lock(&self.latencies);
                 l.push(DecisionLatency {
                     total_ms: ms(scan_in, sent),
                     wait_ms: ms(scan_in, ready),
@@ -713,11 +743,7 @@ impl Bridge {
         let mut checked_master = Instant::now();
         let mut out = ControlOutcome::default();
         loop {
-            let res = self
-                .latest
-                .lock()
-                .ok()
-                .and_then(|mut l| l.goal_results.remove(&id));
+            let res = lock(&self.latest).goal_results.remove(&id);
             if let Some((status, text, stamp)) = res {
                 // Readings from before the result may still be in flight (another topic,
                 // another connection): only those stamped at or after it show where the
@@ -762,17 +788,9 @@ impl Bridge {
             }
             if checked_master.elapsed() > Duration::from_secs(2) {
                 checked_master = Instant::now();
-                let before = self
-                    .counters
-                    .lock()
-                    .map(|c| c.master_reconnects)
-                    .unwrap_or(0);
+                let before = lock(&self.counters).master_reconnects;
                 self.check_master()?;
-                let after = self
-                    .counters
-                    .lock()
-                    .map(|c| c.master_reconnects)
-                    .unwrap_or(0);
+                let after = lock(&self.counters).master_reconnects;
                 if after > before {
                     // The goal went to a master that no longer exists: send it again.
                     self.publish(&topic, |l| &l.goal, &msg)?;
@@ -833,7 +851,8 @@ impl Environment for RobotEnvironment {
     fn reset(&mut self, _episode: &Episode) -> Result<(), CoreError> {
         // A robot starts where it stands.
         let p = self.bridge.wait_pose().map_err(backend)?;
-        if let Ok(mut t) = self.bridge.trajectory.lock() {
+        {
+            let mut t = lock(&self.bridge.trajectory);
             t.clear();
         }
         self.bridge.record_pose(p);
@@ -858,11 +877,9 @@ impl Environment for RobotEnvironment {
             Ok(p) => p,
             Err(e) => {
                 tracing::warn!("{e}; using the last recorded pose");
-                self.bridge
-                    .trajectory
-                    .lock()
-                    .ok()
-                    .and_then(|t| t.last().copied())
+                lock(&self.bridge.trajectory)
+                    .last()
+                    .copied()
                     .unwrap_or_else(|| Pose::new(Vec3::ZERO, 0.0))
             }
         }
@@ -914,7 +931,8 @@ impl Environment for RobotEnvironment {
             }
             None => clash_core::Panorama { views: Vec::new() },
         };
-        if let Ok(mut p) = b.pending.lock() {
+        {
+            let mut p = lock(&b.pending);
             *p = Some((scan_in, ready, Instant::now()));
         }
         Ok(Observation {
@@ -989,13 +1007,15 @@ impl DecisionObserver for Operator {
             stop_score: decision.stop_score,
             probs: decision.probs.clone(),
         };
-        if let Ok(mut d) = self.decisions.lock() {
+        {
+            let mut d = lock(&self.decisions);
             d.push(rec);
         }
         let b = &self.bridge;
         let (map, wps) = markers(input, &b.cfg.frames.map);
         let prompt = visual_prompt(input);
-        if let Ok(l) = b.link.lock() {
+        {
+            let l = lock(&b.link);
             let r = b.rt.block_on(async {
                 l.map_markers
                     .publish(&map)
@@ -1020,7 +1040,8 @@ impl DecisionObserver for Operator {
         if decision.choice == Choice::Stop {
             // No goal answers this decision; the walk to the best stop node that follows is
             // not a decision.
-            if let Ok(mut p) = b.pending.lock() {
+            {
+                let mut p = lock(&b.pending);
                 *p = None;
             }
         }
@@ -1270,7 +1291,8 @@ pub fn run(
             cfg.limit.or(announce.as_ref().map(|a| a.total)),
             &format!("episode {}", episode.episode_id),
         );
-        if let Ok(mut c) = bridge.counters.lock() {
+        {
+            let mut c = lock(&bridge.counters);
             *c = RobotCounters::default();
         }
         let decisions = Arc::new(Mutex::new(Vec::new()));
@@ -1288,14 +1310,16 @@ pub fn run(
             .and_then(|_| agent.run_episode(&mut env, &episode, episode.episode_id ^ cfg.seed));
         let interrupted = bridge.interrupt.load(Ordering::Relaxed);
         let stopped = result.is_ok();
-        if let Err(e) = &result {
-            tracing::error!("episode {}: {e}", episode.episode_id);
-        }
+        // A fault that ends an episode (no sensor, no master) ends the run too: the robot
+        // cannot go on safely. That error is returned once what was recorded is written;
+        // an episode cut at its step limit is only recorded, and said here.
+        let ends_run = matches!(&result, Err(e) if !matches!(e, clash_core::AgentError::Env(CoreError::EpisodeOver)));
         let done = EpisodeDone {
             episode_id: episode.episode_id,
             stopped,
         };
-        if let Ok(l) = bridge.link.lock() {
+        {
+            let l = lock(&bridge.link);
             bridge
                 .rt
                 .block_on(publish_json(&l.done, &cfg.topics.episode_done, &done))?;
@@ -1307,26 +1331,17 @@ pub fn run(
             None
         };
         let mut stats = agent.stats();
-        stats.extend(
-            bridge
-                .counters
-                .lock()
-                .map(|c| c.clone())
-                .unwrap_or_default()
-                .into_stats(),
-        );
+        stats.extend(lock(&bridge.counters).clone().into_stats());
         if let Err(e) = &result {
             stats.insert("robot_episode_errors".into(), 1.0);
-            tracing::warn!("episode {} recorded as it stood: {e}", episode.episode_id);
+            if !ends_run {
+                tracing::warn!("episode {} recorded as it stood: {e}", episode.episode_id);
+            }
         }
         if interrupted {
             stats.insert("robot_interrupted".into(), 1.0);
         }
-        let trajectory = bridge
-            .trajectory
-            .lock()
-            .map(|t| t.clone())
-            .unwrap_or_default();
+        let trajectory = lock(&bridge.trajectory).clone();
         let rec = match scored {
             Some(mut r) => {
                 report.scored += 1;
@@ -1343,7 +1358,7 @@ pub fn run(
                 t0.elapsed().as_secs_f64(),
             ),
         };
-        let mut line = serde_json::to_string(&rec).unwrap_or_default();
+        let mut line = to_json(&rec, &jsonl)?;
         line.push('\n');
         file.write_all(line.as_bytes())
             .and_then(|_| file.flush())
@@ -1351,9 +1366,10 @@ pub fn run(
                 path: jsonl.clone(),
                 source,
             })?;
-        if let Ok(d) = decisions.lock() {
+        {
+            let d = lock(&decisions);
             for r in d.iter() {
-                let mut l = serde_json::to_string(r).unwrap_or_default();
+                let mut l = to_json(r, &dpath)?;
                 l.push('\n');
                 dfile
                     .write_all(l.as_bytes())
@@ -1373,23 +1389,26 @@ pub fn run(
             report.interrupted = true;
             break;
         }
-        if let Err(e) = result {
-            // A fault that ends an episode (no sensor, no master) ends the run too: the
-            // robot cannot go on safely. What was recorded is written below.
-            if !matches!(e, clash_core::AgentError::Env(CoreError::EpisodeOver)) {
-                write_summary(&out, cfg, &split, agent_label, &records)?;
-                return Err(RosError::Agent(e));
-            }
+        if let (true, Err(source)) = (ends_run, result) {
+            write_summary(&out, cfg, &split, agent_label, &records)?;
+            return Err(RosError::Episode {
+                episode_id: episode.episode_id,
+                source,
+            });
         }
     }
     bridge.status("done");
-    report.latencies = bridge
-        .latencies
-        .lock()
-        .map(|l| l.clone())
-        .unwrap_or_default();
+    report.latencies = lock(&bridge.latencies).clone();
     report.summary = Some(write_summary(&out, cfg, &split, agent_label, &records)?);
     Ok(report)
+}
+
+/// `v` as one JSON line of `path`; an error names the file.
+fn to_json(v: &impl Serialize, path: &std::path::Path) -> Result<String, RosError> {
+    serde_json::to_string(v).map_err(|source| RosError::Json {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 fn write_summary(
@@ -1415,11 +1434,11 @@ fn write_summary(
         },
     };
     let p = out.join("run.json");
-    std::fs::write(
-        &p,
-        serde_json::to_string_pretty(&manifest).unwrap_or_default(),
-    )
-    .map_err(|source| RosError::Io { path: p, source })?;
+    let text = serde_json::to_string_pretty(&manifest).map_err(|source| RosError::Json {
+        path: p.clone(),
+        source,
+    })?;
+    std::fs::write(&p, text).map_err(|source| RosError::Io { path: p, source })?;
     Ok(clash_eval::write_outputs(
         out,
         &manifest,
@@ -1460,7 +1479,8 @@ fn wait_episode(
     let mut checked = Instant::now();
     loop {
         b.interrupted()?;
-        if let Ok(mut l) = b.latest.lock() {
+        {
+            let mut l = lock(&b.latest);
             while let Some(a) = l.announcements.pop_front() {
                 if a.end {
                     return Ok(None);
@@ -1501,12 +1521,8 @@ fn wait_episode(
 fn wait_score(b: &Bridge, id: u64) -> Option<EpisodeRecord> {
     let t0 = Instant::now();
     while t0.elapsed().as_secs_f64() < b.cfg.score_wait_s {
-        if let Some(text) = b
-            .latest
-            .lock()
-            .ok()
-            .and_then(|mut l| l.sim_results.remove(&id))
-        {
+        let text = lock(&b.latest).sim_results.remove(&id);
+        if let Some(text) = text {
             match serde_json::from_str::<EpisodeRecord>(&text) {
                 Ok(r) => return Some(r),
                 Err(e) => {
