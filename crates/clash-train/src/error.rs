@@ -54,6 +54,8 @@ pub enum TrainError {
     Poisoned { what: &'static str },
     #[error("bad setting: {0}")]
     Setting(String),
+    #[error("the PyTorch baseline: {0}")]
+    Baseline(String),
 }
 
 impl TrainError {

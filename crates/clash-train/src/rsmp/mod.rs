@@ -23,6 +23,7 @@
 //!    moments start again from zero.
 
 pub mod bench;
+pub mod bench_infer;
 pub mod bench_torch;
 pub mod cnn;
 pub mod dicts;

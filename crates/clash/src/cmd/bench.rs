@@ -1,9 +1,12 @@
-use anyhow::{Context, Result};
-use clash_core::{Action, ActionConfig, Environment, Pose, SensorConfig, Vec3};
-use clash_world::house::{generate_house, HouseConfig};
-use clash_world::{SceneLibrary, WorldEnv};
-use std::sync::Arc;
-use std::time::Instant;
+use anyhow::Result;
+
+pub(crate) use clash_train::rsmp::bench_infer::percentile;
+
+/// Median and p99 (ms) of `iters` calls of `f` after a warm-up call (the library's, for the
+/// command line's own errors).
+pub(crate) fn time_ms(iters: usize, f: impl FnMut() -> Result<()>) -> Result<(f64, f64)> {
+    clash_train::rsmp::bench_infer::time_ms(iters, f)
+}
 
 #[derive(clap::Subcommand)]
 pub enum Command {
@@ -102,21 +105,9 @@ pub enum Command {
     },
 }
 
-fn rate(seconds: f64, mut f: impl FnMut() -> Result<()>) -> Result<(f64, usize)> {
-    // Warm up once, then count calls for `seconds`.
-    f()?;
-    let t = Instant::now();
-    let mut n = 0;
-    while t.elapsed().as_secs_f64() < seconds {
-        f()?;
-        n += 1;
-    }
-    Ok((n as f64 / t.elapsed().as_secs_f64(), n))
-}
-
 pub fn run(c: Command) -> Result<()> {
     match c {
-        Command::World { seconds } => world(seconds),
+        Command::World { seconds } => super::bench_world::world(seconds),
         Command::Waypoints {
             json,
             scans,
@@ -157,143 +148,6 @@ pub fn run(c: Command) -> Result<()> {
             no_python,
         }),
     }
-}
-
-/// The benchmarks' house (seed 7) and a navigable start in its first room.
-pub(crate) struct BenchScene {
-    pub lib: Arc<SceneLibrary>,
-    pub name: String,
-    pub world: Arc<clash_world::World>,
-    pub start: Pose,
-}
-
-pub(crate) fn bench_scene() -> Result<BenchScene> {
-    let scene = generate_house("bench-000", 7, &HouseConfig::default());
-    let name = scene.name.clone();
-    let lib = Arc::new(SceneLibrary::from_scenes(vec![scene], Default::default()));
-    let world = lib.get(&name)?;
-    let c = world.scene.rooms[0].rect.center();
-    let (i, j) =
-        clash_world::geodesic::nearest_free_cell(&world.nav, glam::DVec2::new(c[0], c[1]), 5.0)
-            .context("no navigable point")?;
-    let p = world.nav.grid.centre(i, j);
-    Ok(BenchScene {
-        lib,
-        name,
-        world,
-        start: Pose::new(Vec3::new(p.x, 0.0, p.y), 0.0),
-    })
-}
-
-fn world(seconds: f64) -> Result<()> {
-    let BenchScene {
-        lib,
-        name,
-        world,
-        start,
-    } = bench_scene()?;
-    let c = world.scene.rooms[0].rect.center();
-    let mut rows: Vec<(String, f64, usize)> = Vec::new();
-
-    let mut env = WorldEnv::new(
-        lib.clone(),
-        SensorConfig::default(),
-        ActionConfig::default(),
-    );
-    env.place(&name, start)?;
-    let mut k = 0u64;
-    let (r, n) = rate(seconds, || {
-        k = k
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        let a = match (k >> 33) % 4 {
-            0 | 1 => Action::MoveForward,
-            2 => Action::TurnLeft,
-            _ => Action::TurnRight,
-        };
-        env.step(a)?;
-        Ok(())
-    })?;
-    rows.push(("steps/s (move + turn, sliding)".into(), r, n));
-
-    let one = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .context("thread pool")?;
-    for (label, rgb, depth) in [
-        ("default: RGB 224², depth 256²", 224, 256),
-        ("small: RGB 64², depth 64²", 64, 64),
-    ] {
-        let sensors = SensorConfig {
-            rgb_size_px: rgb,
-            depth_size_px: depth,
-            ..Default::default()
-        };
-        let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
-        env.place(&name, start)?;
-        let (r, n) = one.install(|| {
-            rate(seconds, || {
-                env.render_panorama()?;
-                Ok(())
-            })
-        })?;
-        rows.push((format!("panoramas/s, 12 views, {label}"), r, n));
-        let (r, n) = rate(seconds, || {
-            env.render_panorama()?;
-            Ok(())
-        })?;
-        rows.push((
-            format!(
-                "panoramas/s, 12 views, {label}, views in parallel on {} threads",
-                rayon::current_num_threads()
-            ),
-            r,
-            n,
-        ));
-    }
-    let env2 = {
-        let mut e = WorldEnv::new(
-            lib.clone(),
-            SensorConfig::default(),
-            ActionConfig::default(),
-        );
-        e.place(&name, start)?;
-        e
-    };
-    let (r, n) = rate(seconds, || {
-        env2.render_lidar()?;
-        Ok(())
-    })?;
-    rows.push(("LiDAR scans/s (360 rays)".into(), r, n));
-    let far = world
-        .scene
-        .rooms
-        .last()
-        .map(|r| r.rect.center())
-        .unwrap_or(c);
-    let (r, n) = rate(seconds, || {
-        clash_world::geodesic::DistanceField::compute(&world.nav, glam::DVec2::new(far[0], far[1]))
-            .context("no field")?;
-        Ok(())
-    })?;
-    rows.push((
-        format!(
-            "distance fields/s ({}×{} grid)",
-            world.nav.grid.nx, world.nav.grid.nz
-        ),
-        r,
-        n,
-    ));
-
-    println!("| measurement (one thread unless said) | rate | samples |\n|---|---:|---:|");
-    for (label, r, n) in rows {
-        println!("| {label} | {r:.1} | {n} |");
-    }
-    Ok(())
-}
-
-pub(crate) fn percentile(sorted: &[f64], q: f64) -> f64 {
-    sorted[((q * sorted.len() as f64) as usize).min(sorted.len().saturating_sub(1))]
 }
 
 /// A script shipped in `benches/`, from the working directory or the source tree.
@@ -338,16 +192,4 @@ pub(crate) fn run_script(name: &str, arg: &std::path::Path, what: &str) -> Optio
             None
         }
     }
-}
-
-/// The largest of `diffs`, NaN if any is NaN (`f32::max` would drop it and hide a broken
-/// baseline).
-pub(crate) fn worst(diffs: impl Iterator<Item = f32>) -> f32 {
-    diffs.fold(0f32, |m, d| {
-        if d.is_nan() || m.is_nan() {
-            f32::NAN
-        } else {
-            m.max(d)
-        }
-    })
 }

@@ -4,7 +4,7 @@
 //! a backend that renders only panoramas) as the baseline of the render-only-what-it-reads
 //! choice.
 
-use super::bench_rsmp::time_ms;
+use super::bench::time_ms;
 use anyhow::{Context, Result};
 use candle_core::{DType, Device, Tensor};
 use clash_core::{Action, ActionConfig, Environment, SensorConfig, Vec3};
@@ -17,9 +17,9 @@ pub fn run(iters: usize, checkpoint: Option<PathBuf>, json: bool) -> Result<()> 
     let dir = checkpoint.unwrap_or_else(clash_agent::default_ddppo_checkpoint);
     let policy = clash_agent::load_ddppo(&dir)?;
     let cfg = policy.net.config;
-    let super::bench::BenchScene {
+    let super::bench_world::BenchScene {
         lib, name, start, ..
-    } = super::bench::bench_scene()?;
+    } = super::bench_world::bench_scene()?;
     let p = start.position;
     let goal = Vec3::new(p.x + 1.0, 0.0, p.z + 1.0);
     let one = rayon::ThreadPoolBuilder::new()

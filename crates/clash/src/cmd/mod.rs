@@ -4,6 +4,7 @@ pub mod bench_robot;
 pub mod bench_rsmp;
 pub mod bench_train;
 pub mod bench_waypoints;
+pub mod bench_world;
 pub mod calibrate;
 pub mod data;
 pub mod eval;
