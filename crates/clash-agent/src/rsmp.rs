@@ -1,7 +1,7 @@
 //! RSMP as the hierarchical agent's high-level policy, with the teacher used for imitation
 //! learning (DAgger) and for calibration records.
 //!
-//! Teacher (ETPNav's expert, `ss_trainer_CLASH.py`): stop when the agent is within
+//! Teacher (ETPNav's expert, [`ss_trainer_CLASH.py`](https://github.com/CrystalSixone/VLN_CLASH/blob/53f40f6065f629c95edc8548948018ab7bbe4062/vlnce_baselines/ss_trainer_CLASH.py)): stop when the agent is within
 //! `teacher_stop_m` (1.5 m, its own setting, well inside the 3 m success distance) of the
 //! goal (geodesic), else the ghost geodesically closest to the goal; when no ghost has a
 //! finite distance the step has no label and is left out (ETPNav's −100). It reads the

@@ -1,4 +1,4 @@
-//! ETPNav's Tryout controller (`vlnce_baselines/common/environments.py`, used there with
+//! ETPNav's Tryout controller ([`vlnce_baselines/common/environments.py`](https://github.com/MarSaKi/ETPNav/blob/db93a9fee876b65df88c8fc75290949eb8d12e69/vlnce_baselines/common/environments.py), used there with
 //! sliding off): face the target and take ⌊d / step⌋ forward steps, stopping at the first
 //! collision. If steps remain, turn a random 90° or 270° and try the (head, tail) turn pairs
 //! (0, 270), (330, 300), (330, 330), (300, 30), (330, 60), (330, 90): relative directions

@@ -1,4 +1,4 @@
-//! The agent interface the episode runner drives, as habitat-lab's `habitat/core/agent.py`.
+//! The agent interface the episode runner drives, as habitat-lab's [`habitat/core/agent.py`](https://github.com/facebookresearch/habitat-lab/blob/3345a03dad75e656170621423421eb0b5d7813df/habitat-lab/habitat/core/agent.py).
 //!
 //! An agent is handed the environment wrapped by the episode runner, which ends the episode
 //! at STOP or at the step limit: a `step` after that returns [`CoreError::EpisodeOver`], which

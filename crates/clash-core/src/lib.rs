@@ -9,7 +9,7 @@
 //!
 //! Nothing here knows which environment (built-in world, Habitat bridge, robot) is behind the
 //! [`Environment`] trait, nor which agent drives it through [`Agent`] (as habitat-lab keeps
-//! `Agent` in `habitat/core/agent.py`, beside `Env`). Privileged simulator queries sit behind
+//! `Agent` in [`habitat/core/agent.py`](https://github.com/facebookresearch/habitat-lab/blob/3345a03dad75e656170621423421eb0b5d7813df/habitat-lab/habitat/core/agent.py), beside `Env`). Privileged simulator queries sit behind
 //! [`GeodesicOracle`], apart from sensors and actions.
 
 pub mod action;

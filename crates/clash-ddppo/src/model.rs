@@ -1,6 +1,6 @@
 //! The policy network: habitat-lab's `PointNavResNetNet` shape at CPU size.
 //!
-//! Reference: habitat-lab `habitat_baselines/rl/ddppo/policy/resnet_policy.py`
+//! Reference: habitat-lab [`habitat_baselines/rl/ddppo/policy/resnet_policy.py`](https://github.com/facebookresearch/habitat-lab/blob/eb39df342b3aef334467c8c6f8a1ca7186bab072/habitat-baselines/habitat_baselines/rl/ddppo/policy/resnet_policy.py)
 //! (`PointNavResNetNet`: visual encoder → fc, point goal as (ρ, cos φ, sin φ) through a
 //! linear embedding, previous action through an embedding, concatenated into the recurrent
 //! state encoder; `CategoricalNet` actor and linear critic on its output). Here: three
@@ -179,7 +179,7 @@ impl GruCell {
 }
 
 /// The policy network. Reference:
-/// <https://github.com/facebookresearch/habitat-lab/blob/main/habitat-baselines/habitat_baselines/rl/ddppo/policy/resnet_policy.py>
+/// <https://github.com/facebookresearch/habitat-lab/blob/eb39df342b3aef334467c8c6f8a1ca7186bab072/habitat-baselines/habitat_baselines/rl/ddppo/policy/resnet_policy.py>
 #[derive(Debug, Clone)]
 pub struct DdppoNet {
     pub config: DdppoConfig,

@@ -1,5 +1,5 @@
 //! The PPO math (Schulman et al. 2017) as habitat-lab's `PPO` and `RolloutStorage` compute it
-//! (`habitat_baselines/rl/ppo/ppo.py`, `common/rollout_storage.py`).
+//! ([`habitat_baselines/rl/ppo/ppo.py`](https://github.com/facebookresearch/habitat-lab/blob/661933066725913fdac2003ef2329802c81bc060/habitat-baselines/habitat_baselines/rl/ppo/ppo.py), [`common/rollout_storage.py`](https://github.com/facebookresearch/habitat-lab/blob/029503fe9cc5569946c330ec171cb216976cc07b/habitat-baselines/habitat_baselines/common/rollout_storage.py)).
 
 use crate::model::{log_softmax, ACTIONS};
 use candle_core::{Tensor, D};

@@ -1,6 +1,6 @@
 //! VLN-CE's measures as pure functions of an episode trace, registered by name.
 //!
-//! Semantics follow VLN-CE's `habitat_extensions/measures.py` and ETPNav's evaluation:
+//! Semantics follow VLN-CE's [`habitat_extensions/measures.py`](https://github.com/jacobkrantz/VLN-CE/blob/00cae2638e4cd2f66390a012b8d829dcd0fccafb/habitat_extensions/measures.py) and ETPNav's evaluation:
 //! distances are geodesic distances to the goal at each position the agent occupied
 //! (consecutive duplicates dropped, the start included); NE is the last; SR needs STOP
 //! called and NE ≤ the success distance (VLN-CE: 3 m; VLN-CE writes `<`, which differs only

@@ -2,7 +2,7 @@
 //! nodes it has seen as candidates, edges between them, all-pairs shortest paths over the
 //! visited graph, and the 7-d position features a planner reads.
 //!
-//! Rules (ETPNav, `vlnce_baselines/models/graph_utils.py`):
+//! Rules (ETPNav, [`vlnce_baselines/models/graph_utils.py`](https://github.com/MarSaKi/ETPNav/blob/74c9971ca1a304e4076cb6953121a8ace69f9a5a/vlnce_baselines/models/graph_utils.py)):
 //! - the current position localises to the nearest visited node within `loc_noise_m` (0.5 m),
 //!   else becomes a new node with id `len(nodes)`; an edge joins it to the node the agent
 //!   last left from: the current node, or, after a move to a ghost, the ghost's front it

@@ -1,4 +1,4 @@
-//! The panoramic visual prompt (paper Sec. PVP; CLASH's `visual_pano.py`): an
+//! The panoramic visual prompt (paper Sec. PVP; CLASH's [`visual_pano.py`](https://github.com/CrystalSixone/VLN_CLASH/blob/53f40f6065f629c95edc8548948018ab7bbe4062/vlnce_baselines/common/visual_pano.py)): an
 //! equirectangular panorama stitched from the 12 views with the current heading at the
 //! centre, each candidate drawn at its pixel with its id, the rear 90° washed out, the front
 //! region outlined and a heading arrow.

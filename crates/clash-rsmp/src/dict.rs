@@ -45,7 +45,7 @@ pub const KEYWORDS: &[&str] = &[
 ];
 
 /// Direction words of GOAT's text back-door dictionary (`action_list` in VLN-GOAT's
-/// `map_nav_src/do_utils/do_intervention.py`, commit d278b41).
+/// [`map_nav_src/do_utils/do_intervention.py`](https://github.com/CrystalSixone/VLN-GOAT/blob/d278b41d3c9a5476b01d2cb27ec1db62dd5f8cfc/map_nav_src/do_utils/do_intervention.py), commit d278b41).
 pub const DIRECTIONS: &[&str] = &[
     "right", "left", "down", "up", "forward", "around", "straight", "into", "front", "behind",
     "exit", "enter", "besides", "through", "stop", "out", "wait", "passed", "climb", "leave",
@@ -241,7 +241,7 @@ pub fn nearest(data: &[f32], centres: &[f32], dim: usize) -> Vec<usize> {
 }
 
 /// CLASH's front-door dictionary as its trainer makes it (`KMeansPicker` in the released
-/// `vlnce_baselines/causal/data_utils.py`): trajectory-level rows clustered by K-means into
+/// [`vlnce_baselines/causal/data_utils.py`](https://github.com/CrystalSixone/VLN_CLASH/blob/53f40f6065f629c95edc8548948018ab7bbe4062/vlnce_baselines/causal/data_utils.py)): trajectory-level rows clustered by K-means into
 /// `k` clusters, and the dictionary one randomly drawn member of each cluster, drawn again
 /// on a schedule ([`FrontDoorPool::draw`]). A cluster left without members (fewer distinct
 /// rows than clusters) keeps its centre.

@@ -4,7 +4,7 @@
 //! √(2/fan_in): 0.125 at hidden 128; uniform biases; standard-normal embeddings). DUET and
 //! CLASH build theirs from `BertPreTrainedModel` and so start from BERT's `_init_weights`:
 //! every linear weight and embedding drawn from N(0, 0.02²), biases 0, layer norms 1 and 0
-//! ([`WeightInit::Bert`], `vlnce_baselines/models/etp/vilmodel*.py` → `init_weights`).
+//! ([`WeightInit::Bert`], [`vlnce_baselines/models/etp/vilmodel*.py`](https://github.com/CrystalSixone/VLN_CLASH/blob/53f40f6065f629c95edc8548948018ab7bbe4062/vlnce_baselines/models/etp/vilmodel_scalevln.py) → `init_weights`).
 //! Initialisation matters only to training: a checkpoint loads its own weights either way.
 //! [`initialise`] is seeded, so a network built and initialised twice is the same network
 //! (candle draws its layer defaults from an unseeded generator); `clash-train` starts every

@@ -252,7 +252,7 @@ impl BackDoor {
     }
 }
 
-/// CLASH's visual back-door (the released `vilmodel_scalevln.py`, `ImageEmbeddings`, the
+/// CLASH's visual back-door (the released [`vilmodel_scalevln.py`](https://github.com/CrystalSixone/VLN_CLASH/blob/53f40f6065f629c95edc8548948018ab7bbe4062/vlnce_baselines/models/etp/vilmodel_scalevln.py), `ImageEmbeddings`, the
 /// type-1 intervention it runs): on every view's embedding `e`, before the panorama encoder,
 /// `LN[W_e·e + W_z·Σ_z P(z)·LN(W_b·z)]` over the room-type dictionary `z` with its prior —
 /// the back-door expectation over the confounder, one vector for every view.
@@ -339,7 +339,7 @@ impl FrontDoor {
     }
 }
 
-/// CLASH's gate on a causal module's output (`vlnbert_init.py` / `vilmodel_scalevln.py`,
+/// CLASH's gate on a causal module's output ([`vlnbert_init.py`](https://github.com/CrystalSixone/VLN_CLASH/blob/53f40f6065f629c95edc8548948018ab7bbe4062/vlnce_baselines/models/etp/vlnbert_init.py) / [`vilmodel_scalevln.py`](https://github.com/CrystalSixone/VLN_CLASH/blob/53f40f6065f629c95edc8548948018ab7bbe4062/vlnce_baselines/models/etp/vilmodel_scalevln.py),
 /// the text, visual and front-door "doors"): per channel `g = σ(W·[x; a] + b)` and
 /// `x + g ⊙ (a − x)`, a learned blend of the input `x` with its adjustment `a`. At `g = 0`
 /// the input passes unchanged, so a module that does not help can switch itself off.

@@ -9,7 +9,7 @@
 //! position seen from here (DUET's `vp_pos_fts`). A candidate's local logit reaches the map
 //! slot of the ghost it went to; candidates that lead back to visited nodes only reach
 //! visited slots, which are masked, so ghosts not seen from here get no local term (CLASH's
-//! `vilmodel_scalevln.py`; DUET instead gave them the way-back sum, which adds the local
+//! [`vilmodel_scalevln.py`](https://github.com/CrystalSixone/VLN_CLASH/blob/53f40f6065f629c95edc8548948018ab7bbe4062/vlnce_baselines/models/etp/vilmodel_scalevln.py); DUET instead gave them the way-back sum, which adds the local
 //! head's bias once per way-back candidate). [`Rsmp::losses`] trains the fused, global and
 //! local outputs (DUET's three losses).
 
@@ -129,7 +129,7 @@ pub enum CandidateLogits {
     /// Their mean (every checkpoint so far; configs without the field).
     #[default]
     Mean,
-    /// Their sum, as CLASH's released `vilmodel_scalevln.py` does.
+    /// Their sum, as CLASH's released [`vilmodel_scalevln.py`](https://github.com/CrystalSixone/VLN_CLASH/blob/53f40f6065f629c95edc8548948018ab7bbe4062/vlnce_baselines/models/etp/vilmodel_scalevln.py) does.
     Sum,
 }
 

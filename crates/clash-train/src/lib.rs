@@ -3,7 +3,7 @@
 //! parses arguments, shows progress and prints.
 //!
 //! - [`rsmp`]: the small planner on the built-in world (paper Sec. RSMP; training as in
-//!   CLASH's `ss_trainer_CLASH.py`: imitation learning with DAgger, sample ratio 0.75): the
+//!   CLASH's [`ss_trainer_CLASH.py`](https://github.com/CrystalSixone/VLN_CLASH/blob/53f40f6065f629c95edc8548948018ab7bbe4062/vlnce_baselines/ss_trainer_CLASH.py): imitation learning with DAgger, sample ratio 0.75): the
 //!   pruned text encoder, the view CNN trained on the world's free labels
 //!   ([`rsmp::labels`]), the confounder dictionaries, and the DAgger rounds;
 //! - [`rollouts`]: the hierarchical agent with RSMP rolled out in parallel (DAgger samples,

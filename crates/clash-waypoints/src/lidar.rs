@@ -4,8 +4,7 @@
 //!    a ray passes through are observed free, ray end points are occupied, the rest unknown;
 //!    cells within the robot radius plus a margin of an occupied cell (Euclidean, exact: a
 //!    disc stamped around each occupied cell, the same cells as thresholding an exact
-//!    distance transform, which the first implementation computed over the whole grid) are
-//!    not navigable.
+//!    distance transform) are not navigable.
 //! 2. Navigable cells reachable from the robot (a 4-connected flood fill, a row span at a
 //!    time).
 //! 3. K-means (k-means++ seeding, seeded ChaCha RNG) over the reachable cells
@@ -19,10 +18,8 @@
 //! geometry (`RayTable`), instead of converting every half-cell sample to a cell at every scan.
 //! Waypoints are bit for bit those of the first, per-cell implementation (kept as the
 //! reference in `tests/lidar_reference.rs`, compared on the 300 `clash bench waypoints`
-//! scans); [`LidarWaypointPredictor::predict_profiled`] times each stage. Median per scan on
-//! those scans, one thread, quiet machine: 0.45–0.48 ms with the metre K-means → 0.29–0.30
-//! ms (grid K-means, row-span fill, the ray walk without a test per cell, clearance last
-//! among the filters; `clash bench waypoints`).
+//! scans); [`LidarWaypointPredictor::predict_profiled`] times each stage (`clash bench
+//! waypoints`; its numbers and their history are in docs/results.md).
 //!
 //! It uses no map knowledge, so the same code runs on a robot's `LaserScan`.
 
@@ -720,7 +717,7 @@ fn nearest_f64(x: f64, y: f64, centres: &[(f64, f64)]) -> usize {
 /// [`kmeans_soa`] for the predictor's points: cells of a grid, given as column and row
 /// indices, cell `(a, b)` at `((a + ½)·cell − half, (b + ½)·cell − half)` metres (what
 /// [`LidarPrediction::points`] holds). `clash bench waypoints` times both on the same sets
-/// (0.35 → 0.20 ms median on the bench's scans, same run, quiet machine).
+/// (docs/results.md has the numbers).
 ///
 /// It uses the points being integers where that saves work, and keeps the metre arithmetic
 /// wherever a result depends on its rounding:

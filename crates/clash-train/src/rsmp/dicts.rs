@@ -84,7 +84,7 @@ pub enum TextDicts {
     Keywords,
     /// GOAT's: the mean contextual state of every direction word ([`clash_rsmp::dict::DIRECTIONS`])
     /// and every landmark word ([`landmarks`]) over all train instructions, each with its
-    /// share of the occurrences as its prior P(z) (VLN-GOAT `do_intervention.py`,
+    /// share of the occurrences as its prior P(z) (VLN-GOAT [`do_intervention.py`](https://github.com/CrystalSixone/VLN-GOAT/blob/d278b41d3c9a5476b01d2cb27ec1db62dd5f8cfc/map_nav_src/do_utils/do_intervention.py),
     /// `TextReader.build_zdict_and_pz`). The two lists are rows of one dictionary here, with
     /// one attention over both (CLASH attends to each with its own).
     Contextual,

@@ -1,7 +1,7 @@
 //! CLASH's front-door dictionaries as its trainer makes them (`--frontdoor-redraw-every N`):
 //! trajectory-level pooled rows of the training rollouts, 24 K-means clusters each, and the
 //! dictionary one random member per cluster, drawn again every N optimiser steps (CLASH:
-//! 3000; `ss_trainer_CLASH.py` calls `KMeansPicker.random_pick_front_features` every 3000
+//! 3000; [`ss_trainer_CLASH.py`](https://github.com/CrystalSixone/VLN_CLASH/blob/53f40f6065f629c95edc8548948018ab7bbe4062/vlnce_baselines/ss_trainer_CLASH.py) calls `KMeansPicker.random_pick_front_features` every 3000
 //! iterations, and inference reads the last draw). Without the switch the dictionaries stay
 //! the K-means centres of per-token, per-view and per-node rows ([`super::dicts`]).
 //!

@@ -6,7 +6,7 @@
 //! 2. `cnn.safetensors` — the view CNN, trained on renders of the train scenes with the free
 //!    room-type and object labels ([`cnn::train_cnn`]);
 //! 3. `dictionaries.safetensors` — the confounder dictionaries ([`dicts::build_dictionaries`]);
-//! 4. `rsmp.safetensors` — imitation learning with DAgger as CLASH's `ss_trainer_CLASH.py`:
+//! 4. `rsmp.safetensors` — imitation learning with DAgger as CLASH's [`ss_trainer_CLASH.py`](https://github.com/CrystalSixone/VLN_CLASH/blob/53f40f6065f629c95edc8548948018ab7bbe4062/vlnce_baselines/ss_trainer_CLASH.py):
 //!    round 0 follows the teacher (the network starts untrained here, CLASH's from a
 //!    pretrained DUET); each later round k rolls out the same episodes twice, once
 //!    teacher-forced (loss weight `teacher_weight`, CLASH 0.25) and once following the
@@ -184,7 +184,7 @@ pub enum Replay {
     /// Every round's steps in one growing buffer (the shipped recipe).
     All,
     /// Only this round's: CLASH's trainer learns online from fresh rollouts of the current
-    /// policy (`ss_trainer_CLASH.py`), with no replay of past rounds.
+    /// policy ([`ss_trainer_CLASH.py`](https://github.com/CrystalSixone/VLN_CLASH/blob/53f40f6065f629c95edc8548948018ab7bbe4062/vlnce_baselines/ss_trainer_CLASH.py)), with no replay of past rounds.
     Round,
 }
 

@@ -3,7 +3,7 @@
 //! (`clash gen --augment`, ScaleVLN's role), before the DAgger fine-tuning
 //! (`--stage finetune --init`).
 //!
-//! SAP (DUET's `pretrain_src/model/pretrain_cmt.py`, task `sap`): at a step of a teacher
+//! SAP (DUET's [`pretrain_src/model/pretrain_cmt.py`](https://github.com/cshizhe/VLN-DUET/blob/747cf0587b1761a2951d4aaf6ac6ef81d3b32a2b/pretrain_src/model/pretrain_cmt.py), task `sap`): at a step of a teacher
 //! path, with the map built so far, predict the teacher's next node; here every decision step
 //! of the teacher-forced rollout is one such sample, scored by the same fused + global +
 //! local cross entropies as fine-tuning. The rollouts depend on the view CNN, the sensors and
