@@ -361,116 +361,18 @@ impl HighLevelPolicy for UcmPolicy {
         self.stats.decisions += 1;
         let rsmp_best = clash_ucm::argmax(&p);
         let set = self.choose_set(input, &p)?;
-        let mut trace = TraceStep {
-            episode_id: self.episode_id,
-            step: input.step,
-            candidates: ids.clone(),
-            rsmp_probs: p.clone(),
-            set: set
-                .as_ref()
-                .map(|s| s.iter().map(|&i| ids[i].clone()).collect())
-                .unwrap_or_else(|| vec![ids[rsmp_best].clone()]),
-            asked: set.is_some(),
-            prompt_hash: None,
-            rlmr_decision: None,
-            rlmr_confidence: None,
-            rlmr_text: None,
-            arbiter_decision: None,
-            fallback: None,
-            alpha: 0.0,
-            fused_probs: p.clone(),
-            choice: ids[rsmp_best].clone(),
-            pose: Some([
-                input.pose.position.x,
-                input.pose.position.z,
-                input.pose.heading_rad,
-            ]),
-            candidate_positions: ids
-                .iter()
-                .map(|id| {
-                    let g = input.map.ghosts.get(id).map(|g| g.position);
-                    g.or_else(|| input.map.nodes.get(id).map(|n| n.position))
-                        .map(|p| [p.x, p.z])
-                })
-                .collect(),
-            map: Some(MapSnapshot::of(input.map)),
-            pvp: None,
-        };
-        let mut chosen = rsmp_best;
-        // The image sent to the large model at this decision (for `--trace-pvp`).
-        let mut sent_png: Option<Vec<u8>> = None;
-        if let Some(set) = set.as_ref() {
-            self.stats.rlmr_calls += 1;
-            let set_ids: Vec<String> = set.iter().map(|&i| ids[i].clone()).collect();
-            let (reply, png) = self.ask(
-                reborrow(&mut oracle),
-                input,
-                &set_ids,
-                &ids,
-                &p,
-                rsmp_best,
-                CallKind::Decide,
-            )?;
-            sent_png = png;
-            trace.prompt_hash = Some(reply.prompt_hash.clone());
-            trace.rlmr_text = reply.text.clone();
-            match reply.outcome {
-                Ok(ans) => {
-                    self.stats.rlmr_answers += 1;
-                    let k = ids
-                        .iter()
-                        .position(|x| *x == ans.decision)
-                        .unwrap_or(rsmp_best);
-                    trace.rlmr_decision = Some(ans.decision.clone());
-                    trace.rlmr_confidence = Some(ans.confidence);
-                    match self.strategy {
-                        Strategy::RlmrDirect => {
-                            chosen = k;
-                            trace.alpha = 1.0;
-                        }
-                        Strategy::Arbiter if k != rsmp_best => {
-                            // The two disagree: a second call decides between RSMP's and
-                            // RLMR's choices (the paper's "additional VLM decides").
-                            let pair_ids =
-                                vec![ids[rsmp_best.min(k)].clone(), ids[rsmp_best.max(k)].clone()];
-                            let (r2, _) = self.ask(
-                                reborrow(&mut oracle),
-                                input,
-                                &pair_ids,
-                                &ids,
-                                &p,
-                                rsmp_best,
-                                CallKind::Arbiter,
-                            )?;
-                            match r2.outcome {
-                                Ok(a2) => {
-                                    self.stats.rlmr_answers += 1;
-                                    chosen = ids
-                                        .iter()
-                                        .position(|x| *x == a2.decision)
-                                        .unwrap_or(rsmp_best);
-                                    trace.arbiter_decision = Some(a2.decision);
-                                    trace.alpha = 1.0;
-                                }
-                                Err(f) => self.fallback(input, &mut trace, &f),
-                            }
-                        }
-                        Strategy::Arbiter => {}
-                        _ => {
-                            let a = clash_ucm::alpha(set.len());
-                            let fused = clash_ucm::fuse(&p, k, ans.confidence, a);
-                            chosen = clash_ucm::argmax(&fused);
-                            trace.alpha = a;
-                            trace.fused_probs = fused;
-                        }
-                    }
-                    if chosen != rsmp_best {
-                        self.stats.rlmr_overrides += 1;
-                    }
-                }
-                Err(f) => self.fallback(input, &mut trace, &f),
+        let mut trace = self.trace_step(input, &ids, &p, set.as_deref(), rsmp_best);
+        let (chosen, sent_png) = match set.as_ref() {
+            Some(set) => {
+                let scores = Scores {
+                    ids: &ids,
+                    p: &p,
+                    rsmp_best,
+                };
+                self.consult(reborrow(&mut oracle), input, set, scores, &mut trace)?
             }
-        }
+            None => (rsmp_best, None),
+        };
         trace.choice = ids[chosen].clone();
         if trace.alpha >= 1.0 {
             // RLMR's (or the arbiter's) choice replaced RSMP's distribution outright.
@@ -491,17 +393,7 @@ impl HighLevelPolicy for UcmPolicy {
                 .push(trace);
         }
         let choice_id = ids[chosen].clone();
-        if let Some(g) = input.map.ghosts.get(&choice_id) {
-            let d = g.position - input.pose.position;
-            self.history.push(HistoryStep {
-                step: input.step,
-                chosen: choice_id.clone(),
-                heading_rad: clash_core::wrap_angle_rad(
-                    clash_core::geometry::heading_from_direction(d) - input.pose.heading_rad,
-                ),
-                distance_m: (d.x * d.x + d.z * d.z).sqrt(),
-            });
-        }
+        self.remember(input, &choice_id);
         Ok(Decision {
             choice: if chosen == 0 {
                 Choice::Stop
@@ -511,6 +403,177 @@ impl HighLevelPolicy for UcmPolicy {
             stop_score: final_p[0],
             probs: ids.into_iter().zip(final_p).collect(),
         })
+    }
+}
+
+/// RSMP's view of a decision: the selectable slots, their probabilities, its argmax.
+#[derive(Clone, Copy)]
+struct Scores<'a> {
+    ids: &'a [String],
+    p: &'a [f64],
+    rsmp_best: usize,
+}
+
+impl UcmPolicy {
+    /// The decision's trace record before the large model is consulted: RSMP's choice, its
+    /// set (its own choice alone when none is asked), the pose, the candidates and the map.
+    fn trace_step(
+        &self,
+        input: &DecisionInput,
+        ids: &[String],
+        p: &[f64],
+        set: Option<&[usize]>,
+        rsmp_best: usize,
+    ) -> TraceStep {
+        TraceStep {
+            episode_id: self.episode_id,
+            step: input.step,
+            candidates: ids.to_vec(),
+            rsmp_probs: p.to_vec(),
+            set: set
+                .map(|s| s.iter().map(|&i| ids[i].clone()).collect())
+                .unwrap_or_else(|| vec![ids[rsmp_best].clone()]),
+            asked: set.is_some(),
+            prompt_hash: None,
+            rlmr_decision: None,
+            rlmr_confidence: None,
+            rlmr_text: None,
+            arbiter_decision: None,
+            fallback: None,
+            alpha: 0.0,
+            fused_probs: p.to_vec(),
+            choice: ids[rsmp_best].clone(),
+            pose: Some([
+                input.pose.position.x,
+                input.pose.position.z,
+                input.pose.heading_rad,
+            ]),
+            candidate_positions: ids
+                .iter()
+                .map(|id| {
+                    let g = input.map.ghosts.get(id).map(|g| g.position);
+                    g.or_else(|| input.map.nodes.get(id).map(|n| n.position))
+                        .map(|p| [p.x, p.z])
+                })
+                .collect(),
+            map: Some(MapSnapshot::of(input.map)),
+            pvp: None,
+        }
+    }
+
+    /// Ask the large model about `set` and combine its answer with RSMP's as the strategy
+    /// says (replace, arbitrate, or fuse with α); the chosen slot and the image sent. A
+    /// failed call falls back to RSMP's choice and is counted.
+    fn consult(
+        &mut self,
+        mut oracle: Option<&mut dyn GeodesicOracle>,
+        input: &DecisionInput,
+        set: &[usize],
+        s: Scores,
+        trace: &mut TraceStep,
+    ) -> Result<(usize, Option<Vec<u8>>), AgentError> {
+        let Scores { ids, p, rsmp_best } = s;
+        self.stats.rlmr_calls += 1;
+        let set_ids: Vec<String> = set.iter().map(|&i| ids[i].clone()).collect();
+        let (reply, png) = self.ask(
+            reborrow(&mut oracle),
+            input,
+            &set_ids,
+            ids,
+            p,
+            rsmp_best,
+            CallKind::Decide,
+        )?;
+        trace.prompt_hash = Some(reply.prompt_hash.clone());
+        trace.rlmr_text = reply.text.clone();
+        let ans = match reply.outcome {
+            Ok(ans) => ans,
+            Err(f) => {
+                self.fallback(input, trace, &f);
+                return Ok((rsmp_best, png));
+            }
+        };
+        self.stats.rlmr_answers += 1;
+        let k = ids
+            .iter()
+            .position(|x| *x == ans.decision)
+            .unwrap_or(rsmp_best);
+        trace.rlmr_decision = Some(ans.decision.clone());
+        trace.rlmr_confidence = Some(ans.confidence);
+        let chosen = match self.strategy {
+            Strategy::RlmrDirect => {
+                trace.alpha = 1.0;
+                k
+            }
+            Strategy::Arbiter if k != rsmp_best => self.arbitrate(oracle, input, s, k, trace)?,
+            Strategy::Arbiter => rsmp_best,
+            _ => {
+                let a = clash_ucm::alpha(set.len());
+                let fused = clash_ucm::fuse(p, k, ans.confidence, a);
+                let chosen = clash_ucm::argmax(&fused);
+                trace.alpha = a;
+                trace.fused_probs = fused;
+                chosen
+            }
+        };
+        if chosen != rsmp_best {
+            self.stats.rlmr_overrides += 1;
+        }
+        Ok((chosen, png))
+    }
+
+    /// RSMP and RLMR disagree (RLMR chose `k`): a second call decides between the two
+    /// choices (the paper's "additional VLM decides"); RSMP's stands if it fails.
+    fn arbitrate(
+        &mut self,
+        oracle: Option<&mut dyn GeodesicOracle>,
+        input: &DecisionInput,
+        s: Scores,
+        k: usize,
+        trace: &mut TraceStep,
+    ) -> Result<usize, AgentError> {
+        let Scores { ids, p, rsmp_best } = s;
+        let pair_ids = vec![ids[rsmp_best.min(k)].clone(), ids[rsmp_best.max(k)].clone()];
+        let (r2, _) = self.ask(
+            oracle,
+            input,
+            &pair_ids,
+            ids,
+            p,
+            rsmp_best,
+            CallKind::Arbiter,
+        )?;
+        match r2.outcome {
+            Ok(a2) => {
+                self.stats.rlmr_answers += 1;
+                let chosen = ids
+                    .iter()
+                    .position(|x| *x == a2.decision)
+                    .unwrap_or(rsmp_best);
+                trace.arbiter_decision = Some(a2.decision);
+                trace.alpha = 1.0;
+                Ok(chosen)
+            }
+            Err(f) => {
+                self.fallback(input, trace, &f);
+                Ok(rsmp_best)
+            }
+        }
+    }
+
+    /// The chosen ghost's direction and distance from here, for the prompt's history.
+    fn remember(&mut self, input: &DecisionInput, choice_id: &str) {
+        if let Some(g) = input.map.ghosts.get(choice_id) {
+            let d = g.position - input.pose.position;
+            self.history.push(HistoryStep {
+                step: input.step,
+                chosen: choice_id.to_string(),
+                heading_rad: clash_core::wrap_angle_rad(
+                    clash_core::geometry::heading_from_direction(d) - input.pose.heading_rad,
+                ),
+                distance_m: (d.x * d.x + d.z * d.z).sqrt(),
+            });
+        }
     }
 }
 
