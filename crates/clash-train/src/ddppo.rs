@@ -379,44 +379,7 @@ pub fn train(
     let dev = Device::Cpu;
     let mut varmap = VarMap::new();
     let net = DdppoNet::new(model, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
-    let state_path = out.join(STATE_FILE);
-    let mut state = TrainState {
-        updates_done: 0,
-        frames: 0,
-        episodes: 0,
-        config: *cfg,
-        model,
-        seconds: 0.0,
-    };
-    if resume && state_path.is_file() {
-        let text = std::fs::read_to_string(&state_path).map_err(TrainError::io(&state_path))?;
-        let s: TrainState = serde_json::from_str(&text).map_err(|source| TrainError::Json {
-            path: state_path.clone(),
-            source,
-        })?;
-        if s.model != model {
-            return Err(TrainError::Setting(format!(
-                "{} was trained with another model config; train into a new folder",
-                out.display()
-            )));
-        }
-        let weights = out.join(clash_ddppo::checkpoint::MODEL_FILE);
-        varmap
-            .load(&weights)
-            .map_err(|e| TrainError::Setting(format!("resume from {}: {e}", weights.display())))?;
-        state.updates_done = s.updates_done;
-        state.frames = s.frames;
-        state.episodes = s.episodes;
-        state.seconds = s.seconds;
-        progress.report(&format!(
-            "resuming {} at update {} ({} frames)",
-            out.display(),
-            s.updates_done,
-            s.frames
-        ));
-    } else {
-        net.initialise(&mut varmap, cfg.seed)?;
-    }
+    let mut state = start_state(out, resume, model, cfg, &net, &mut varmap, progress)?;
     std::fs::create_dir_all(out).map_err(TrainError::io(out))?;
     let vars = varmap.all_vars();
     let mut opt = AdamW::new(
@@ -428,32 +391,7 @@ pub fn train(
             ..Default::default()
         },
     )?;
-
-    let nav = clash_world::nav::NavConfig {
-        allow_sliding: cfg.sliding,
-        ..Default::default()
-    };
-    let lib = Arc::new(SceneLibrary::new(lib_dir, nav));
-    let scenes = Arc::new(train_scenes);
-    let seed = cfg.seed ^ (state.updates_done as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    let mut envs: Vec<PgEnv> = (0..cfg.envs)
-        .map(|i| {
-            PgEnv::new(
-                lib.clone(),
-                scenes.clone(),
-                cfg,
-                ChaCha8Rng::seed_from_u64(seed.wrapping_add(i as u64 * 7919)),
-            )
-        })
-        .collect::<Result<_, _>>()?;
-    let mut act_rng = ChaCha8Rng::seed_from_u64(seed ^ 0xACDC);
-    let n = cfg.envs;
-    let t_len = cfg.rollout_steps;
-    let px = model.depth_px;
-    let pp = px * px;
-    let mut hidden = net.zero_hidden(n, &dev)?;
-    let mut masks_now = vec![0f32; n];
-    let mut recent: VecDeque<Finished> = VecDeque::new();
+    let mut w = Workers::new(lib_dir, train_scenes, model, cfg, &net, state.updates_done)?;
     let log_path = out.join(LOG_FILE);
     let mut log = std::fs::OpenOptions::new()
         .create(true)
@@ -464,15 +402,8 @@ pub fn train(
     progress.advance(state.updates_done.min(cfg.updates));
     let t_start = Instant::now();
     let seconds_before = state.seconds;
-
-    // The first observation of every environment.
-    let mut obs_depth = vec![0f32; n * pp];
-    let mut obs_goal = vec![0f32; n * 3];
-    observe_all(&mut envs, &model, &mut obs_depth, &mut obs_goal)?;
-
     while state.updates_done < cfg.updates {
         let t_update = Instant::now();
-        let (mut env_s, mut act_s) = (0.0, 0.0);
         let frac = state.updates_done as f64 / cfg.updates as f64;
         let lr = if cfg.linear_lr_decay {
             cfg.lr * (1.0 - frac)
@@ -480,7 +411,202 @@ pub fn train(
             cfg.lr
         };
         opt.set_learning_rate(lr);
-        let h0 = hidden.clone();
+        let h0 = w.hidden.clone();
+        let (ro, times) = w.rollout(&net, cfg, &mut state)?;
+        state.frames += (cfg.rollout_steps * cfg.envs) as u64;
+        let tl = Instant::now();
+        let (adv, ret) = w.advantages(&net, &ro, cfg)?;
+        let batch = Learn {
+            ro: &ro,
+            adv: &adv,
+            ret: &ret,
+            h0: &h0,
+        };
+        let means = ppo_epochs(&net, &mut opt, &vars, batch, cfg, &mut w.act_rng)?;
+        state.updates_done += 1;
+        state.seconds = seconds_before + t_start.elapsed().as_secs_f64();
+        let entry = w.update_log(
+            &state,
+            means,
+            lr,
+            t_update,
+            times,
+            tl.elapsed().as_secs_f64(),
+        );
+        use std::io::Write;
+        let line = serde_json::to_string(&entry).map_err(|source| TrainError::Json {
+            path: log_path.clone(),
+            source,
+        })?;
+        writeln!(log, "{line}").map_err(TrainError::io(&log_path))?;
+        progress.status(&format!(
+            "success {:.2} spl {:.2} reward {:.2} entropy {:.2} · {:.0} frames/s",
+            entry.success, entry.spl, entry.episode_reward, entry.entropy, entry.frames_per_s
+        ));
+        progress.advance(1);
+        if state
+            .updates_done
+            .is_multiple_of(cfg.checkpoint_every.max(1))
+            || state.updates_done == cfg.updates
+        {
+            save_all(out, &model, &varmap, &state, &provenance)?;
+            progress.report(&format!(
+                "update {} · {} frames · success {:.3} spl {:.3} · env {:.2}s act {:.2}s learn {:.2}s",
+                state.updates_done, state.frames, entry.success, entry.spl, entry.env_s, entry.act_s, entry.learn_s
+            ));
+        }
+    }
+    progress.end();
+    save_all(out, &model, &varmap, &state, &provenance)?;
+    Ok(state)
+}
+
+/// The state a run starts from: `out`'s, its weights loaded, when `resume` finds one (of the
+/// same model), else a fresh one with the network initialised from the seed.
+fn start_state(
+    out: &Path,
+    resume: bool,
+    model: DdppoConfig,
+    cfg: &DdppoTrainConfig,
+    net: &DdppoNet,
+    varmap: &mut VarMap,
+    progress: &dyn Progress,
+) -> Result<TrainState, TrainError> {
+    let state_path = out.join(STATE_FILE);
+    let mut state = TrainState {
+        updates_done: 0,
+        frames: 0,
+        episodes: 0,
+        config: *cfg,
+        model,
+        seconds: 0.0,
+    };
+    if !(resume && state_path.is_file()) {
+        net.initialise(varmap, cfg.seed)?;
+        return Ok(state);
+    }
+    let text = std::fs::read_to_string(&state_path).map_err(TrainError::io(&state_path))?;
+    let s: TrainState = serde_json::from_str(&text).map_err(|source| TrainError::Json {
+        path: state_path.clone(),
+        source,
+    })?;
+    if s.model != model {
+        return Err(TrainError::Setting(format!(
+            "{} was trained with another model config; train into a new folder",
+            out.display()
+        )));
+    }
+    let weights = out.join(clash_ddppo::checkpoint::MODEL_FILE);
+    varmap
+        .load(&weights)
+        .map_err(|e| TrainError::Setting(format!("resume from {}: {e}", weights.display())))?;
+    state.updates_done = s.updates_done;
+    state.frames = s.frames;
+    state.episodes = s.episodes;
+    state.seconds = s.seconds;
+    progress.report(&format!(
+        "resuming {} at update {} ({} frames)",
+        out.display(),
+        s.updates_done,
+        s.frames
+    ));
+    Ok(state)
+}
+
+/// The environments being rolled out and what carries over between updates: their
+/// observations, the GRU state and its masks, the recent episodes the log averages, and the
+/// generator of actions and minibatch orders.
+struct Workers {
+    envs: Vec<PgEnv>,
+    model: DdppoConfig,
+    hidden: Tensor,
+    masks_now: Vec<f32>,
+    obs_depth: Vec<f32>,
+    obs_goal: Vec<f32>,
+    recent: VecDeque<Finished>,
+    act_rng: ChaCha8Rng,
+}
+
+/// Seconds of a rollout spent stepping the environments and choosing actions.
+#[derive(Clone, Copy)]
+struct RolloutTimes {
+    env_s: f64,
+    act_s: f64,
+}
+
+impl Workers {
+    /// `cfg.envs` environments on `train_scenes`, seeded from the run's seed and the updates
+    /// done (a resumed run draws new episodes), with their first observations.
+    fn new(
+        lib_dir: &Path,
+        train_scenes: Vec<String>,
+        model: DdppoConfig,
+        cfg: &DdppoTrainConfig,
+        net: &DdppoNet,
+        updates_done: usize,
+    ) -> Result<Self, TrainError> {
+        let nav = clash_world::nav::NavConfig {
+            allow_sliding: cfg.sliding,
+            ..Default::default()
+        };
+        let lib = Arc::new(SceneLibrary::new(lib_dir, nav));
+        let scenes = Arc::new(train_scenes);
+        let seed = cfg.seed ^ (updates_done as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        let envs: Vec<PgEnv> = (0..cfg.envs)
+            .map(|i| {
+                PgEnv::new(
+                    lib.clone(),
+                    scenes.clone(),
+                    cfg,
+                    ChaCha8Rng::seed_from_u64(seed.wrapping_add(i as u64 * 7919)),
+                )
+            })
+            .collect::<Result<_, _>>()?;
+        let n = cfg.envs;
+        let pp = model.depth_px * model.depth_px;
+        let mut w = Self {
+            envs,
+            model,
+            hidden: net.zero_hidden(n, &Device::Cpu)?,
+            masks_now: vec![0f32; n],
+            obs_depth: vec![0f32; n * pp],
+            obs_goal: vec![0f32; n * 3],
+            recent: VecDeque::new(),
+            act_rng: ChaCha8Rng::seed_from_u64(seed ^ 0xACDC),
+        };
+        observe_all(&mut w.envs, &model, &mut w.obs_depth, &mut w.obs_goal)?;
+        Ok(w)
+    }
+
+    /// The policy's input at the current observations.
+    fn input(&self) -> Result<(PolicyInput, Tensor), TrainError> {
+        let dev = Device::Cpu;
+        let prev: Vec<usize> = self.envs.iter().map(|e| e.prev_action).collect();
+        let input = PolicyInput::from_host(
+            self.obs_depth.clone(),
+            self.obs_goal.clone(),
+            &prev,
+            self.model.depth_px,
+            &dev,
+        )?;
+        let mask = Tensor::from_vec(self.masks_now.clone(), (self.envs.len(), 1), &dev)?;
+        Ok((input, mask))
+    }
+
+    /// `cfg.rollout_steps` steps of every environment with actions sampled from the policy;
+    /// finished episodes are counted in `state` and kept for the log.
+    fn rollout(
+        &mut self,
+        net: &DdppoNet,
+        cfg: &DdppoTrainConfig,
+        state: &mut TrainState,
+    ) -> Result<(Rollout, RolloutTimes), TrainError> {
+        let (n, t_len) = (cfg.envs, cfg.rollout_steps);
+        let pp = self.model.depth_px * self.model.depth_px;
+        let mut times = RolloutTimes {
+            env_s: 0.0,
+            act_s: 0.0,
+        };
         let mut ro = Rollout {
             depth: Vec::with_capacity(t_len * n * pp),
             goal: Vec::with_capacity(t_len * n * 3),
@@ -494,68 +620,90 @@ pub fn train(
         };
         for _t in 0..t_len {
             let ta = Instant::now();
-            let prev: Vec<usize> = envs.iter().map(|e| e.prev_action).collect();
-            let input =
-                PolicyInput::from_host(obs_depth.clone(), obs_goal.clone(), &prev, px, &dev)?;
-            let mask = Tensor::from_vec(masks_now.clone(), (n, 1), &dev)?;
-            let o = net.forward(&input, &hidden, &mask)?;
-            hidden = o.hidden.detach();
+            let prev: Vec<usize> = self.envs.iter().map(|e| e.prev_action).collect();
+            let (input, mask) = self.input()?;
+            let o = net.forward(&input, &self.hidden, &mask)?;
+            self.hidden = o.hidden.detach();
             let logp = clash_ddppo::model::log_softmax(&o.logits)?.to_vec2::<f32>()?;
             let values = o.values.to_vec1::<f32>()?;
             let actions: Vec<usize> = logp
                 .iter()
                 .map(|lp| {
                     let p: Vec<f32> = lp.iter().map(|x| x.exp()).collect();
-                    sample(&p, act_rng.gen::<f32>())
+                    sample(&p, self.act_rng.gen::<f32>())
                 })
                 .collect();
-            act_s += ta.elapsed().as_secs_f64();
-            ro.depth.extend_from_slice(&obs_depth);
-            ro.goal.extend_from_slice(&obs_goal);
+            times.act_s += ta.elapsed().as_secs_f64();
+            ro.depth.extend_from_slice(&self.obs_depth);
+            ro.goal.extend_from_slice(&self.obs_goal);
             ro.prev.extend_from_slice(&prev);
-            ro.masks.extend_from_slice(&masks_now);
+            ro.masks.extend_from_slice(&self.masks_now);
             for i in 0..n {
                 ro.actions.push(actions[i]);
                 ro.logp.push(logp[i][actions[i]]);
                 ro.values.push(values[i]);
             }
             let te = Instant::now();
-            let results: Vec<StepResult> = envs
-                .par_iter_mut()
-                .zip(actions.par_iter())
-                .map(|(e, &a)| {
-                    let r = e.step(a, cfg)?;
-                    if r.1 {
-                        e.new_episode(cfg)?;
-                    }
-                    Ok(r)
-                })
-                .collect();
-            for (i, r) in results.into_iter().enumerate() {
-                let (reward, done, fin) = r?;
-                ro.rewards.push(reward);
-                ro.dones.push(done);
-                masks_now[i] = if done { 0.0 } else { 1.0 };
-                if let Some(f) = fin {
-                    state.episodes += 1;
-                    recent.push_back(f);
-                    if recent.len() > 200 {
-                        recent.pop_front();
-                    }
+            self.step_all(&actions, cfg, state, &mut ro)?;
+            times.env_s += te.elapsed().as_secs_f64();
+        }
+        Ok((ro, times))
+    }
+
+    /// Step every environment with its action (a finished episode is replaced by a new one
+    /// at once), then observe them all.
+    fn step_all(
+        &mut self,
+        actions: &[usize],
+        cfg: &DdppoTrainConfig,
+        state: &mut TrainState,
+        ro: &mut Rollout,
+    ) -> Result<(), TrainError> {
+        let results: Vec<StepResult> = self
+            .envs
+            .par_iter_mut()
+            .zip(actions.par_iter())
+            .map(|(e, &a)| {
+                let r = e.step(a, cfg)?;
+                if r.1 {
+                    e.new_episode(cfg)?;
+                }
+                Ok(r)
+            })
+            .collect();
+        for (i, r) in results.into_iter().enumerate() {
+            let (reward, done, fin) = r?;
+            ro.rewards.push(reward);
+            ro.dones.push(done);
+            self.masks_now[i] = if done { 0.0 } else { 1.0 };
+            if let Some(f) = fin {
+                state.episodes += 1;
+                self.recent.push_back(f);
+                if self.recent.len() > 200 {
+                    self.recent.pop_front();
                 }
             }
-            observe_all(&mut envs, &model, &mut obs_depth, &mut obs_goal)?;
-            env_s += te.elapsed().as_secs_f64();
         }
-        state.frames += (t_len * n) as u64;
+        observe_all(
+            &mut self.envs,
+            &self.model,
+            &mut self.obs_depth,
+            &mut self.obs_goal,
+        )
+    }
 
-        // Bootstrap values of the states after the rollout.
-        let tl = Instant::now();
-        let prev: Vec<usize> = envs.iter().map(|e| e.prev_action).collect();
-        let input = PolicyInput::from_host(obs_depth.clone(), obs_goal.clone(), &prev, px, &dev)?;
-        let mask = Tensor::from_vec(masks_now.clone(), (n, 1), &dev)?;
+    /// GAE advantages (normalised) and returns of the rollout, bootstrapped from the values
+    /// of the states after it.
+    fn advantages(
+        &self,
+        net: &DdppoNet,
+        ro: &Rollout,
+        cfg: &DdppoTrainConfig,
+    ) -> Result<(Vec<f32>, Vec<f32>), TrainError> {
+        let (n, t_len) = (cfg.envs, cfg.rollout_steps);
+        let (input, mask) = self.input()?;
         let last = net
-            .forward(&input, &hidden, &mask)?
+            .forward(&input, &self.hidden, &mask)?
             .values
             .to_vec1::<f32>()?;
         let mut adv = vec![0f32; t_len * n];
@@ -576,78 +724,24 @@ pub fn train(
                 ret[t * n + i] = r[t];
             }
         }
-        let adv = ppo::normalize_advantages(&adv);
+        Ok((ppo::normalize_advantages(&adv), ret))
+    }
 
-        // PPO epochs over minibatches of whole environment sequences.
-        let mut sums = [0f64; 4];
-        let mut count = 0f64;
-        let mut order: Vec<usize> = (0..n).collect();
-        for _ in 0..cfg.ppo_epochs {
-            shuffle(&mut order, &mut act_rng);
-            for chunk in order.chunks(n.div_ceil(cfg.minibatches)) {
-                let b = chunk.len();
-                let pick_f = |v: &[f32], w: usize| {
-                    let mut o = Vec::with_capacity(t_len * b * w);
-                    for t in 0..t_len {
-                        for &i in chunk {
-                            let k = (t * n + i) * w;
-                            o.extend_from_slice(&v[k..k + w]);
-                        }
-                    }
-                    o
-                };
-                let prev: Vec<usize> = (0..t_len)
-                    .flat_map(|t| chunk.iter().map(move |&i| t * n + i))
-                    .map(|k| ro.prev[k])
-                    .collect();
-                let acts: Vec<usize> = (0..t_len)
-                    .flat_map(|t| chunk.iter().map(move |&i| t * n + i))
-                    .map(|k| ro.actions[k])
-                    .collect();
-                let input = PolicyInput::from_host(
-                    pick_f(&ro.depth, pp),
-                    pick_f(&ro.goal, 3),
-                    &prev,
-                    px,
-                    &dev,
-                )?;
-                let masks = Tensor::from_vec(pick_f(&ro.masks, 1), (t_len, b), &dev)?;
-                let idx = Tensor::from_vec(
-                    chunk.iter().map(|&i| i as u32).collect::<Vec<u32>>(),
-                    b,
-                    &dev,
-                )?;
-                let h0b = h0.index_select(&idx, 0)?;
-                let o = net.forward_sequence(&input, &h0b, &masks)?;
-                let mut onehot = vec![0f32; t_len * b * ACTIONS];
-                for (k, &a) in acts.iter().enumerate() {
-                    onehot[k * ACTIONS + a] = 1.0;
-                }
-                let onehot = Tensor::from_vec(onehot, (t_len * b, ACTIONS), &dev)?;
-                let (logp, entropy) = ppo::action_log_probs_and_entropy(&o.logits, &onehot)?;
-                let old_logp = Tensor::from_vec(pick_f(&ro.logp, 1), t_len * b, &dev)?;
-                let advt = Tensor::from_vec(pick_f(&adv, 1), t_len * b, &dev)?;
-                let old_v = Tensor::from_vec(pick_f(&ro.values, 1), t_len * b, &dev)?;
-                let rett = Tensor::from_vec(pick_f(&ret, 1), t_len * b, &dev)?;
-                let pl = ppo::clipped_surrogate(&logp, &old_logp, &advt, cfg.clip)?;
-                let vl = ppo::clipped_value_loss(&o.values, &old_v, &rett, cfg.clip)?;
-                let ent = entropy.mean_all()?;
-                let loss = ((&pl + (&vl * cfg.value_coef)?)? - (&ent * cfg.entropy_coef)?)?;
-                let mut grads = loss.backward()?;
-                let gn = ppo::clip_grad_norm(&mut grads, &vars, cfg.max_grad_norm)?;
-                opt.step(&grads)?;
-                sums[0] += vl.to_scalar::<f32>()? as f64;
-                sums[1] += pl.to_scalar::<f32>()? as f64;
-                sums[2] += ent.to_scalar::<f32>()? as f64;
-                sums[3] += gn;
-                count += 1.0;
-            }
-        }
-        let learn_s = tl.elapsed().as_secs_f64();
-        state.updates_done += 1;
-        state.seconds = seconds_before + t_start.elapsed().as_secs_f64();
+    /// The update's line of `train_log.jsonl`: the recent episodes' success, SPL, reward and
+    /// collisions, the losses' means and the time spent.
+    fn update_log(
+        &self,
+        state: &TrainState,
+        m: LossMeans,
+        lr: f64,
+        t_update: Instant,
+        times: RolloutTimes,
+        learn_s: f64,
+    ) -> UpdateLog {
+        let recent = &self.recent;
         let k = recent.len().max(1) as f64;
-        let entry = UpdateLog {
+        let frames = (self.envs.len() * state.config.rollout_steps) as f64;
+        UpdateLog {
             update: state.updates_done,
             frames: state.frames,
             success: recent.iter().filter(|f| f.success).count() as f64 / k,
@@ -655,42 +749,140 @@ pub fn train(
             episode_reward: recent.iter().map(|f| f.reward).sum::<f64>() / k,
             collisions_per_episode: recent.iter().map(|f| f.collisions as f64).sum::<f64>() / k,
             episodes: state.episodes,
-            value_loss: sums[0] / count,
-            policy_loss: sums[1] / count,
-            entropy: sums[2] / count,
-            grad_norm: sums[3] / count,
+            value_loss: m.value_loss,
+            policy_loss: m.policy_loss,
+            entropy: m.entropy,
+            grad_norm: m.grad_norm,
             lr,
-            frames_per_s: (t_len * n) as f64 / t_update.elapsed().as_secs_f64(),
-            env_s,
-            act_s,
+            frames_per_s: frames / t_update.elapsed().as_secs_f64(),
+            env_s: times.env_s,
+            act_s: times.act_s,
             learn_s,
-        };
-        use std::io::Write;
-        let line = serde_json::to_string(&entry).map_err(|source| TrainError::Json {
-            path: log_path.clone(),
-            source,
-        })?;
-        writeln!(log, "{line}").map_err(TrainError::io(&log_path))?;
-        progress.status(&format!(
-            "success {:.2} spl {:.2} reward {:.2} entropy {:.2} · {:.0} frames/s",
-            entry.success, entry.spl, entry.episode_reward, entry.entropy, entry.frames_per_s
-        ));
-        progress.advance(1);
-        if state
-            .updates_done
-            .is_multiple_of(cfg.checkpoint_every.max(1))
-            || state.updates_done == cfg.updates
-        {
-            save_all(out, &model, &varmap, &state, &provenance)?;
-            progress.report(&format!(
-                "update {} · {} frames · success {:.3} spl {:.3} · env {:.2}s act {:.2}s learn {:.2}s",
-                state.updates_done, state.frames, entry.success, entry.spl, env_s, act_s, learn_s
-            ));
         }
     }
-    progress.end();
-    save_all(out, &model, &varmap, &state, &provenance)?;
-    Ok(state)
+}
+
+/// What an update learns from: the rollout, its advantages and returns, and the GRU state
+/// it started from.
+#[derive(Clone, Copy)]
+struct Learn<'a> {
+    ro: &'a Rollout,
+    adv: &'a [f32],
+    ret: &'a [f32],
+    h0: &'a Tensor,
+}
+
+/// The means over an update's minibatches.
+#[derive(Clone, Copy)]
+struct LossMeans {
+    value_loss: f64,
+    policy_loss: f64,
+    entropy: f64,
+    grad_norm: f64,
+}
+
+/// PPO epochs over minibatches of whole environment sequences (the GRU runs over each).
+fn ppo_epochs(
+    net: &DdppoNet,
+    opt: &mut AdamW,
+    vars: &[candle_core::Var],
+    l: Learn,
+    cfg: &DdppoTrainConfig,
+    rng: &mut ChaCha8Rng,
+) -> Result<LossMeans, TrainError> {
+    let mut sums = [0f64; 4];
+    let mut count = 0f64;
+    let mut order: Vec<usize> = (0..cfg.envs).collect();
+    for _ in 0..cfg.ppo_epochs {
+        shuffle(&mut order, rng);
+        for chunk in order.chunks(cfg.envs.div_ceil(cfg.minibatches)) {
+            let (vl, pl, ent, gn) = ppo_minibatch(net, opt, vars, l, cfg, chunk)?;
+            sums[0] += vl;
+            sums[1] += pl;
+            sums[2] += ent;
+            sums[3] += gn;
+            count += 1.0;
+        }
+    }
+    Ok(LossMeans {
+        value_loss: sums[0] / count,
+        policy_loss: sums[1] / count,
+        entropy: sums[2] / count,
+        grad_norm: sums[3] / count,
+    })
+}
+
+/// One optimiser step on the environments in `chunk`: (value loss, policy loss, entropy,
+/// gradient norm before clipping).
+fn ppo_minibatch(
+    net: &DdppoNet,
+    opt: &mut AdamW,
+    vars: &[candle_core::Var],
+    l: Learn,
+    cfg: &DdppoTrainConfig,
+    chunk: &[usize],
+) -> Result<(f64, f64, f64, f64), TrainError> {
+    let dev = Device::Cpu;
+    let (n, t_len) = (cfg.envs, cfg.rollout_steps);
+    let ro = l.ro;
+    let px = net.config.depth_px;
+    let pp = px * px;
+    let b = chunk.len();
+    let pick_f = |v: &[f32], w: usize| {
+        let mut o = Vec::with_capacity(t_len * b * w);
+        for t in 0..t_len {
+            for &i in chunk {
+                let k = (t * n + i) * w;
+                o.extend_from_slice(&v[k..k + w]);
+            }
+        }
+        o
+    };
+    let pick_u = |v: &[usize]| -> Vec<usize> {
+        (0..t_len)
+            .flat_map(|t| chunk.iter().map(move |&i| t * n + i))
+            .map(|k| v[k])
+            .collect()
+    };
+    let acts = pick_u(&ro.actions);
+    let input = PolicyInput::from_host(
+        pick_f(&ro.depth, pp),
+        pick_f(&ro.goal, 3),
+        &pick_u(&ro.prev),
+        px,
+        &dev,
+    )?;
+    let masks = Tensor::from_vec(pick_f(&ro.masks, 1), (t_len, b), &dev)?;
+    let idx = Tensor::from_vec(
+        chunk.iter().map(|&i| i as u32).collect::<Vec<u32>>(),
+        b,
+        &dev,
+    )?;
+    let h0b = l.h0.index_select(&idx, 0)?;
+    let o = net.forward_sequence(&input, &h0b, &masks)?;
+    let mut onehot = vec![0f32; t_len * b * ACTIONS];
+    for (k, &a) in acts.iter().enumerate() {
+        onehot[k * ACTIONS + a] = 1.0;
+    }
+    let onehot = Tensor::from_vec(onehot, (t_len * b, ACTIONS), &dev)?;
+    let (logp, entropy) = ppo::action_log_probs_and_entropy(&o.logits, &onehot)?;
+    let old_logp = Tensor::from_vec(pick_f(&ro.logp, 1), t_len * b, &dev)?;
+    let advt = Tensor::from_vec(pick_f(l.adv, 1), t_len * b, &dev)?;
+    let old_v = Tensor::from_vec(pick_f(&ro.values, 1), t_len * b, &dev)?;
+    let rett = Tensor::from_vec(pick_f(l.ret, 1), t_len * b, &dev)?;
+    let pl = ppo::clipped_surrogate(&logp, &old_logp, &advt, cfg.clip)?;
+    let vl = ppo::clipped_value_loss(&o.values, &old_v, &rett, cfg.clip)?;
+    let ent = entropy.mean_all()?;
+    let loss = ((&pl + (&vl * cfg.value_coef)?)? - (&ent * cfg.entropy_coef)?)?;
+    let mut grads = loss.backward()?;
+    let gn = ppo::clip_grad_norm(&mut grads, vars, cfg.max_grad_norm)?;
+    opt.step(&grads)?;
+    Ok((
+        vl.to_scalar::<f32>()? as f64,
+        pl.to_scalar::<f32>()? as f64,
+        ent.to_scalar::<f32>()? as f64,
+        gn,
+    ))
 }
 
 fn save_all(
