@@ -1221,18 +1221,19 @@ pub struct RobotReport {
     pub summary: Option<clash_eval::Summary>,
 }
 
+/// Builds the agent around the bridge's controller (the robot's `move_base`).
+pub type MakeAgent<'a> =
+    &'a dyn Fn(
+        Box<dyn Controller>,
+    ) -> Result<clash_agent::hierarchical::HierarchicalAgent, clash_core::AgentError>;
+
 /// Run episodes on the robot with the agent `make_agent` builds around the bridge's
 /// environment and controller; write `episodes.jsonl`, `decisions.jsonl`, `summary.json`
 /// (and `run.json`) into `cfg.out` as `clash eval` does.
 pub fn run(
     cfg: RobotConfig,
     agent_label: &str,
-    make_agent: &dyn Fn(
-        Box<dyn Controller>,
-    ) -> Result<
-        clash_agent::hierarchical::HierarchicalAgent,
-        clash_core::AgentError,
-    >,
+    make_agent: MakeAgent,
     interrupt: Arc<AtomicBool>,
     progress: &dyn Fn(usize, Option<usize>, &str),
 ) -> Result<RobotReport, RosError> {
@@ -1241,21 +1242,7 @@ pub fn run(
     let out = cfg.out.clone();
     let bridge = Bridge::connect(cfg, interrupt)?;
     let cfg = &bridge.cfg;
-    let jsonl = out.join("episodes.jsonl");
-    let mut file = std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(true)
-        .write(true)
-        .open(&jsonl)
-        .map_err(|source| RosError::Io {
-            path: jsonl.clone(),
-            source,
-        })?;
-    let dpath = out.join("decisions.jsonl");
-    let mut dfile = std::fs::File::create(&dpath).map_err(|source| RosError::Io {
-        path: dpath.clone(),
-        source,
-    })?;
+    let mut files = RunFiles::create(&out)?;
     let mut records: Vec<EpisodeRecord> = Vec::new();
     let mut report = RobotReport::default();
     let mut split = "robot".to_string();
@@ -1277,10 +1264,8 @@ pub fn run(
         let Some((episode, announce)) = episode else {
             break;
         };
-        if let Some(a) = &announce {
-            if !a.split.is_empty() {
-                split = a.split.clone();
-            }
+        if let Some(a) = announce.as_ref().filter(|a| !a.split.is_empty()) {
+            split = a.split.clone();
         }
         // Readings of the episode: those the sim sent after announcing it (the robot-sim
         // puts the agent at the start pose first), or any that arrive from now on.
@@ -1291,105 +1276,16 @@ pub fn run(
             cfg.limit.or(announce.as_ref().map(|a| a.total)),
             &format!("episode {}", episode.episode_id),
         );
-        {
-            let mut c = lock(&bridge.counters);
-            *c = RobotCounters::default();
-        }
-        let decisions = Arc::new(Mutex::new(Vec::new()));
-        let controller = Box::new(MoveBaseController::new(bridge.clone()));
-        let mut agent = make_agent(controller)?.with_observer(Box::new(Operator {
-            bridge: bridge.clone(),
-            episode_id: episode.episode_id,
-            decisions: decisions.clone(),
-        }));
-        let mut env = RobotEnvironment::new(bridge.clone());
-        let t0 = Instant::now();
-        let result = env
-            .reset(&episode)
-            .map_err(clash_core::AgentError::from)
-            .and_then(|_| agent.run_episode(&mut env, &episode, episode.episode_id ^ cfg.seed));
-        let interrupted = bridge.interrupt.load(Ordering::Relaxed);
-        let stopped = result.is_ok();
-        // A fault that ends an episode (no sensor, no master) ends the run too: the robot
-        // cannot go on safely. That error is returned once what was recorded is written;
-        // an episode cut at its step limit is only recorded, and said here.
-        let ends_run = matches!(&result, Err(e) if !matches!(e, clash_core::AgentError::Env(CoreError::EpisodeOver)));
-        let done = EpisodeDone {
-            episode_id: episode.episode_id,
-            stopped,
-        };
-        {
-            let l = lock(&bridge.link);
-            bridge
-                .rt
-                .block_on(publish_json(&l.done, &cfg.topics.episode_done, &done))?;
-        }
-        // The sim's score, when a robot-sim is serving.
-        let scored = if announce.is_some() {
-            wait_score(&bridge, episode.episode_id)
-        } else {
-            None
-        };
-        let mut stats = agent.stats();
-        stats.extend(lock(&bridge.counters).clone().into_stats());
-        if let Err(e) = &result {
-            stats.insert("robot_episode_errors".into(), 1.0);
-            if !ends_run {
-                tracing::warn!("episode {} recorded as it stood: {e}", episode.episode_id);
-            }
-        }
-        if interrupted {
-            stats.insert("robot_interrupted".into(), 1.0);
-        }
-        let trajectory = lock(&bridge.trajectory).clone();
-        let rec = match scored {
-            Some(mut r) => {
-                report.scored += 1;
-                stats.extend(r.agent_stats.clone());
-                r.agent_stats = stats;
-                r.wall_time_s = t0.elapsed().as_secs_f64();
-                r
-            }
-            None => unscored_record(
-                &episode,
-                &trajectory,
-                stopped,
-                stats,
-                t0.elapsed().as_secs_f64(),
-            ),
-        };
-        let mut line = to_json(&rec, &jsonl)?;
-        line.push('\n');
-        file.write_all(line.as_bytes())
-            .and_then(|_| file.flush())
-            .map_err(|source| RosError::Io {
-                path: jsonl.clone(),
-                source,
-            })?;
-        {
-            let d = lock(&decisions);
-            for r in d.iter() {
-                let mut l = to_json(r, &dpath)?;
-                l.push('\n');
-                dfile
-                    .write_all(l.as_bytes())
-                    .map_err(|source| RosError::Io {
-                        path: dpath.clone(),
-                        source,
-                    })?;
-            }
-            dfile.flush().map_err(|source| RosError::Io {
-                path: dpath.clone(),
-                source,
-            })?;
-        }
-        records.push(rec);
+        let ran = run_episode(&bridge, &episode, announce.is_some(), make_agent)?;
+        files.append(&ran.record, &ran.decisions)?;
+        records.push(ran.record);
         report.episodes += 1;
-        if interrupted {
+        report.scored += usize::from(ran.scored);
+        if ran.interrupted {
             report.interrupted = true;
             break;
         }
-        if let (true, Err(source)) = (ends_run, result) {
+        if let Some(source) = ran.ends_run {
             write_summary(&out, cfg, &split, agent_label, &records)?;
             return Err(RosError::Episode {
                 episode_id: episode.episode_id,
@@ -1401,6 +1297,165 @@ pub fn run(
     report.latencies = lock(&bridge.latencies).clone();
     report.summary = Some(write_summary(&out, cfg, &split, agent_label, &records)?);
     Ok(report)
+}
+
+/// A run folder's record files, written as each episode ends.
+struct RunFiles {
+    jsonl: std::path::PathBuf,
+    file: std::fs::File,
+    dpath: std::path::PathBuf,
+    dfile: std::fs::File,
+}
+
+impl RunFiles {
+    /// `episodes.jsonl` and `decisions.jsonl` in `out`, emptied (a robot run does not
+    /// resume: the robot is not where the cut run left it).
+    fn create(out: &std::path::Path) -> Result<Self, RosError> {
+        let io = |path: &std::path::Path| {
+            let path = path.to_path_buf();
+            move |source| RosError::Io { path, source }
+        };
+        let jsonl = out.join("episodes.jsonl");
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(true)
+            .write(true)
+            .open(&jsonl)
+            .map_err(io(&jsonl))?;
+        let dpath = out.join("decisions.jsonl");
+        let dfile = std::fs::File::create(&dpath).map_err(io(&dpath))?;
+        Ok(Self {
+            jsonl,
+            file,
+            dpath,
+            dfile,
+        })
+    }
+
+    /// An episode's record line and its decisions' lines, flushed.
+    fn append(
+        &mut self,
+        rec: &EpisodeRecord,
+        decisions: &[DecisionRecord],
+    ) -> Result<(), RosError> {
+        let mut line = to_json(rec, &self.jsonl)?;
+        line.push('\n');
+        self.file
+            .write_all(line.as_bytes())
+            .and_then(|_| self.file.flush())
+            .map_err(|source| RosError::Io {
+                path: self.jsonl.clone(),
+                source,
+            })?;
+        let mut text = String::new();
+        for r in decisions {
+            text.push_str(&to_json(r, &self.dpath)?);
+            text.push('\n');
+        }
+        self.dfile
+            .write_all(text.as_bytes())
+            .and_then(|_| self.dfile.flush())
+            .map_err(|source| RosError::Io {
+                path: self.dpath.clone(),
+                source,
+            })
+    }
+}
+
+/// One episode on the robot, as recorded.
+struct Ran {
+    record: EpisodeRecord,
+    decisions: Vec<DecisionRecord>,
+    /// The robot-sim scored it.
+    scored: bool,
+    interrupted: bool,
+    /// The fault that ended the episode and must end the run (no sensor, no master): the
+    /// robot cannot go on safely. An episode cut at its step limit is only recorded.
+    ends_run: Option<clash_core::AgentError>,
+}
+
+/// Run `episode` with a fresh agent, tell the sim it is done, and record it: the sim's
+/// score when `scored_by_sim` and it answers, else the trajectory as it stood.
+fn run_episode(
+    bridge: &Arc<Bridge>,
+    episode: &Episode,
+    scored_by_sim: bool,
+    make_agent: MakeAgent,
+) -> Result<Ran, RosError> {
+    let cfg = &bridge.cfg;
+    *lock(&bridge.counters) = RobotCounters::default();
+    let decisions = Arc::new(Mutex::new(Vec::new()));
+    let controller = Box::new(MoveBaseController::new(bridge.clone()));
+    let mut agent = make_agent(controller)?.with_observer(Box::new(Operator {
+        bridge: bridge.clone(),
+        episode_id: episode.episode_id,
+        decisions: decisions.clone(),
+    }));
+    let mut env = RobotEnvironment::new(bridge.clone());
+    let t0 = Instant::now();
+    let result = env
+        .reset(episode)
+        .map_err(clash_core::AgentError::from)
+        .and_then(|_| agent.run_episode(&mut env, episode, episode.episode_id ^ cfg.seed));
+    let interrupted = bridge.interrupt.load(Ordering::Relaxed);
+    let stopped = result.is_ok();
+    let done = EpisodeDone {
+        episode_id: episode.episode_id,
+        stopped,
+    };
+    {
+        let l = lock(&bridge.link);
+        bridge
+            .rt
+            .block_on(publish_json(&l.done, &cfg.topics.episode_done, &done))?;
+    }
+    let scored = if scored_by_sim {
+        wait_score(bridge, episode.episode_id)
+    } else {
+        None
+    };
+    let mut stats = agent.stats();
+    stats.extend(lock(&bridge.counters).clone().into_stats());
+    let ends_run = match result {
+        Err(e @ clash_core::AgentError::Env(CoreError::EpisodeOver)) => {
+            stats.insert("robot_episode_errors".into(), 1.0);
+            tracing::warn!("episode {} recorded as it stood: {e}", episode.episode_id);
+            None
+        }
+        Err(e) => {
+            stats.insert("robot_episode_errors".into(), 1.0);
+            Some(e)
+        }
+        Ok(_) => None,
+    };
+    if interrupted {
+        stats.insert("robot_interrupted".into(), 1.0);
+    }
+    let trajectory = lock(&bridge.trajectory).clone();
+    let is_scored = scored.is_some();
+    let record = match scored {
+        Some(mut r) => {
+            stats.extend(r.agent_stats.clone());
+            r.agent_stats = stats;
+            r.wall_time_s = t0.elapsed().as_secs_f64();
+            r
+        }
+        None => unscored_record(
+            episode,
+            &trajectory,
+            stopped,
+            stats,
+            t0.elapsed().as_secs_f64(),
+        ),
+    };
+    let decisions = std::mem::take(&mut *lock(&decisions));
+    Ok(Ran {
+        record,
+        decisions,
+        scored: is_scored,
+        interrupted,
+        ends_run,
+    })
 }
 
 /// `v` as one JSON line of `path`; an error names the file.
