@@ -197,20 +197,75 @@ pub fn serve(
         .enable_all()
         .build()
         .map_err(RosError::Runtime)?;
-    let mut link = rt.block_on(build_link(cfg))?;
-    let mut report = SimReport::default();
-    let mut controller = cfg.controller.build().ok_or_else(|| RosError::BadMessage {
+    let link = rt.block_on(build_link(cfg))?;
+    let controller = cfg.controller.build().ok_or_else(|| RosError::BadMessage {
         topic: "--controller".into(),
         reason: format!(
             "{} is a learned controller; the sim executes goals with a rule-based one",
             cfg.controller
         ),
     })?;
+    let mut srv = Server {
+        cfg,
+        rt,
+        link,
+        controller,
+        report: SimReport::default(),
+    };
     for (index, ep) in episodes.iter().enumerate() {
         progress(index, episodes.len());
+        let position = (index, episodes.len());
+        let outcome = srv.episode(&mut *env, ep, position, gt, &interrupt)?;
+        if matches!(outcome, EndOfEpisode::Interrupted) {
+            break;
+        }
+    }
+    progress(srv.report.records.len(), episodes.len());
+    let end = Announcement {
+        episode_id: 0,
+        trajectory_id: 0,
+        scene_id: String::new(),
+        split: cfg.split.clone(),
+        instruction: String::new(),
+        index: episodes.len(),
+        total: episodes.len(),
+        end: true,
+        stamp: now_s(),
+    };
+    srv.rt
+        .block_on(publish_json(&srv.link.episode, &cfg.topics.episode, &end))?;
+    // Latched messages are re-sent to late subscribers only while the node lives.
+    std::thread::sleep(Duration::from_millis(500));
+    Ok(srv.report)
+}
+
+/// The sim's side of the topics while it serves: its runtime and node, the controller that
+/// executes goals, and what it counted.
+struct Server<'a> {
+    cfg: &'a SimConfig,
+    rt: tokio::runtime::Runtime,
+    link: SimLink,
+    controller: Box<dyn clash_control::Controller>,
+    report: SimReport,
+}
+
+type SimRecorder<'e> = Recorder<&'e mut dyn Environment>;
+
+impl Server<'_> {
+    /// Announce `ep` (at `(index, total)`), execute the agent's goals until it reports the
+    /// episode done (or it times out, or `interrupt`), then score it and publish the score.
+    fn episode(
+        &mut self,
+        env: &mut dyn Environment,
+        ep: &Episode,
+        (index, total): (usize, usize),
+        gt: Option<&BTreeMap<String, GroundTruthPath>>,
+        interrupt: &AtomicBool,
+    ) -> Result<EndOfEpisode, RosError> {
+        let cfg = self.cfg;
         let t0 = Instant::now();
-        let mut rec = Recorder::start(&mut *env, ep, cfg.max_steps)?;
-        controller.reset();
+        let mut rec = Recorder::start(env, ep, cfg.max_steps)?;
+        self.controller.reset();
         let announce = Announcement {
             episode_id: ep.episode_id,
             trajectory_id: ep.trajectory_id,
@@ -218,7 +273,7 @@ pub fn serve(
             split: cfg.split.clone(),
             instruction: ep.instruction.instruction_text.clone(),
             index,
-            total: episodes.len(),
+            total,
             end: false,
             stamp: 0.0,
         };
@@ -230,8 +285,9 @@ pub fn serve(
             last_goal: None,
             rendered: None,
         };
-        rt.block_on(announce_episode(&link, cfg, &mut state.announce))?;
-        publish_sensors(&rt, &link, cfg, &mut rec, &mut state)?;
+        self.rt
+            .block_on(announce_episode(&self.link, cfg, &mut state.announce))?;
+        self.publish_sensors(&mut rec, &mut state)?;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(ep.episode_id);
         let mut last_watch = Instant::now();
         let outcome = loop {
@@ -239,120 +295,21 @@ pub fn serve(
                 break EndOfEpisode::Interrupted;
             }
             if t0.elapsed().as_secs_f64() > cfg.episode_timeout_s {
-                report.episodes_timed_out += 1;
+                self.report.episodes_timed_out += 1;
                 break EndOfEpisode::TimedOut;
             }
-            match link.events.recv_timeout(Duration::from_millis(100)) {
-                Ok(Event::Goal(g)) => {
-                    report.goals += 1;
-                    state.goals += 1;
-                    let id = g.goal_id.id.clone();
-                    let abort = cfg
-                        .faults
-                        .abort_every
-                        .is_some_and(|n| n > 0 && state.goals.is_multiple_of(n));
-                    let (status, text) = if rec.is_over() {
-                        (
-                            actionlib_msgs::GoalStatus::ABORTED,
-                            "episode over: the step limit is reached".to_string(),
-                        )
-                    } else if abort {
-                        (
-                            actionlib_msgs::GoalStatus::ABORTED,
-                            "injected fault: aborted without moving".to_string(),
-                        )
-                    } else {
-                        let mut target = from_ros_point(&g.goal.target_pose.pose.position);
-                        target.y = rec.pose().position.y;
-                        let out = controller.go_to(&mut rec, target, &mut rng)?;
-                        if out.episode_over {
-                            (
-                                actionlib_msgs::GoalStatus::ABORTED,
-                                "episode over: the step limit is reached".to_string(),
-                            )
-                        } else if out.reached {
-                            (
-                                actionlib_msgs::GoalStatus::SUCCEEDED,
-                                "goal reached".to_string(),
-                            )
-                        } else {
-                            (
-                                actionlib_msgs::GoalStatus::ABORTED,
-                                format!("{} could not reach the goal", controller.name()),
-                            )
-                        }
-                    };
-                    if status == actionlib_msgs::GoalStatus::ABORTED {
-                        report.goals_aborted += 1;
-                    }
-                    let goal_status = actionlib_msgs::GoalStatus {
-                        goal_id: g.goal_id.clone(),
-                        status,
-                        text,
-                    };
-                    let msg = move_base_msgs::MoveBaseActionResult {
-                        header: header(&cfg.frames.map, now_s()),
-                        status: goal_status.clone(),
-                        result: Default::default(),
-                    };
-                    rt.block_on(link.mb_result.publish(&msg)).map_err(|e| {
-                        RosError::topic("publishing", &cfg.topics.move_base("result"), e)
-                    })?;
-                    state.last_goal = Some(goal_status);
-                    // The result first, then the sensors, stamped after it: an agent that
-                    // takes only readings stamped at or after the result sees the new pose.
-                    publish_sensors(&rt, &link, cfg, &mut rec, &mut state)?;
-                    tracing::debug!("goal {id}: status {status}");
-                }
-                Ok(Event::Cancel(id)) => {
-                    tracing::debug!("cancel of goal {id}");
-                    // Goals execute to the end before the next message is read, so a cancel
-                    // always comes after its goal's result; count it.
-                    report.goals_cancelled += 1;
-                }
-                Ok(Event::Done(text)) => match serde_json::from_str::<EpisodeDone>(&text) {
-                    Ok(d) if d.episode_id == ep.episode_id => break EndOfEpisode::Done(d.stopped),
-                    Ok(d) => tracing::warn!(
-                        "episode_done for episode {} while serving {}",
-                        d.episode_id,
-                        ep.episode_id
-                    ),
-                    Err(e) => tracing::warn!(
-                        "{}: not an episode report ({e}): {text}",
-                        cfg.topics.episode_done
-                    ),
-                },
-                Err(mpsc::RecvTimeoutError::Timeout) => {}
-                Err(mpsc::RecvTimeoutError::Disconnected) => {
-                    // The node's subscriptions ended: the master went away; rebuild below.
-                    std::thread::sleep(Duration::from_millis(200));
-                }
+            if let Some(end) = self.next_event(&mut rec, &mut state, &mut rng, ep)? {
+                break end;
             }
             let stale = state
                 .last_sensors
                 .is_none_or(|t: Instant| t.elapsed().as_secs_f64() >= cfg.republish_s);
             if stale {
-                publish_sensors(&rt, &link, cfg, &mut rec, &mut state)?;
+                self.publish_sensors(&mut rec, &mut state)?;
             }
             if last_watch.elapsed() >= Duration::from_secs(1) {
                 last_watch = Instant::now();
-                let probe = cfg.topics.move_base("goal");
-                match rt.block_on(master_state(&cfg.master, &cfg.node_name, &probe)) {
-                    MasterState::Registered => {}
-                    MasterState::Down => {
-                        tracing::warn!("ROS master at {} does not answer; waiting", cfg.master)
-                    }
-                    MasterState::Restarted => {
-                        tracing::warn!(
-                            "ROS master at {} was restarted; registering again",
-                            cfg.master
-                        );
-                        link = rt.block_on(reconnect(cfg))?;
-                        report.reconnects += 1;
-                        rt.block_on(announce_episode(&link, cfg, &mut state.announce))?;
-                        state.last_sensors = None;
-                    }
-                }
+                self.watch_master(&mut state)?;
             }
         };
         if let EndOfEpisode::Done(true) = outcome {
@@ -372,28 +329,155 @@ pub fn serve(
             t0.elapsed().as_secs_f64(),
             stats,
         );
-        rt.block_on(publish_json(&link.result, &cfg.topics.sim_result, &record))?;
-        report.records.push(record);
-        if matches!(outcome, EndOfEpisode::Interrupted) {
-            break;
-        }
+        self.rt.block_on(publish_json(
+            &self.link.result,
+            &cfg.topics.sim_result,
+            &record,
+        ))?;
+        self.report.records.push(record);
+        Ok(outcome)
     }
-    progress(report.records.len(), episodes.len());
-    let end = Announcement {
-        episode_id: 0,
-        trajectory_id: 0,
-        scene_id: String::new(),
-        split: cfg.split.clone(),
-        instruction: String::new(),
-        index: episodes.len(),
-        total: episodes.len(),
-        end: true,
-        stamp: now_s(),
-    };
-    rt.block_on(publish_json(&link.episode, &cfg.topics.episode, &end))?;
-    // Latched messages are re-sent to late subscribers only while the node lives.
-    std::thread::sleep(Duration::from_millis(500));
-    Ok(report)
+
+    /// Handle the next message (waiting up to 100 ms): a goal is executed and answered, a
+    /// cancel counted, the agent's `episode_done` for `ep` ends the episode.
+    fn next_event(
+        &mut self,
+        rec: &mut SimRecorder,
+        state: &mut EpisodeState,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        ep: &Episode,
+    ) -> Result<Option<EndOfEpisode>, RosError> {
+        let cfg = self.cfg;
+        match self.link.events.recv_timeout(Duration::from_millis(100)) {
+            Ok(Event::Goal(g)) => self.goal(rec, state, rng, &g)?,
+            Ok(Event::Cancel(id)) => {
+                tracing::debug!("cancel of goal {id}");
+                // Goals execute to the end before the next message is read, so a cancel
+                // always comes after its goal's result; count it.
+                self.report.goals_cancelled += 1;
+            }
+            Ok(Event::Done(text)) => match serde_json::from_str::<EpisodeDone>(&text) {
+                Ok(d) if d.episode_id == ep.episode_id => {
+                    return Ok(Some(EndOfEpisode::Done(d.stopped)))
+                }
+                Ok(d) => tracing::warn!(
+                    "episode_done for episode {} while serving {}",
+                    d.episode_id,
+                    ep.episode_id
+                ),
+                Err(e) => tracing::warn!(
+                    "{}: not an episode report ({e}): {text}",
+                    cfg.topics.episode_done
+                ),
+            },
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => {
+                // The node's subscriptions ended: the master went away; rebuilt by the watch.
+                std::thread::sleep(Duration::from_millis(200));
+            }
+        }
+        Ok(None)
+    }
+
+    /// Execute a `move_base` goal with the controller (or abort it: the episode is over, or
+    /// an injected fault), publish its result, then the sensors after it.
+    fn goal(
+        &mut self,
+        rec: &mut SimRecorder,
+        state: &mut EpisodeState,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        g: &move_base_msgs::MoveBaseActionGoal,
+    ) -> Result<(), RosError> {
+        let cfg = self.cfg;
+        self.report.goals += 1;
+        state.goals += 1;
+        let id = g.goal_id.id.clone();
+        let abort = cfg
+            .faults
+            .abort_every
+            .is_some_and(|n| n > 0 && state.goals.is_multiple_of(n));
+        let aborted = |text: &str| (actionlib_msgs::GoalStatus::ABORTED, text.to_string());
+        let (status, text) = if rec.is_over() {
+            aborted("episode over: the step limit is reached")
+        } else if abort {
+            aborted("injected fault: aborted without moving")
+        } else {
+            let mut target = from_ros_point(&g.goal.target_pose.pose.position);
+            target.y = rec.pose().position.y;
+            let out = self.controller.go_to(rec, target, rng)?;
+            if out.episode_over {
+                aborted("episode over: the step limit is reached")
+            } else if out.reached {
+                (
+                    actionlib_msgs::GoalStatus::SUCCEEDED,
+                    "goal reached".to_string(),
+                )
+            } else {
+                aborted(&format!(
+                    "{} could not reach the goal",
+                    self.controller.name()
+                ))
+            }
+        };
+        if status == actionlib_msgs::GoalStatus::ABORTED {
+            self.report.goals_aborted += 1;
+        }
+        let goal_status = actionlib_msgs::GoalStatus {
+            goal_id: g.goal_id.clone(),
+            status,
+            text,
+        };
+        let msg = move_base_msgs::MoveBaseActionResult {
+            header: header(&cfg.frames.map, now_s()),
+            status: goal_status.clone(),
+            result: Default::default(),
+        };
+        self.rt
+            .block_on(self.link.mb_result.publish(&msg))
+            .map_err(|e| RosError::topic("publishing", &cfg.topics.move_base("result"), e))?;
+        state.last_goal = Some(goal_status);
+        // The result first, then the sensors, stamped after it: an agent that takes only
+        // readings stamped at or after the result sees the new pose.
+        self.publish_sensors(rec, state)?;
+        tracing::debug!("goal {id}: status {status}");
+        Ok(())
+    }
+
+    /// Ask the master whether the sim is still registered; after a restart of the master,
+    /// register again and announce the episode again.
+    fn watch_master(&mut self, state: &mut EpisodeState) -> Result<(), RosError> {
+        let cfg = self.cfg;
+        let probe = cfg.topics.move_base("goal");
+        match self
+            .rt
+            .block_on(master_state(&cfg.master, &cfg.node_name, &probe))
+        {
+            MasterState::Registered => {}
+            MasterState::Down => {
+                tracing::warn!("ROS master at {} does not answer; waiting", cfg.master)
+            }
+            MasterState::Restarted => {
+                tracing::warn!(
+                    "ROS master at {} was restarted; registering again",
+                    cfg.master
+                );
+                self.link = self.rt.block_on(reconnect(cfg))?;
+                self.report.reconnects += 1;
+                self.rt
+                    .block_on(announce_episode(&self.link, cfg, &mut state.announce))?;
+                state.last_sensors = None;
+            }
+        }
+        Ok(())
+    }
+
+    fn publish_sensors(
+        &self,
+        env: &mut dyn Environment,
+        state: &mut EpisodeState,
+    ) -> Result<(), RosError> {
+        publish_sensors(&self.rt, &self.link, self.cfg, env, state)
+    }
 }
 
 enum EndOfEpisode {
