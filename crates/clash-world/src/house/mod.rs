@@ -89,7 +89,48 @@ fn try_generate(name: &str, cfg: &HouseConfig, rng: &mut ChaCha8Rng) -> Option<S
     let w = (area * aspect).sqrt();
     let d = area / w;
     let footprint = Rect::new([0.0, 0.0], [round_to(w, 0.1), round_to(d, 0.1)]);
+    let mut rects = hallway_and_halves(footprint, n_rooms, cfg, rng);
+    split_rooms(&mut rects, n_rooms, cfg, rng);
+    if rects.len() < cfg.min_rooms {
+        return None;
+    }
+    let types = assign_types(&rects, rng);
+    let mut rooms: Vec<Room> = rects
+        .iter()
+        .zip(&types)
+        .enumerate()
+        .map(|(id, ((rect, _), &t))| style_room(id, t, *rect, rng))
+        .collect();
+    rooms.sort_by_key(|r| r.id);
+    let adjacency = adjacency(&rooms);
+    let used = connect_rooms(&rooms, &adjacency, cfg, rng)?;
+    let doorways = doorways(&rooms, &adjacency, &used, rng);
+    let walls = build_walls(&rooms, &footprint, &doorways, cfg);
+    let mut scene = Scene {
+        format_version: SCENE_FORMAT_VERSION,
+        name: name.to_string(),
+        seed: 0,
+        ceiling_height_m: cfg.ceiling_height_m,
+        footprint,
+        rooms,
+        walls,
+        doorways,
+        objects: Vec::new(),
+    };
+    scene.seed = rng.gen();
+    furnish(&mut scene, cfg, rng);
+    Some(scene)
+}
 
+/// Rooms still to be split, `(rect, is_hallway)`: the whole footprint, or (houses of 5 rooms
+/// or more, with `cfg.hallway_probability`) a hallway strip along the long side and the two
+/// halves it cuts the house into.
+fn hallway_and_halves(
+    footprint: Rect,
+    n_rooms: usize,
+    cfg: &HouseConfig,
+    rng: &mut ChaCha8Rng,
+) -> Vec<(Rect, bool)> {
     let mut rects: Vec<(Rect, bool)> = Vec::new(); // (rect, is_hallway)
     let with_hallway = n_rooms >= 5 && rng.gen_bool(cfg.hallway_probability);
     if with_hallway {
@@ -116,7 +157,17 @@ fn try_generate(name: &str, cfg: &HouseConfig, rng: &mut ChaCha8Rng) -> Option<S
     } else {
         rects.push((footprint, false));
     }
-    // Binary space partition: split the largest splittable room until we have n_rooms.
+    rects
+}
+
+/// Binary space partition: split the largest splittable room until there are `n_rooms`
+/// (or none can be split without a side under `cfg.min_room_side_m`).
+fn split_rooms(
+    rects: &mut Vec<(Rect, bool)>,
+    n_rooms: usize,
+    cfg: &HouseConfig,
+    rng: &mut ChaCha8Rng,
+) {
     while rects.len() < n_rooms {
         let mut order: Vec<usize> = (0..rects.len()).filter(|&i| !rects[i].1).collect();
         order.sort_by(|&a, &b| rects[b].0.area().total_cmp(&rects[a].0.area()));
@@ -152,19 +203,10 @@ fn try_generate(name: &str, cfg: &HouseConfig, rng: &mut ChaCha8Rng) -> Option<S
             break;
         }
     }
-    if rects.len() < cfg.min_rooms {
-        return None;
-    }
-    let types = assign_types(&rects, rng);
-    let mut rooms: Vec<Room> = rects
-        .iter()
-        .zip(&types)
-        .enumerate()
-        .map(|(id, ((rect, _), &t))| style_room(id, t, *rect, rng))
-        .collect();
-    rooms.sort_by_key(|r| r.id);
+}
 
-    // Adjacency: shared edge pieces of at least 1.2 m.
+/// Pairs of rooms that share an edge piece of at least 1.2 m, with the piece.
+fn adjacency(rooms: &[Room]) -> Vec<(usize, usize, Shared)> {
     let mut adjacency: Vec<(usize, usize, Shared)> = Vec::new();
     for a in 0..rooms.len() {
         for b in (a + 1)..rooms.len() {
@@ -175,7 +217,18 @@ fn try_generate(name: &str, cfg: &HouseConfig, rng: &mut ChaCha8Rng) -> Option<S
             }
         }
     }
-    // Random spanning tree (randomised Prim from the hallway or the living room).
+    adjacency
+}
+
+/// Which adjacencies get a doorway: a random spanning tree (randomised Prim from the hallway
+/// or the living room, bathrooms and laundries kept leaves) plus extra doors between public
+/// rooms with `cfg.extra_door_probability`; `None` when the rooms cannot all be connected.
+fn connect_rooms(
+    rooms: &[Room],
+    adjacency: &[(usize, usize, Shared)],
+    cfg: &HouseConfig,
+    rng: &mut ChaCha8Rng,
+) -> Option<Vec<bool>> {
     let root = rooms
         .iter()
         .position(|r| r.room_type == RoomType::Hallway)
@@ -229,6 +282,17 @@ fn try_generate(name: &str, cfg: &HouseConfig, rng: &mut ChaCha8Rng) -> Option<S
             *u = true;
         }
     }
+    Some(used)
+}
+
+/// A doorway on each used adjacency: a wide passage between two open rooms (half of the
+/// time), else a door of 0.9–1.1 m, at a random place along the shared piece.
+fn doorways(
+    rooms: &[Room],
+    adjacency: &[(usize, usize, Shared)],
+    used: &[bool],
+    rng: &mut ChaCha8Rng,
+) -> Vec<Doorway> {
     let mut doorways = Vec::new();
     for (e, &(a, b, s)) in adjacency.iter().enumerate() {
         if !used[e] {
@@ -271,19 +335,5 @@ fn try_generate(name: &str, cfg: &HouseConfig, rng: &mut ChaCha8Rng) -> Option<S
             },
         });
     }
-    let walls = build_walls(&rooms, &footprint, &doorways, cfg);
-    let mut scene = Scene {
-        format_version: SCENE_FORMAT_VERSION,
-        name: name.to_string(),
-        seed: 0,
-        ceiling_height_m: cfg.ceiling_height_m,
-        footprint,
-        rooms,
-        walls,
-        doorways,
-        objects: Vec::new(),
-    };
-    scene.seed = rng.gen();
-    furnish(&mut scene, cfg, rng);
-    Some(scene)
+    doorways
 }
