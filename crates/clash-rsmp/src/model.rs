@@ -803,8 +803,61 @@ impl Rsmp {
     pub fn step(&self, b: &Batch, memory: &InstructionMemory, train: bool) -> Result<RsmpOutput> {
         let c = &self.config;
         let bsz = b.views.dim(0)?;
-        let h = c.hidden;
-        let text_bias = &memory.bias;
+        self.check_memory(memory, bsz)?;
+        let v = self.panorama(b, memory, train)?;
+        let local = if c.local_branch {
+            Some(self.local_branch(&v, b, memory, train)?)
+        } else {
+            None
+        };
+        let global = if c.global_branch {
+            Some(self.global_branch(b, memory, train)?)
+        } else {
+            None
+        };
+        let dev = v.device().clone();
+        let nc = b.cand_mask.dim(1)?;
+        let nn = b.node_mask.dim(1)?;
+        let local_slots = local.as_ref().map(|l| self.local_slots(l, b)).transpose()?;
+        let local_tokens = match &local {
+            Some(l) => {
+                let pad = ((&b.cand_mask - 1.0)? * -NEG)?;
+                Tensor::cat(&[&l.stop, &(&l.cand_logits + pad)?], 1)?
+            }
+            None => Tensor::zeros((bsz, 1 + nc), DType::F32, &dev)?,
+        };
+        let zeros = Tensor::zeros((bsz, 1 + nn), DType::F32, &dev)?;
+        let mut match_logit = None;
+        let (fused, w) = match (&global, &local, &local_slots) {
+            (Some(g), Some(lo), Some(l)) => {
+                let cls = Tensor::cat(&[&g.cls, &lo.cls], 1)?;
+                if let Some(m) = &self.match_head {
+                    match_logit = Some(m.forward(&cls)?.squeeze(1)?);
+                }
+                // w weighs the local branch (paper Eq. 7: B_f = w·F_l + (1 − w)·F_g).
+                let w = candle_nn::ops::sigmoid(&self.fuse.forward(&cls)?)?;
+                let fused = (l.broadcast_mul(&w)? + g.logits.broadcast_mul(&(1.0 - &w)?)?)?;
+                (fused, w.squeeze(1)?)
+            }
+            (Some(g), _, None) => (g.logits.clone(), Tensor::zeros(bsz, DType::F32, &dev)?),
+            (None, _, Some(l)) => (l.clone(), Tensor::ones(bsz, DType::F32, &dev)?),
+            (_, None, Some(_)) => candle_core::bail!("internal: local slots without the branch"),
+            (None, _, None) => candle_core::bail!("no branch is on"),
+        };
+        let masked = (fused + ((&b.nav_mask - 1.0)? * -NEG)?)?;
+        Ok(RsmpOutput {
+            fused: masked,
+            global: global.map_or_else(|| zeros.clone(), |g| g.logits),
+            local: local_slots.unwrap_or(zeros),
+            local_tokens,
+            fusion_weight: w,
+            match_logit,
+        })
+    }
+
+    /// The memory was made by this network for a batch of `bsz`.
+    fn check_memory(&self, memory: &InstructionMemory, bsz: usize) -> Result<()> {
+        let c = &self.config;
         if memory.states.dim(0)? != bsz {
             candle_core::bail!(
                 "instruction memory holds {} instructions for a batch of {bsz}",
@@ -823,17 +876,24 @@ impl Rsmp {
                 self.global_layers.len()
             );
         }
-        // b. Panorama: Q_v = F_SA(ψ_v(F_V(E)) + φ_d(γ)), then Q̃_v = LN[ψ_r(BA(Q_v, Z_r))].
-        // ETPNav's env_dropout acts on the view features wherever they enter: the panorama
-        // and the map's copies of them.
-        let drop = |x: &Tensor| -> Result<Tensor> {
-            if train && c.feature_dropout > 0.0 {
-                crate::dropout::dropout(x, c.feature_dropout as f32)
-            } else {
-                Ok(x.clone())
-            }
-        };
-        let views = drop(&b.views)?;
+        Ok(())
+    }
+
+    /// ETPNav's env_dropout on view features wherever they enter (the panorama and the
+    /// map's copies of them), while training.
+    fn feature_dropout(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let p = self.config.feature_dropout;
+        if train && p > 0.0 {
+            crate::dropout::dropout(x, p as f32)
+        } else {
+            Ok(x.clone())
+        }
+    }
+
+    /// b. Panorama: Q_v = F_SA(ψ_v(F_V(E)) + φ_d(γ)), then Q̃_v = LN[ψ_r(BA(Q_v, Z_r))].
+    fn panorama(&self, b: &Batch, memory: &InstructionMemory, train: bool) -> Result<Tensor> {
+        let c = &self.config;
+        let views = self.feature_dropout(&b.views, train)?;
         let mut e = self.view_proj.forward(&views)?;
         // CLASH's visual back-door acts here, on each view before the panorama encoder.
         if let (Some(bd), true) = (&self.view_bd, c.causal.visual_backdoor) {
@@ -850,13 +910,6 @@ impl Rsmp {
         for l in &self.pano_layers {
             v = l.forward(&v, None, train)?;
         }
-        let dict_kv = |kv: &Option<KeysValues>, what: &str| -> Result<KeysValues> {
-            kv.clone().ok_or_else(|| {
-                candle_core::Error::Msg(format!(
-                    "instruction memory lacks the {what} dictionary's keys/values: it was made by another network"
-                ))
-            })
-        };
         if let (Some(bd), true) = (&self.vis_bd, c.causal.visual_backdoor) {
             let a = bd.forward_kv(
                 &v,
@@ -867,171 +920,150 @@ impl Rsmp {
                 None => a,
             };
         }
+        Ok(v)
+    }
+
+    /// c. Local branch: [CLS] + views `v` + candidates (each the view at its heading plus a
+    /// location embedding), cross-attending to the instruction.
+    fn local_branch(
+        &self,
+        v: &Tensor,
+        b: &Batch,
+        memory: &InstructionMemory,
+        train: bool,
+    ) -> Result<LocalOut> {
+        let c = &self.config;
+        let (bsz, h) = (b.views.dim(0)?, c.hidden);
         let dev = v.device().clone();
         let ones = |n: usize| Tensor::ones((bsz, n), DType::F32, &dev);
-
-        // c. Local branch: [CLS] + views + candidates (each the view at its heading plus a
-        // location embedding).
         let nv = v.dim(1)?;
         let nc = b.cand_mask.dim(1)?;
-        let (local_stop, cand_logits, local_cls) = if c.local_branch {
-            let type_ids =
-                Tensor::from_vec(vec![NavType::View as u32, NavType::Stop as u32], 2, &dev)?;
-            let types = self.nav_type.forward(&type_ids)?;
-            let view_t = v.broadcast_add(&types.get(0)?)?;
-            let cand_pos = if c.reverted.no_candidate_graph_position {
-                let (bc, ncand, np) = b.cand_pos.dims3()?;
-                Tensor::cat(
-                    &[
-                        &b.cand_pos.narrow(2, 0, 3)?,
-                        &Tensor::zeros((bc, ncand, np - 3), DType::F32, &dev)?,
-                    ],
-                    2,
-                )?
-            } else {
-                b.cand_pos.clone()
-            };
-            let mut cand_t = (b.cand_interp.matmul(&v)? + self.cand_pos.forward(&cand_pos)?)?;
-            if !c.reverted.duet_way_back {
-                cand_t = (cand_t + self.nav_type.forward(&b.cand_type)?)?;
-            }
-            let cls = (self
-                .local_cls
-                .broadcast_add(&types.get(1)?)?
-                .reshape((1, 1, h))?
-                .broadcast_as((bsz, 1, h))?
-                + self.start_pos.forward(&b.start_pos)?.unsqueeze(1)?)?;
-            let mut x = Tensor::cat(&[&cls, &view_t, &cand_t], 1)?;
-            let mask = Tensor::cat(&[&ones(1 + nv)?, &b.cand_mask], 1)?;
-            let bias = key_bias(&mask)?;
-            if c.causal.frontdoor {
-                let a = self.fd_view.forward_kv(
-                    &x,
-                    &dict_kv(&memory.view_frontdoor_kv, "view front-door")?,
-                    Some(&bias),
-                )?;
-                x = self.gated(|g| &g.view_frontdoor, &x, a)?;
-            }
-            for (l, kv) in self.local_layers.iter().zip(&memory.local_kv) {
-                x = l.forward(&x, kv, text_bias, &bias, train)?;
-            }
-            let logits = self.local_head.forward(&x)?;
-            (
-                Some(logits.narrow(1, 0, 1)?),
-                Some(logits.narrow(1, 1 + nv, nc)?),
-                Some(x.narrow(1, 0, 1)?.squeeze(1)?),
-            )
+        let text_bias = &memory.bias;
+        let type_ids = Tensor::from_vec(vec![NavType::View as u32, NavType::Stop as u32], 2, &dev)?;
+        let types = self.nav_type.forward(&type_ids)?;
+        let view_t = v.broadcast_add(&types.get(0)?)?;
+        let cand_pos = if c.reverted.no_candidate_graph_position {
+            let (bc, ncand, np) = b.cand_pos.dims3()?;
+            Tensor::cat(
+                &[
+                    &b.cand_pos.narrow(2, 0, 3)?,
+                    &Tensor::zeros((bc, ncand, np - 3), DType::F32, &dev)?,
+                ],
+                2,
+            )?
         } else {
-            (None, None, None)
+            b.cand_pos.clone()
         };
-
-        // Global branch: [CLS] + map nodes, graph-aware self-attention.
-        let nn = b.node_mask.dim(1)?;
-        let (global_logits, global_cls) = if c.global_branch {
-            let mut steps = b.node_step.clamp(0u32, (c.max_steps.max(1) - 1) as u32)?;
-            steps = steps.to_dtype(DType::U32)?;
-            let nodes = (((self.node_proj.forward(&drop(&b.node_feat)?)?
-                + self.node_pos.forward(&b.node_pos)?)?
-                + self.step_emb.forward(&steps)?)?
-                + self.type_emb.forward(&b.node_type)?)?;
-            let nodes = self.node_ln.forward(&nodes)?;
-            let cls_type = self
-                .type_emb
-                .forward(&Tensor::from_vec(vec![0u32], 1, &dev)?)?
-                .reshape((1, 1, h))?
-                .broadcast_as((bsz, 1, h))?;
-            let mut g = Tensor::cat(&[&cls_type, &nodes], 1)?;
-            let mask = Tensor::cat(&[&ones(1)?, &b.node_mask], 1)?;
-            let kb = key_bias(&mask)?;
-            if c.causal.frontdoor {
-                let a = self.fd_node.forward_kv(
-                    &g,
-                    &dict_kv(&memory.node_frontdoor_kv, "node front-door")?,
-                    Some(&kb),
-                )?;
-                g = self.gated(|gates| &gates.node_frontdoor, &g, a)?;
-            }
-            // DUET: a learned affine of the pairwise distance added to the attention logits.
-            let gb = self
-                .graph_bias
-                .forward(&b.pair_dist.unsqueeze(D::Minus1)?)?
-                .squeeze(D::Minus1)?
-                .unsqueeze(1)?;
-            let bias = gb.broadcast_add(&kb)?;
-            for (l, kv) in self.global_layers.iter().zip(&memory.global_kv) {
-                g = l.forward(&g, kv, text_bias, &bias, train)?;
-            }
-            (
-                Some(self.global_head.forward(&g)?),
-                Some(g.narrow(1, 0, 1)?.squeeze(1)?),
-            )
-        } else {
-            (None, None)
-        };
-
-        // d. Local candidate logits onto map slots: a ghost seen now takes the mean (or sum,
-        // `candidate_logits`) of its candidates' logits; every other slot gets no local term
-        // (CLASH: the way-back sum goes to visited slots only, and those are masked).
-        let local_slots = match (&local_stop, &cand_logits) {
-            (Some(stop), Some(cl)) => {
-                let cl = (cl * &b.cand_mask)?;
-                let sum = cl.unsqueeze(1)?.matmul(&b.cand_to_node)?.squeeze(1)?;
-                let count = b.cand_to_node.sum(1)?;
-                let mut nodes = match c.candidate_logits {
-                    CandidateLogits::Mean => (sum / count.clamp(1.0, f64::MAX)?)?,
-                    CandidateLogits::Sum => sum,
-                };
-                if c.reverted.duet_way_back {
-                    // DUET: a ghost not seen from here takes the sum of the way-back logits.
-                    let back = b
-                        .cand_type
-                        .eq(NavType::WayBack as u32)?
-                        .to_dtype(DType::F32)?;
-                    let back_sum = (&cl * back)?.sum_keepdim(1)?;
-                    let unseen_ghost = (b.node_type.eq(2u32)?.to_dtype(DType::F32)?
-                        * count.eq(0f32)?.to_dtype(DType::F32)?)?;
-                    nodes = (nodes + unseen_ghost.broadcast_mul(&back_sum)?)?;
-                }
-                Some(Tensor::cat(&[stop, &nodes], 1)?)
-            }
-            _ => None,
-        };
-        let local_tokens = match (&local_stop, &cand_logits) {
-            (Some(stop), Some(cl)) => {
-                let pad = ((&b.cand_mask - 1.0)? * -NEG)?;
-                Tensor::cat(&[stop, &(cl + pad)?], 1)?
-            }
-            _ => Tensor::zeros((bsz, 1 + nc), DType::F32, &dev)?,
-        };
-        let zeros = Tensor::zeros((bsz, 1 + nn), DType::F32, &dev)?;
-        let mut match_logit = None;
-        let (fused, w) = match (&global_logits, &local_slots) {
-            (Some(g), Some(l)) => {
-                let (Some(gc), Some(lc)) = (&global_cls, &local_cls) else {
-                    candle_core::bail!("internal: missing [CLS] states");
-                };
-                let cls = Tensor::cat(&[gc, lc], 1)?;
-                if let Some(m) = &self.match_head {
-                    match_logit = Some(m.forward(&cls)?.squeeze(1)?);
-                }
-                // w weighs the local branch (paper Eq. 7: B_f = w·F_l + (1 − w)·F_g).
-                let w = candle_nn::ops::sigmoid(&self.fuse.forward(&cls)?)?;
-                let fused = (l.broadcast_mul(&w)? + g.broadcast_mul(&(1.0 - &w)?)?)?;
-                (fused, w.squeeze(1)?)
-            }
-            (Some(g), None) => (g.clone(), Tensor::zeros(bsz, DType::F32, &dev)?),
-            (None, Some(l)) => (l.clone(), Tensor::ones(bsz, DType::F32, &dev)?),
-            (None, None) => candle_core::bail!("no branch is on"),
-        };
-        let masked = (fused + ((&b.nav_mask - 1.0)? * -NEG)?)?;
-        Ok(RsmpOutput {
-            fused: masked,
-            global: global_logits.unwrap_or_else(|| zeros.clone()),
-            local: local_slots.unwrap_or(zeros),
-            local_tokens,
-            fusion_weight: w,
-            match_logit,
+        let mut cand_t = (b.cand_interp.matmul(v)? + self.cand_pos.forward(&cand_pos)?)?;
+        if !c.reverted.duet_way_back {
+            cand_t = (cand_t + self.nav_type.forward(&b.cand_type)?)?;
+        }
+        let cls = (self
+            .local_cls
+            .broadcast_add(&types.get(1)?)?
+            .reshape((1, 1, h))?
+            .broadcast_as((bsz, 1, h))?
+            + self.start_pos.forward(&b.start_pos)?.unsqueeze(1)?)?;
+        let mut x = Tensor::cat(&[&cls, &view_t, &cand_t], 1)?;
+        let mask = Tensor::cat(&[&ones(1 + nv)?, &b.cand_mask], 1)?;
+        let bias = key_bias(&mask)?;
+        if c.causal.frontdoor {
+            let a = self.fd_view.forward_kv(
+                &x,
+                &dict_kv(&memory.view_frontdoor_kv, "view front-door")?,
+                Some(&bias),
+            )?;
+            x = self.gated(|g| &g.view_frontdoor, &x, a)?;
+        }
+        for (l, kv) in self.local_layers.iter().zip(&memory.local_kv) {
+            x = l.forward(&x, kv, text_bias, &bias, train)?;
+        }
+        let logits = self.local_head.forward(&x)?;
+        Ok(LocalOut {
+            stop: logits.narrow(1, 0, 1)?,
+            cand_logits: logits.narrow(1, 1 + nv, nc)?,
+            cls: x.narrow(1, 0, 1)?.squeeze(1)?,
         })
+    }
+
+    /// The global branch: [CLS] + map nodes, graph-aware self-attention, cross-attending to
+    /// the instruction.
+    fn global_branch(
+        &self,
+        b: &Batch,
+        memory: &InstructionMemory,
+        train: bool,
+    ) -> Result<GlobalOut> {
+        let c = &self.config;
+        let (bsz, h) = (b.views.dim(0)?, c.hidden);
+        let dev = b.views.device().clone();
+        let ones = |n: usize| Tensor::ones((bsz, n), DType::F32, &dev);
+        let text_bias = &memory.bias;
+        let mut steps = b.node_step.clamp(0u32, (c.max_steps.max(1) - 1) as u32)?;
+        steps = steps.to_dtype(DType::U32)?;
+        let nodes = (((self
+            .node_proj
+            .forward(&self.feature_dropout(&b.node_feat, train)?)?
+            + self.node_pos.forward(&b.node_pos)?)?
+            + self.step_emb.forward(&steps)?)?
+            + self.type_emb.forward(&b.node_type)?)?;
+        let nodes = self.node_ln.forward(&nodes)?;
+        let cls_type = self
+            .type_emb
+            .forward(&Tensor::from_vec(vec![0u32], 1, &dev)?)?
+            .reshape((1, 1, h))?
+            .broadcast_as((bsz, 1, h))?;
+        let mut g = Tensor::cat(&[&cls_type, &nodes], 1)?;
+        let mask = Tensor::cat(&[&ones(1)?, &b.node_mask], 1)?;
+        let kb = key_bias(&mask)?;
+        if c.causal.frontdoor {
+            let a = self.fd_node.forward_kv(
+                &g,
+                &dict_kv(&memory.node_frontdoor_kv, "node front-door")?,
+                Some(&kb),
+            )?;
+            g = self.gated(|gates| &gates.node_frontdoor, &g, a)?;
+        }
+        // DUET: a learned affine of the pairwise distance added to the attention logits.
+        let gb = self
+            .graph_bias
+            .forward(&b.pair_dist.unsqueeze(D::Minus1)?)?
+            .squeeze(D::Minus1)?
+            .unsqueeze(1)?;
+        let bias = gb.broadcast_add(&kb)?;
+        for (l, kv) in self.global_layers.iter().zip(&memory.global_kv) {
+            g = l.forward(&g, kv, text_bias, &bias, train)?;
+        }
+        Ok(GlobalOut {
+            logits: self.global_head.forward(&g)?,
+            cls: g.narrow(1, 0, 1)?.squeeze(1)?,
+        })
+    }
+
+    /// d. Local candidate logits onto map slots: a ghost seen now takes the mean (or sum,
+    /// `candidate_logits`) of its candidates' logits; every other slot gets no local term
+    /// (CLASH: the way-back sum goes to visited slots only, and those are masked).
+    fn local_slots(&self, l: &LocalOut, b: &Batch) -> Result<Tensor> {
+        let c = &self.config;
+        let cl = (&l.cand_logits * &b.cand_mask)?;
+        let sum = cl.unsqueeze(1)?.matmul(&b.cand_to_node)?.squeeze(1)?;
+        let count = b.cand_to_node.sum(1)?;
+        let mut nodes = match c.candidate_logits {
+            CandidateLogits::Mean => (sum / count.clamp(1.0, f64::MAX)?)?,
+            CandidateLogits::Sum => sum,
+        };
+        if c.reverted.duet_way_back {
+            // DUET: a ghost not seen from here takes the sum of the way-back logits.
+            let back = b
+                .cand_type
+                .eq(NavType::WayBack as u32)?
+                .to_dtype(DType::F32)?;
+            let back_sum = (&cl * back)?.sum_keepdim(1)?;
+            let unseen_ghost = (b.node_type.eq(2u32)?.to_dtype(DType::F32)?
+                * count.eq(0f32)?.to_dtype(DType::F32)?)?;
+            nodes = (nodes + unseen_ghost.broadcast_mul(&back_sum)?)?;
+        }
+        Tensor::cat(&[&l.stop, &nodes], 1)
     }
 
     /// DUET's training losses: cross entropy of the fused and of the global logits against
@@ -1089,4 +1121,26 @@ pub fn masked_cross_entropy(logits: &Tensor, labels: &Tensor, weight: &Tensor) -
 /// Cross-entropy of fused logits `[B, S]` against slot labels `[B]` (u32).
 pub fn cross_entropy(logits: &Tensor, labels: &Tensor) -> Result<Tensor> {
     candle_nn::loss::cross_entropy(logits, labels)
+}
+
+/// The local branch's outputs: the stop logit, each candidate's logit, its [CLS] state.
+struct LocalOut {
+    stop: Tensor,
+    cand_logits: Tensor,
+    cls: Tensor,
+}
+
+/// The global branch's outputs: a logit per map slot, its [CLS] state.
+struct GlobalOut {
+    logits: Tensor,
+    cls: Tensor,
+}
+
+/// A dictionary's keys/values from the memory, or an error naming the dictionary.
+fn dict_kv(kv: &Option<KeysValues>, what: &str) -> Result<KeysValues> {
+    kv.clone().ok_or_else(|| {
+        candle_core::Error::Msg(format!(
+            "instruction memory lacks the {what} dictionary's keys/values: it was made by another network"
+        ))
+    })
 }
