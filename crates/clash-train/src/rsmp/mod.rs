@@ -49,7 +49,7 @@ use clash_rsmp::checkpoint::{
 };
 use clash_rsmp::dict::KEYWORDS;
 use clash_rsmp::text::{export_pruned, PruneReport, TextEncoder};
-use clash_rsmp::visual::ViewCnn;
+use clash_rsmp::visual::{ViewCnn, VisualConfig};
 use clash_rsmp::{DecisionSample, Dictionaries, Planner, Rsmp, RsmpConfig};
 use clash_world::SceneLibrary;
 use rand::{Rng, SeedableRng};
@@ -853,6 +853,74 @@ pub(crate) fn setup(
     cfg.check()?;
     let t0 = std::time::Instant::now();
     let ds = Dataset::new(data);
+    let sp = splits(&ds, cfg)?;
+    std::fs::create_dir_all(out).map_err(TrainError::io(out))?;
+    let lib = Arc::new(SceneLibrary::new(data.join("scenes"), Default::default()));
+
+    // 0. Fine-tuning: the starting planner's fixed parts (text encoder, view CNN,
+    // dictionaries, configuration) become this folder's, so the stages below reuse them.
+    let init_cfg = match &cfg.init {
+        Some(init) => Some(copy_init(init, out)?),
+        None => None,
+    };
+    let text = text_encoder(&ds, out, cfg, progress)?;
+    let Some((cnn, visual, views_for_dicts)) = view_cnn(data, out, cfg, &lib, progress)? else {
+        return Ok(None);
+    };
+    let rcfg = network_config(cfg, visual, text.hidden(), init_cfg.as_ref())?;
+    let dev = Device::Cpu;
+    let varmap = VarMap::new();
+    let rsmp = Rsmp::new(&rcfg, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
+    let planner_cfg = PlannerConfig {
+        format_version: FORMAT_VERSION,
+        rsmp: rcfg.clone(),
+        visual,
+        provenance: clash_rsmp::checkpoint::Provenance {
+            command: Some(cfg.command_line(out)),
+            data: Some(data.display().to_string()),
+            calibration_scenes: sp.calibration_scenes,
+            selection_scenes: sp.select_scenes,
+            ..Default::default()
+        },
+    };
+    let planner = Arc::new(Planner {
+        config: planner_cfg.clone(),
+        rsmp,
+        cnn,
+        dicts: Dictionaries::zeros(&rcfg, &dev)?,
+        text,
+        dir: out.to_path_buf(),
+    });
+    let state = start_weights(out, cfg, &varmap, progress)?;
+    let probe = instruction_probe(&planner, &lib, &sp.val, cfg, progress)?;
+    Ok(Some(Setup {
+        t0,
+        train: sp.train,
+        select: sp.select,
+        val: sp.val,
+        lib,
+        planner,
+        varmap,
+        planner_cfg,
+        rcfg,
+        state,
+        views_for_dicts,
+        probe,
+        frontdoor: None,
+    }))
+}
+
+/// The episodes a run uses: train (less the held-out calibration scenes and, with
+/// `keep_best`, the selection scenes), the selection episodes, val_unseen.
+struct Splits {
+    train: Vec<Episode>,
+    select: Vec<Episode>,
+    val: Vec<Episode>,
+    calibration_scenes: Vec<String>,
+    select_scenes: Vec<String>,
+}
+
+fn splits(ds: &Dataset, cfg: &RsmpTrainConfig) -> Result<Splits, TrainError> {
     let all_train = ds.split("train")?.episodes;
     let calibration_scenes = crate::scenes::held_out_scenes(&all_train, cfg.calibration_scenes);
     let (train, _calibration) = crate::scenes::split_by_scenes(all_train, &calibration_scenes);
@@ -868,17 +936,23 @@ pub(crate) fn setup(
             cfg.calibration_scenes
         )));
     }
-    let val = ds.split("val_unseen")?.episodes;
-    std::fs::create_dir_all(out).map_err(TrainError::io(out))?;
-    let lib = Arc::new(SceneLibrary::new(data.join("scenes"), Default::default()));
+    Ok(Splits {
+        train,
+        select,
+        val: ds.split("val_unseen")?.episodes,
+        calibration_scenes,
+        select_scenes,
+    })
+}
 
-    // 0. Fine-tuning: the starting planner's fixed parts (text encoder, view CNN,
-    // dictionaries, configuration) become this folder's, so the stages below reuse them.
-    let init_cfg = match &cfg.init {
-        Some(init) => Some(copy_init(init, out)?),
-        None => None,
-    };
-    // 1. Text encoder.
+/// Stage 1, the text encoder: the folder's, else exported (pruned to the data's word pieces)
+/// from the pretrained one.
+fn text_encoder(
+    ds: &Dataset,
+    out: &Path,
+    cfg: &RsmpTrainConfig,
+    progress: &dyn Progress,
+) -> Result<TextEncoder, TrainError> {
     let text_dir = out.join(PlannerFiles::TEXT);
     if !text_dir.join("model.safetensors").is_file() {
         let src = cfg
@@ -891,7 +965,7 @@ pub(crate) fn setup(
                     clash_rsmp::text::PRETRAINED_HELP
                 ))
             })?;
-        let report = export_text(&ds, &cfg.vocab_from, &src, &text_dir)?;
+        let report = export_text(ds, &cfg.vocab_from, &src, &text_dir)?;
         progress.report(&format!(
             "text encoder: vocabulary {} → {} word pieces ({} texts), {:.1} MB in f16",
             report.vocab_before,
@@ -900,10 +974,22 @@ pub(crate) fn setup(
             report.bytes as f64 / 1e6
         ));
     }
-    let text = TextEncoder::load(&text_dir, 80)?;
+    Ok(TextEncoder::load(&text_dir, 80)?)
+}
 
-    // 2. View CNN (+ a sample of view features for the dictionaries, which need the trained
-    // CNN).
+/// The view CNN, its sizes, and (when it was trained now) a sample of view features for
+/// the dictionaries, which need the trained CNN.
+type CnnStage = (ViewCnn, VisualConfig, Option<(Vec<f32>, Vec<usize>)>);
+
+/// Stage 2, the view CNN: the folder's (with its dictionaries), else trained. `None` after
+/// it with `cnn_only`.
+fn view_cnn(
+    data: &Path,
+    out: &Path,
+    cfg: &RsmpTrainConfig,
+    lib: &Arc<SceneLibrary>,
+    progress: &dyn Progress,
+) -> Result<Option<CnnStage>, TrainError> {
     let cnn_path = out.join(PlannerFiles::CNN);
     let reuse_cnn = cnn_path.is_file() && out.join(PlannerFiles::DICTS).is_file();
     // A CNN already in the folder keeps the sizes it was trained with: a resumed run's
@@ -916,7 +1002,7 @@ pub(crate) fn setup(
     let (cnn, views_for_dicts) = if reuse_cnn {
         (load_module(&cnn_path, |vb| ViewCnn::new(visual, vb))?, None)
     } else {
-        let (cnn, feats) = cnn::train_cnn(cfg, data, out, &lib, visual, progress)?;
+        let (cnn, feats) = cnn::train_cnn(cfg, data, out, lib, visual, progress)?;
         (cnn, Some(feats))
     };
     if cfg.cnn_only {
@@ -926,8 +1012,18 @@ pub(crate) fn setup(
         ));
         return Ok(None);
     }
+    Ok(Some((cnn, visual, views_for_dicts)))
+}
 
-    let mut rcfg = RsmpConfig::tiny(visual.view_dim(), text.hidden());
+/// The network to train: the recipe's switches on the tiny sizes, or with `--init` the
+/// starting planner's own (a switch that would change its shape is refused, naming it).
+fn network_config(
+    cfg: &RsmpTrainConfig,
+    visual: VisualConfig,
+    text_hidden: usize,
+    init_cfg: Option<&PlannerConfig>,
+) -> Result<RsmpConfig, TrainError> {
+    let mut rcfg = RsmpConfig::tiny(visual.view_dim(), text_hidden);
     if !cfg.causal {
         rcfg.causal = clash_rsmp::CausalConfig::all(false);
     }
@@ -938,79 +1034,67 @@ pub(crate) fn setup(
     rcfg.local_branch = cfg.local_branch;
     rcfg.match_head = cfg.match_weight > 0.0;
     rcfg.reverted = revert::Revert::network(&cfg.reverts);
-    if let Some(c) = &init_cfg {
-        // The weights must fit: the network is the starting planner's.
-        if !rcfg.reverted.is_none() && rcfg.reverted != c.rsmp.reverted {
-            return Err(TrainError::Setting(
-                "--revert way-back / candidate-position change the network, and --init starts from another planner's; train from scratch to revert them".into(),
-            ));
-        }
-        let asked_other = (cfg.candidate_logits != RsmpTrainConfig::DEFAULT.candidate_logits
-            && cfg.candidate_logits != c.rsmp.candidate_logits)
-            || (cfg.text_layers != 0 && cfg.text_layers != c.rsmp.text_layers);
-        if asked_other {
-            return Err(TrainError::Setting(format!(
-                "--candidate-logits and --text-layers shape a new network; the --init planner {} brings its own ({:?}, {} text layers)",
-                cfg.init.as_deref().unwrap_or(Path::new("")).display(),
-                c.rsmp.candidate_logits,
-                c.rsmp.text_layers
-            )));
-        }
-        if !cfg.visual_backdoor_at.is_default()
-            && cfg.visual_backdoor_at != c.rsmp.causal.visual_backdoor_at
-        {
-            return Err(TrainError::Setting(format!(
-                "--visual-backdoor-at changes the network, and the --init planner {} has its visual back-door at {:?}",
-                cfg.init.as_deref().unwrap_or(Path::new("")).display(),
-                c.rsmp.causal.visual_backdoor_at
-            )));
-        }
-        if cfg.gated_causal && !c.rsmp.causal.gated {
-            return Err(TrainError::Setting(format!(
-                "--gated-causal changes the network, and the --init planner {} has no gates; pretrain a gated one",
-                cfg.init.as_deref().unwrap_or(Path::new("")).display()
-            )));
-        }
-        rcfg = c.rsmp.clone();
-        if cfg.match_weight > 0.0 && !rcfg.match_head {
-            return Err(TrainError::Setting(format!(
-                "--match-weight needs a network with a matching head, and the --init planner {} has none",
-                cfg.init.as_deref().unwrap_or(Path::new("")).display()
-            )));
-        }
-    }
-    let dev = Device::Cpu;
-    let varmap = VarMap::new();
-    let rsmp = Rsmp::new(&rcfg, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
-    let planner_cfg = PlannerConfig {
-        format_version: FORMAT_VERSION,
-        rsmp: rcfg.clone(),
-        visual,
-        provenance: clash_rsmp::checkpoint::Provenance {
-            command: Some(cfg.command_line(out)),
-            data: Some(data.display().to_string()),
-            calibration_scenes,
-            selection_scenes: select_scenes,
-            ..Default::default()
-        },
+    let Some(c) = init_cfg else {
+        return Ok(rcfg);
     };
-    let planner = Arc::new(Planner {
-        config: planner_cfg.clone(),
-        rsmp,
-        cnn,
-        dicts: Dictionaries::zeros(&rcfg, &dev)?,
-        text,
-        dir: out.to_path_buf(),
-    });
+    // The weights must fit: the network is the starting planner's.
+    if !rcfg.reverted.is_none() && rcfg.reverted != c.rsmp.reverted {
+        return Err(TrainError::Setting(
+            "--revert way-back / candidate-position change the network, and --init starts from another planner's; train from scratch to revert them".into(),
+        ));
+    }
+    let asked_other = (cfg.candidate_logits != RsmpTrainConfig::DEFAULT.candidate_logits
+        && cfg.candidate_logits != c.rsmp.candidate_logits)
+        || (cfg.text_layers != 0 && cfg.text_layers != c.rsmp.text_layers);
+    if asked_other {
+        return Err(TrainError::Setting(format!(
+            "--candidate-logits and --text-layers shape a new network; the --init planner {} brings its own ({:?}, {} text layers)",
+            cfg.init.as_deref().unwrap_or(Path::new("")).display(),
+            c.rsmp.candidate_logits,
+            c.rsmp.text_layers
+        )));
+    }
+    if !cfg.visual_backdoor_at.is_default()
+        && cfg.visual_backdoor_at != c.rsmp.causal.visual_backdoor_at
+    {
+        return Err(TrainError::Setting(format!(
+            "--visual-backdoor-at changes the network, and the --init planner {} has its visual back-door at {:?}",
+            cfg.init.as_deref().unwrap_or(Path::new("")).display(),
+            c.rsmp.causal.visual_backdoor_at
+        )));
+    }
+    if cfg.gated_causal && !c.rsmp.causal.gated {
+        return Err(TrainError::Setting(format!(
+            "--gated-causal changes the network, and the --init planner {} has no gates; pretrain a gated one",
+            cfg.init.as_deref().unwrap_or(Path::new("")).display()
+        )));
+    }
+    rcfg = c.rsmp.clone();
+    if cfg.match_weight > 0.0 && !rcfg.match_head {
+        return Err(TrainError::Setting(format!(
+            "--match-weight needs a network with a matching head, and the --init planner {} has none",
+            cfg.init.as_deref().unwrap_or(Path::new("")).display()
+        )));
+    }
+    Ok(rcfg)
+}
 
-    // Resume.
+/// The weights the run starts from, and its state: a resumed run's (its last round's
+/// weights), the `--init` planner's, or drawn from the seed.
+fn start_weights(
+    out: &Path,
+    cfg: &RsmpTrainConfig,
+    varmap: &VarMap,
+    progress: &dyn Progress,
+) -> Result<TrainState, TrainError> {
     let state_path = out.join("state.json");
     let state: TrainState = match std::fs::read_to_string(&state_path) {
         Ok(s) => serde_json::from_str(&s).map_err(|source| TrainError::Json {
             path: state_path.clone(),
             source,
         })?,
-        Err(_) => TrainState::default(),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => TrainState::default(),
+        Err(e) => return Err(TrainError::io(&state_path)(e)),
     };
     let rsmp_path = out.join(PlannerFiles::RSMP);
     if state.step > 0 {
@@ -1025,7 +1109,7 @@ pub(crate) fn setup(
         vm.load(&from)?;
         progress.report(&format!("fine-tuning from {}", from.display()));
     } else {
-        let (drawn, zeroed) = init::initialise(&varmap, cfg.weight_init, cfg.seed)?;
+        let (drawn, zeroed) = init::initialise(varmap, cfg.weight_init, cfg.seed)?;
         if drawn + zeroed > 0 {
             progress.report(&format!(
                 "weights: {} initialisation ({drawn} tensors drawn from N(0, {}²), {zeroed} biases zeroed)",
@@ -1034,42 +1118,36 @@ pub(crate) fn setup(
             ));
         }
     }
+    Ok(state)
+}
 
-    let probe = if cfg.probe_episodes > 0 {
-        let tp = std::time::Instant::now();
-        let p = probe::InstructionProbe::collect(
-            &planner,
-            &lib,
-            &val,
-            cfg.probe_episodes,
-            cfg.teacher_stop_distance,
-            progress,
-        )?;
-        progress.report(&format!(
-            "instruction probe: {} teacher states of {} val_unseen episodes, with their own and with shuffled instructions ({:.0} s)",
-            p.score_states(),
-            p.episodes,
-            tp.elapsed().as_secs_f64()
-        ));
-        Some(p)
-    } else {
-        None
-    };
-    Ok(Some(Setup {
-        t0,
-        train,
-        select,
-        val,
-        lib,
+/// The instruction probe's teacher states on val_unseen (`probe_episodes` of them).
+fn instruction_probe(
+    planner: &Arc<Planner>,
+    lib: &Arc<SceneLibrary>,
+    val: &[Episode],
+    cfg: &RsmpTrainConfig,
+    progress: &dyn Progress,
+) -> Result<Option<probe::InstructionProbe>, TrainError> {
+    if cfg.probe_episodes == 0 {
+        return Ok(None);
+    }
+    let tp = std::time::Instant::now();
+    let p = probe::InstructionProbe::collect(
         planner,
-        varmap,
-        planner_cfg,
-        rcfg,
-        state,
-        views_for_dicts,
-        probe,
-        frontdoor: None,
-    }))
+        lib,
+        val,
+        cfg.probe_episodes,
+        cfg.teacher_stop_distance,
+        progress,
+    )?;
+    progress.report(&format!(
+        "instruction probe: {} teacher states of {} val_unseen episodes, with their own and with shuffled instructions ({:.0} s)",
+        p.score_states(),
+        p.episodes,
+        tp.elapsed().as_secs_f64()
+    ));
+    Ok(Some(p))
 }
 
 /// What one round's optimisation works on.
