@@ -261,74 +261,11 @@ impl LidarWaypointPredictor {
             .zip(&blocked)
             .map(|(s, b)| u8::from(*s == FREE && !*b))
             .collect();
-        let centre = |a: usize| (a as f64 + 0.5) * res - half;
-        // Flood fill (4-connected) from navigable cells near the robot, a row span at a
-        // time: a popped cell is extended left and right over unreached navigable cells,
-        // the span marked, and the start of every unreached run in the rows above and
-        // below it pushed. The same cells as a cell-by-cell fill, fewer pushes and a
-        // sequential walk. Only cells inside the seed disc's bounding box (one cell of
-        // slack either side) can be seeds.
-        let lo = (((half - c.seed_radius_m) / res - 1.5).floor().max(0.0) as usize).min(n);
-        let hi = ((((half + c.seed_radius_m) / res + 0.5).ceil().max(0.0)) as usize).min(n);
-        let mut stack: Vec<u32> = Vec::with_capacity(4 * n);
-        for b in lo..hi {
-            for a in lo..hi {
-                let i = b * n + a;
-                if mark[i] == 1 && centre(a).hypot(centre(b)) <= c.seed_radius_m {
-                    stack.push(i as u32);
-                }
-            }
-        }
-        while let Some(i) = stack.pop() {
-            let i = i as usize;
-            if mark[i] != 1 {
-                continue;
-            }
-            let row = i / n * n;
-            let (mut l, mut r) = (i, i);
-            while l > row && mark[l - 1] == 1 {
-                l -= 1;
-            }
-            while r + 1 < row + n && mark[r + 1] == 1 {
-                r += 1;
-            }
-            mark[l..=r].fill(2);
-            for next in [row.checked_sub(n), (row + n < n * n).then_some(row + n)]
-                .into_iter()
-                .flatten()
-            {
-                let (l, r) = (next + (l - row), next + (r - row));
-                let mut in_run = false;
-                for (k, &m) in mark[l..=r].iter().enumerate() {
-                    if m == 1 && !in_run {
-                        stack.push((l + k) as u32);
-                    }
-                    in_run = m == 1;
-                }
-            }
-        }
-        // The reached cells in cell order: their indices and centres (metres).
-        let reached = mark.iter().filter(|&&m| m == 2).count();
-        let mut cols: Vec<u32> = Vec::with_capacity(reached);
-        let mut rows: Vec<u32> = Vec::with_capacity(reached);
-        for (b, line) in mark.chunks_exact(n).enumerate() {
-            for (a, &m) in line.iter().enumerate() {
-                if m == 2 {
-                    cols.push(a as u32);
-                    rows.push(b as u32);
-                }
-            }
-        }
-        let cells: Vec<usize> = cols
-            .iter()
-            .zip(&rows)
-            .map(|(&a, &b)| b as usize * n + a as usize)
-            .collect();
-        let xs: Vec<f64> = cols.iter().map(|&a| centre(a as usize)).collect();
-        let ys: Vec<f64> = rows.iter().map(|&b| centre(b as usize)).collect();
+        flood_fill(&mut mark, c);
+        let reached = ReachedCells::of(&mark, n, res, half);
         let flood_ms = clock.lap();
-        let reachable_cells = cells.len();
-        if cells.is_empty() {
+        let reachable_cells = reached.cells.len();
+        if reached.cells.is_empty() {
             if let Some(t) = times.as_deref_mut() {
                 *t = StageTimes {
                     rays_ms,
@@ -346,8 +283,8 @@ impl LidarWaypointPredictor {
         }
         // K-means on the cells' indices (exact sums; [`kmeans_grid`]).
         let fit = kmeans_grid(
-            &cols,
-            &rows,
+            &reached.cols,
+            &reached.rows,
             res,
             half,
             c.clusters,
@@ -356,42 +293,7 @@ impl LidarWaypointPredictor {
             c.seed,
         );
         let kmeans_ms = clock.lap();
-        // Snap each centre to its nearest member (the first of equals, in cell order) and
-        // score it by cluster size: one pass over the points.
-        let k = fit.centres.len();
-        let mut size = vec![0usize; k];
-        let mut best = vec![(f64::INFINITY, usize::MAX); k];
-        for (p, &a) in fit.assign.iter().enumerate() {
-            let a = a as usize;
-            size[a] += 1;
-            let (cu, cv) = fit.centres[a];
-            let d = (xs[p] - cu).powi(2) + (ys[p] - cv).powi(2);
-            if d < best[a].0 {
-                best[a] = (d, p);
-            }
-        }
-        let mut cands: Vec<(f64, f64, f64, usize)> = (0..k) // (u, v, share, cell)
-            .filter(|&a| size[a] > 0)
-            .map(|a| {
-                let p = best[a].1;
-                (xs[p], ys[p], size[a] as f64 / cells.len() as f64, cells[p])
-            })
-            .collect();
-        cands.sort_by(|a, b| b.2.total_cmp(&a.2).then(a.3.cmp(&b.3)));
-        let mut kept: Vec<(f64, f64, f64)> = Vec::new();
-        let occupied_at = cells_at(&occupied, n);
-        // A candidate must pass all three tests; the costly clearance goes last.
-        for (u, v, share, i) in cands {
-            if u.hypot(v) < c.min_robot_distance_m
-                || kept
-                    .iter()
-                    .any(|k| (k.0 - u).hypot(k.1 - v) < c.min_separation_m)
-                || clearance_cells(&occupied_at, n, i) * res < c.min_obstacle_distance_m
-            {
-                continue;
-            }
-            kept.push((u, v, share));
-        }
+        let kept = select_centres(c, &fit, &reached, &occupied);
         let waypoints = kept
             .into_iter()
             .map(|(u, v, share)| Waypoint::from_polar(pose, u.hypot(v), v.atan2(u), share))
@@ -411,7 +313,7 @@ impl LidarWaypointPredictor {
             waypoints,
             invalid_rays: invalid,
             reachable_cells,
-            points: xs.into_iter().zip(ys).collect(),
+            points: reached.xs.into_iter().zip(reached.ys).collect(),
         })
     }
 
@@ -1280,6 +1182,147 @@ impl crate::WaypointPredictor for LidarWaypointPredictor {
             .ok_or(crate::PredictError::Missing("a LiDAR scan"))?;
         Ok(LidarWaypointPredictor::predict(self, scan, &obs.pose)?.waypoints)
     }
+}
+
+/// Step 2: mark (2) the navigable cells (1) reachable from the robot.
+fn flood_fill(mark: &mut [u8], c: &LidarConfig) {
+    let n = c.grid_cells;
+    let res = c.resolution_m;
+    let half = n as f64 * res / 2.0;
+    let centre = |a: usize| (a as f64 + 0.5) * res - half;
+    // Flood fill (4-connected) from navigable cells near the robot, a row span at a
+    // time: a popped cell is extended left and right over unreached navigable cells,
+    // the span marked, and the start of every unreached run in the rows above and
+    // below it pushed. The same cells as a cell-by-cell fill, fewer pushes and a
+    // sequential walk. Only cells inside the seed disc's bounding box (one cell of
+    // slack either side) can be seeds.
+    let lo = (((half - c.seed_radius_m) / res - 1.5).floor().max(0.0) as usize).min(n);
+    let hi = ((((half + c.seed_radius_m) / res + 0.5).ceil().max(0.0)) as usize).min(n);
+    let mut stack: Vec<u32> = Vec::with_capacity(4 * n);
+    for b in lo..hi {
+        for a in lo..hi {
+            let i = b * n + a;
+            if mark[i] == 1 && centre(a).hypot(centre(b)) <= c.seed_radius_m {
+                stack.push(i as u32);
+            }
+        }
+    }
+    while let Some(i) = stack.pop() {
+        let i = i as usize;
+        if mark[i] != 1 {
+            continue;
+        }
+        let row = i / n * n;
+        let (mut l, mut r) = (i, i);
+        while l > row && mark[l - 1] == 1 {
+            l -= 1;
+        }
+        while r + 1 < row + n && mark[r + 1] == 1 {
+            r += 1;
+        }
+        mark[l..=r].fill(2);
+        for next in [row.checked_sub(n), (row + n < n * n).then_some(row + n)]
+            .into_iter()
+            .flatten()
+        {
+            let (l, r) = (next + (l - row), next + (r - row));
+            let mut in_run = false;
+            for (k, &m) in mark[l..=r].iter().enumerate() {
+                if m == 1 && !in_run {
+                    stack.push((l + k) as u32);
+                }
+                in_run = m == 1;
+            }
+        }
+    }
+}
+
+/// The reached cells in cell order: their indices, grid positions and centres (metres).
+struct ReachedCells {
+    cols: Vec<u32>,
+    rows: Vec<u32>,
+    cells: Vec<usize>,
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+}
+
+impl ReachedCells {
+    fn of(mark: &[u8], n: usize, res: f64, half: f64) -> Self {
+        let centre = |a: usize| (a as f64 + 0.5) * res - half;
+        let reached = mark.iter().filter(|&&m| m == 2).count();
+        let mut cols: Vec<u32> = Vec::with_capacity(reached);
+        let mut rows: Vec<u32> = Vec::with_capacity(reached);
+        for (b, line) in mark.chunks_exact(n).enumerate() {
+            for (a, &m) in line.iter().enumerate() {
+                if m == 2 {
+                    cols.push(a as u32);
+                    rows.push(b as u32);
+                }
+            }
+        }
+        let cells: Vec<usize> = cols
+            .iter()
+            .zip(&rows)
+            .map(|(&a, &b)| b as usize * n + a as usize)
+            .collect();
+        let xs: Vec<f64> = cols.iter().map(|&a| centre(a as usize)).collect();
+        let ys: Vec<f64> = rows.iter().map(|&b| centre(b as usize)).collect();
+        Self {
+            cols,
+            rows,
+            cells,
+            xs,
+            ys,
+        }
+    }
+}
+
+/// Step 4: the kept centres `(u, v, share)` in the robot frame, biggest cluster first.
+fn select_centres(
+    c: &LidarConfig,
+    fit: &KMeansFit,
+    reached: &ReachedCells,
+    occupied: &[usize],
+) -> Vec<(f64, f64, f64)> {
+    let (n, res) = (c.grid_cells, c.resolution_m);
+    let ReachedCells { cells, xs, ys, .. } = reached;
+    // Snap each centre to its nearest member (the first of equals, in cell order) and
+    // score it by cluster size: one pass over the points.
+    let k = fit.centres.len();
+    let mut size = vec![0usize; k];
+    let mut best = vec![(f64::INFINITY, usize::MAX); k];
+    for (p, &a) in fit.assign.iter().enumerate() {
+        let a = a as usize;
+        size[a] += 1;
+        let (cu, cv) = fit.centres[a];
+        let d = (xs[p] - cu).powi(2) + (ys[p] - cv).powi(2);
+        if d < best[a].0 {
+            best[a] = (d, p);
+        }
+    }
+    let mut cands: Vec<(f64, f64, f64, usize)> = (0..k) // (u, v, share, cell)
+        .filter(|&a| size[a] > 0)
+        .map(|a| {
+            let p = best[a].1;
+            (xs[p], ys[p], size[a] as f64 / cells.len() as f64, cells[p])
+        })
+        .collect();
+    cands.sort_by(|a, b| b.2.total_cmp(&a.2).then(a.3.cmp(&b.3)));
+    let mut kept: Vec<(f64, f64, f64)> = Vec::new();
+    let occupied_at = cells_at(occupied, n);
+    // A candidate must pass all three tests; the costly clearance goes last.
+    for (u, v, share, i) in cands {
+        if u.hypot(v) < c.min_robot_distance_m
+            || kept
+                .iter()
+                .any(|k| (k.0 - u).hypot(k.1 - v) < c.min_separation_m)
+            || clearance_cells(&occupied_at, n, i) * res < c.min_obstacle_distance_m
+        {
+            continue;
+        }
+        kept.push((u, v, share));
+    }
+    kept
 }
 
 #[cfg(test)]
