@@ -95,6 +95,20 @@ pub(crate) fn episode_html(
                     .collect()
             });
     let steps = steps.as_ref();
+    b.push_str(&lacks_box(data, extras, steps));
+    b.push_str("<div class=\"episode\">");
+    if let Some(m) = &extras.map {
+        b.push_str(&map_svg(data, e, extras, m));
+    }
+    b.push_str("<div class=\"steps\">");
+    b.push_str(&decisions_panel(data, e, steps)?);
+    b.push_str("</div></div>");
+    Ok(page(&format!("episode {}", e.episode_id), "../", &b))
+}
+
+/// What the page cannot show, because the run lacks it.
+fn lacks_box(data: &RunData, extras: &EpisodeExtras, steps: Option<&Vec<TraceStep>>) -> String {
+    let mut b = String::new();
     let mut lacks: Vec<String> = data.lacks.clone();
     if extras.map.is_none() {
         lacks.push("a map: the run's dataset or scene was not found".into());
@@ -121,48 +135,61 @@ pub(crate) fn episode_html(
         }
         b.push_str("</ul></div>");
     }
-    b.push_str("<div class=\"episode\">");
-    if let Some(m) = &extras.map {
-        let traj: Vec<[f64; 2]> = e
-            .trajectory
-            .iter()
-            .map(|p| [p.position[0], p.position[2]])
-            .collect();
+    b
+}
+
+/// The top-down map with the success radius, the ground-truth path, the trajectory, the
+/// start, and the layer the decisions' marks are drawn in; its legend.
+fn map_svg(data: &RunData, e: &EpisodeLine, extras: &EpisodeExtras, m: &MapInfo) -> String {
+    let mut b = String::new();
+    let traj: Vec<[f64; 2]> = e
+        .trajectory
+        .iter()
+        .map(|p| [p.position[0], p.position[2]])
+        .collect();
+    let _ = write!(
+        b,
+        "<div class=\"mapcol\" style=\"width:{w}px\"><div class=\"map\" style=\"width:{w}px;height:{h}px\"><img src=\"../maps/{}\" width=\"{w}\" height=\"{h}\" loading=\"lazy\" alt=\"top-down map\">\
+         <svg id=\"overlay\" viewBox=\"0 0 {w} {h}\" width=\"{w}\" height=\"{h}\" data-origin-x=\"{}\" data-origin-z=\"{}\" data-ppm=\"{MAP_PX_PER_M}\">",
+        m.file,
+        m.origin[0],
+        m.origin[1],
+        w = m.width,
+        h = m.height,
+    );
+    if let Some(g) = extras.goal {
+        let (x, y) = m.px(g[0], g[1]);
+        let r = data.summary.success_distance * MAP_PX_PER_M;
         let _ = write!(
             b,
-            "<div class=\"mapcol\" style=\"width:{w}px\"><div class=\"map\" style=\"width:{w}px;height:{h}px\"><img src=\"../maps/{}\" width=\"{w}\" height=\"{h}\" loading=\"lazy\" alt=\"top-down map\">\
-             <svg id=\"overlay\" viewBox=\"0 0 {w} {h}\" width=\"{w}\" height=\"{h}\" data-origin-x=\"{}\" data-origin-z=\"{}\" data-ppm=\"{MAP_PX_PER_M}\">",
-            m.file,
-            m.origin[0],
-            m.origin[1],
-            w = m.width,
-            h = m.height,
+            "<circle class=\"radius\" cx=\"{x:.1}\" cy=\"{y:.1}\" r=\"{r:.1}\"/><circle class=\"goal\" cx=\"{x:.1}\" cy=\"{y:.1}\" r=\"6\"><title>goal</title></circle>"
         );
-        if let Some(g) = extras.goal {
-            let (x, y) = m.px(g[0], g[1]);
-            let r = data.summary.success_distance * MAP_PX_PER_M;
-            let _ = write!(
-                b,
-                "<circle class=\"radius\" cx=\"{x:.1}\" cy=\"{y:.1}\" r=\"{r:.1}\"/><circle class=\"goal\" cx=\"{x:.1}\" cy=\"{y:.1}\" r=\"6\"><title>goal</title></circle>"
-            );
-        }
-        if extras.gt_path.len() > 1 {
-            b.push_str(&polyline(m, &extras.gt_path, "gt"));
-        }
-        if traj.len() > 1 {
-            b.push_str(&polyline(m, &traj, "traj"));
-        }
-        if let Some(s) = traj.first() {
-            let (x, y) = m.px(s[0], s[1]);
-            let _ = write!(
-                b,
-                "<circle class=\"start\" cx=\"{x:.1}\" cy=\"{y:.1}\" r=\"5\"><title>start</title></circle>"
-            );
-        }
-        b.push_str("<g id=\"step-marks\"></g></svg></div>");
-        b.push_str("<p class=\"legend\"><span class=\"k gt\"></span>ground truth <span class=\"k traj\"></span>agent <span class=\"k goal\"></span>goal and success radius <span class=\"k robot\"></span>pose at the decision <span class=\"k cand\"></span>candidates (size: fused p) <span class=\"k map\"></span>topological map: visited nodes (filled), ghosts (open), edges (dashed: ghost to where it was seen from)</p></div>");
     }
-    b.push_str("<div class=\"steps\">");
+    if extras.gt_path.len() > 1 {
+        b.push_str(&polyline(m, &extras.gt_path, "gt"));
+    }
+    if traj.len() > 1 {
+        b.push_str(&polyline(m, &traj, "traj"));
+    }
+    if let Some(s) = traj.first() {
+        let (x, y) = m.px(s[0], s[1]);
+        let _ = write!(
+            b,
+            "<circle class=\"start\" cx=\"{x:.1}\" cy=\"{y:.1}\" r=\"5\"><title>start</title></circle>"
+        );
+    }
+    b.push_str("<g id=\"step-marks\"></g></svg></div>");
+    b.push_str("<p class=\"legend\"><span class=\"k gt\"></span>ground truth <span class=\"k traj\"></span>agent <span class=\"k goal\"></span>goal and success radius <span class=\"k robot\"></span>pose at the decision <span class=\"k cand\"></span>candidates (size: fused p) <span class=\"k map\"></span>topological map: visited nodes (filled), ghosts (open), edges (dashed: ghost to where it was seen from)</p></div>");
+    b
+}
+
+/// The slider through the decisions, with their records and actions as JSON for the script.
+fn decisions_panel(
+    data: &RunData,
+    e: &EpisodeLine,
+    steps: Option<&Vec<TraceStep>>,
+) -> Result<String> {
+    let mut b = String::new();
     match steps {
         Some(s) if !s.is_empty() => {
             let _ = write!(
@@ -181,8 +208,7 @@ pub(crate) fn episode_html(
         Some(_) => b.push_str("<p>The trace has no decisions for this episode.</p>"),
         None => b.push_str("<p>No decision trace in this run.</p>"),
     }
-    b.push_str("</div></div>");
-    Ok(page(&format!("episode {}", e.episode_id), "../", &b))
+    Ok(b)
 }
 
 /// Link (or, across file systems, copy) the decisions' visual prompts of the reported

@@ -4,6 +4,8 @@ use crate::html::{esc, fmt_opt, line_plot, page};
 use crate::run::{EpisodeRow, RunData};
 use std::fmt::Write as _;
 
+/// The run's index page: its settings, what it lacks, the metrics and the sweep, the share
+/// of decisions that asked the large model, and the episode table.
 pub(crate) fn index_html(data: &RunData, rows: &[EpisodeRow], notes: &[String]) -> String {
     let mut b = String::new();
     let agent = data.run.as_ref().map_or("?", |r| r.agent.as_str());
@@ -24,7 +26,25 @@ pub(crate) fn index_html(data: &RunData, rows: &[EpisodeRow], notes: &[String]) 
     for (k, v) in data.run.as_ref().map(run_settings).unwrap_or_default() {
         let _ = write!(b, "<tr><th>{}</th><td>{}</td></tr>", esc(k), esc(&v));
     }
-    b.push_str("</table><h2>Metrics</h2><table class=\"metrics\"><tr>");
+    b.push_str("</table>");
+    b.push_str(&metrics(data));
+    if let Some(t) = &data.trace {
+        let asked: usize = t.values().flatten().filter(|s| s.asked).count();
+        let all: usize = t.values().map(Vec::len).sum();
+        let _ = write!(
+            b,
+            "<p>Decisions: {all}; the large model was asked at {asked} ({:.1} %).</p>",
+            100.0 * asked as f64 / all.max(1) as f64
+        );
+    }
+    b.push_str(&episode_table(rows));
+    page(&format!("clash report: {agent}"), "", &b)
+}
+
+/// The metrics table and the plot of SR, OSR and SPL against the success distance.
+fn metrics(data: &RunData) -> String {
+    let mut b = String::new();
+    b.push_str("<h2>Metrics</h2><table class=\"metrics\"><tr>");
     let keys = [
         ("episodes", "episodes"),
         ("tl", "TL"),
@@ -74,15 +94,12 @@ pub(crate) fn index_html(data: &RunData, rows: &[EpisodeRow], notes: &[String]) 
             ],
         ));
     }
-    if let Some(t) = &data.trace {
-        let asked: usize = t.values().flatten().filter(|s| s.asked).count();
-        let all: usize = t.values().map(Vec::len).sum();
-        let _ = write!(
-            b,
-            "<p>Decisions: {all}; the large model was asked at {asked} ({:.1} %).</p>",
-            100.0 * asked as f64 / all.max(1) as f64
-        );
-    }
+    b
+}
+
+/// The episode table: sortable by any column, filtered by success.
+fn episode_table(rows: &[EpisodeRow]) -> String {
+    let mut b = String::new();
     b.push_str(
         "<h2>Episodes</h2><p><label>Show <select id=\"filter\"><option value=\"all\">all</option>\
          <option value=\"success\">successes</option><option value=\"failure\">failures</option>\
@@ -128,7 +145,7 @@ pub(crate) fn index_html(data: &RunData, rows: &[EpisodeRow], notes: &[String]) 
         );
     }
     b.push_str("</tbody></table>");
-    page(&format!("clash report: {agent}"), "", &b)
+    b
 }
 
 /// run.json's settings as the run table lists them: the manifest's fields, then each option
