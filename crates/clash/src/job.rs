@@ -221,6 +221,72 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
     let trace = Arc::new(Mutex::new(Vec::new()));
     // One writer per run folder, from here until the summary is written.
     let run = RunDir::lock(&job.out)?;
+    let resume = resume(job, &run, is_clash)?;
+    if is_clash {
+        clash_sinks(job, &mut agent_spec, &trace)?;
+    }
+    make_agent(&agent_spec)?;
+    let data_dir = match &job.data {
+        Some(d) => d.clone(),
+        None => ensure_builtin()?,
+    };
+    let ds = Dataset::new(&data_dir);
+    let episodes = episodes_of(job, &ds)?;
+    let gt = ds.gt(&job.split)?;
+    let gt_path = clash_data::split_paths(&data_dir, &job.split).1;
+    match &gt {
+        Some(g) => clash_data::check_gt_matches(&gt_path, &episodes, g)?,
+        None => eprintln!(
+            "note: no {} — nDTW and SDTW are left out (null in summary.json, `missing` counts them)",
+            gt_path.display()
+        ),
+    }
+    let manifest = RunManifest {
+        split: job.split.clone(),
+        agent: agent_spec.kind.to_string(),
+        data: data_dir.display().to_string(),
+        limit: job.limit,
+        shard: job.shard,
+        success_distance: agent_spec.success_distance_m,
+        max_steps: job.max_steps,
+        seed: job.seed,
+        options: job.options(),
+    };
+    // The clash agent's trace lines go out with their episode, before its record.
+    let trace_path = job.out.join("trace.jsonl");
+    let flush_trace = |episode_id: u64| -> Result<(), String> {
+        append_trace(&trace_path, &trace, episode_id).map_err(|e| format!("{e:#}"))
+    };
+    let spec = EvalSpec {
+        manifest,
+        run: &run,
+        done: &resume.done,
+        episodes: &episodes,
+        gt: gt.as_ref(),
+        before_record: if is_clash { Some(&flush_trace) } else { None },
+    };
+    let pb = if progress {
+        bar(episodes.len(), "episodes")
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    let make_env = env_factory(job, &data_dir, agent_spec.needs_rgb());
+    let outcome = run_eval(&spec, &make_env, &|| make_agent(&agent_spec), &|done, _| {
+        pb.set_position(done as u64)
+    })?;
+    pb.finish_and_clear();
+    Ok(Evaluated {
+        already_done: episodes.len() - outcome.ran - outcome.failed.len(),
+        summary: outcome.summary,
+        ran: outcome.ran,
+        wall_time_s: outcome.wall_time_s,
+        failed: outcome.failed,
+    })
+}
+
+/// The run folder's finished episodes (a cut last line dropped, a repeated one collapsed
+/// and said); for the clash agent its side files are trimmed to match.
+fn resume(job: &EvalJob, run: &RunDir, is_clash: bool) -> Result<clash_eval::run_dir::Resume> {
     let resume = run.resume()?;
     if !resume.collapsed.is_empty() {
         eprintln!(
@@ -242,27 +308,37 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
                 );
             }
         }
-        agent_spec.rlmr.trace = Some(trace.clone());
-        if job.trace_pvp {
-            agent_spec.rlmr.trace_pvp = Some(job.out.clone());
-        }
-        if job.record_calls {
-            std::fs::create_dir_all(&job.out)
-                .with_context(|| format!("creating {}", job.out.display()))?;
-            agent_spec.rlmr.recorder = Some(Arc::new(clash_rlmr::record::CallRecorder::new(
-                &job.out,
-                agent_spec.rlmr.templates.clone(),
-            )?));
-        }
     }
-    make_agent(&agent_spec)?;
-    let data_dir = match &job.data {
-        Some(d) => d.clone(),
-        None => ensure_builtin()?,
-    };
-    let ds = Dataset::new(&data_dir);
+    Ok(resume)
+}
+
+/// Where the clash agent's decisions go: the trace, the visual prompts (`--trace-pvp`),
+/// the recorded calls (`--rlmr-record`).
+fn clash_sinks(
+    job: &EvalJob,
+    agent_spec: &mut AgentSpec,
+    trace: &Arc<Mutex<Vec<TraceStep>>>,
+) -> Result<()> {
+    agent_spec.rlmr.trace = Some(trace.clone());
+    if job.trace_pvp {
+        agent_spec.rlmr.trace_pvp = Some(job.out.clone());
+    }
+    if job.record_calls {
+        std::fs::create_dir_all(&job.out)
+            .with_context(|| format!("creating {}", job.out.display()))?;
+        agent_spec.rlmr.recorder = Some(Arc::new(clash_rlmr::record::CallRecorder::new(
+            &job.out,
+            agent_spec.rlmr.templates.clone(),
+        )?));
+    }
+    Ok(())
+}
+
+/// The job's episodes (limit, shard, instruction ablation, `--episodes`), refused with the
+/// reason when the built-in world cannot load their scenes or they have no goals.
+fn episodes_of(job: &EvalJob, ds: &Dataset) -> Result<Vec<clash_core::Episode>> {
     let (mut episodes, ablation) =
-        planned_with_instructions(&ds, &job.split, job.limit, job.shard, job.instructions)?;
+        planned_with_instructions(ds, &job.split, job.limit, job.shard, job.instructions)?;
     if let Some(ids) = &job.only_episodes {
         episodes.retain(|e| ids.contains(&e.episode_id));
         if episodes.len() != ids.len() {
@@ -296,15 +372,16 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
             e.episode_id
         );
     }
-    let gt = ds.gt(&job.split)?;
-    let gt_path = clash_data::split_paths(&data_dir, &job.split).1;
-    match &gt {
-        Some(g) => clash_data::check_gt_matches(&gt_path, &episodes, g)?,
-        None => eprintln!(
-            "note: no {} — nDTW and SDTW are left out (null in summary.json, `missing` counts them)",
-            gt_path.display()
-        ),
-    }
+    Ok(episodes)
+}
+
+/// A fresh built-in environment per episode: the job's sliding and step limit, RGB only
+/// when a part reads it, and depth from the scan with `--depth lidar`.
+fn env_factory(
+    job: &EvalJob,
+    data_dir: &Path,
+    rgb: bool,
+) -> impl Fn() -> Result<Box<dyn Environment>, CoreError> + Sync {
     let nav = clash_world::nav::NavConfig {
         allow_sliding: job.sliding,
         ..Default::default()
@@ -316,42 +393,14 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
     };
     // Sensors render only when asked (observe_parts); RGB is off unless a part reads it.
     let sensors = SensorConfig {
-        rgb: agent_spec.needs_rgb(),
+        rgb,
         ..SensorConfig::default()
     };
-    let manifest = RunManifest {
-        split: job.split.clone(),
-        agent: agent_spec.kind.to_string(),
-        data: data_dir.display().to_string(),
-        limit: job.limit,
-        shard: job.shard,
-        success_distance: agent_spec.success_distance_m,
-        max_steps: job.max_steps,
-        seed: job.seed,
-        options: job.options(),
-    };
-    // The clash agent's trace lines go out with their episode, before its record.
-    let trace_path = job.out.join("trace.jsonl");
-    let flush_trace = |episode_id: u64| -> Result<(), String> {
-        append_trace(&trace_path, &trace, episode_id).map_err(|e| format!("{e:#}"))
-    };
-    let spec = EvalSpec {
-        manifest,
-        run: &run,
-        done: &resume.done,
-        episodes: &episodes,
-        gt: gt.as_ref(),
-        before_record: if is_clash { Some(&flush_trace) } else { None },
-    };
-    let pb = if progress {
-        bar(episodes.len(), "episodes")
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
-    let make_env = || -> Result<Box<dyn Environment>, CoreError> {
+    let depth = job.depth;
+    move || {
         let env = WorldEnv::new(library.clone(), sensors, actions);
-        Ok(match job.depth {
-            DepthSource::Camera => Box::new(env),
+        Ok(match depth {
+            DepthSource::Camera => Box::new(env) as Box<dyn Environment>,
             DepthSource::Lidar => Box::new(clash_core::lidar_depth::DepthFromLidar {
                 inner: env,
                 config: clash_core::lidar_depth::ScanDepthConfig {
@@ -363,16 +412,5 @@ pub fn evaluate(job: &EvalJob, progress: bool) -> Result<Evaluated> {
                 },
             }),
         })
-    };
-    let outcome = run_eval(&spec, &make_env, &|| make_agent(&agent_spec), &|done, _| {
-        pb.set_position(done as u64)
-    })?;
-    pb.finish_and_clear();
-    Ok(Evaluated {
-        already_done: episodes.len() - outcome.ran - outcome.failed.len(),
-        summary: outcome.summary,
-        ran: outcome.ran,
-        wall_time_s: outcome.wall_time_s,
-        failed: outcome.failed,
-    })
+    }
 }
