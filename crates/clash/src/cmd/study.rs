@@ -5,13 +5,15 @@
 
 use super::eval::set_threads;
 use super::rlmr_args::ReasonerArgs;
-use super::study_plan::{job, plan, RowKind};
+use super::study_plan::{job, plan, Planned, RowKind};
 use super::study_table::{paired_table, paired_tests, rates_table, row_of, successes, table};
 use crate::job::evaluate;
 use anyhow::{Context, Result};
 use clash_agent::WaypointKind;
 use clash_control::ControllerKind;
+use clash_eval::study::{AutoP, StudyRow};
 use clash_ucm::Strategy;
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 #[derive(clap::Subcommand)]
@@ -148,59 +150,10 @@ fn ucm(mut a: UcmArgs) -> Result<()> {
         .reasoner(a.success_distance);
     let privileged = reasoner.privileged();
     let reasoner = reasoner.name();
-    let mut rows = Vec::new();
-    let mut wins = Vec::new();
-    for (i, p) in planned.iter().enumerate() {
-        eprintln!(
-            "[{}/{}] {} ({} episodes of {}) → {}",
-            i + 1,
-            planned.len(),
-            p.method,
-            a.limit,
-            a.split,
-            a.out.join(&p.slug).display()
-        );
-        let job = job(&a, p)?;
-        let e = evaluate(&job, true).with_context(|| format!("row `{}`", p.method))?;
-        e.check_failures(&job.out)
-            .with_context(|| format!("row `{}`", p.method))?;
-        let mut r = row_of(i + 1, p, &reasoner, job.out.clone(), &e);
-        let w = successes(&job.out)?;
-        r.successes = w.values().filter(|&&x| x).count();
-        r.sr_ci95 = clash_eval::stats::wilson95(r.successes, w.len());
-        wins.push(w);
-        eprintln!(
-            "    SR {:.1} SPL {:.1} call rate {:.1} % ({} episodes run now, {:.0} s)",
-            100.0 * r.sr.unwrap_or(0.0),
-            100.0 * r.spl.unwrap_or(0.0),
-            100.0 * r.rlmr_call_rate,
-            e.ran,
-            e.wall_time_s
-        );
-        rows.push(r);
-    }
+    let (rows, wins) = run_rows(&a, &planned, &reasoner)?;
     let mut md = table(&rows, &a.split);
     if privileged {
-        md.push_str(&format!(
-            "\nRLMR here is `{reasoner}`, a simulated stand-in for a vision-language model: it reads the simulator's geodesic distances (privileged) and picks the best member of the set with probability {}, else another member. Rows that use it measure the collaboration mechanism, not a real model.\n",
-            a.reasoner.rlmr_p
-        ));
-        if let (Some(s), Some(c)) = (a.reasoner.rlmr_margin_scale, a.reasoner.rlmr_margin_c) {
-            md.push_str(&format!(
-                "Its mistakes are not uniform: at a query whose best two candidates' goal distances differ by m metres it errs with probability min(1, {c:.4}·e^(−m/{s})), c fitted so that its mean accuracy over the calibration states is {}.\n",
-                a.reasoner.rlmr_p
-            ));
-        }
-        if let Some(found) = &auto_p {
-            md.push_str(&format!(
-                "p = {:.4} was found by `--rlmr-p auto`: RLMR deciding every step reaches SR {:.1} there against RSMP alone's {:.1} on {} calibration episodes of {}.\n",
-                found.p,
-                100.0 * found.rlmr_sr,
-                100.0 * found.rsmp_sr,
-                found.episodes,
-                found.split
-            ));
-        }
+        md.push_str(&reasoner_notes(&a, &reasoner, auto_p.as_ref()));
     }
     let paired = paired_tests(&rows, &wins);
     if let Some((file, n)) = &states_file {
@@ -250,4 +203,75 @@ fn ucm(mut a: UcmArgs) -> Result<()> {
     println!("{md}");
     println!("table in {} and {}", md_path.display(), json_path.display());
     Ok(())
+}
+
+/// Which episodes of a row's run succeeded, by id.
+type Successes = BTreeMap<u64, bool>;
+
+/// Run (or resume) every planned row; each row's table entry and which of its episodes
+/// succeeded.
+fn run_rows(
+    a: &UcmArgs,
+    planned: &[Planned],
+    reasoner: &str,
+) -> Result<(Vec<StudyRow>, Vec<Successes>)> {
+    let mut rows = Vec::new();
+    let mut wins = Vec::new();
+    for (i, p) in planned.iter().enumerate() {
+        eprintln!(
+            "[{}/{}] {} ({} episodes of {}) → {}",
+            i + 1,
+            planned.len(),
+            p.method,
+            a.limit,
+            a.split,
+            a.out.join(&p.slug).display()
+        );
+        let job = job(a, p)?;
+        let e = evaluate(&job, true).with_context(|| format!("row `{}`", p.method))?;
+        e.check_failures(&job.out)
+            .with_context(|| format!("row `{}`", p.method))?;
+        let mut r = row_of(i + 1, p, reasoner, job.out.clone(), &e);
+        let w = successes(&job.out)?;
+        r.successes = w.values().filter(|&&x| x).count();
+        r.sr_ci95 = clash_eval::stats::wilson95(r.successes, w.len());
+        wins.push(w);
+        eprintln!(
+            "    SR {:.1} SPL {:.1} call rate {:.1} % ({} episodes run now, {:.0} s)",
+            100.0 * r.sr.unwrap_or(0.0),
+            100.0 * r.spl.unwrap_or(0.0),
+            100.0 * r.rlmr_call_rate,
+            e.ran,
+            e.wall_time_s
+        );
+        rows.push(r);
+    }
+    Ok((rows, wins))
+}
+
+/// What the table's reader must know of a simulated reasoner: it is privileged, how it errs,
+/// how its p was found.
+fn reasoner_notes(a: &UcmArgs, reasoner: &str, auto_p: Option<&AutoP>) -> String {
+    let mut md = String::new();
+    md.push_str(&format!(
+        "\nRLMR here is `{reasoner}`, a simulated stand-in for a vision-language model: it reads the simulator's geodesic distances (privileged) and picks the best member of the set with probability {}, else another member. Rows that use it measure the collaboration mechanism, not a real model.\n",
+        a.reasoner.rlmr_p
+    ));
+    if let (Some(s), Some(c)) = (a.reasoner.rlmr_margin_scale, a.reasoner.rlmr_margin_c) {
+        md.push_str(&format!(
+            "Its mistakes are not uniform: at a query whose best two candidates' goal distances differ by m metres it errs with probability min(1, {c:.4}·e^(−m/{s})), c fitted so that its mean accuracy over the calibration states is {}.\n",
+            a.reasoner.rlmr_p
+        ));
+    }
+    if let Some(found) = auto_p {
+        md.push_str(&format!(
+            "p = {:.4} was found by `--rlmr-p auto`: RLMR deciding every step reaches SR {:.1} there against RSMP alone's {:.1} on {} calibration episodes of {}.\n",
+            found.p,
+            100.0 * found.rlmr_sr,
+            100.0 * found.rsmp_sr,
+            found.episodes,
+            found.split
+        ));
+    }
+    md
 }
