@@ -142,21 +142,62 @@ pub fn run(a: Args) -> Result<()> {
     if a.epsilon.is_none() && a.json.is_none() && a.heldout_records.is_none() {
         return Ok(());
     }
+    let cal = Calibrated {
+        ds: &ds,
+        planner: &planner,
+        lib: &lib,
+        bars: &bars,
+        dir: &dir,
+        records: &records,
+        episodes: episodes.len(),
+        held_out,
+        top1_rate,
+    };
+    held_out_check(&a, cal)
+}
+
+/// What the calibration records were collected from.
+struct Calibrated<'a> {
+    ds: &'a Dataset,
+    planner: &'a Arc<clash_rsmp::Planner>,
+    lib: &'a Arc<SceneLibrary>,
+    bars: &'a Bars,
+    dir: &'a std::path::Path,
+    records: &'a [CalibrationRecord],
+    episodes: usize,
+    held_out: Vec<String>,
+    top1_rate: f64,
+}
+
+/// τ at ε from the records' scores, its coverage and set sizes on the held-out split's own
+/// states, printed and (with `--json`) written as the calibration file.
+fn held_out_check(a: &Args, c: Calibrated) -> Result<()> {
+    let Calibrated {
+        ds,
+        planner,
+        lib,
+        bars,
+        dir,
+        records,
+        episodes,
+        held_out,
+        top1_rate,
+    } = c;
     let epsilon = a.epsilon.unwrap_or(0.1);
-    let scores = scores(&records);
+    let scores = scores(records);
     let held_split = ds.split(&a.heldout_split)?;
     let mut held_eps = held_split.episodes;
     if let Some(n) = a.heldout_limit {
         held_eps.truncate(n);
     }
     let held = collect_records(
-        &planner,
-        &lib,
+        planner,
+        lib,
         &held_eps,
         a.teacher_stop_distance,
         a.states,
         0,
-        &bars,
+        bars,
     )?;
     if let Some(path) = &a.heldout_records {
         write_records(path, &held)?;
@@ -183,7 +224,7 @@ pub fn run(a: Args) -> Result<()> {
     );
     if let Some(path) = &a.json {
         CalibrationFile {
-            calibration_episodes: episodes.len(),
+            calibration_episodes: episodes,
             calibration_fraction: a.fraction,
             calibration_scenes: held_out,
             calibration_split: a.split.clone(),
