@@ -431,21 +431,7 @@ pub fn merge_runs(
     for dir in inputs {
         let m = crate::run_dir::read_manifest(&dir.join(RunDir::MANIFEST))?;
         if let Some(prev) = &manifest {
-            let mut a = prev.clone();
-            let mut b = m.clone();
-            a.shard = None;
-            b.shard = None;
-            let first = format!("in {}", inputs[0].display());
-            let this = format!("in {}", dir.display());
-            let diff = differences(&a, &b, (&first, &this));
-            if !diff.is_empty() {
-                return Err(EvalError::Merge(format!(
-                    "{} was run with other settings than {}: {}",
-                    dir.display(),
-                    inputs[0].display(),
-                    diff.join("; ")
-                )));
-            }
+            same_settings(prev, &m, (&inputs[0], dir))?;
         }
         let (i, n) = m.shard.unwrap_or((0, 1));
         match n_shards {
@@ -464,45 +450,9 @@ pub fn merge_runs(
                 dir.display()
             )));
         }
-        let jsonl = dir.join("episodes.jsonl");
-        let bytes = std::fs::read(&jsonl).map_err(io(&jsonl))?;
-        if bytes.last().is_some_and(|b| *b != b'\n') {
-            return Err(EvalError::Merge(format!(
-                "{} ends in a line cut by a crash: resume shard {i}/{n} with its command first",
-                jsonl.display()
-            )));
-        }
         let want: BTreeSet<u64> = expected_ids(&m)?.into_iter().collect();
         planned += want.len();
-        let read = crate::run_dir::read_run_records(&jsonl)?;
-        if let Some(id) = read.duplicates.first() {
-            return Err(EvalError::Merge(format!(
-                "shard {i}/{n} ({}) has episode {id} more than once ({} such episodes): resume it with its command first, which keeps one line of each",
-                dir.display(),
-                read.duplicates.len()
-            )));
-        }
-        let records = read.records;
-        let have: BTreeSet<u64> = records.iter().map(|r| r.episode_id).collect();
-        let lacking: Vec<u64> = want.difference(&have).copied().collect();
-        if !lacking.is_empty() {
-            return Err(EvalError::Merge(format!(
-                "shard {i}/{n} ({}) has {} of its {} episodes; missing {}: resume it with its command first",
-                dir.display(),
-                have.intersection(&want).count(),
-                want.len(),
-                id_list(&lacking)
-            )));
-        }
-        let extra: Vec<u64> = have.difference(&want).copied().collect();
-        if !extra.is_empty() {
-            return Err(EvalError::Merge(format!(
-                "shard {i}/{n} ({}) has episodes that are not in it: {}",
-                dir.display(),
-                id_list(&extra)
-            )));
-        }
-        for r in records {
+        for r in shard_records(dir, (i, n), &want)? {
             if by_id.contains_key(&r.episode_id) {
                 return Err(EvalError::Merge(format!(
                     "episode {} is in two shards",
@@ -538,6 +488,77 @@ pub fn merge_runs(
     }
     std::fs::write(&jp, text).map_err(io(&jp))?;
     write_outputs(out, &manifest, &records, planned, 0)
+}
+
+/// Two shards' manifests agree on everything but the shard; else the error names each
+/// setting that differs.
+fn same_settings(
+    first: &RunManifest,
+    m: &RunManifest,
+    (first_dir, dir): (&Path, &Path),
+) -> Result<(), EvalError> {
+    let mut a = first.clone();
+    let mut b = m.clone();
+    a.shard = None;
+    b.shard = None;
+    let at_first = format!("in {}", first_dir.display());
+    let at_this = format!("in {}", dir.display());
+    let diff = differences(&a, &b, (&at_first, &at_this));
+    if diff.is_empty() {
+        return Ok(());
+    }
+    Err(EvalError::Merge(format!(
+        "{} was run with other settings than {}: {}",
+        dir.display(),
+        first_dir.display(),
+        diff.join("; ")
+    )))
+}
+
+/// Shard `(i, n)`'s records from `dir`: whole (no cut last line), each episode once, exactly
+/// the episodes `want`.
+fn shard_records(
+    dir: &Path,
+    (i, n): (usize, usize),
+    want: &BTreeSet<u64>,
+) -> Result<Vec<EpisodeRecord>, EvalError> {
+    let jsonl = dir.join("episodes.jsonl");
+    let bytes = std::fs::read(&jsonl).map_err(io(&jsonl))?;
+    if bytes.last().is_some_and(|b| *b != b'\n') {
+        return Err(EvalError::Merge(format!(
+            "{} ends in a line cut by a crash: resume shard {i}/{n} with its command first",
+            jsonl.display()
+        )));
+    }
+    let read = crate::run_dir::read_run_records(&jsonl)?;
+    if let Some(id) = read.duplicates.first() {
+        return Err(EvalError::Merge(format!(
+            "shard {i}/{n} ({}) has episode {id} more than once ({} such episodes): resume it with its command first, which keeps one line of each",
+            dir.display(),
+            read.duplicates.len()
+        )));
+    }
+    let records = read.records;
+    let have: BTreeSet<u64> = records.iter().map(|r| r.episode_id).collect();
+    let lacking: Vec<u64> = want.difference(&have).copied().collect();
+    if !lacking.is_empty() {
+        return Err(EvalError::Merge(format!(
+            "shard {i}/{n} ({}) has {} of its {} episodes; missing {}: resume it with its command first",
+            dir.display(),
+            have.intersection(want).count(),
+            want.len(),
+            id_list(&lacking)
+        )));
+    }
+    let extra: Vec<u64> = have.difference(want).copied().collect();
+    if !extra.is_empty() {
+        return Err(EvalError::Merge(format!(
+            "shard {i}/{n} ({}) has episodes that are not in it: {}",
+            dir.display(),
+            id_list(&extra)
+        )));
+    }
+    Ok(records)
 }
 
 /// `3, 5, 8, … (12 in all)`.
