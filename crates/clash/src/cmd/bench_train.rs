@@ -5,7 +5,58 @@
 
 use crate::progress::Bars;
 use anyhow::{Context, Result};
+use clash_train::rsmp::bench::TrainBench;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
+
+/// `--json`'s object: the library's measurements, what was trained, and the medians.
+#[derive(Serialize)]
+struct Report<'a> {
+    #[serde(flatten)]
+    bench: &'a TrainBench,
+    /// `planner` or `base`.
+    size: &'static str,
+    network: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pool_baseline: Option<PoolBaseline>,
+    rows: Vec<Row>,
+    /// Each part's median with both implementations.
+    median_ms: BTreeMap<String, Medians>,
+}
+
+/// A part's medians (ms): candle's composed ops, the one-pass kernels, and the speed-up.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+struct Medians {
+    composed: f64,
+    fused: f64,
+    #[serde(default)]
+    speedup: f64,
+}
+
+/// What the pool-on child run (`pool_baseline`) printed that this one reads.
+#[derive(Deserialize)]
+struct ChildReport {
+    median_ms: BTreeMap<String, Medians>,
+}
+
+#[derive(Serialize)]
+struct PoolBaseline {
+    candle_num_threads: usize,
+    step_ms_composed: f64,
+    step_ms_fused: f64,
+    speedup_over_composed: f64,
+}
+
+#[derive(Serialize)]
+struct Row {
+    what: &'static str,
+    median_ms: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    torch_median_ms: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    ratio: Option<f64>,
+}
 
 fn median(v: &[f64]) -> f64 {
     let mut s = v.to_vec();
@@ -22,7 +73,7 @@ fn pool_baseline(
     data: &std::path::Path,
     episodes: usize,
     steps: usize,
-) -> Result<Option<(usize, serde_json::Value)>> {
+) -> Result<Option<(usize, ChildReport)>> {
     let cores = candle_core::utils::get_num_threads();
     if cores < 2 {
         return Ok(None);
@@ -53,8 +104,8 @@ fn pool_baseline(
     if !out.status.success() {
         anyhow::bail!("the pool-on baseline run failed ({})", out.status);
     }
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
-        .context("the pool-on baseline run printed no JSON object")?;
+    let v: ChildReport = serde_json::from_slice(&out.stdout)
+        .context("the pool-on baseline run printed no report")?;
     Ok(Some((cores, v)))
 }
 
@@ -151,47 +202,56 @@ pub fn run(a: TrainArgs) -> Result<()> {
         pool_baseline(&planner, &data, episodes, steps)?
     };
     // (cores, its composed and one-pass medians of the whole step)
-    let pool_steps = pool.as_ref().and_then(|(n, v)| {
-        let m = &v["median_ms"]["step"];
-        Some((*n, m["composed"].as_f64()?, m["fused"].as_f64()?))
-    });
+    let pool_steps = pool
+        .as_ref()
+        .and_then(|(n, v)| Some((*n, v.median_ms.get("step")?)))
+        .map(|(n, m)| (n, m.composed, m.fused));
     let now = medians[0].2;
     if json {
-        let mut v = serde_json::to_value(&b)?;
-        v["size"] = serde_json::json!(match size {
-            Size::Planner => "planner",
-            Size::Base => "base",
-        });
-        v["network"] = serde_json::json!(network);
-        if let Some((n, c, f)) = pool_steps {
-            v["pool_baseline"] = serde_json::json!({
-                "candle_num_threads": n,
-                "step_ms_composed": c,
-                "step_ms_fused": f,
-                "speedup_over_composed": c / now,
-            });
-        }
-        let mut rows: Vec<serde_json::Value> = medians
+        let mut rows: Vec<Row> = medians
             .iter()
-            .map(|(id, _, f)| serde_json::json!({"what": id, "median_ms": f}))
+            .map(|(id, _, f)| Row {
+                what: id,
+                median_ms: *f,
+                torch_median_ms: None,
+                ratio: None,
+            })
             .collect();
         if let Some(t) = &b.torch {
-            rows.push(serde_json::json!({
-                "what": "step_same_batch_no_dropout",
-                "median_ms": t.median_ms,
-                "torch_median_ms": t.torch_median_ms,
-                "ratio": t.ratio,
-            }));
+            rows.push(Row {
+                what: "step_same_batch_no_dropout",
+                median_ms: t.median_ms,
+                torch_median_ms: Some(t.torch_median_ms),
+                ratio: Some(t.ratio),
+            });
         }
-        v["rows"] = serde_json::Value::Array(rows);
-        v["median_ms"] = serde_json::json!(medians
-            .iter()
-            .map(|(id, c, f)| (
-                id.to_string(),
-                serde_json::json!({"composed": c, "fused": f, "speedup": c / f})
-            ))
-            .collect::<serde_json::Map<_, _>>());
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        let report = Report {
+            bench: &b,
+            size: match size {
+                Size::Planner => "planner",
+                Size::Base => "base",
+            },
+            network,
+            pool_baseline: pool_steps.map(|(n, c, f)| PoolBaseline {
+                candle_num_threads: n,
+                step_ms_composed: c,
+                step_ms_fused: f,
+                speedup_over_composed: c / now,
+            }),
+            rows,
+            median_ms: medians
+                .iter()
+                .map(|(id, c, f)| {
+                    let m = Medians {
+                        composed: *c,
+                        fused: *f,
+                        speedup: c / f,
+                    };
+                    (id.to_string(), m)
+                })
+                .collect(),
+        };
+        println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());
     }
     println!(
