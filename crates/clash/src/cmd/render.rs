@@ -64,10 +64,68 @@ pub fn run(a: Args) -> Result<()> {
         Some(d) => d.clone(),
         None => ensure_builtin()?,
     };
+    let Place {
+        library,
+        scene_key,
+        pose,
+        goal,
+        gt_path,
+    } = place(&a, &data_dir)?;
+    let world = library.get(&scene_key)?;
+    let pose = match pose {
+        Some(p) => p,
+        None => {
+            let c = world.scene.rooms[0].rect.center();
+            let (i, j) = clash_world::geodesic::nearest_free_cell(
+                &world.nav,
+                glam::DVec2::new(c[0], c[1]),
+                5.0,
+            )
+            .context("the scene has no navigable point")?;
+            let p = world.nav.grid.centre(i, j);
+            Pose::new(Vec3::new(p.x, 0.0, p.y), 0.0)
+        }
+    };
+    let obs = write_images(&a, &library, &world, &scene_key, pose, goal, gt_path)?;
+    if a.pvp {
+        write_pvp(&obs, a.waypoints, a.pano_width, &a.out.join("pvp.png"))?;
+    }
+    if a.hier {
+        let id = a.episode.context("--hier needs --episode")?;
+        let split = clash_data::Dataset::new(&data_dir).split(&a.split)?;
+        let ep = split
+            .episodes
+            .iter()
+            .find(|e| e.episode_id == id)
+            .context("episode not found")?;
+        draw_hierarchical(&library, &world, ep, goal, &a.out)?;
+    }
+    println!(
+        "scene {} pose [{:.2}, {:.2}] heading {:.0}°: wrote panorama.png, panorama_depth.png, views.png, depth_front.png, lidar.png, topdown.png to {}",
+        world.scene.name,
+        pose.position.x,
+        pose.position.z,
+        pose.heading_rad.to_degrees(),
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// Where to render: the scene, the pose (`--pose`, else the episode's start, else none
+/// yet), and for an episode its goal and ground-truth path.
+struct Place {
+    library: Arc<SceneLibrary>,
+    scene_key: String,
+    pose: Option<Pose>,
+    goal: Option<[f64; 2]>,
+    gt_path: Vec<[f64; 2]>,
+}
+
+fn place(a: &Args, data_dir: &std::path::Path) -> Result<Place> {
     let mut goal = None;
     let mut gt_path: Vec<[f64; 2]> = Vec::new();
-    let (library, scene_key, mut pose) = if let Some(id) = a.episode {
-        let ds = clash_data::Dataset::new(&data_dir);
+    let (library, scene_key, pose) = if let Some(id) = a.episode {
+        let ds = clash_data::Dataset::new(data_dir);
         let split = ds.split(&a.split)?;
         let ep = split
             .episodes
@@ -115,30 +173,36 @@ pub fn run(a: Args) -> Result<()> {
             )
         }
     };
-    if let Some(p) = &a.pose {
-        pose = Some(parse_pose(p)?);
-    }
-    let world = library.get(&scene_key)?;
-    let pose = match pose {
-        Some(p) => p,
-        None => {
-            let c = world.scene.rooms[0].rect.center();
-            let (i, j) = clash_world::geodesic::nearest_free_cell(
-                &world.nav,
-                glam::DVec2::new(c[0], c[1]),
-                5.0,
-            )
-            .context("the scene has no navigable point")?;
-            let p = world.nav.grid.centre(i, j);
-            Pose::new(Vec3::new(p.x, 0.0, p.y), 0.0)
-        }
+    let pose = match &a.pose {
+        Some(p) => Some(parse_pose(p)?),
+        None => pose,
     };
+    Ok(Place {
+        library,
+        scene_key,
+        pose,
+        goal,
+        gt_path,
+    })
+}
+
+/// The views, the equirectangular panorama and its depth, the front depth, the scan and
+/// the top-down map (with the ground-truth path, else the geodesic one to the goal).
+fn write_images(
+    a: &Args,
+    library: &Arc<SceneLibrary>,
+    world: &clash_world::World,
+    scene_key: &str,
+    pose: Pose,
+    goal: Option<[f64; 2]>,
+    gt_path: Vec<[f64; 2]>,
+) -> Result<clash_core::Observation> {
     let mut env = WorldEnv::new(
         library.clone(),
         SensorConfig::default(),
         ActionConfig::default(),
     );
-    env.place(&scene_key, pose)?;
+    env.place(scene_key, pose)?;
     let obs = env.observe()?;
     let views: Vec<&clash_core::RgbImage> = obs
         .panorama
@@ -173,29 +237,8 @@ pub fn run(a: Args) -> Result<()> {
     };
     let path = if gt_path.is_empty() { geo } else { gt_path };
     image_io::save_top_down(
-        image_io::top_down(&world, Some(pose), &path, goal, 40.0),
+        image_io::top_down(world, Some(pose), &path, goal, 40.0),
         &a.out.join("topdown.png"),
     )?;
-    if a.pvp {
-        write_pvp(&obs, a.waypoints, a.pano_width, &a.out.join("pvp.png"))?;
-    }
-    if a.hier {
-        let id = a.episode.context("--hier needs --episode")?;
-        let split = clash_data::Dataset::new(&data_dir).split(&a.split)?;
-        let ep = split
-            .episodes
-            .iter()
-            .find(|e| e.episode_id == id)
-            .context("episode not found")?;
-        draw_hierarchical(&library, &world, ep, goal, &a.out)?;
-    }
-    println!(
-        "scene {} pose [{:.2}, {:.2}] heading {:.0}°: wrote panorama.png, panorama_depth.png, views.png, depth_front.png, lidar.png, topdown.png to {}",
-        world.scene.name,
-        pose.position.x,
-        pose.position.z,
-        pose.heading_rad.to_degrees(),
-        a.out.display()
-    );
-    Ok(())
+    Ok(obs)
 }
