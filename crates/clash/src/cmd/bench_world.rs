@@ -46,6 +46,9 @@ fn rate(seconds: f64, mut f: impl FnMut() -> Result<()>) -> Result<(f64, usize)>
     Ok((n as f64 / t.elapsed().as_secs_f64(), n))
 }
 
+/// A rate's label, calls per second, and calls timed.
+type RateRow = (String, f64, usize);
+
 pub fn world(seconds: f64) -> Result<()> {
     let BenchScene {
         lib,
@@ -54,7 +57,7 @@ pub fn world(seconds: f64) -> Result<()> {
         start,
     } = bench_scene()?;
     let c = world.scene.rooms[0].rect.center();
-    let mut rows: Vec<(String, f64, usize)> = Vec::new();
+    let mut rows: Vec<RateRow> = Vec::new();
 
     let mut env = WorldEnv::new(
         lib.clone(),
@@ -76,42 +79,7 @@ pub fn world(seconds: f64) -> Result<()> {
         Ok(())
     })?;
     rows.push(("steps/s (move + turn, sliding)".into(), r, n));
-
-    let one = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .context("thread pool")?;
-    for (label, rgb, depth) in [
-        ("default: RGB 224², depth 256²", 224, 256),
-        ("small: RGB 64², depth 64²", 64, 64),
-    ] {
-        let sensors = SensorConfig {
-            rgb_size_px: rgb,
-            depth_size_px: depth,
-            ..Default::default()
-        };
-        let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
-        env.place(&name, start)?;
-        let (r, n) = one.install(|| {
-            rate(seconds, || {
-                env.render_panorama()?;
-                Ok(())
-            })
-        })?;
-        rows.push((format!("panoramas/s, 12 views, {label}"), r, n));
-        let (r, n) = rate(seconds, || {
-            env.render_panorama()?;
-            Ok(())
-        })?;
-        rows.push((
-            format!(
-                "panoramas/s, 12 views, {label}, views in parallel on {} threads",
-                rayon::current_num_threads()
-            ),
-            r,
-            n,
-        ));
-    }
+    rows.extend(panorama_rates(&lib, &name, start, seconds)?);
     let env2 = {
         let mut e = WorldEnv::new(
             lib.clone(),
@@ -151,4 +119,51 @@ pub fn world(seconds: f64) -> Result<()> {
         println!("| {label} | {r:.1} | {n} |");
     }
     Ok(())
+}
+
+/// Panoramas per second at the default and a small resolution, on one thread and with the
+/// views in parallel.
+fn panorama_rates(
+    lib: &Arc<SceneLibrary>,
+    name: &str,
+    start: Pose,
+    seconds: f64,
+) -> Result<Vec<RateRow>> {
+    let mut rows = Vec::new();
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .context("thread pool")?;
+    for (label, rgb, depth) in [
+        ("default: RGB 224², depth 256²", 224, 256),
+        ("small: RGB 64², depth 64²", 64, 64),
+    ] {
+        let sensors = SensorConfig {
+            rgb_size_px: rgb,
+            depth_size_px: depth,
+            ..Default::default()
+        };
+        let mut env = WorldEnv::new(lib.clone(), sensors, ActionConfig::default());
+        env.place(name, start)?;
+        let (r, n) = one.install(|| {
+            rate(seconds, || {
+                env.render_panorama()?;
+                Ok(())
+            })
+        })?;
+        rows.push((format!("panoramas/s, 12 views, {label}"), r, n));
+        let (r, n) = rate(seconds, || {
+            env.render_panorama()?;
+            Ok(())
+        })?;
+        rows.push((
+            format!(
+                "panoramas/s, 12 views, {label}, views in parallel on {} threads",
+                rayon::current_num_threads()
+            ),
+            r,
+            n,
+        ));
+    }
+    Ok(rows)
 }
