@@ -112,28 +112,7 @@ fn sft(a: SftArgs) -> Result<()> {
                     c.reasoner
                 );
             }
-            let (Some(answer), Some(decision)) = (&c.answer, &c.decision) else {
-                continue;
-            };
-            counts.answered += 1;
-            if c.kind == CallKind::Arbiter && !a.include_arbiter {
-                counts.arbiter_skipped += 1;
-                continue;
-            }
-            let Some(best) = &c.oracle_best else {
-                counts.unlabelled += 1;
-                continue;
-            };
-            if decision != best {
-                counts.wrong += 1;
-                continue;
-            }
-            if c.confidence.unwrap_or(0.0) < a.min_confidence {
-                counts.low_confidence += 1;
-                continue;
-            }
-            let Some(image) = &c.image else {
-                counts.no_image += 1;
+            let Some((answer, image)) = exportable(&a, &c, &mut counts) else {
                 continue;
             };
             let src = run.join(image);
@@ -146,27 +125,86 @@ fn sft(a: SftArgs) -> Result<()> {
             );
             std::fs::copy(&src, images_out.join(&name))
                 .with_context(|| format!("copying {} (recorded in its run)", src.display()))?;
-            entries.push(json!({
-                "id": format!(
-                    "{}#{}-{}-{}",
-                    run.display(),
-                    c.episode_id,
-                    c.step,
-                    if c.kind == CallKind::Arbiter { "arbiter" } else { "decide" }
-                ),
-                "source": c.reasoner,
-                "messages": [
-                    {"role": "system", "content": c.system},
-                    {"role": "user", "content": format!("<image>{}", c.user)},
-                    {"role": "assistant", "content": answer},
-                ],
-                "images": [format!("images/{name}")],
-            }));
+            entries.push(entry(run, &c, answer, &name));
             counts.exported += 1;
         }
     }
-    let data = a.out.join("clash_sft.json");
-    std::fs::write(&data, serde_json::to_string_pretty(&entries)?)
+    let data = write_dataset(&a.out, &entries, &counts)?;
+    println!(
+        "{} calls, {} answered; exported {} correct answers (dropped: {} wrong, {} without a goal label, {} below --min-confidence, {} arbiter calls, {} without an image) to {}",
+        counts.calls,
+        counts.answered,
+        counts.exported,
+        counts.wrong,
+        counts.unlabelled,
+        counts.low_confidence,
+        counts.arbiter_skipped,
+        counts.no_image,
+        data.display()
+    );
+    Ok(())
+}
+
+/// The answer and the image of a call worth fine-tuning on: answered, not an arbiter call
+/// (unless asked), labelled, right, confident enough, with its image. Each reason to drop
+/// it is counted.
+fn exportable<'c>(
+    a: &SftArgs,
+    c: &'c CallRecord,
+    counts: &mut SftCounts,
+) -> Option<(&'c String, &'c String)> {
+    let (Some(answer), Some(decision)) = (&c.answer, &c.decision) else {
+        return None;
+    };
+    counts.answered += 1;
+    if c.kind == CallKind::Arbiter && !a.include_arbiter {
+        counts.arbiter_skipped += 1;
+        return None;
+    }
+    let Some(best) = &c.oracle_best else {
+        counts.unlabelled += 1;
+        return None;
+    };
+    if decision != best {
+        counts.wrong += 1;
+        return None;
+    }
+    if c.confidence.unwrap_or(0.0) < a.min_confidence {
+        counts.low_confidence += 1;
+        return None;
+    }
+    let Some(image) = &c.image else {
+        counts.no_image += 1;
+        return None;
+    };
+    Some((answer, image))
+}
+
+/// A ShareGPT entry: the call's system and user prompts, the image, the answer.
+fn entry(run: &Path, c: &CallRecord, answer: &str, image_name: &str) -> serde_json::Value {
+    json!({
+        "id": format!(
+            "{}#{}-{}-{}",
+            run.display(),
+            c.episode_id,
+            c.step,
+            if c.kind == CallKind::Arbiter { "arbiter" } else { "decide" }
+        ),
+        "source": c.reasoner,
+        "messages": [
+            {"role": "system", "content": c.system},
+            {"role": "user", "content": format!("<image>{}", c.user)},
+            {"role": "assistant", "content": answer},
+        ],
+        "images": [format!("images/{image_name}")],
+    })
+}
+
+/// `clash_sft.json`, LLaMA-Factory's `dataset_info.json` for it, and the counts; returns
+/// the data file's path.
+fn write_dataset(out: &Path, entries: &[serde_json::Value], counts: &SftCounts) -> Result<PathBuf> {
+    let data = out.join("clash_sft.json");
+    std::fs::write(&data, serde_json::to_string_pretty(entries)?)
         .with_context(|| format!("writing {}", data.display()))?;
     let info = json!({
         "clash_sft": {
@@ -182,23 +220,11 @@ fn sft(a: SftArgs) -> Result<()> {
             }
         }
     });
-    let info_path = a.out.join("dataset_info.json");
+    let info_path = out.join("dataset_info.json");
     std::fs::write(&info_path, serde_json::to_string_pretty(&info)?)
         .with_context(|| format!("writing {}", info_path.display()))?;
-    let counts_path = a.out.join("counts.json");
-    std::fs::write(&counts_path, serde_json::to_string_pretty(&counts)?)
+    let counts_path = out.join("counts.json");
+    std::fs::write(&counts_path, serde_json::to_string_pretty(counts)?)
         .with_context(|| format!("writing {}", counts_path.display()))?;
-    println!(
-        "{} calls, {} answered; exported {} correct answers (dropped: {} wrong, {} without a goal label, {} below --min-confidence, {} arbiter calls, {} without an image) to {}",
-        counts.calls,
-        counts.answered,
-        counts.exported,
-        counts.wrong,
-        counts.unlabelled,
-        counts.low_confidence,
-        counts.arbiter_skipped,
-        counts.no_image,
-        data.display()
-    );
-    Ok(())
+    Ok(data)
 }
