@@ -114,6 +114,94 @@ pub struct RsmpPolicy {
 }
 
 impl RsmpPolicy {
+    /// The slot to act on: under DAgger one draw decides between the teacher and the
+    /// network (its argmax, or a sample from it); teacher-forced calibration follows the
+    /// label; otherwise the network's argmax.
+    fn choose_slot(
+        &mut self,
+        teacher: Option<u32>,
+        need_net: bool,
+        probs: &[f32],
+        selectable: &[usize],
+    ) -> usize {
+        match (self.mode, teacher) {
+            (RsmpMode::Dagger { teacher_prob }, _) => {
+                // One draw decides who acts, whatever the label, so the generator's sequence
+                // (and the rollout) depends on the seed alone.
+                let follow = self.rng.gen::<f64>() < teacher_prob;
+                match teacher {
+                    Some(t) if follow => t as usize,
+                    _ if need_net && self.reverted.argmax_rollouts => argmax(probs),
+                    _ if need_net => sample_slot(probs, selectable, &mut self.rng),
+                    // Teacher forcing without a label: nothing to follow, stop.
+                    _ => 0,
+                }
+            }
+            (
+                RsmpMode::Calibrate {
+                    teacher_forced: true,
+                    ..
+                },
+                Some(t),
+            ) => t as usize,
+            _ => argmax(probs),
+        }
+    }
+
+    /// Into the sink, for a state the teacher labelled `t`: the calibration record (with
+    /// the MC-dropout votes UCM's trigger would count here) and, when kept, the labelled
+    /// training sample.
+    fn record(
+        &mut self,
+        input: &DecisionInput,
+        sample: &mut DecisionSample,
+        probs: &[f32],
+        selectable: &[usize],
+        t: u32,
+        slot_m: &[Option<f64>],
+    ) -> Result<(), AgentError> {
+        let Some(sink) = self.sink.clone() else {
+            return Ok(());
+        };
+        let mut mc_votes = Vec::new();
+        if let RsmpMode::Calibrate { mc_samples, .. } = self.mode {
+            if mc_samples > 0 {
+                mc_votes = self.mc_votes(input, selectable.len(), mc_samples)?;
+            }
+        }
+        let mut s = sink
+            .lock()
+            .map_err(|_| AgentError::poisoned("the rsmp sample sink"))?;
+        if matches!(self.mode, RsmpMode::Calibrate { .. }) {
+            let true_index = selectable
+                .iter()
+                .position(|&i| i == t as usize)
+                .unwrap_or(0);
+            s.records.push(CalibrationRecord {
+                episode_id: self.episode_id,
+                step: input.step,
+                candidates: selectable
+                    .iter()
+                    .map(|&i| sample.slot_ids[i].clone())
+                    .collect(),
+                probs: selectable.iter().map(|&i| probs[i] as f64).collect(),
+                true_index,
+                goal_distances_m: selectable
+                    .iter()
+                    .map(|&i| slot_m.get(i).copied().flatten())
+                    .collect(),
+                mc_votes,
+            });
+        }
+        if self.keep_samples {
+            sample.label = Some(t);
+            s.samples.push(sample.clone());
+        }
+        Ok(())
+    }
+}
+
+impl RsmpPolicy {
     /// A policy in `mode` whose teacher (if it has one) stops at [`TEACHER_STOP_M`].
     pub fn new(planner: Arc<Planner>, mode: RsmpMode) -> Self {
         let label = planner
@@ -461,66 +549,9 @@ impl HighLevelPolicy for RsmpPolicy {
                 (t, Some(view.here_m))
             }
         };
-        let slot = match (self.mode, teacher) {
-            (RsmpMode::Dagger { teacher_prob }, _) => {
-                // One draw decides who acts, whatever the label, so the generator's sequence
-                // (and the rollout) depends on the seed alone.
-                let follow = self.rng.gen::<f64>() < teacher_prob;
-                match teacher {
-                    Some(t) if follow => t as usize,
-                    _ if need_net && self.reverted.argmax_rollouts => argmax(&probs),
-                    _ if need_net => sample_slot(&probs, &selectable, &mut self.rng),
-                    // Teacher forcing without a label: nothing to follow, stop.
-                    _ => 0,
-                }
-            }
-            (
-                RsmpMode::Calibrate {
-                    teacher_forced: true,
-                    ..
-                },
-                Some(t),
-            ) => t as usize,
-            _ => argmax(&probs),
-        };
-        // The votes UCM's MC-dropout trigger would count at this state (calibration only).
-        let mut mc_votes = Vec::new();
-        if let (RsmpMode::Calibrate { mc_samples, .. }, true, Some(_)) =
-            (self.mode, self.sink.is_some(), teacher)
-        {
-            if mc_samples > 0 {
-                mc_votes = self.mc_votes(input, selectable.len(), mc_samples)?;
-            }
-        }
-        if let (Some(sink), Some(t)) = (&self.sink, teacher) {
-            let mut s = sink
-                .lock()
-                .map_err(|_| AgentError::poisoned("the rsmp sample sink"))?;
-            if matches!(self.mode, RsmpMode::Calibrate { .. }) {
-                let true_index = selectable
-                    .iter()
-                    .position(|&i| i == t as usize)
-                    .unwrap_or(0);
-                s.records.push(CalibrationRecord {
-                    episode_id: self.episode_id,
-                    step: input.step,
-                    candidates: selectable
-                        .iter()
-                        .map(|&i| sample.slot_ids[i].clone())
-                        .collect(),
-                    probs: selectable.iter().map(|&i| probs[i] as f64).collect(),
-                    true_index,
-                    goal_distances_m: selectable
-                        .iter()
-                        .map(|&i| slot_m.get(i).copied().flatten())
-                        .collect(),
-                    mc_votes,
-                });
-            }
-            if self.keep_samples {
-                sample.label = Some(t);
-                s.samples.push(sample.clone());
-            }
+        let slot = self.choose_slot(teacher, need_net, &probs, &selectable);
+        if let Some(t) = teacher {
+            self.record(input, &mut sample, &probs, &selectable, t, &slot_m)?;
         }
         let choice = if slot == 0 {
             Choice::Stop

@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use clash_control::ControllerKind;
 use clash_data::Dataset;
 use clash_train::pointnav::{point_goals, run_controller, summarize, PointNavSummary};
-use clash_world::pointgoal::PointGoalSampling;
+use clash_world::pointgoal::{PointGoal, PointGoalSampling};
 use clash_world::SceneLibrary;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -103,34 +103,57 @@ pub fn run(a: Args) -> Result<()> {
         let r = run_controller(&lib, &goals, k, ckpt, a.success_radius, a.seed, &bars)?;
         rows.push(summarize(k.as_str(), &goals, &r));
     }
-    let detours = goals.iter().filter(|g| g.is_detour()).count();
     if a.json {
-        let Some(row) = rows.iter().find(|r| r.controller == a.controller.as_str()) else {
-            anyhow::bail!("no results for {}", a.controller);
-        };
-        let mut v = serde_json::to_value(row)?;
-        if let Some(o) = v.as_object_mut() {
-            o.insert("split".into(), a.split.clone().into());
-            o.insert("success_radius_m".into(), a.success_radius.into());
-            o.insert("sliding".into(), (!a.no_sliding).into());
-            if a.controller.is_learned() {
-                let dir = a
-                    .checkpoint
-                    .clone()
-                    .unwrap_or_else(clash_agent::default_ddppo_checkpoint);
-                o.insert("checkpoint".into(), dir.display().to_string().into());
-            }
-            o.insert("all".into(), serde_json::to_value(&rows)?);
-        }
-        println!("{}", serde_json::to_string_pretty(&v)?);
-        return Ok(());
+        return print_json(&a, &rows);
     }
+    print_table(&a, &goals, scenes.len(), &rows);
+    Ok(())
+}
+
+/// `--json`: the `--controller`'s row with the run's settings, and every row under `all`.
+#[derive(serde::Serialize)]
+struct JsonReport<'a> {
+    #[serde(flatten)]
+    row: &'a PointNavSummary,
+    split: &'a str,
+    success_radius_m: f64,
+    sliding: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    checkpoint: Option<String>,
+    all: &'a [PointNavSummary],
+}
+
+fn print_json(a: &Args, rows: &[PointNavSummary]) -> Result<()> {
+    let Some(row) = rows.iter().find(|r| r.controller == a.controller.as_str()) else {
+        anyhow::bail!("no results for {}", a.controller);
+    };
+    let checkpoint = a.controller.is_learned().then(|| {
+        a.checkpoint
+            .clone()
+            .unwrap_or_else(clash_agent::default_ddppo_checkpoint)
+            .display()
+            .to_string()
+    });
+    let report = JsonReport {
+        row,
+        split: &a.split,
+        success_radius_m: a.success_radius,
+        sliding: !a.no_sliding,
+        checkpoint,
+        all: rows,
+    };
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
+}
+
+fn print_table(a: &Args, goals: &[PointGoal], scenes: usize, rows: &[PointNavSummary]) {
+    let detours = goals.iter().filter(|g| g.is_detour()).count();
     println!(
         "{} point goals {}–{} m on the {} scenes of {} ({} around obstacles); success within {} m; sliding {}\n",
         goals.len(),
         a.min_distance,
         a.max_distance,
-        scenes.len(),
+        scenes,
         a.split,
         detours,
         a.success_radius,
@@ -138,7 +161,7 @@ pub fn run(a: Args) -> Result<()> {
     );
     println!("| controller | success | SPL | collisions / goal | actions / goal | end distance (m) | success around obstacles |");
     println!("|---|---:|---:|---:|---:|---:|---:|");
-    for r in &rows {
+    for r in rows {
         println!(
             "| {} | {:.3} | {:.3} | {:.2} | {:.1} | {:.3} | {:.3} |",
             r.controller,
@@ -150,5 +173,4 @@ pub fn run(a: Args) -> Result<()> {
             r.detour_success
         );
     }
-    Ok(())
 }
