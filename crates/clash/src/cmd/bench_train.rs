@@ -206,54 +206,77 @@ pub fn run(a: TrainArgs) -> Result<()> {
         .as_ref()
         .and_then(|(n, v)| Some((*n, v.median_ms.get("step")?)))
         .map(|(n, m)| (n, m.composed, m.fused));
-    let now = medians[0].2;
+    let size = match size {
+        Size::Planner => "planner",
+        Size::Base => "base",
+    };
     if json {
-        let mut rows: Vec<Row> = medians
-            .iter()
-            .map(|(id, _, f)| Row {
-                what: id,
-                median_ms: *f,
-                torch_median_ms: None,
-                ratio: None,
-            })
-            .collect();
-        if let Some(t) = &b.torch {
-            rows.push(Row {
-                what: "step_same_batch_no_dropout",
-                median_ms: t.median_ms,
-                torch_median_ms: Some(t.torch_median_ms),
-                ratio: Some(t.ratio),
-            });
-        }
-        let report = Report {
-            bench: &b,
-            size: match size {
-                Size::Planner => "planner",
-                Size::Base => "base",
-            },
-            network,
-            pool_baseline: pool_steps.map(|(n, c, f)| PoolBaseline {
-                candle_num_threads: n,
-                step_ms_composed: c,
-                step_ms_fused: f,
-                speedup_over_composed: c / now,
-            }),
-            rows,
-            median_ms: medians
-                .iter()
-                .map(|(id, c, f)| {
-                    let m = Medians {
-                        composed: *c,
-                        fused: *f,
-                        speedup: c / f,
-                    };
-                    (id.to_string(), m)
-                })
-                .collect(),
-        };
-        println!("{}", serde_json::to_string_pretty(&report)?);
-        return Ok(());
+        return print_json(&b, size, network, pool_steps, &medians);
     }
+    print_table(&b, &network, pool_steps, &medians);
+    Ok(())
+}
+
+/// A part's id with its composed and one-pass medians (ms).
+type PartMedians = (&'static str, f64, f64);
+
+/// The pool-on child's cores and its composed and one-pass medians of the whole step.
+type PoolSteps = Option<(usize, f64, f64)>;
+
+fn print_json(
+    b: &TrainBench,
+    size: &'static str,
+    network: String,
+    pool_steps: PoolSteps,
+    medians: &[PartMedians],
+) -> Result<()> {
+    let now = medians[0].2;
+    let mut rows: Vec<Row> = medians
+        .iter()
+        .map(|(id, _, f)| Row {
+            what: id,
+            median_ms: *f,
+            torch_median_ms: None,
+            ratio: None,
+        })
+        .collect();
+    if let Some(t) = &b.torch {
+        rows.push(Row {
+            what: "step_same_batch_no_dropout",
+            median_ms: t.median_ms,
+            torch_median_ms: Some(t.torch_median_ms),
+            ratio: Some(t.ratio),
+        });
+    }
+    let report = Report {
+        bench: b,
+        size,
+        network,
+        pool_baseline: pool_steps.map(|(n, c, f)| PoolBaseline {
+            candle_num_threads: n,
+            step_ms_composed: c,
+            step_ms_fused: f,
+            speedup_over_composed: c / now,
+        }),
+        rows,
+        median_ms: medians
+            .iter()
+            .map(|(id, c, f)| {
+                let m = Medians {
+                    composed: *c,
+                    fused: *f,
+                    speedup: c / f,
+                };
+                (id.to_string(), m)
+            })
+            .collect(),
+    };
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
+}
+
+fn print_table(b: &TrainBench, network: &str, pool_steps: PoolSteps, medians: &[PartMedians]) {
+    let now = medians[0].2;
     println!(
         "RSMP optimiser step, batch {} (two halves on the two cores), {} timed steps after {} warm-up, buffer of {} teacher decision steps from {} train episodes; planner {}; CANDLE_NUM_THREADS={}",
         b.batch, b.steps, b.warmup_steps, b.buffer, b.episodes, network, b.candle_num_threads
@@ -294,5 +317,4 @@ pub fn run(a: TrainArgs) -> Result<()> {
         b.composed.losses.last().map_or(f32::NAN, |l| l[0]),
         b.fused.losses.last().map_or(f32::NAN, |l| l[0]),
     );
-    Ok(())
 }
