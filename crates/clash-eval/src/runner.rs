@@ -275,12 +275,16 @@ pub fn run_eval(
         .append(true)
         .open(&jsonl)
         .map_err(io(&jsonl))?;
-    let writer = Mutex::new(file);
+    let sink = Sink {
+        jsonl: jsonl.clone(),
+        writer: Mutex::new(file),
+        failed: Mutex::new(Vec::new()),
+        write_err: Mutex::new(None),
+        before_record: spec.before_record,
+    };
     let finished = std::sync::atomic::AtomicUsize::new(done.len());
     let total = spec.episodes.len();
     progress(done.len(), total);
-    let failed = Mutex::new(Vec::new());
-    let write_err: Mutex<Option<EvalError>> = Mutex::new(None);
     todo.par_iter().for_each_init(
         || (make_env(), make_agent()),
         |(env, agent), ep| {
@@ -294,41 +298,8 @@ pub fn run_eval(
                 (_, Err(e)) => Err(format!("cannot create agent: {e}")),
             };
             match result {
-                Ok(rec) => {
-                    let mut line = match crate::error::to_json(&jsonl, &rec, false) {
-                        Ok(l) => l,
-                        Err(e) => {
-                            if let Ok(mut w) = write_err.lock() {
-                                w.get_or_insert(e);
-                            }
-                            return;
-                        }
-                    };
-                    line.push('\n');
-                    if let Ok(mut f) = writer.lock() {
-                        // The hook's output first, then one write + flush per episode: a crash
-                        // loses at most the line being written.
-                        let hook_err = spec.before_record.and_then(|h| h(ep.episode_id).err());
-                        if let Some(e) = hook_err {
-                            if let Ok(mut fl) = failed.lock() {
-                                fl.push((ep.episode_id, e));
-                            }
-                        } else if let Err(e) = f.write_all(line.as_bytes()).and_then(|_| f.flush())
-                        {
-                            if let Ok(mut w) = write_err.lock() {
-                                w.get_or_insert(EvalError::Io {
-                                    path: jsonl.clone(),
-                                    source: e,
-                                });
-                            }
-                        }
-                    }
-                }
-                Err(e) => {
-                    if let Ok(mut f) = failed.lock() {
-                        f.push((ep.episode_id, e));
-                    }
-                }
+                Ok(rec) => sink.write(ep.episode_id, &rec),
+                Err(e) => lock(&sink.failed).push((ep.episode_id, e)),
             }
             progress(
                 finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
@@ -337,10 +308,14 @@ pub fn run_eval(
         },
     );
     // A worker that panicked poisons the locks; what the others recorded still counts.
-    if let Some(e) = write_err.into_inner().unwrap_or_else(|p| p.into_inner()) {
+    if let Some(e) = sink
+        .write_err
+        .into_inner()
+        .unwrap_or_else(|p| p.into_inner())
+    {
         return Err(e);
     }
-    let mut failed = failed.into_inner().unwrap_or_else(|p| p.into_inner());
+    let mut failed = sink.failed.into_inner().unwrap_or_else(|p| p.into_inner());
     failed.sort();
     let records = crate::run_dir::read_run_records(&jsonl)?.records;
     let summary = write_outputs(
@@ -356,6 +331,46 @@ pub fn run_eval(
         failed,
         wall_time_s: t0.elapsed().as_secs_f64(),
     })
+}
+
+/// Lock `m`, taking its data over from a worker that panicked: what the others recorded
+/// (records written, failures, the first write error) must still count.
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Where the workers put finished episodes: their records' lines, the failures, the first
+/// error writing them.
+struct Sink<'a> {
+    jsonl: PathBuf,
+    writer: Mutex<std::fs::File>,
+    failed: Mutex<Vec<(u64, String)>>,
+    write_err: Mutex<Option<EvalError>>,
+    before_record: Option<&'a (dyn Fn(u64) -> Result<(), String> + Sync)>,
+}
+
+impl Sink<'_> {
+    /// The hook's output first, then one write + flush per episode: a crash loses at most
+    /// the line being written. A failing hook fails the episode (a rerun retries it).
+    fn write(&self, episode_id: u64, rec: &EpisodeRecord) {
+        let mut line = match crate::error::to_json(&self.jsonl, rec, false) {
+            Ok(l) => l,
+            Err(e) => {
+                lock(&self.write_err).get_or_insert(e);
+                return;
+            }
+        };
+        line.push('\n');
+        let mut f = lock(&self.writer);
+        if let Some(e) = self.before_record.and_then(|h| h(episode_id).err()) {
+            lock(&self.failed).push((episode_id, e));
+        } else if let Err(e) = f.write_all(line.as_bytes()).and_then(|_| f.flush()) {
+            lock(&self.write_err).get_or_insert(EvalError::Io {
+                path: self.jsonl.clone(),
+                source: e,
+            });
+        }
+    }
 }
 
 /// Write `summary.json`, `predictions.json` and `timing.json` from the records.
