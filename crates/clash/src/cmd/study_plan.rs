@@ -124,16 +124,7 @@ pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Plan
         );
     }
     if want(RowKind::Conformal) {
-        let cal = calibration_file(a.calibration.as_deref(), checkpoint);
-        let mut taus: Vec<(f64, Option<f64>)> = Vec::new();
-        for &e in &a.epsilons {
-            taus.push((tau_from_file(&cal, e)?, Some(e)));
-        }
-        taus.extend(a.taus.iter().map(|&t| (t, None)));
-        for (t, e) in taus {
-            if !(0.0..=1.0).contains(&t) {
-                bail!("τ = {t} is outside [0, 1]");
-            }
+        for (t, e) in conformal_taus(a, checkpoint)? {
             let method = match e {
                 Some(e) => format!("UCM (CP, τ = {t:.3}, ε = {e})"),
                 None => format!("UCM (CP, τ = {t:.3})"),
@@ -152,6 +143,21 @@ pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Plan
         bail!("--rows selects nothing to run");
     }
     Ok(out)
+}
+
+/// The conformal rows' τ: one per `--epsilon` (from the calibration file), then each
+/// `--tau`, with the ε it came from.
+fn conformal_taus(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<(f64, Option<f64>)>> {
+    let cal = calibration_file(a.calibration.as_deref(), checkpoint);
+    let mut taus: Vec<(f64, Option<f64>)> = Vec::new();
+    for &e in &a.epsilons {
+        taus.push((tau_from_file(&cal, e)?, Some(e)));
+    }
+    taus.extend(a.taus.iter().map(|&t| (t, None)));
+    if let Some((t, _)) = taus.iter().find(|(t, _)| !(0.0..=1.0).contains(t)) {
+        bail!("τ = {t} is outside [0, 1]");
+    }
+    Ok(taus)
 }
 
 /// The run of one row: the same episodes, parts and reasoner for every row.
