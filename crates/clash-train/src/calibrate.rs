@@ -179,13 +179,19 @@ pub struct CalibrationFile {
 }
 
 impl CalibrationFile {
-    /// Read a calibration file; an error names it and what is wrong.
-    pub fn read(path: &std::path::Path) -> Result<Self, TrainError> {
+    /// Only the calibration scores of a calibration file: all that `--epsilon` needs, and
+    /// present in the files of every version (earlier ones lack some of the other fields).
+    pub fn read_scores(path: &std::path::Path) -> Result<Vec<f64>, TrainError> {
+        #[derive(Deserialize)]
+        struct Scores {
+            scores: Vec<f64>,
+        }
         let text = std::fs::read_to_string(path).map_err(TrainError::io(path))?;
-        serde_json::from_str(&text).map_err(|source| TrainError::Json {
+        let s: Scores = serde_json::from_str(&text).map_err(|source| TrainError::Json {
             path: path.to_path_buf(),
             source,
-        })
+        })?;
+        Ok(s.scores)
     }
 
     /// Write it (pretty, one trailing newline), its folder created.
@@ -198,5 +204,52 @@ impl CalibrationFile {
             source,
         })?;
         std::fs::write(path, text + "\n").map_err(TrainError::io(path))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `--epsilon` reads the scores of a calibration file of this version and of earlier
+    /// ones, which lack fields added since (`singleton_ceiling`, `heldout_top1_rate`, …);
+    /// a file without scores is an error naming it.
+    #[test]
+    fn scores_read_from_files_of_every_version() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let full = CalibrationFile {
+            calibration_episodes: 3,
+            calibration_fraction: 0.5,
+            calibration_scenes: vec!["s".into()],
+            calibration_split: "train".into(),
+            checkpoint: "m".into(),
+            epsilon: 0.1,
+            heldout_coverage: 0.9,
+            heldout_split: "val_unseen".into(),
+            heldout_steps: 10,
+            heldout_top1_rate: 0.5,
+            mean_set_size: 2.0,
+            n_calibration: 2,
+            rank: 1,
+            rsmp_top1_rate: 0.5,
+            scores: vec![0.25, 0.5],
+            singleton_ceiling: 0.3,
+            singleton_rate: 0.2,
+            states: "own".into(),
+            tau: 0.5,
+            teacher_stop_distance: 1.5,
+        };
+        let path = dir.path().join("sub/calibration.json");
+        full.write(&path).expect("write");
+        assert_eq!(
+            CalibrationFile::read_scores(&path).expect("read"),
+            vec![0.25, 0.5]
+        );
+        let old = dir.path().join("old.json");
+        std::fs::write(&old, r#"{"epsilon": 0.1, "tau": 0.9, "scores": [0.1]}"#).expect("w");
+        assert_eq!(CalibrationFile::read_scores(&old).expect("read"), vec![0.1]);
+        std::fs::write(&old, r#"{"tau": 0.9}"#).expect("w");
+        let e = CalibrationFile::read_scores(&old).expect_err("no scores");
+        assert!(e.to_string().contains("old.json"), "{e}");
     }
 }

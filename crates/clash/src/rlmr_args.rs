@@ -148,12 +148,11 @@ pub fn calibration_file(calibration: Option<&Path>, checkpoint: &Path) -> PathBu
 
 /// τ for `epsilon` from a calibration file (`scores`: the calibration nonconformity scores).
 pub fn tau_from_file(path: &Path, epsilon: f64) -> Result<f64> {
-    let file = clash_train::calibrate::CalibrationFile::read(path).with_context(|| {
+    let scores = clash_train::calibrate::CalibrationFile::read_scores(path).with_context(|| {
         format!(
             "reading the calibration (make one with `clash calibrate --epsilon {epsilon} --json FILE`, or pass --tau)"
         )
     })?;
-    let scores = file.scores;
     Ok(clash_ucm::calibrate(&scores, epsilon)
         .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
         .tau)

@@ -48,12 +48,12 @@ struct Report {
 }
 
 fn median_p99(mut v: Vec<f64>) -> (f64, f64) {
+    use super::bench_infer::percentile;
     v.sort_by(f64::total_cmp);
-    let pick = |q: f64| v[((q * v.len() as f64) as usize).min(v.len().saturating_sub(1))];
     if v.is_empty() {
         (f64::NAN, f64::NAN)
     } else {
-        (pick(0.5), pick(0.99))
+        (percentile(&v, 0.5), percentile(&v, 0.99))
     }
 }
 
