@@ -75,12 +75,19 @@ pub struct StudyRow {
     pub target_call_rate: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub calibration_call_rate: Option<f64>,
+    /// The last four came with the equal-cost study (2026-12-22): a study made before
+    /// lacks them, and reads with `call_rate` 0, no successes, the interval (0, 0) and no
+    /// strategy.
+    #[serde(default)]
     pub call_rate: f64,
     /// Episodes that succeeded, and the 95 % Wilson interval of SR over episodes.
+    #[serde(default)]
     pub successes: usize,
+    #[serde(default)]
     pub sr_ci95: (f64, f64),
     /// The strategy as run (thresholds in full precision).
-    pub strategy: clash_ucm::Strategy,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub strategy: Option<clash_ucm::Strategy>,
 }
 
 /// An exact McNemar test between two rows on the same episodes.

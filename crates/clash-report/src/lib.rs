@@ -211,7 +211,7 @@ mod tests {
             call_rate: rate,
             successes: 0,
             sr_ci95: (0.0, 1.0),
-            strategy: clash_ucm::Strategy::RsmpOnly,
+            strategy: Some(clash_ucm::Strategy::RsmpOnly),
         };
         let study = StudyFile {
             calibration_states: None,
@@ -241,6 +241,29 @@ mod tests {
             "the privileged reasoner is not said"
         );
         assert_eq!(index.matches("<tr>").count(), 4, "header + 3 rows");
+    }
+
+    /// A study.json written before the equal-cost study (no `strategy`, `successes`,
+    /// `sr_ci95`, `call_rate`, `paired`, `calibration_states`, …) still reads, so older
+    /// study folders still get their report.
+    #[test]
+    fn a_study_of_the_earlier_format_reads() {
+        let dir = tempfile::tempdir().expect("tmp");
+        std::fs::write(
+            dir.path().join("study.json"),
+            r#"{"split": "val_unseen", "episodes": 3, "reasoner": "simulated-oracle(p=0.8)",
+               "reasoner_privileged": true,
+               "rows": [{"index": 1, "method": "RSMP alone", "reasoner": "–", "tau": null,
+                         "epsilon": null, "run": "gone", "episodes": 3, "osr": 0.5,
+                         "sr": 0.3, "spl": 0.2, "ndtw": null, "ne": 4.0,
+                         "rlmr_call_rate": 0.0, "requests_per_episode": 0.0,
+                         "override_rate": 0.0, "fallbacks": 0.0, "wall_time_s": 1.0}]}"#,
+        )
+        .expect("write");
+        let study = read_study(dir.path()).expect("an earlier study reads");
+        assert_eq!(study.rows.len(), 1);
+        assert_eq!(study.rows[0].strategy, None);
+        assert!(study.paired.is_empty() && study.calibration_states.is_none());
     }
 
     /// Actions read off the trajectory: turns by the sign of the heading change, FORWARD by

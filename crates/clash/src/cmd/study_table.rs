@@ -164,7 +164,7 @@ pub(crate) fn row_of(
         call_rate: s.rlmr_call_rate.unwrap_or(0.0),
         successes: 0,
         sr_ci95: (0.0, 1.0),
-        strategy: p.strategy.clone(),
+        strategy: Some(p.strategy.clone()),
     }
 }
 
