@@ -15,7 +15,9 @@
 
 use crate::{act, AgentError};
 use clash_control::Controller;
-use clash_core::{need_oracle, Action, Environment, Episode, GeodesicOracle, Observation, Pose};
+use clash_core::{
+    need_oracle, Action, Environment, Episode, GeodesicOracle, GhostId, Observation, Pose, Slot,
+};
 use clash_map::{Candidate, MapConfig, TopoMap};
 use clash_waypoints::{Waypoint, WaypointPredictor};
 use rand::SeedableRng;
@@ -43,19 +45,13 @@ pub struct MapFeatures {
     pub candidates: Vec<Vec<f32>>,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub enum Choice {
-    Stop,
-    Ghost(String),
-}
-
 /// A policy's answer: the choice, the stop score stored on the current node, and the
-/// distribution over slots (`stop` and ghost ids) it chose from.
+/// distribution over the slots (STOP and ghosts) it chose from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Decision {
-    pub choice: Choice,
+    pub choice: Slot,
     pub stop_score: f64,
-    pub probs: Vec<(String, f64)>,
+    pub probs: Vec<(Slot, f64)>,
 }
 
 /// Chooses among {stop} ∪ ghosts: the oracle, RSMP and UCM implement it.
@@ -130,28 +126,28 @@ impl HighLevelPolicy for OracleHighLevel {
             })?;
         let here = env.geodesic_distance(input.pose.position, goal)?;
         let mut probs = vec![(
-            "stop".to_string(),
+            Slot::Stop,
             if here <= self.success_distance_m {
                 1.0
             } else {
                 0.0
             },
         )];
-        let mut best: Option<(String, f64)> = None;
+        let mut best: Option<(&GhostId, f64)> = None;
         for g in input.map.ghosts.values() {
             let d = env.geodesic_distance(g.position, goal)?;
-            probs.push((g.id.clone(), 0.0));
-            if d.is_finite() && best.as_ref().is_none_or(|(_, bd)| d < *bd) {
-                best = Some((g.id.clone(), d));
+            probs.push((Slot::Ghost(g.id.clone()), 0.0));
+            if d.is_finite() && best.is_none_or(|(_, bd)| d < bd) {
+                best = Some((&g.id, d));
             }
         }
         let choice = match best {
-            Some((id, _)) if here > self.success_distance_m => Choice::Ghost(id),
-            _ => Choice::Stop,
+            Some((id, _)) if here > self.success_distance_m => Slot::Ghost(id.clone()),
+            _ => Slot::Stop,
         };
-        if let Choice::Ghost(id) = &choice {
+        if choice != Slot::Stop {
             for p in &mut probs {
-                if &p.0 == id {
+                if p.0 == choice {
                     p.1 = 1.0;
                 }
             }
@@ -341,8 +337,8 @@ impl crate::Agent for HierarchicalAgent {
             }
             map.set_stop_score(&cur, decision.stop_score);
             let ghost = match decision.choice {
-                Choice::Stop => break,
-                Choice::Ghost(g) => g,
+                Slot::Stop => break,
+                Slot::Ghost(g) => g,
             };
             let Some((front, _)) = map.ghost_front(&cur, &ghost) else {
                 // A ghost with no reachable front cannot be walked to: drop it.

@@ -8,10 +8,10 @@
 //! environment's geodesic oracle, so DAgger and calibration need a simulator; greedy RSMP
 //! does not.
 
-use crate::hierarchical::{Choice, Decision, DecisionInput, HighLevelPolicy, MapFeatures};
+use crate::hierarchical::{Decision, DecisionInput, HighLevelPolicy, MapFeatures};
 use crate::AgentError;
-use clash_core::{need_oracle, Episode, GeodesicOracle, Observation};
-use clash_rsmp::sample::{build_sample, heading_weights, mean_views, mix_views};
+use clash_core::{need_oracle, Episode, GeodesicOracle, Observation, Slot};
+use clash_rsmp::sample::{build_sample, heading_weights, mean_views, mix_views, PlanSlot};
 use clash_rsmp::{DecisionSample, InstructionMemory, Planner, TextStates};
 use clash_waypoints::Waypoint;
 use rand::{Rng, SeedableRng};
@@ -59,8 +59,8 @@ pub struct RevertedTeacher {
 pub struct CalibrationRecord {
     pub episode_id: u64,
     pub step: usize,
-    /// Slot ids: `stop` then the ghosts.
-    pub candidates: Vec<String>,
+    /// STOP, then the ghosts.
+    pub candidates: Vec<Slot>,
     pub probs: Vec<f64>,
     /// Index into `candidates` of the teacher's action.
     pub true_index: usize,
@@ -89,6 +89,8 @@ pub struct Scored {
     pub probs: Vec<f32>,
     /// Slot indices of stop and the ghosts.
     pub selectable: Vec<usize>,
+    /// What each of `selectable` is, in the same order.
+    pub choices: Vec<Slot>,
 }
 
 pub struct RsmpPolicy {
@@ -154,12 +156,16 @@ impl RsmpPolicy {
     fn record(
         &mut self,
         input: &DecisionInput,
-        sample: &mut DecisionSample,
-        probs: &[f32],
-        selectable: &[usize],
+        scored: &mut Scored,
         t: u32,
         slot_m: &[Option<f64>],
     ) -> Result<(), AgentError> {
+        let Scored {
+            sample,
+            probs,
+            selectable,
+            choices,
+        } = scored;
         let Some(sink) = self.sink.clone() else {
             return Ok(());
         };
@@ -180,10 +186,7 @@ impl RsmpPolicy {
             s.records.push(CalibrationRecord {
                 episode_id: self.episode_id,
                 step: input.step,
-                candidates: selectable
-                    .iter()
-                    .map(|&i| sample.slot_ids[i].clone())
-                    .collect(),
+                candidates: choices.to_vec(),
                 probs: selectable.iter().map(|&i| probs[i] as f64).collect(),
                 true_index,
                 goal_distances_m: selectable
@@ -312,13 +315,23 @@ impl RsmpPolicy {
             vec![0.0; sample.slot_ids.len()]
         };
         // Selectable slots: stop and ghosts (visited nodes are masked to probability 0).
-        let selectable: Vec<usize> = (0..sample.slot_ids.len())
-            .filter(|&i| i == 0 || input.map.ghosts.contains_key(&sample.slot_ids[i]))
-            .collect();
+        let (selectable, choices) = sample
+            .slot_ids
+            .iter()
+            .enumerate()
+            .filter_map(|(i, s)| match s {
+                PlanSlot::Stop => Some((i, Slot::Stop)),
+                PlanSlot::Ghost(g) if input.map.ghosts.contains_key(g) => {
+                    Some((i, Slot::Ghost(g.clone())))
+                }
+                _ => None,
+            })
+            .unzip();
         Ok(Scored {
             sample,
             probs,
             selectable,
+            choices,
         })
     }
 
@@ -378,7 +391,7 @@ impl RsmpPolicy {
         }
         let mut best: Option<(u32, f64)> = None;
         for (slot, id) in sample.slot_ids.iter().enumerate().skip(1) {
-            let Some(g) = input.map.ghosts.get(id) else {
+            let Some(g) = id.ghost().and_then(|id| input.map.ghosts.get(id)) else {
                 continue;
             };
             let d = env.geodesic_distance(g.position, goal)?;
@@ -529,18 +542,14 @@ impl HighLevelPolicy for RsmpPolicy {
     ) -> Result<Decision, AgentError> {
         let need_net =
             !matches!(self.mode, RsmpMode::Dagger { teacher_prob } if teacher_prob >= 1.0);
-        let Scored {
-            mut sample,
-            probs,
-            selectable,
-        } = self.score(input, need_net, false)?;
+        let mut scored = self.score(input, need_net, false)?;
         let mut slot_m = Vec::new();
         let (teacher, here_m) = match self.mode {
             RsmpMode::Greedy => (None, None),
             _ => {
                 let env = need_oracle(oracle, "the RSMP teacher (DAgger and calibration)")?;
                 let calibrating = matches!(self.mode, RsmpMode::Calibrate { .. });
-                let view = self.teacher_view(env, input, &sample, calibrating)?;
+                let view = self.teacher_view(env, input, &scored.sample, calibrating)?;
                 let t = match view.label {
                     None if self.reverted.stop_without_label => Some(0),
                     t => t,
@@ -549,15 +558,30 @@ impl HighLevelPolicy for RsmpPolicy {
                 (t, Some(view.here_m))
             }
         };
-        let slot = self.choose_slot(teacher, need_net, &probs, &selectable);
+        let slot = self.choose_slot(teacher, need_net, &scored.probs, &scored.selectable);
         if let Some(t) = teacher {
-            self.record(input, &mut sample, &probs, &selectable, t, &slot_m)?;
+            self.record(input, &mut scored, t, &slot_m)?;
         }
-        let choice = if slot == 0 {
-            Choice::Stop
-        } else {
-            Choice::Ghost(sample.slot_ids[slot].clone())
-        };
+        let Scored {
+            sample,
+            probs,
+            selectable,
+            choices,
+        } = scored;
+        // Visited nodes are masked and the teacher labels only STOP or a ghost.
+        let choice = selectable
+            .iter()
+            .position(|&i| i == slot)
+            .map(|k| choices[k].clone())
+            .ok_or_else(|| {
+                AgentError::input(
+                    "rsmp",
+                    format!(
+                        "slot {slot} ({}) was chosen but is neither STOP nor a ghost",
+                        sample.slot_ids.get(slot).map_or("?", PlanSlot::as_str)
+                    ),
+                )
+            })?;
         Ok(Decision {
             choice,
             // ETPNav keeps the stop probability as the node's stop score; pure behaviour
@@ -568,7 +592,8 @@ impl HighLevelPolicy for RsmpPolicy {
             },
             probs: selectable
                 .iter()
-                .map(|&i| (sample.slot_ids[i].clone(), probs[i] as f64))
+                .zip(choices)
+                .map(|(&i, c)| (c, probs[i] as f64))
                 .collect(),
         })
     }

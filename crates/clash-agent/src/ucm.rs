@@ -3,10 +3,10 @@
 //! collaboration strategies of the paper's comparison table. The set-selection rules and the
 //! fusion are the pure functions of `clash-ucm`; this is the glue that asks and records.
 
-use crate::hierarchical::{Choice, Decision, DecisionInput, HighLevelPolicy, MapFeatures};
+use crate::hierarchical::{Decision, DecisionInput, HighLevelPolicy, MapFeatures};
 use crate::rsmp::{RsmpMode, RsmpPolicy, Scored};
 use crate::AgentError;
-use clash_core::{need_oracle, Episode, GeodesicOracle, Observation};
+use clash_core::{need_oracle, Episode, GeodesicOracle, GhostId, Observation, Slot};
 use clash_rlmr::prompt::{CandidateInfo, HistoryStep, PromptInput};
 use clash_rlmr::pvp::{draw_pvp, stitch, Marker, PvpConfig};
 use clash_rlmr::record::{CallContext, CallKind, CallRecorder};
@@ -43,21 +43,21 @@ pub struct UcmStats {
 pub struct TraceStep {
     pub episode_id: u64,
     pub step: usize,
-    pub candidates: Vec<String>,
+    pub candidates: Vec<Slot>,
     pub rsmp_probs: Vec<f64>,
-    pub set: Vec<String>,
+    pub set: Vec<Slot>,
     pub asked: bool,
     pub prompt_hash: Option<String>,
-    pub rlmr_decision: Option<String>,
+    pub rlmr_decision: Option<Slot>,
     pub rlmr_confidence: Option<f64>,
     pub rlmr_text: Option<String>,
     /// `--strategy arbiter`: the second call's choice between RSMP's and RLMR's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub arbiter_decision: Option<String>,
+    pub arbiter_decision: Option<Slot>,
     pub fallback: Option<String>,
     pub alpha: f64,
     pub fused_probs: Vec<f64>,
-    pub choice: String,
+    pub choice: Slot,
     /// The agent's pose at the decision, (x, z, heading in radians); `None` in traces
     /// written before it was recorded (`clash report` draws it).
     #[serde(default)]
@@ -85,11 +85,11 @@ pub const TRACE_PVP_DIR: &str = "pvp";
 pub struct MapSnapshot {
     /// Visited nodes.
     pub nodes: Vec<(String, [f64; 2])>,
-    pub ghosts: Vec<(String, [f64; 2])>,
+    pub ghosts: Vec<(GhostId, [f64; 2])>,
     /// Edges between visited nodes (each once).
     pub edges: Vec<(String, String)>,
     /// Each ghost to the visited nodes it was seen from.
-    pub ghost_edges: Vec<(String, String)>,
+    pub ghost_edges: Vec<(GhostId, String)>,
 }
 
 impl MapSnapshot {
@@ -349,14 +349,11 @@ impl HighLevelPolicy for UcmPolicy {
     ) -> Result<Decision, AgentError> {
         debug_assert_eq!(self.rsmp.mode, RsmpMode::Greedy);
         let Scored {
-            sample,
             probs,
             selectable,
+            choices: ids,
+            ..
         } = self.rsmp.score(input, true, false)?;
-        let ids: Vec<String> = selectable
-            .iter()
-            .map(|&i| sample.slot_ids[i].clone())
-            .collect();
         let p: Vec<f64> = selectable.iter().map(|&i| probs[i] as f64).collect();
         self.stats.decisions += 1;
         let rsmp_best = clash_ucm::argmax(&p);
@@ -392,24 +389,29 @@ impl HighLevelPolicy for UcmPolicy {
                 .map_err(|_| AgentError::poisoned("the UCM trace sink"))?
                 .push(trace);
         }
-        let choice_id = ids[chosen].clone();
-        self.remember(input, &choice_id);
+        let choice = ids[chosen].clone();
+        self.remember(input, &choice);
         Ok(Decision {
-            choice: if chosen == 0 {
-                Choice::Stop
-            } else {
-                Choice::Ghost(choice_id)
-            },
+            choice,
             stop_score: final_p[0],
             probs: ids.into_iter().zip(final_p).collect(),
         })
     }
 }
 
+/// One question to the large model: the slots it may answer with, RSMP's view of the
+/// decision (the prompt's suggestion) and which call of the step it is.
+#[derive(Clone, Copy)]
+struct Question<'a> {
+    set: &'a [Slot],
+    scores: Scores<'a>,
+    kind: CallKind,
+}
+
 /// RSMP's view of a decision: the selectable slots, their probabilities, its argmax.
 #[derive(Clone, Copy)]
 struct Scores<'a> {
-    ids: &'a [String],
+    ids: &'a [Slot],
     p: &'a [f64],
     rsmp_best: usize,
 }
@@ -420,7 +422,7 @@ impl UcmPolicy {
     fn trace_step(
         &self,
         input: &DecisionInput,
-        ids: &[String],
+        ids: &[Slot],
         p: &[f64],
         set: Option<&[usize]>,
         rsmp_best: usize,
@@ -450,10 +452,12 @@ impl UcmPolicy {
             ]),
             candidate_positions: ids
                 .iter()
-                .map(|id| {
-                    let g = input.map.ghosts.get(id).map(|g| g.position);
-                    g.or_else(|| input.map.nodes.get(id).map(|n| n.position))
-                        .map(|p| [p.x, p.z])
+                .map(|slot| {
+                    let p = match slot {
+                        Slot::Stop => input.map.nodes.get(input.current).map(|n| n.position),
+                        Slot::Ghost(g) => input.map.ghosts.get(g).map(|g| g.position),
+                    };
+                    p.map(|p| [p.x, p.z])
                 })
                 .collect(),
             map: Some(MapSnapshot::of(input.map)),
@@ -474,16 +478,13 @@ impl UcmPolicy {
     ) -> Result<(usize, Option<Vec<u8>>), AgentError> {
         let Scores { ids, p, rsmp_best } = s;
         self.stats.rlmr_calls += 1;
-        let set_ids: Vec<String> = set.iter().map(|&i| ids[i].clone()).collect();
-        let (reply, png) = self.ask(
-            reborrow(&mut oracle),
-            input,
-            &set_ids,
-            ids,
-            p,
-            rsmp_best,
-            CallKind::Decide,
-        )?;
+        let set_ids: Vec<Slot> = set.iter().map(|&i| ids[i].clone()).collect();
+        let question = Question {
+            set: &set_ids,
+            scores: s,
+            kind: CallKind::Decide,
+        };
+        let (reply, png) = self.ask(reborrow(&mut oracle), input, question)?;
         trace.prompt_hash = Some(reply.prompt_hash.clone());
         trace.rlmr_text = reply.text.clone();
         let ans = match reply.outcome {
@@ -532,17 +533,14 @@ impl UcmPolicy {
         k: usize,
         trace: &mut TraceStep,
     ) -> Result<usize, AgentError> {
-        let Scores { ids, p, rsmp_best } = s;
-        let pair_ids = vec![ids[rsmp_best.min(k)].clone(), ids[rsmp_best.max(k)].clone()];
-        let (r2, _) = self.ask(
-            oracle,
-            input,
-            &pair_ids,
-            ids,
-            p,
-            rsmp_best,
-            CallKind::Arbiter,
-        )?;
+        let Scores { ids, rsmp_best, .. } = s;
+        let pair_ids = [ids[rsmp_best.min(k)].clone(), ids[rsmp_best.max(k)].clone()];
+        let question = Question {
+            set: &pair_ids,
+            scores: s,
+            kind: CallKind::Arbiter,
+        };
+        let (r2, _) = self.ask(oracle, input, question)?;
         match r2.outcome {
             Ok(a2) => {
                 self.stats.rlmr_answers += 1;
@@ -562,12 +560,12 @@ impl UcmPolicy {
     }
 
     /// The chosen ghost's direction and distance from here, for the prompt's history.
-    fn remember(&mut self, input: &DecisionInput, choice_id: &str) {
-        if let Some(g) = input.map.ghosts.get(choice_id) {
+    fn remember(&mut self, input: &DecisionInput, choice: &Slot) {
+        if let Some(g) = choice.ghost().and_then(|g| input.map.ghosts.get(g)) {
             let d = g.position - input.pose.position;
             self.history.push(HistoryStep {
                 step: input.step,
-                chosen: choice_id.to_string(),
+                chosen: g.id.clone(),
                 heading_rad: clash_core::wrap_angle_rad(
                     clash_core::geometry::heading_from_direction(d) - input.pose.heading_rad,
                 ),
@@ -592,29 +590,23 @@ impl UcmPolicy {
         trace.fallback = Some(f.to_string());
     }
 
-    /// Ask the reasoner about `set_ids`, recording the call when a recorder is set.
-    #[allow(clippy::too_many_arguments)]
+    /// Ask the reasoner `q`, recording the call when a recorder is set.
     fn ask(
         &mut self,
         oracle: Option<&mut dyn GeodesicOracle>,
         input: &DecisionInput,
-        set_ids: &[String],
-        ids: &[String],
-        p: &[f64],
-        rsmp_best: usize,
-        kind: CallKind,
+        q: Question,
     ) -> Result<(Reply, Option<Vec<u8>>), AgentError> {
         self.stats.rlmr_requests += 1;
-        let (query, png, distances) =
-            self.query(oracle, input, set_ids, ids, p, rsmp_best, kind)?;
+        let (query, png, distances) = self.query(oracle, input, q)?;
+        let Question { set, kind, .. } = q;
         let reply = self.reasoner.reason(&query);
         if reply.truncated {
             self.stats.rlmr_truncated += 1;
         }
         if let Some(rec) = &self.recorder {
-            let oracle = distances.map(|d| {
-                set_ids[clash_rlmr::oracle_best(set_ids, &d, self.success_distance_m)].clone()
-            });
+            let oracle = distances
+                .map(|d| set[clash_rlmr::oracle_best(set, &d, self.success_distance_m)].clone());
             rec.record(
                 CallContext {
                     episode_id: self.episode_id,
@@ -622,7 +614,7 @@ impl UcmPolicy {
                     kind,
                     reasoner: self.reasoner.name(),
                     privileged: self.reasoner.privileged(),
-                    candidates: set_ids.to_vec(),
+                    candidates: set.to_vec(),
                     oracle_best: oracle,
                 },
                 &query.prompt,
@@ -637,21 +629,22 @@ impl UcmPolicy {
     /// The query, the prompt image (also when the reasoner reads none but a recorder is
     /// set) and the set's geodesic distances to the goal (for privileged reasoners and for
     /// labelling recorded calls; never shown to a non-privileged reasoner).
-    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
+    #[allow(clippy::type_complexity)]
     fn query(
         &self,
         oracle: Option<&mut dyn GeodesicOracle>,
         input: &DecisionInput,
-        set_ids: &[String],
-        ids: &[String],
-        p: &[f64],
-        rsmp_best: usize,
-        kind: CallKind,
+        q: Question,
     ) -> Result<(Query, Option<Vec<u8>>, Option<Vec<f64>>), AgentError> {
+        let Question {
+            set: set_ids,
+            scores: Scores { ids, p, rsmp_best },
+            kind,
+        } = q;
         let pose = input.pose;
         let visible = visible_ghosts(input);
         let mut candidates = Vec::new();
-        for id in set_ids.iter().filter(|s| *s != "stop") {
+        for id in set_ids.iter().filter_map(Slot::ghost) {
             let Some(g) = input.map.ghosts.get(id) else {
                 continue;
             };
@@ -696,17 +689,11 @@ impl UcmPolicy {
                     episode_id: input.episode.episode_id,
                 })?;
             let mut d = Vec::new();
-            for id in set_ids {
-                let pos = if id == "stop" {
-                    pose.position
-                } else {
-                    input
-                        .map
-                        .ghosts
-                        .get(id)
-                        .map(|g| g.position)
-                        .unwrap_or(pose.position)
-                };
+            for slot in set_ids {
+                let pos = slot
+                    .ghost()
+                    .and_then(|g| input.map.ghosts.get(g))
+                    .map_or(pose.position, |g| g.position);
                 d.push(env.geodesic_distance(pos, goal)?);
             }
             Some(d)
@@ -718,7 +705,7 @@ impl UcmPolicy {
                 instruction: input.episode.instruction.instruction_text.clone(),
                 history: self.history.clone(),
                 candidates,
-                stop_allowed: set_ids.iter().any(|s| s == "stop"),
+                stop_allowed: set_ids.contains(&Slot::Stop),
                 suggestion: ids[rsmp_best].clone(),
                 suggestion_prob: p[rsmp_best],
                 style: input.episode.style(),
@@ -752,16 +739,17 @@ impl UcmPolicy {
 
     /// Every candidate ghost the current panorama sees, as a marker (the drawing of a
     /// decision where the large model was not asked).
-    fn visible_markers(&self, input: &DecisionInput, ids: &[String]) -> Vec<Marker> {
+    fn visible_markers(&self, input: &DecisionInput, ids: &[Slot]) -> Vec<Marker> {
         let pose = input.pose;
         let visible = visible_ghosts(input);
         ids.iter()
+            .filter_map(Slot::ghost)
             .filter(|id| visible.contains(id.as_str()))
             .filter_map(|id| {
                 let g = input.map.ghosts.get(id)?;
                 let d = g.position - pose.position;
                 Some(Marker {
-                    id: id.clone(),
+                    id: id.to_string(),
                     heading_rad: clash_core::wrap_angle_rad(
                         clash_core::geometry::heading_from_direction(d) - pose.heading_rad,
                     ),
@@ -778,7 +766,7 @@ impl UcmPolicy {
         &self,
         run: &std::path::Path,
         input: &DecisionInput,
-        ids: &[String],
+        ids: &[Slot],
         sent: Option<Vec<u8>>,
     ) -> Result<String, AgentError> {
         let png = match sent {

@@ -11,7 +11,7 @@ use clash_agent::hierarchical::HierarchicalAgent;
 use clash_agent::rsmp::{RsmpMode, RsmpPolicy};
 use clash_agent::ucm::{TraceStep, UcmPolicy};
 use clash_agent::{load_planner, make_predictor, Agent, WaypointKind};
-use clash_core::Environment;
+use clash_core::{Environment, Slot};
 use clash_rlmr::client::RequestFailure;
 use clash_rlmr::parse::Answer;
 use clash_rlmr::{Fallback, Query, Reasoner, Reply};
@@ -26,7 +26,7 @@ mod common;
 /// times out. Records every set it was asked about.
 struct Scripted {
     script: Vec<Option<(usize, f64)>>,
-    asked: Mutex<Vec<Vec<String>>>,
+    asked: Mutex<Vec<Vec<Slot>>>,
 }
 
 impl Reasoner for Scripted {
@@ -64,8 +64,8 @@ impl Reasoner for Scripted {
 }
 
 /// The scripted choice among `set`: the k-th member that is not `stop`.
-fn pick(set: &[String], k: usize) -> &String {
-    let moves: Vec<&String> = set.iter().filter(|c| *c != "stop").collect();
+fn pick(set: &[Slot], k: usize) -> &Slot {
+    let moves: Vec<&Slot> = set.iter().filter(|c| !c.is_stop()).collect();
     if moves.is_empty() {
         &set[0]
     } else {
@@ -75,7 +75,7 @@ fn pick(set: &[String], k: usize) -> &String {
 
 struct Run {
     trace: Vec<TraceStep>,
-    asked: Vec<Vec<String>>,
+    asked: Vec<Vec<Slot>>,
     stats: std::collections::BTreeMap<String, f64>,
 }
 
@@ -154,7 +154,7 @@ fn check(r: &Run, tau: f64, script: &[Option<(usize, f64)>]) -> (usize, usize, u
         } else {
             c
         };
-        let ids: Vec<String> = set.iter().map(|&i| s.candidates[i].clone()).collect();
+        let ids: Vec<Slot> = set.iter().map(|&i| s.candidates[i].clone()).collect();
         assert_eq!(
             calls.next(),
             Some(&ids),

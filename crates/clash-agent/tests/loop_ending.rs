@@ -2,11 +2,9 @@
 //! left, the policy still scores the current node and the agent stops without moving; the
 //! final stop goes to the best-scored node.
 
-use clash_agent::hierarchical::{
-    Choice, Decision, DecisionInput, HierarchicalAgent, HighLevelPolicy,
-};
+use clash_agent::hierarchical::{Decision, DecisionInput, HierarchicalAgent, HighLevelPolicy};
 use clash_agent::{Agent, AgentError, WaypointKind};
-use clash_core::{Environment, GeodesicOracle};
+use clash_core::{Environment, GeodesicOracle, Slot};
 use common::setup;
 use std::sync::{Arc, Mutex};
 
@@ -32,8 +30,8 @@ impl HighLevelPolicy for FirstGhost {
     ) -> Result<Decision, AgentError> {
         self.0.lock().expect("calls").decide.push(input.step);
         let choice = match input.map.ghosts.keys().next() {
-            Some(g) => Choice::Ghost(g.clone()),
-            None => Choice::Stop,
+            Some(g) => Slot::Ghost(g.clone()),
+            None => Slot::Stop,
         };
         Ok(Decision {
             choice,

@@ -7,11 +7,11 @@ use clash_agent::rsmp::{
 };
 use clash_agent::{Agent, WaypointKind};
 use clash_core::{
-    ActionConfig, CoreError, Environment, Episode, GeodesicOracle, Goal, Instruction, Observation,
-    Panorama, Pose, SensorConfig, Vec3,
+    ActionConfig, CoreError, Environment, Episode, GeodesicOracle, GhostId, Goal, Instruction,
+    Observation, Panorama, Pose, SensorConfig, Slot, Vec3,
 };
 use clash_map::{Candidate, MapConfig, TopoMap};
-use clash_rsmp::{DecisionSample, TextStates};
+use clash_rsmp::{DecisionSample, PlanSlot, TextStates};
 use clash_world::{SceneLibrary, WorldEnv};
 use rand::SeedableRng;
 use std::sync::{Arc, Mutex};
@@ -114,7 +114,7 @@ fn label(goal_m: f64, stop_m: f64, reachable: bool) -> Option<u32> {
         cands: vec![],
         nodes: vec![],
         pair_dist: vec![],
-        slot_ids: vec!["stop".into(), "g0".into()],
+        slot_ids: vec![PlanSlot::Stop, PlanSlot::Ghost(GhostId::nth(0))],
         start_pos: [0.0; 7],
         label: None,
         weight: 1.0,
@@ -171,7 +171,7 @@ fn world_episode(seed: u64) -> (Arc<SceneLibrary>, Episode) {
 }
 
 /// One rollout: the collected (slot ids, label) per step and where the agent ended.
-type Run = (Vec<(Vec<String>, Option<u32>)>, [f64; 3]);
+type Run = (Vec<(Vec<PlanSlot>, Option<u32>)>, [f64; 3]);
 
 /// One DAgger rollout.
 fn dagger_run(
@@ -398,7 +398,7 @@ fn calibration_records_keep_the_distances_behind_the_label() {
     assert!((first - start).abs() < 1e-6, "{first} vs {start}");
     for r in &records {
         assert_eq!(r.goal_distances_m.len(), r.candidates.len());
-        assert_eq!(r.candidates[0], "stop");
+        assert_eq!(r.candidates[0], Slot::Stop);
         let here = r.goal_distances_m[0].expect("reachable");
         if here < TEACHER_STOP_M {
             assert_eq!(r.true_index, 0, "{r:?}");

@@ -21,6 +21,7 @@ pub mod follower;
 pub mod geometry;
 pub mod lidar_depth;
 pub mod observation;
+pub mod slot;
 
 pub use action::{Action, ActionConfig};
 pub use agent::{act, is_episode_over, Agent, AgentError, BoxError};
@@ -32,6 +33,7 @@ pub use geometry::{heading_from_quat, quat_from_heading, wrap_angle_rad, Pose};
 pub use observation::{
     DepthImage, LidarConfig, LidarScan, Observation, Panorama, RgbImage, SensorConfig,
 };
+pub use slot::{GhostId, Slot, SlotIdError};
 
 /// Re-exported so that users of the core types use the same vector type.
 pub use glam::DVec3 as Vec3;

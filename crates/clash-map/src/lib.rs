@@ -16,7 +16,7 @@
 //! - a ghost chosen as the next goal is consumed (deleted); the position the agent reaches
 //!   then localises or becomes a visited node at the next update.
 
-use clash_core::{Pose, Vec3};
+use clash_core::{GhostId, Pose, Vec3};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -50,7 +50,7 @@ pub struct Node {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Ghost {
-    pub id: String,
+    pub id: GhostId,
     /// Mean of `positions`.
     pub position: Vec3,
     pub positions: Vec<Vec3>,
@@ -82,7 +82,7 @@ pub struct Candidate {
 pub struct TopoMap {
     pub config: MapConfig,
     pub nodes: BTreeMap<String, Node>,
-    pub ghosts: BTreeMap<String, Ghost>,
+    pub ghosts: BTreeMap<GhostId, Ghost>,
     /// Undirected edges between visited nodes, with Euclidean lengths.
     pub edges: BTreeMap<String, BTreeMap<String, f64>>,
     /// Shortest path lengths between visited nodes (all pairs).
@@ -103,7 +103,7 @@ pub enum Assigned {
     /// It localised to this visited node (an edge was added).
     Node(String),
     /// It created or merged into this ghost.
-    Ghost(String),
+    Ghost(GhostId),
 }
 
 fn dist(a: Vec3, b: Vec3) -> f64 {
@@ -211,7 +211,7 @@ impl TopoMap {
                     self.last_assignment.push(Assigned::Ghost(gid));
                 }
                 None => {
-                    let id = format!("g{}", self.ghost_counter);
+                    let id = GhostId::nth(self.ghost_counter);
                     self.ghost_counter += 1;
                     self.last_assignment.push(Assigned::Ghost(id.clone()));
                     self.ghosts.insert(
@@ -234,7 +234,7 @@ impl TopoMap {
     }
 
     /// Remove a ghost (it was chosen as the next goal).
-    pub fn consume_ghost(&mut self, id: &str) -> Option<Ghost> {
+    pub fn consume_ghost(&mut self, id: &GhostId) -> Option<Ghost> {
         self.ghosts.remove(id)
     }
 
@@ -321,7 +321,7 @@ impl TopoMap {
 
     /// The front of a ghost seen from `cur`: the front minimising d(cur, front) + |front − ghost|,
     /// with that total.
-    pub fn ghost_front(&self, cur: &str, ghost: &str) -> Option<(String, f64)> {
+    pub fn ghost_front(&self, cur: &str, ghost: &GhostId) -> Option<(String, f64)> {
         let g = self.ghosts.get(ghost)?;
         g.fronts
             .iter()
@@ -343,7 +343,7 @@ impl TopoMap {
             (n.position, self.shortest_distance(cur, target)?, steps)
         } else {
             let g = self.ghosts.get(target)?;
-            let (front, total) = self.ghost_front(cur, target)?;
+            let (front, total) = self.ghost_front(cur, &g.id)?;
             let steps = self.path(cur, &front).map(|p| p.len())?;
             (g.position, total, steps)
         };
@@ -402,7 +402,7 @@ mod tests {
         assert_eq!(m.ghosts.len(), 2);
         assert_eq!(m.ghosts["g0"].fronts, vec!["0".to_string()]);
         // Move to g0's spot: consume it; the new position becomes node 1 with an edge to 0.
-        assert!(m.consume_ghost("g0").is_some());
+        assert!(m.consume_ghost(&GhostId::nth(0)).is_some());
         let c1 = m.update(
             v(2.0, 0.0),
             1,
@@ -434,15 +434,15 @@ mod tests {
     fn shortest_paths_fronts_and_position_features() {
         let mut m = TopoMap::new(MapConfig::default());
         m.update(v(0.0, 0.0), 0, vec![], &[cand(3.0, 0.0, 0.0)]);
-        m.consume_ghost("g0");
+        m.consume_ghost(&GhostId::nth(0));
         m.update(v(3.0, 0.0), 1, vec![], &[cand(3.0, -4.0, 0.0)]);
-        m.consume_ghost("g1");
+        m.consume_ghost(&GhostId::nth(1));
         m.update(v(3.0, -4.0), 2, vec![], &[cand(6.0, -4.0, 0.0)]);
         assert!((m.shortest_distance("0", "2").expect("path") - 7.0).abs() < 1e-12);
         assert_eq!(m.path("0", "2").expect("path"), vec!["0", "1", "2"]);
         // From node 0 facing −z: ghost g2 at (6, −4) via front 2: 7 + 3 = 10 m, steps 3.
         let pose = Pose::new(v(0.0, 0.0), 0.0);
-        let (front, total) = m.ghost_front("0", "g2").expect("front");
+        let (front, total) = m.ghost_front("0", &GhostId::nth(2)).expect("front");
         assert_eq!(front, "2");
         assert!((total - 10.0).abs() < 1e-12);
         let f = m.position_features(&pose, "0", "g2").expect("features");
@@ -462,7 +462,7 @@ mod tests {
         let mut m = TopoMap::new(MapConfig::default());
         m.update(v(0.0, 0.0), 0, vec![1.0], &[cand(3.0, 0.0, 0.5)]);
         m.set_stop_score("0", 0.2);
-        m.consume_ghost("g0");
+        m.consume_ghost(&GhostId::nth(0));
         m.update(v(3.0, 0.0), 1, vec![], &[]);
         m.set_stop_score("1", 0.7);
         assert_eq!(m.best_stop_node().map(|n| n.id.as_str()), Some("1"));
@@ -484,15 +484,15 @@ mod tests {
             vec![],
             &[cand(0.0, 3.0, 0.0), cand(3.0, 0.0, 0.0)],
         );
-        m.consume_ghost("g1");
+        m.consume_ghost(&GhostId::nth(1));
         m.update(v(3.0, 0.0), 1, vec![], &[cand(6.0, 0.0, 0.0)]);
-        m.consume_ghost("g2");
+        m.consume_ghost(&GhostId::nth(2));
         m.update(v(6.0, 0.0), 2, vec![], &[]);
         // At 2 the agent picks g0: it walks back 2 → 1 → 0 (the front) and then to g0.
-        let (front, _) = m.ghost_front("2", "g0").expect("front");
+        let (front, _) = m.ghost_front("2", &GhostId::nth(0)).expect("front");
         assert_eq!(front, "0");
         m.walked_through(&front);
-        m.consume_ghost("g0");
+        m.consume_ghost(&GhostId::nth(0));
         let c = m.update(v(0.0, 3.0), 3, vec![], &[]);
         assert_eq!(c, "3");
         assert!(m.edges["3"].contains_key("0"));

@@ -47,21 +47,23 @@ pub const MAP_PX_PER_M: f64 = 30.0;
 mod tests {
     use super::*;
     use clash_agent::ucm::TraceStep;
+    use clash_core::{GhostId, Slot};
     use clash_eval::study::{StudyFile, StudyRow};
     use clash_eval::TrajectoryPoint;
     use std::collections::BTreeMap;
     use std::path::PathBuf;
 
     fn step(episode_id: u64, step: usize, asked: bool, pose: Option<[f64; 3]>) -> TraceStep {
+        let g1 = Slot::Ghost(GhostId::nth(1));
         TraceStep {
             episode_id,
             step,
-            candidates: vec!["stop".into(), "g1".into()],
+            candidates: vec![Slot::Stop, g1.clone()],
             rsmp_probs: vec![0.4, 0.6],
             set: if asked {
-                vec!["stop".into(), "g1".into()]
+                vec![Slot::Stop, g1.clone()]
             } else {
-                vec!["g1".into()]
+                vec![g1.clone()]
             },
             asked,
             prompt_hash: None,
@@ -72,7 +74,7 @@ mod tests {
             fallback: None,
             alpha: 0.2,
             fused_probs: vec![0.4, 0.6],
-            choice: "g1".into(),
+            choice: g1,
             pose,
             candidate_positions: Vec::new(),
             map: None,

@@ -18,6 +18,7 @@ pub mod prompt;
 pub mod pvp;
 pub mod record;
 
+pub use clash_core::Slot;
 use client::{ChatClient, ChatRequest, RequestFailure};
 use parse::{parse_answer, Answer, ParseFailure};
 use prompt::{PromptInput, Templates};
@@ -29,8 +30,8 @@ use serde::{Deserialize, Serialize};
 pub struct Query {
     pub prompt: PromptInput,
     pub png: Option<Vec<u8>>,
-    /// Allowed ids (the prediction set, `stop` included when it is in the set).
-    pub candidates: Vec<String>,
+    /// Allowed answers (the prediction set, STOP included when it is in the set).
+    pub candidates: Vec<Slot>,
     /// Geodesic distance to the goal of each candidate (same order) and of the current
     /// position (for `stop`); filled only for privileged, simulated reasoners.
     pub oracle_distances_m: Option<Vec<f64>>,
@@ -141,41 +142,36 @@ impl Reasoner for VlmReasoner {
 /// (`stop`: the current position's): `stop` when the agent is within the success distance
 /// and `stop` is a candidate, else the candidate closest to the goal. The simulated reasoner
 /// answers with it, and `clash export sft` keeps the large model's answers that match it.
-pub fn oracle_best(candidates: &[String], distances_m: &[f64], success_distance_m: f64) -> usize {
+pub fn oracle_best(candidates: &[Slot], distances_m: &[f64], success_distance_m: f64) -> usize {
     candidates
         .iter()
         .zip(distances_m)
         .enumerate()
-        .map(|(i, (id, &dist))| {
-            let key = if id == "stop" {
-                if dist <= success_distance_m {
-                    -1.0
-                } else {
-                    f64::INFINITY
-                }
-            } else {
-                dist
-            };
-            (i, key)
-        })
+        .map(|(i, (slot, &dist))| (i, oracle_key(slot, dist, success_distance_m)))
         .min_by(|a, b| a.1.total_cmp(&b.1))
         .map(|x| x.0)
         .unwrap_or(0)
+}
+
+/// What the oracle ranks a candidate by: its distance to the goal, STOP's as −1 m within the
+/// success distance and as unreachable outside it.
+fn oracle_key(slot: &Slot, distance_m: f64, success_distance_m: f64) -> f64 {
+    match slot {
+        Slot::Stop if distance_m <= success_distance_m => -1.0,
+        Slot::Stop => f64::INFINITY,
+        Slot::Ghost(_) => distance_m,
+    }
 }
 
 /// The goal-distance margin of a query: how much farther the oracle's second-best candidate
 /// is than its best, by [`oracle_best`]'s keys (a `stop` within the success distance counts
 /// as −1 m, outside it as unreachable; unreachable candidates are left out). Infinite when
 /// fewer than two candidates are reachable: nothing to confuse.
-pub fn oracle_margin(candidates: &[String], distances_m: &[f64], success_distance_m: f64) -> f64 {
+pub fn oracle_margin(candidates: &[Slot], distances_m: &[f64], success_distance_m: f64) -> f64 {
     let mut keys: Vec<f64> = candidates
         .iter()
         .zip(distances_m)
-        .map(|(id, &d)| match id.as_str() {
-            "stop" if d <= success_distance_m => -1.0,
-            "stop" => f64::INFINITY,
-            _ => d,
-        })
+        .map(|(slot, &d)| oracle_key(slot, d, success_distance_m))
         .filter(|k| k.is_finite())
         .collect();
     keys.sort_by(f64::total_cmp);
@@ -306,11 +302,7 @@ impl Reasoner for SimulatedReasoner {
                 k
             }
         };
-        let decision = q
-            .candidates
-            .get(pick)
-            .cloned()
-            .unwrap_or_else(|| "stop".into());
+        let decision = q.candidates.get(pick).cloned().unwrap_or(Slot::Stop);
         let raw = format!(
             "{{\"decision\": \"{decision}\", \"confidence\": {}, \"reason\": \"simulated: geodesic oracle with p = {}\"}}",
             self.confidence, self.p_correct
@@ -349,7 +341,9 @@ mod tests {
 
     #[test]
     fn the_margin_is_between_the_oracles_best_two() {
-        let ids: Vec<String> = ["stop", "g0", "g1"].map(String::from).to_vec();
+        let ids: Vec<Slot> = ["stop", "g0", "g1"]
+            .map(|s| s.parse().expect("slot id"))
+            .to_vec();
         // Not within 3 m: stop is out; the ghosts at 4 and 6.5 m differ by 2.5 m.
         assert_eq!(oracle_margin(&ids, &[5.0, 4.0, 6.5], 3.0), 2.5);
         // Within 3 m: stop counts as −1 m, the nearest ghost at 2 m.

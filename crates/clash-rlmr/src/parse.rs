@@ -2,12 +2,13 @@
 //! prose, keys and ids may be spelled loosely (`"G8"`, `"g 8"`, `"node g8"`, `"8"` when only
 //! `g8` fits, `"STOP"`), the confidence may be a number, a string or a percentage.
 
+use clash_core::Slot;
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Answer {
-    /// A candidate id exactly as given in `candidates`.
-    pub decision: String,
+    /// One of the `candidates`.
+    pub decision: Slot,
     /// In [0, 1]; 1 when the answer gives none.
     pub confidence: f64,
     pub reason: String,
@@ -123,7 +124,7 @@ fn normalise(s: &str) -> String {
 }
 
 /// Map a loosely spelled id onto a candidate.
-pub fn match_candidate(decision: &str, candidates: &[String]) -> Option<String> {
+pub fn match_candidate(decision: &str, candidates: &[Slot]) -> Option<Slot> {
     let d = normalise(decision);
     let d = d
         .strip_prefix("node")
@@ -131,14 +132,18 @@ pub fn match_candidate(decision: &str, candidates: &[String]) -> Option<String> 
         .or_else(|| d.strip_prefix("waypoint"))
         .unwrap_or(&d)
         .to_string();
-    if let Some(c) = candidates.iter().find(|c| normalise(c) == d) {
+    if let Some(c) = candidates.iter().find(|c| normalise(c.as_str()) == d) {
         return Some(c.clone());
     }
     // A bare number: the one candidate whose digits are that number (`8` → `g8`).
     if !d.is_empty() && d.chars().all(|c| c.is_ascii_digit()) {
-        let hits: Vec<&String> = candidates
+        let hits: Vec<&Slot> = candidates
             .iter()
-            .filter(|c| c.trim_start_matches(|ch: char| !ch.is_ascii_digit()) == d)
+            .filter(|c| {
+                c.as_str()
+                    .trim_start_matches(|ch: char| !ch.is_ascii_digit())
+                    == d
+            })
             .collect();
         if hits.len() == 1 {
             return Some(hits[0].clone());
@@ -148,7 +153,7 @@ pub fn match_candidate(decision: &str, candidates: &[String]) -> Option<String> 
 }
 
 /// Parse an answer against the candidate ids (`stop` included when allowed).
-pub fn parse_answer(text: &str, candidates: &[String]) -> Result<Answer, ParseFailure> {
+pub fn parse_answer(text: &str, candidates: &[Slot]) -> Result<Answer, ParseFailure> {
     let mut found: Option<(String, Option<f64>, String)> = None;
     // The last JSON object with a decision wins (the answer ends with it; examples in the
     // chain-of-thought come earlier).
@@ -212,8 +217,8 @@ pub fn parse_answer(text: &str, candidates: &[String]) -> Result<Answer, ParseFa
 mod tests {
     use super::*;
 
-    fn c(ids: &[&str]) -> Vec<String> {
-        ids.iter().map(|s| s.to_string()).collect()
+    fn c(ids: &[&str]) -> Vec<Slot> {
+        ids.iter().map(|s| s.parse().expect("slot id")).collect()
     }
 
     #[test]
@@ -261,11 +266,11 @@ mod tests {
             parse_answer("{\"decision\": \"1\"}", &cands),
             Err(ParseFailure::OutOfSet("1".into()))
         );
-        // An ambiguous bare number is not guessed.
-        let cands = c(&["g8", "8"]);
+        // A bare number names the ghost with exactly those digits, not one containing them.
+        let cands = c(&["g18", "g8"]);
         assert_eq!(
             parse_answer("{\"decision\": \"8\"}", &cands).map(|a| a.decision),
-            Ok("8".into())
+            Ok(cands[1].clone())
         );
         assert_eq!(
             parse_answer("{not json", &c(&["g1"])),

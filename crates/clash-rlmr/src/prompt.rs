@@ -133,7 +133,7 @@ pub fn direction_words(heading_rad: f64) -> &'static str {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HistoryStep {
     pub step: usize,
-    pub chosen: String,
+    pub chosen: clash_core::GhostId,
     /// Where the chosen node lay, relative to the agent then.
     pub heading_rad: f64,
     pub distance_m: f64,
@@ -142,7 +142,7 @@ pub struct HistoryStep {
 /// One candidate as the prompt describes it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CandidateInfo {
-    pub id: String,
+    pub id: clash_core::GhostId,
     pub heading_rad: f64,
     pub distance_m: f64,
     /// Path length through the map from here.
@@ -158,7 +158,7 @@ pub struct PromptInput {
     /// `stop` is described separately; these are the nodes of the prediction set.
     pub candidates: Vec<CandidateInfo>,
     pub stop_allowed: bool,
-    pub suggestion: String,
+    pub suggestion: clash_core::Slot,
     pub suggestion_prob: f64,
     /// Route instructions (R2R) or an object to find (REVERIE): picks the templates.
     #[serde(default = "r2r", skip_serializing_if = "is_r2r")]
@@ -247,20 +247,20 @@ mod tests {
             instruction: "Walk past the red sofa and stop in the kitchen.".into(),
             history: vec![HistoryStep {
                 step: 0,
-                chosen: "g2".into(),
+                chosen: clash_core::GhostId::nth(2),
                 heading_rad: 1.2,
                 distance_m: 2.4,
             }],
             candidates: vec![
                 CandidateInfo {
-                    id: "g8".into(),
+                    id: clash_core::GhostId::nth(8),
                     heading_rad: -1.5,
                     distance_m: 1.8,
                     path_m: 1.8,
                     visible: true,
                 },
                 CandidateInfo {
-                    id: "g10".into(),
+                    id: clash_core::GhostId::nth(10),
                     heading_rad: 0.1,
                     distance_m: 2.2,
                     path_m: 4.0,
@@ -268,7 +268,7 @@ mod tests {
                 },
             ],
             stop_allowed: true,
-            suggestion: "g10".into(),
+            suggestion: clash_core::GhostId::nth(10).into(),
             suggestion_prob: 0.56,
             style: clash_core::TaskStyle::R2r,
         };

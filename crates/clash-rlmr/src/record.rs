@@ -5,6 +5,7 @@
 
 use crate::prompt::{PromptInput, Templates};
 use crate::Reply;
+use clash_core::Slot;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -50,13 +51,13 @@ pub struct CallRecord {
     pub user: String,
     /// The panoramic visual prompt, relative to the run folder.
     pub image: Option<String>,
-    pub candidates: Vec<String>,
+    pub candidates: Vec<Slot>,
     /// The member of the set geodesically closest to the goal (`stop` within the success
     /// distance); known when the episode has its goal. Used only to label answers.
-    pub oracle_best: Option<String>,
+    pub oracle_best: Option<Slot>,
     /// The model's text (also when it was unusable); `None` when no answer came.
     pub answer: Option<String>,
-    pub decision: Option<String>,
+    pub decision: Option<Slot>,
     pub confidence: Option<f64>,
     pub fallback: Option<String>,
 }
@@ -69,8 +70,8 @@ pub struct CallContext {
     pub kind: CallKind,
     pub reasoner: String,
     pub privileged: bool,
-    pub candidates: Vec<String>,
-    pub oracle_best: Option<String>,
+    pub candidates: Vec<Slot>,
+    pub oracle_best: Option<Slot>,
 }
 
 /// Writes every call to `DIR/rlmr_calls.jsonl` and its image to `DIR/rlmr_images/`, line by

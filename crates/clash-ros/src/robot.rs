@@ -22,11 +22,11 @@ use crate::node::{
     advertise, connect, master_state, publish_json, Announcement, EpisodeDone, Frames, MasterState,
     RosError, Topics,
 };
-use clash_agent::hierarchical::{Choice, Decision, DecisionInput, DecisionObserver};
+use clash_agent::hierarchical::{Decision, DecisionInput, DecisionObserver};
 use clash_control::{ControlOutcome, Controller};
 use clash_core::{
     Action, ActionConfig, Agent, CoreError, Environment, Episode, Instruction, Observation, Pose,
-    StepOutcome, Vec3,
+    Slot, StepOutcome, Vec3,
 };
 use clash_eval::{EpisodeRecord, RunManifest, TrajectoryPoint};
 use roslibrust::ros1::{NodeHandle, Publisher};
@@ -979,9 +979,38 @@ pub struct DecisionRecord {
     pub position: [f64; 3],
     pub heading: f64,
     pub waypoints: Vec<[f64; 3]>,
-    pub choice: Choice,
+    #[serde(with = "choice_format")]
+    pub choice: Slot,
     pub stop_score: f64,
-    pub probs: Vec<(String, f64)>,
+    pub probs: Vec<(Slot, f64)>,
+}
+
+/// `decisions.jsonl` spells the choice as it did before slots were typed (`"Stop"`,
+/// `{"Ghost": "g4"}`), so scripts that read it keep working; `probs` spells slots as ids.
+mod choice_format {
+    use clash_core::{GhostId, Slot};
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    #[derive(Serialize, Deserialize)]
+    enum Choice {
+        Stop,
+        Ghost(GhostId),
+    }
+
+    pub fn serialize<S: Serializer>(slot: &Slot, s: S) -> Result<S::Ok, S::Error> {
+        match slot {
+            Slot::Stop => Choice::Stop,
+            Slot::Ghost(g) => Choice::Ghost(g.clone()),
+        }
+        .serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Slot, D::Error> {
+        Ok(match Choice::deserialize(d)? {
+            Choice::Stop => Slot::Stop,
+            Choice::Ghost(g) => Slot::Ghost(g),
+        })
+    }
 }
 
 /// Publishes the map, the candidates and the visual prompt, and keeps the decisions.
@@ -1037,7 +1066,7 @@ impl DecisionObserver for Operator {
                 tracing::warn!("publishing the operator's topics: {e}");
             }
         }
-        if decision.choice == Choice::Stop {
+        if decision.choice == Slot::Stop {
             // No goal answers this decision; the walk to the best stop node that follows is
             // not a decision.
             {
@@ -1046,8 +1075,8 @@ impl DecisionObserver for Operator {
             }
         }
         let what = match &decision.choice {
-            Choice::Stop => "STOP".to_string(),
-            Choice::Ghost(g) => format!("ghost {g}"),
+            Slot::Stop => "STOP".to_string(),
+            Slot::Ghost(g) => format!("ghost {g}"),
         };
         b.status(&format!(
             "episode {} decision {}: {what}",
@@ -1637,5 +1666,36 @@ fn unscored_record(
             .collect(),
         wall_time_s: wall,
         agent_stats: stats,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn decisions_jsonl_spells_the_choice_as_before_slots_were_typed() {
+        let g4 = Slot::Ghost(clash_core::GhostId::nth(4));
+        let rec = |choice: Slot| DecisionRecord {
+            episode_id: 7,
+            step: 1,
+            position: [0.0; 3],
+            heading: 0.0,
+            waypoints: Vec::new(),
+            choice,
+            stop_score: 0.2,
+            probs: vec![(Slot::Stop, 0.2), (g4.clone(), 0.8)],
+        };
+        let line = serde_json::to_string(&rec(g4.clone())).expect("json");
+        assert!(
+            line.contains(r#""choice":{"Ghost":"g4"}"#)
+                && line.contains(r#""probs":[["stop",0.2],["g4",0.8]]"#),
+            "{line}"
+        );
+        let stop = serde_json::to_string(&rec(Slot::Stop)).expect("json");
+        assert!(stop.contains(r#""choice":"Stop""#), "{stop}");
+        let back: DecisionRecord = serde_json::from_str(&line).expect("read");
+        assert_eq!(back.choice, g4);
+        assert_eq!(back.probs, rec(Slot::Stop).probs);
     }
 }

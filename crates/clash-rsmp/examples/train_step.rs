@@ -57,7 +57,9 @@ fn main() -> anyhow::Result<()> {
                 .collect(),
             nodes,
             pair_dist: vec![0.1; (n_nodes + 1) * (n_nodes + 1)],
-            slot_ids: (0..n_nodes + 1).map(|i| i.to_string()).collect(),
+            slot_ids: (0..n_nodes + 1)
+                .map(|i| clash_rsmp::PlanSlot::Visited(i.to_string()))
+                .collect(),
             start_pos: [0.0; 7],
             label: Some(5),
             weight: 1.0,

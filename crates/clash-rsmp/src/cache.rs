@@ -10,7 +10,7 @@
 //! file with fewer records than its header says is damaged, not unfinished: reading it is an
 //! error naming the file and the record.
 
-use crate::sample::{CandSlot, DecisionSample, NodeSlot, TextStates};
+use crate::sample::{CandSlot, DecisionSample, NodeSlot, PlanSlot, TextStates};
 use crate::RsmpError;
 use half::f16;
 use serde::{Deserialize, Serialize};
@@ -93,7 +93,7 @@ struct Stored {
     cands: Vec<StoredCand>,
     nodes: Vec<StoredNode>,
     pair_dist: Vec<f16>,
-    slot_ids: Vec<String>,
+    slot_ids: Vec<PlanSlot>,
     start_pos: [f32; 7],
     label: Option<u32>,
     weight: f32,

@@ -33,7 +33,7 @@ pub use model::{
     Batch, CandidateLogits, CausalConfig, Dictionaries, InstructionMemory, Rsmp, RsmpConfig,
     RsmpOutput, VisualBackdoorAt,
 };
-pub use sample::{DecisionSample, TextStates};
+pub use sample::{DecisionSample, PlanSlot, TextStates};
 
 use thiserror::Error;
 

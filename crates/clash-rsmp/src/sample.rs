@@ -10,9 +10,10 @@
 use crate::model::{Batch, NavType, Targets};
 use crate::RsmpError;
 use candle_core::{Device, Tensor};
-use clash_core::Pose;
+use clash_core::{GhostId, Pose, Slot};
 use clash_map::{Assigned, TopoMap};
 use clash_waypoints::Waypoint;
+use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
 /// Token states of one instruction from the frozen text encoder.
@@ -45,6 +46,66 @@ pub struct NodeSlot {
     pub pos: [f32; 7],
 }
 
+/// A slot of the planner's global branch: STOP, a visited node (scored as context and masked,
+/// never chosen) or a ghost. Files (the sample cache) spell it as the map's id, `stop` for STOP.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum PlanSlot {
+    Stop,
+    Visited(String),
+    Ghost(GhostId),
+}
+
+impl PlanSlot {
+    /// The map's id of the slot (`stop` for STOP).
+    pub fn as_str(&self) -> &str {
+        match self {
+            PlanSlot::Stop => Slot::Stop.as_str(),
+            PlanSlot::Visited(id) => id,
+            PlanSlot::Ghost(g) => g.as_str(),
+        }
+    }
+
+    /// What a policy may choose it as: STOP or a ghost, `None` for a visited node.
+    pub fn choice(&self) -> Option<Slot> {
+        match self {
+            PlanSlot::Stop => Some(Slot::Stop),
+            PlanSlot::Visited(_) => None,
+            PlanSlot::Ghost(g) => Some(Slot::Ghost(g.clone())),
+        }
+    }
+
+    pub fn ghost(&self) -> Option<&GhostId> {
+        match self {
+            PlanSlot::Ghost(g) => Some(g),
+            _ => None,
+        }
+    }
+}
+
+impl TryFrom<String> for PlanSlot {
+    type Error = clash_core::SlotIdError;
+    /// A visited node's id is its number (`TopoMap` names them `0`, `1`, …).
+    fn try_from(s: String) -> Result<Self, Self::Error> {
+        if !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit()) {
+            return Ok(PlanSlot::Visited(s));
+        }
+        Ok(match s.parse::<Slot>()? {
+            Slot::Stop => PlanSlot::Stop,
+            Slot::Ghost(g) => PlanSlot::Ghost(g),
+        })
+    }
+}
+
+impl From<PlanSlot> for String {
+    fn from(s: PlanSlot) -> Self {
+        match s {
+            PlanSlot::Visited(id) => id,
+            other => other.as_str().to_string(),
+        }
+    }
+}
+
 /// Everything one decision step needs; `label` is the teacher's slot (0 = stop) in training.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DecisionSample {
@@ -55,8 +116,8 @@ pub struct DecisionSample {
     pub nodes: Vec<NodeSlot>,
     /// `[(1+N)²]` shortest-path distances / 10 m, slot 0 = [CLS].
     pub pair_dist: Vec<f32>,
-    /// `stop` then the node ids, in slot order.
-    pub slot_ids: Vec<String>,
+    /// STOP, then the visited nodes and the ghosts, in slot order.
+    pub slot_ids: Vec<PlanSlot>,
     /// The start node's 7-d position features seen from here (the stop token's).
     pub start_pos: [f32; 7],
     pub label: Option<u32>,
@@ -166,7 +227,7 @@ pub fn build_sample(
             views.len()
         )));
     }
-    let mut slot_ids = vec!["stop".to_string()];
+    let mut slot_ids = vec![PlanSlot::Stop];
     let mut nodes = Vec::new();
     for n in map.nodes.values() {
         let mut feature = n.feature.clone();
@@ -179,7 +240,7 @@ pub fn build_sample(
                 .position_features(pose, current, &n.id)
                 .unwrap_or([0.0; 7]),
         });
-        slot_ids.push(n.id.clone());
+        slot_ids.push(PlanSlot::Visited(n.id.clone()));
     }
     for g in map.ghosts.values() {
         let mut feature = g.feature();
@@ -189,17 +250,22 @@ pub fn build_sample(
             ghost: true,
             step: 0,
             pos: map
-                .position_features(pose, current, &g.id)
+                .position_features(pose, current, g.id.as_str())
                 .unwrap_or([0.0; 7]),
         });
-        slot_ids.push(g.id.clone());
+        slot_ids.push(PlanSlot::Ghost(g.id.clone()));
     }
-    let index = |id: &str| slot_ids.iter().position(|s| s == id).map(|i| i - 1);
+    let index = |id: &GhostId| {
+        slot_ids
+            .iter()
+            .position(|s| s.ghost() == Some(id))
+            .map(|i| i - 1)
+    };
     let mut cands = Vec::new();
     for (w, a) in waypoints.iter().zip(&map.last_assignment) {
         let (node, back, target) = match a {
-            Assigned::Ghost(id) => (index(id), false, id),
-            Assigned::Node(id) => (None, true, id),
+            Assigned::Ghost(id) => (index(id), false, id.as_str()),
+            Assigned::Node(id) => (None, true, id.as_str()),
         };
         let graph = map
             .position_features(pose, current, target)
@@ -238,7 +304,7 @@ pub fn build_sample(
 
 /// Pairwise shortest-path distances between slots (visited nodes through the graph; a ghost
 /// through its best front), / 10 m, with a leading zero row and column for [CLS].
-pub fn pair_distances(map: &TopoMap, ids: &[String]) -> Vec<f32> {
+pub fn pair_distances(map: &TopoMap, slots: &[PlanSlot]) -> Vec<f32> {
     const FAR_M: f64 = 30.0;
     let visited = |a: &str, b: &str| -> f64 {
         if a == b {
@@ -259,15 +325,16 @@ pub fn pair_distances(map: &TopoMap, ids: &[String]) -> Vec<f32> {
             None => visited(a, v),
         }
     };
+    let ids: Vec<&str> = slots.iter().map(PlanSlot::as_str).collect();
     let n = ids.len();
     let mut out = vec![0f32; (n + 1) * (n + 1)];
     for i in 0..n {
         for j in 0..n {
-            let (a, b) = (&ids[i], &ids[j]);
+            let (a, b) = (ids[i], ids[j]);
             let d = if i == j {
                 0.0
             } else {
-                match map.ghosts.get(b.as_str()) {
+                match map.ghosts.get(b) {
                     Some(g) => g
                         .fronts
                         .iter()
@@ -373,7 +440,7 @@ pub fn collate(
             if ns.feature.len() != view_dim {
                 return Err(RsmpError::Observation(format!(
                     "node {} has a {}-d feature, expected {view_dim}",
-                    s.slot_ids.get(n + 1).map(String::as_str).unwrap_or("?"),
+                    s.slot_ids.get(n + 1).map(PlanSlot::as_str).unwrap_or("?"),
                     ns.feature.len()
                 )));
             }

@@ -2,7 +2,7 @@
 //! configs that cannot run (wrong view count, dropout outside [0, 1), zero lengths), and
 //! non-finite probabilities at run time. Each is an error naming the file or the folder.
 
-use clash_rsmp::sample::{heading_weights, CandSlot, NodeSlot};
+use clash_rsmp::sample::{heading_weights, CandSlot, NodeSlot, PlanSlot};
 use clash_rsmp::{DecisionSample, Planner};
 use std::path::{Path, PathBuf};
 
@@ -110,7 +110,11 @@ fn step(p: &Planner, view: f32) -> DecisionSample {
             },
         ],
         pair_dist: vec![0.0, 1.0, 2.0, 1.0, 0.0, 1.0, 2.0, 1.0, 0.0],
-        slot_ids: vec!["stop".into(), "0".into(), "g0".into()],
+        slot_ids: vec![
+            PlanSlot::Stop,
+            PlanSlot::Visited("0".into()),
+            PlanSlot::Ghost(clash_core::GhostId::nth(0)),
+        ],
         start_pos: [0.0, 1.0, 0.0, 1.0, 0.1, 0.1, 0.2],
         label: None,
         weight: 1.0,

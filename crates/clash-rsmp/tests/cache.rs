@@ -2,7 +2,7 @@
 //! path's instructions, and refuses a damaged or foreign file by name.
 
 use clash_rsmp::cache::{read_key, read_samples, rounded, write_samples, CacheKey};
-use clash_rsmp::sample::{CandSlot, NodeSlot};
+use clash_rsmp::sample::{CandSlot, NodeSlot, PlanSlot};
 use clash_rsmp::{DecisionSample, RsmpError, TextStates};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -44,7 +44,11 @@ fn sample(seed: u64) -> DecisionSample {
             },
         ],
         pair_dist: v(9),
-        slot_ids: vec!["stop".into(), "0".into(), "g1".into()],
+        slot_ids: vec![
+            PlanSlot::Stop,
+            PlanSlot::Visited("0".into()),
+            PlanSlot::Ghost(clash_core::GhostId::nth(1)),
+        ],
         start_pos: [0.3; 7],
         label: Some(2),
         weight: 1.0,

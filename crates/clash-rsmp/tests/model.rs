@@ -4,7 +4,7 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use clash_rsmp::checkpoint::load_module;
 use clash_rsmp::init::{initialise, WeightInit};
-use clash_rsmp::sample::{collate, CandSlot, NodeSlot};
+use clash_rsmp::sample::{collate, CandSlot, NodeSlot, PlanSlot};
 use clash_rsmp::{
     CandidateLogits, CausalConfig, DecisionSample, Dictionaries, Rsmp, RsmpConfig, TextStates,
     VisualBackdoorAt,
@@ -34,7 +34,7 @@ fn randv(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
 fn sample(seed: u64, visited: usize, ghosts: usize, tokens: usize) -> DecisionSample {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut nodes = Vec::new();
-    let mut slot_ids = vec!["stop".to_string()];
+    let mut slot_ids = vec![PlanSlot::Stop];
     for i in 0..visited {
         nodes.push(NodeSlot {
             feature: randv(&mut rng, VIEW_DIM),
@@ -42,7 +42,7 @@ fn sample(seed: u64, visited: usize, ghosts: usize, tokens: usize) -> DecisionSa
             step: i as u32 + 1,
             pos: [0.1; 7],
         });
-        slot_ids.push(i.to_string());
+        slot_ids.push(PlanSlot::Visited(i.to_string()));
     }
     for g in 0..ghosts {
         let mut pos = [0f32; 7];
@@ -53,7 +53,7 @@ fn sample(seed: u64, visited: usize, ghosts: usize, tokens: usize) -> DecisionSa
             step: 0,
             pos,
         });
-        slot_ids.push(format!("g{g}"));
+        slot_ids.push(PlanSlot::Ghost(clash_core::GhostId::nth(g)));
     }
     let mut cands = Vec::new();
     for g in 0..ghosts {

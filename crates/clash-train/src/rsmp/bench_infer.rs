@@ -89,7 +89,9 @@ fn synthetic(cfg: &RsmpConfig, seed: u64) -> DecisionSample {
             .collect(),
         nodes,
         pair_dist: vec![0.3; n * n],
-        slot_ids: (0..n).map(|i| i.to_string()).collect(),
+        slot_ids: (0..n)
+            .map(|i| clash_rsmp::PlanSlot::Visited(i.to_string()))
+            .collect(),
         start_pos: [0.0, 1.0, 0.0, 1.0, 0.1, 0.1, 0.2],
         label: None,
         weight: 1.0,

@@ -167,7 +167,11 @@ impl InstructionProbe {
 fn state_key(s: &DecisionSample) -> (Vec<u32>, Vec<String>, Option<u32>) {
     (
         s.views.iter().map(|v| v.to_bits()).collect(),
-        s.slot_ids.clone(),
+        // As text, so states sort as they always did.
+        s.slot_ids
+            .iter()
+            .map(|id| id.as_str().to_string())
+            .collect(),
         s.label,
     )
 }
@@ -267,8 +271,8 @@ mod tests {
                 .collect(),
             nodes,
             pair_dist: vec![0.2; (n + 1) * (n + 1)],
-            slot_ids: std::iter::once("stop".to_string())
-                .chain((0..n).map(|i| i.to_string()))
+            slot_ids: std::iter::once(clash_rsmp::PlanSlot::Stop)
+                .chain((0..n).map(|i| clash_rsmp::PlanSlot::Visited(i.to_string())))
                 .collect(),
             start_pos: [0.0; 7],
             label: None,
