@@ -86,6 +86,116 @@ const KNOWN: &[&str] = &[
     "object_position",
 ];
 
+/// One episode's JSON object, read field by field; every error names the file, the episode
+/// and the field.
+struct Fields<'a> {
+    path: &'a Path,
+    loc: String,
+    o: &'a serde_json::Map<String, Value>,
+}
+
+impl Fields<'_> {
+    fn err(&self, field: impl Into<String>, reason: impl Into<String>) -> DataError {
+        err(self.path, self.loc.clone(), field, reason)
+    }
+
+    /// A present field that is neither absent nor `null`.
+    fn get(&self, field: &str) -> Option<&Value> {
+        self.o.get(field).filter(|v| !v.is_null())
+    }
+
+    /// An id given as a number or as a string of digits.
+    fn id(&self, field: &str) -> Result<Option<u64>, DataError> {
+        match self.get(field) {
+            None => Ok(None),
+            Some(Value::Number(n)) => n
+                .as_u64()
+                .map(Some)
+                .ok_or_else(|| self.err(field, "not a non-negative integer")),
+            Some(Value::String(s)) => s
+                .parse::<u64>()
+                .map(Some)
+                .map_err(|_| self.err(field, format!("\"{s}\" is not an id"))),
+            Some(_) => Err(self.err(field, "not an id")),
+        }
+    }
+
+    fn point(&self, field: &str, v: Option<&Value>) -> Result<[f64; 3], DataError> {
+        f64s::<3>(v).ok_or_else(|| self.err(field, "expected [x, y, z]"))
+    }
+
+    fn goals(&self) -> Result<Vec<Goal>, DataError> {
+        let Some(g) = self.o.get("goals") else {
+            return Ok(Vec::new());
+        };
+        let a = g
+            .as_array()
+            .ok_or_else(|| self.err("goals", "expected an array"))?;
+        a.iter()
+            .enumerate()
+            .map(|(k, g)| {
+                let position = self.point(&format!("goals[{k}].position"), g.get("position"))?;
+                // VLN-CE's radius is 3 m where a release leaves it out.
+                let radius = g.get("radius").and_then(Value::as_f64).unwrap_or(3.0);
+                Ok(Goal { position, radius })
+            })
+            .collect()
+    }
+
+    fn info(&self) -> Result<Option<EpisodeInfo>, DataError> {
+        let Some(i) = self.get("info") else {
+            return Ok(None);
+        };
+        let geodesic_distance = i
+            .get("geodesic_distance")
+            .and_then(Value::as_f64)
+            .ok_or_else(|| self.err("info.geodesic_distance", "missing or not a number"))?;
+        Ok(Some(EpisodeInfo { geodesic_distance }))
+    }
+
+    fn instruction(&self) -> Result<Instruction, DataError> {
+        let instr = self
+            .o
+            .get("instruction")
+            .ok_or_else(|| self.err("instruction", "missing"))?;
+        let instruction_text = instr
+            .get("instruction_text")
+            .and_then(Value::as_str)
+            .ok_or_else(|| self.err("instruction.instruction_text", "missing"))?
+            .to_string();
+        let instruction_tokens = match instr.get("instruction_tokens") {
+            None | Some(Value::Null) => Vec::new(),
+            Some(t) => serde_json::from_value(t.clone())
+                .map_err(|e| self.err("instruction.instruction_tokens", e.to_string()))?,
+        };
+        Ok(Instruction {
+            instruction_text,
+            instruction_tokens,
+        })
+    }
+
+    fn reference_path(&self) -> Result<Option<Vec<[f64; 3]>>, DataError> {
+        match self.get("reference_path") {
+            None => Ok(None),
+            Some(Value::Array(a)) => a
+                .iter()
+                .enumerate()
+                .map(|(k, p)| self.point(&format!("reference_path[{k}]"), Some(p)))
+                .collect::<Result<Vec<_>, _>>()
+                .map(Some),
+            Some(_) => Err(self.err("reference_path", "expected an array")),
+        }
+    }
+
+    fn object_category(&self) -> Result<Option<String>, DataError> {
+        match self.get("object_category") {
+            None => Ok(None),
+            Some(Value::String(s)) => Ok(Some(s.clone())),
+            Some(_) => Err(self.err("object_category", "not a string")),
+        }
+    }
+}
+
 /// One episode of the release, as an [`Episode`].
 fn episode(
     path: &Path,
@@ -104,148 +214,33 @@ fn episode(
     for k in o.keys().filter(|k| !KNOWN.contains(&k.as_str())) {
         *ignored.entry(k.clone()).or_default() += 1;
     }
-    let id_of = |field: &str| -> Result<Option<u64>, DataError> {
-        match o.get(field) {
-            None | Some(Value::Null) => Ok(None),
-            Some(Value::Number(n)) => n
-                .as_u64()
-                .map(Some)
-                .ok_or_else(|| err(path, loc.clone(), field, "not a non-negative integer")),
-            Some(Value::String(s)) => s
-                .parse::<u64>()
-                .map(Some)
-                .map_err(|_| err(path, loc.clone(), field, format!("\"{s}\" is not an id"))),
-            Some(_) => Err(err(path, loc.clone(), field, "not an id")),
-        }
-    };
-    let episode_id =
-        id_of("episode_id")?.ok_or_else(|| err(path, loc.clone(), "episode_id", "missing"))?;
-    let trajectory_id = id_of("trajectory_id")?.unwrap_or(episode_id);
-    let scene_id = o
-        .get("scene_id")
-        .and_then(Value::as_str)
-        .ok_or_else(|| err(path, loc.clone(), "scene_id", "missing or not a string"))?
-        .to_string();
-    let start_position = f64s::<3>(o.get("start_position"))
-        .ok_or_else(|| err(path, loc.clone(), "start_position", "expected [x, y, z]"))?;
-    let start_rotation = f64s::<4>(o.get("start_rotation")).ok_or_else(|| {
-        err(
-            path,
-            loc.clone(),
-            "start_rotation",
-            "expected a quaternion [x, y, z, w]",
-        )
-    })?;
-    let mut goals = Vec::new();
-    if let Some(g) = o.get("goals") {
-        let a = g
-            .as_array()
-            .ok_or_else(|| err(path, loc.clone(), "goals", "expected an array"))?;
-        for (k, g) in a.iter().enumerate() {
-            let position = f64s::<3>(g.get("position")).ok_or_else(|| {
-                err(
-                    path,
-                    loc.clone(),
-                    format!("goals[{k}].position"),
-                    "expected [x, y, z]",
-                )
-            })?;
-            // VLN-CE's radius is 3 m where a release leaves it out.
-            let radius = g.get("radius").and_then(Value::as_f64).unwrap_or(3.0);
-            goals.push(Goal { position, radius });
-        }
-    }
-    let info = match o.get("info") {
-        None | Some(Value::Null) => None,
-        Some(i) => Some(EpisodeInfo {
-            geodesic_distance: i
-                .get("geodesic_distance")
-                .and_then(Value::as_f64)
-                .ok_or_else(|| {
-                    err(
-                        path,
-                        loc.clone(),
-                        "info.geodesic_distance",
-                        "missing or not a number",
-                    )
-                })?,
-        }),
-    };
-    let instr = o
-        .get("instruction")
-        .ok_or_else(|| err(path, loc.clone(), "instruction", "missing"))?;
-    let instruction_text = instr
-        .get("instruction_text")
-        .and_then(Value::as_str)
-        .ok_or_else(|| err(path, loc.clone(), "instruction.instruction_text", "missing"))?
-        .to_string();
-    let instruction_tokens = match instr.get("instruction_tokens") {
-        None | Some(Value::Null) => Vec::new(),
-        Some(t) => serde_json::from_value(t.clone()).map_err(|e| {
-            err(
-                path,
-                loc.clone(),
-                "instruction.instruction_tokens",
-                e.to_string(),
-            )
-        })?,
-    };
-    let reference_path = match o.get("reference_path") {
-        None | Some(Value::Null) => None,
-        Some(Value::Array(a)) => Some(
-            a.iter()
-                .enumerate()
-                .map(|(k, p)| {
-                    f64s::<3>(Some(p)).ok_or_else(|| {
-                        err(
-                            path,
-                            loc.clone(),
-                            format!("reference_path[{k}]"),
-                            "expected [x, y, z]",
-                        )
-                    })
-                })
-                .collect::<Result<Vec<_>, _>>()?,
-        ),
-        Some(_) => {
-            return Err(err(
-                path,
-                loc.clone(),
-                "reference_path",
-                "expected an array",
-            ))
-        }
-    };
-    let object_category = match o.get("object_category") {
-        None | Some(Value::Null) => None,
-        Some(Value::String(s)) => Some(s.clone()),
-        Some(_) => return Err(err(path, loc.clone(), "object_category", "not a string")),
-    };
-    let object_position = match o.get("object_position") {
-        None | Some(Value::Null) => None,
-        p => Some(
-            f64s::<3>(p)
-                .ok_or_else(|| err(path, loc.clone(), "object_position", "expected [x, y, z]"))?,
-        ),
-    };
+    let f = Fields { path, loc, o };
+    let episode_id = f
+        .id("episode_id")?
+        .ok_or_else(|| f.err("episode_id", "missing"))?;
     let ep = Episode {
         episode_id,
-        trajectory_id,
-        scene_id,
-        start_position,
-        start_rotation,
-        info,
-        goals,
-        instruction: Instruction {
-            instruction_text,
-            instruction_tokens,
+        trajectory_id: f.id("trajectory_id")?.unwrap_or(episode_id),
+        scene_id: o
+            .get("scene_id")
+            .and_then(Value::as_str)
+            .ok_or_else(|| f.err("scene_id", "missing or not a string"))?
+            .to_string(),
+        start_position: f.point("start_position", o.get("start_position"))?,
+        start_rotation: f64s::<4>(o.get("start_rotation"))
+            .ok_or_else(|| f.err("start_rotation", "expected a quaternion [x, y, z, w]"))?,
+        goals: f.goals()?,
+        info: f.info()?,
+        instruction: f.instruction()?,
+        reference_path: f.reference_path()?,
+        object_category: f.object_category()?,
+        object_position: match f.get("object_position") {
+            None => None,
+            p => Some(f.point("object_position", p)?),
         },
-        reference_path,
-        obj_id: id_of("objId")?,
-        object_category,
-        object_position,
+        obj_id: f.id("objId")?,
     };
-    crate::r2r::validate_episode(&ep).map_err(|(f, r)| err(path, loc, &f, r))?;
+    crate::r2r::validate_episode(&ep).map_err(|(field, r)| f.err(field, r))?;
     Ok(ep)
 }
 

@@ -18,7 +18,7 @@ pub mod study;
 
 pub use error::EvalError;
 pub use instructions::{ablate_instructions, Ablation, InstructionSource};
-pub use measures::{dtw, registry, EpisodeTrace, Measure, MeasureInput};
+pub use measures::{dtw, registry, EpisodeTrace, Measure, MeasureId, MeasureInput};
 pub use recorder::Recorder;
 pub use report::{markdown_table, Summary};
 pub use run_dir::{read_run_records, RunDir, RunRecords};

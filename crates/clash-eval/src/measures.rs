@@ -46,11 +46,46 @@ pub trait Measure: Send + Sync {
     fn compute(&self, x: &MeasureInput) -> Option<f64>;
 }
 
-struct Fn(&'static str, fn(&MeasureInput) -> Option<f64>);
+/// The measures clash registers, each under the name files and tables give it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum MeasureId {
+    Tl,
+    Ne,
+    OracleNe,
+    Osr,
+    Sr,
+    Spl,
+    Ndtw,
+    Sdtw,
+    Steps,
+    Collisions,
+    CollisionRate,
+}
+
+impl MeasureId {
+    /// The name in `episodes.jsonl`, `summary.json` and the tables.
+    pub const fn name(self) -> &'static str {
+        match self {
+            MeasureId::Tl => "tl",
+            MeasureId::Ne => "ne",
+            MeasureId::OracleNe => "oracle_ne",
+            MeasureId::Osr => "osr",
+            MeasureId::Sr => "sr",
+            MeasureId::Spl => "spl",
+            MeasureId::Ndtw => "ndtw",
+            MeasureId::Sdtw => "sdtw",
+            MeasureId::Steps => "steps",
+            MeasureId::Collisions => "collisions",
+            MeasureId::CollisionRate => "collision_rate",
+        }
+    }
+}
+
+struct Fn(MeasureId, fn(&MeasureInput) -> Option<f64>);
 
 impl Measure for Fn {
     fn name(&self) -> &'static str {
-        self.0
+        self.0.name()
     }
     fn compute(&self, x: &MeasureInput) -> Option<f64> {
         (self.1)(x)
@@ -135,17 +170,19 @@ pub fn dtw(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
 /// All measures, in report order.
 pub fn registry() -> Vec<Box<dyn Measure>> {
     vec![
-        Box::new(Fn("tl", |x| Some(trajectory_length(x.trace)))),
-        Box::new(Fn("ne", ne)),
-        Box::new(Fn("oracle_ne", oracle_ne)),
-        Box::new(Fn("osr", osr)),
-        Box::new(Fn("sr", sr)),
-        Box::new(Fn("spl", spl)),
-        Box::new(Fn("ndtw", ndtw)),
-        Box::new(Fn("sdtw", sdtw)),
-        Box::new(Fn("steps", |x| Some(x.trace.steps as f64))),
-        Box::new(Fn("collisions", |x| Some(x.trace.collisions as f64))),
-        Box::new(Fn("collision_rate", |x| {
+        Box::new(Fn(MeasureId::Tl, |x| Some(trajectory_length(x.trace)))),
+        Box::new(Fn(MeasureId::Ne, ne)),
+        Box::new(Fn(MeasureId::OracleNe, oracle_ne)),
+        Box::new(Fn(MeasureId::Osr, osr)),
+        Box::new(Fn(MeasureId::Sr, sr)),
+        Box::new(Fn(MeasureId::Spl, spl)),
+        Box::new(Fn(MeasureId::Ndtw, ndtw)),
+        Box::new(Fn(MeasureId::Sdtw, sdtw)),
+        Box::new(Fn(MeasureId::Steps, |x| Some(x.trace.steps as f64))),
+        Box::new(Fn(MeasureId::Collisions, |x| {
+            Some(x.trace.collisions as f64)
+        })),
+        Box::new(Fn(MeasureId::CollisionRate, |x| {
             Some(if x.trace.steps > 0 {
                 x.trace.collisions as f64 / x.trace.steps as f64
             } else {

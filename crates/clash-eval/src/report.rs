@@ -1,5 +1,6 @@
 //! Summaries and tables.
 
+use crate::measures::MeasureId;
 use crate::runner::EpisodeRecord;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -96,8 +97,13 @@ impl Summary {
                 let mut spl = 0.0;
                 let mut measurable = !recs.is_empty();
                 for r in &recs {
-                    let get = |k: &str| r.measures.get(k).copied().flatten();
-                    match (get("ne"), get("oracle_ne"), r.d0, get("tl")) {
+                    let get = |id| r.measure(id);
+                    match (
+                        get(MeasureId::Ne),
+                        get(MeasureId::OracleNe),
+                        r.d0,
+                        get(MeasureId::Tl),
+                    ) {
                         (Some(ne), Some(one), Some(d0), Some(tl)) => {
                             let s = if r.stopped && ne <= sd { 1.0 } else { 0.0 };
                             sr += s;
@@ -156,8 +162,9 @@ impl Summary {
         self
     }
 
-    pub fn get(&self, name: &str) -> Option<f64> {
-        self.means.get(name).copied().flatten()
+    /// The mean of a registered measure; `None` when an episode lacks it.
+    pub fn get(&self, id: MeasureId) -> Option<f64> {
+        self.means.get(id.name()).copied().flatten()
     }
 }
 
@@ -180,15 +187,15 @@ pub fn markdown_table(rows: &[&Summary]) -> String {
             } else {
                 r.episodes.to_string()
             },
-            f(r.get("tl"), false),
-            f(r.get("ne"), false),
-            f(r.get("osr"), true),
-            f(r.get("sr"), true),
-            f(r.get("spl"), true),
-            f(r.get("ndtw"), true),
-            f(r.get("sdtw"), true),
-            f(r.get("steps"), false),
-            f(r.get("collisions"), false),
+            f(r.get(MeasureId::Tl), false),
+            f(r.get(MeasureId::Ne), false),
+            f(r.get(MeasureId::Osr), true),
+            f(r.get(MeasureId::Sr), true),
+            f(r.get(MeasureId::Spl), true),
+            f(r.get(MeasureId::Ndtw), true),
+            f(r.get(MeasureId::Sdtw), true),
+            f(r.get(MeasureId::Steps), false),
+            f(r.get(MeasureId::Collisions), false),
         ));
     }
     s
@@ -253,8 +260,8 @@ mod tests {
     fn a_mean_is_over_every_counted_episode_or_null() {
         let recs = [record(1, 1.0, Some(0.5)), record(2, 0.0, None)];
         let s = Summary::from_records("val_unseen", "rsmp", 3.0, &recs).with_plan(2, 0);
-        assert_eq!(s.get("sr"), Some(0.5));
-        assert_eq!(s.get("ndtw"), None, "a mean over 1 of 2 episodes");
+        assert_eq!(s.get(MeasureId::Sr), Some(0.5));
+        assert_eq!(s.get(MeasureId::Ndtw), None, "a mean over 1 of 2 episodes");
         assert_eq!(s.missing.get("ndtw"), Some(&1));
         assert!(s.complete);
         assert_eq!(s.sweep[4].sr, Some(1.0));

@@ -8,7 +8,7 @@
 use crate::error::{io, EvalError};
 use crate::manifest::differences;
 pub use crate::manifest::{manifest_differences, RunManifest, RunOptions};
-use crate::measures::{registry, MeasureInput};
+use crate::measures::{registry, MeasureId, MeasureInput};
 use crate::recorder::Recorder;
 use crate::report::Summary;
 use crate::run_dir::RunDir;
@@ -50,6 +50,22 @@ pub struct EpisodeRecord {
     /// The agent's counters of the episode (decisions, large-model calls, fallbacks, …).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub agent_stats: BTreeMap<String, f64>,
+}
+
+/// `timing.json`: the run's wall time per episode and per low-level step (not in the
+/// summary: it varies between runs and machines).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Timing {
+    pub episodes: usize,
+    pub mean_episode_s: f64,
+    pub mean_step_ms: f64,
+}
+
+impl EpisodeRecord {
+    /// One of the registered measures; `None` when the episode lacks what it needs.
+    pub fn measure(&self, id: MeasureId) -> Option<f64> {
+        self.measures.get(id.name()).copied().flatten()
+    }
 }
 
 /// VLN-CE's limit of low-level actions per episode (`clash eval --max-steps`' default); an
@@ -407,15 +423,15 @@ pub fn write_outputs(
     std::fs::write(&p, crate::error::to_json(&p, &preds, false)?).map_err(io(&p))?;
     let steps: f64 = records
         .iter()
-        .filter_map(|r| r.measures.get("steps").copied().flatten())
+        .filter_map(|r| r.measure(MeasureId::Steps))
         .sum();
     let time: f64 = records.iter().map(|r| r.wall_time_s).sum();
     let n = records.len().max(1) as f64;
-    let timing = serde_json::json!({
-        "episodes": records.len(),
-        "mean_episode_s": time / n,
-        "mean_step_ms": if steps > 0.0 { 1000.0 * time / steps } else { 0.0 },
-    });
+    let timing = Timing {
+        episodes: records.len(),
+        mean_episode_s: time / n,
+        mean_step_ms: if steps > 0.0 { 1000.0 * time / steps } else { 0.0 },
+    };
     let p = dir.join("timing.json");
     std::fs::write(&p, crate::error::to_json(&p, &timing, true)?).map_err(io(&p))?;
     Ok(summary)

@@ -3,7 +3,7 @@
 use anyhow::{bail, Context, Result};
 use clash_agent::ucm::TraceStep;
 use clash_eval::runner::{EpisodeRecord, TrajectoryPoint};
-use clash_eval::{RunManifest, Summary};
+use clash_eval::{MeasureId, RunManifest, Summary};
 use serde::de::DeserializeOwned;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -27,17 +27,17 @@ pub struct EpisodeLine {
 
 impl From<EpisodeRecord> for EpisodeLine {
     fn from(r: EpisodeRecord) -> Self {
-        let m = |k: &str| r.measures.get(k).copied().flatten().unwrap_or(f64::NAN);
+        let m = |id| r.measure(id).unwrap_or(f64::NAN);
         Self {
             episode_id: r.episode_id,
-            sr: m("sr"),
-            spl: m("spl"),
-            ne: m("ne"),
-            osr: m("osr"),
-            ndtw: m("ndtw"),
-            tl: m("tl"),
-            steps: m("steps"),
-            collisions: m("collisions"),
+            sr: m(MeasureId::Sr),
+            spl: m(MeasureId::Spl),
+            ne: m(MeasureId::Ne),
+            osr: m(MeasureId::Osr),
+            ndtw: m(MeasureId::Ndtw),
+            tl: m(MeasureId::Tl),
+            steps: m(MeasureId::Steps),
+            collisions: m(MeasureId::Collisions),
             scene_id: r.scene_id,
             trajectory: r.trajectory,
         }

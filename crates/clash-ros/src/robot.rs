@@ -294,9 +294,20 @@ async fn build_link(
     counters: &Arc<Mutex<RobotCounters>>,
 ) -> Result<Link, RosError> {
     let nh = connect(&cfg.master, &cfg.node_name, Duration::from_secs(10)).await?;
-    let t = &cfg.topics;
-    // A malformed reading is dropped on receipt and counted: a driver's glitch must not end
-    // the mission, and the last valid reading (or the next) serves instead.
+    subscribe_sensors(&nh, &cfg.topics, latest, counters).await?;
+    subscribe_episodes(&nh, &cfg.topics, latest).await?;
+    advertise_all(nh, &cfg.topics).await
+}
+
+/// The LiDAR scan, the panorama, odometry and TF, each kept as its latest reading. A
+/// malformed reading is dropped on receipt and counted: a driver's glitch must not end the
+/// mission, and the last valid reading (or the next) serves instead.
+async fn subscribe_sensors(
+    nh: &NodeHandle,
+    t: &Topics,
+    latest: &Arc<Mutex<Latest>>,
+    counters: &Arc<Mutex<RobotCounters>>,
+) -> Result<(), RosError> {
     let (scan_counters, scan_topic) = (counters.clone(), t.scan.clone());
     let mut scan_warn = RateLimitedWarn::default();
     sub!(nh, sensor_msgs::LaserScan, t.scan, latest, |l, m| {
@@ -348,6 +359,23 @@ async fn build_link(
             );
         }
     });
+    Ok(())
+}
+
+/// The id a simulator's score message is filed under (the rest is read as an
+/// [`EpisodeRecord`] when the episode ends).
+#[derive(Deserialize)]
+struct ScoreOf {
+    episode_id: u64,
+}
+
+/// Episode announcements, instructions, the simulator's scores and move_base's results,
+/// queued for the episode loop.
+async fn subscribe_episodes(
+    nh: &NodeHandle,
+    t: &Topics,
+    latest: &Arc<Mutex<Latest>>,
+) -> Result<(), RosError> {
     sub!(nh, std_msgs::String, t.episode, latest, |l, m| {
         match serde_json::from_str::<Announcement>(&m.data) {
             Ok(a) => {
@@ -365,11 +393,13 @@ async fn build_link(
     sub!(nh, std_msgs::String, t.instruction, latest, |l, m| {
         l.instructions.push_back(m.data);
     });
+    let score_topic = t.sim_result.clone();
     sub!(nh, std_msgs::String, t.sim_result, latest, |l, m| {
-        if let Ok(v) = serde_json::from_str::<serde_json::Value>(&m.data) {
-            if let Some(id) = v.get("episode_id").and_then(|x| x.as_u64()) {
-                l.sim_results.insert(id, m.data);
+        match serde_json::from_str::<ScoreOf>(&m.data) {
+            Ok(s) => {
+                l.sim_results.insert(s.episode_id, m.data);
             }
+            Err(e) => tracing::warn!("{score_topic}: a score without an episode_id, dropped: {e}"),
         }
     });
     sub!(
@@ -388,6 +418,11 @@ async fn build_link(
             );
         }
     );
+    Ok(())
+}
+
+/// The goal, cancel, status and operator topics.
+async fn advertise_all(nh: NodeHandle, t: &Topics) -> Result<Link, RosError> {
     Ok(Link {
         goal: advertise!(
             nh,
@@ -690,6 +725,16 @@ impl Bridge {
     /// result; cancel it after the goal timeout.
     fn send_goal(&self, target: Vec3) -> Result<ControlOutcome, RosError> {
         let from = self.wait_pose()?;
+        let msg = self.goal_message(target, from);
+        let topic = self.cfg.topics.move_base("goal");
+        self.publish(&topic, |l| &l.goal, &msg)?;
+        self.count(|c| c.goals_sent += 1);
+        self.record_latency(Instant::now());
+        self.await_result(&msg)
+    }
+
+    /// The goal at `target`, facing from `from` towards it, under a fresh id.
+    fn goal_message(&self, target: Vec3, from: Pose) -> move_base_msgs::MoveBaseActionGoal {
         let d = target - from.position;
         let heading = if d.x.abs() + d.z.abs() > 1e-9 {
             clash_core::geometry::heading_from_direction(d)
@@ -707,26 +752,24 @@ impl Bridge {
             )
         };
         let t = now_s();
-        let goal_id = actionlib_msgs::GoalID {
-            stamp: convert::ros_time(t),
-            id: id.clone(),
-        };
-        let msg = move_base_msgs::MoveBaseActionGoal {
+        move_base_msgs::MoveBaseActionGoal {
             header: header(&self.cfg.frames.map, t),
-            goal_id: goal_id.clone(),
+            goal_id: actionlib_msgs::GoalID {
+                stamp: convert::ros_time(t),
+                id,
+            },
             goal: move_base_msgs::MoveBaseGoal {
                 target_pose: geometry_msgs::PoseStamped {
                     header: header(&self.cfg.frames.map, t),
                     pose: convert::to_ros_pose(&Pose::new(target, heading)),
                 },
             },
-        };
-        let topic = self.cfg.topics.move_base("goal");
-        self.publish(&topic, |l| &l.goal, &msg)?;
-        self.count(|c| c.goals_sent += 1);
-        let sent = Instant::now();
-        // The first goal after an observation is that decision's answer (the others walk
-        // a path over visited nodes).
+        }
+    }
+
+    /// The first goal after an observation is that decision's answer (the others walk a path
+    /// over visited nodes): its latency, from the scan to the goal `sent`.
+    fn record_latency(&self, sent: Instant) {
         if let Some((scan_in, ready, converted)) = lock(&self.pending).take() {
             let ms = |a: Instant, b: Instant| b.saturating_duration_since(a).as_secs_f64() * 1e3;
             {
@@ -739,11 +782,20 @@ impl Bridge {
                 });
             }
         }
+    }
+
+    /// Wait for `msg`'s result; cancel it when interrupted or after the goal timeout, and
+    /// send it again when the master came back in between.
+    fn await_result(
+        &self,
+        msg: &move_base_msgs::MoveBaseActionGoal,
+    ) -> Result<ControlOutcome, RosError> {
+        let id = &msg.goal_id.id;
+        let topic = self.cfg.topics.move_base("goal");
         let t0 = Instant::now();
         let mut checked_master = Instant::now();
-        let mut out = ControlOutcome::default();
         loop {
-            let res = lock(&self.latest).goal_results.remove(&id);
+            let res = lock(&self.latest).goal_results.remove(id);
             if let Some((status, text, stamp)) = res {
                 // Readings from before the result may still be in flight (another topic,
                 // another connection): only those stamped at or after it show where the
@@ -752,30 +804,12 @@ impl Bridge {
                 if let Ok(p) = self.wait_pose() {
                     self.record_pose(p);
                 }
-                match status {
-                    actionlib_msgs::GoalStatus::SUCCEEDED => {
-                        self.count(|c| c.goals_succeeded += 1);
-                        out.reached = true;
-                    }
-                    actionlib_msgs::GoalStatus::REJECTED => {
-                        self.count(|c| c.goals_rejected += 1);
-                        tracing::warn!("goal {id} rejected: {text}");
-                    }
-                    _ => {
-                        self.count(|c| c.goals_aborted += 1);
-                        tracing::warn!("goal {id} ended with status {status}: {text}");
-                        // The robot-sim says so when its step limit ends the episode.
-                        if text.starts_with("episode over") {
-                            out.episode_over = true;
-                        }
-                    }
-                }
-                return Ok(out);
+                return Ok(self.outcome(id, status, &text));
             }
             let cancel = |why: &str| -> Result<(), RosError> {
                 tracing::warn!("cancelling goal {id}: {why}");
                 let topic = self.cfg.topics.move_base("cancel");
-                self.publish(&topic, |l| &l.cancel, &goal_id)
+                self.publish(&topic, |l| &l.cancel, &msg.goal_id)
             };
             if self.interrupt.load(Ordering::Relaxed) {
                 cancel("interrupted")?;
@@ -784,7 +818,7 @@ impl Bridge {
             if t0.elapsed().as_secs_f64() > self.cfg.goal_timeout_s {
                 cancel("no result within the goal timeout")?;
                 self.count(|c| c.goals_timed_out += 1);
-                return Ok(out);
+                return Ok(ControlOutcome::default());
             }
             if checked_master.elapsed() > Duration::from_secs(2) {
                 checked_master = Instant::now();
@@ -793,11 +827,35 @@ impl Bridge {
                 let after = lock(&self.counters).master_reconnects;
                 if after > before {
                     // The goal went to a master that no longer exists: send it again.
-                    self.publish(&topic, |l| &l.goal, &msg)?;
+                    self.publish(&topic, |l| &l.goal, msg)?;
                 }
             }
             std::thread::sleep(Duration::from_millis(5));
         }
+    }
+
+    /// What a goal's final status means for the controller, counted.
+    fn outcome(&self, id: &str, status: u8, text: &str) -> ControlOutcome {
+        let mut out = ControlOutcome::default();
+        match status {
+            actionlib_msgs::GoalStatus::SUCCEEDED => {
+                self.count(|c| c.goals_succeeded += 1);
+                out.reached = true;
+            }
+            actionlib_msgs::GoalStatus::REJECTED => {
+                self.count(|c| c.goals_rejected += 1);
+                tracing::warn!("goal {id} rejected: {text}");
+            }
+            _ => {
+                self.count(|c| c.goals_aborted += 1);
+                tracing::warn!("goal {id} ended with status {status}: {text}");
+                // The robot-sim says so when its step limit ends the episode.
+                if text.starts_with("episode over") {
+                    out.episode_over = true;
+                }
+            }
+        }
+        out
     }
 }
 

@@ -357,42 +357,75 @@ pub fn collate(
     view_dim: usize,
     text_dim: usize,
 ) -> Result<Batch, RsmpError> {
-    let b = samples.len();
-    if b == 0 {
+    if samples.is_empty() {
         return Err(RsmpError::Observation("empty batch".into()));
     }
-    let lt = samples.iter().map(|s| s.text.len).max().unwrap_or(1).max(1);
-    let nc = samples
-        .iter()
-        .map(|s| s.cands.len())
-        .max()
-        .unwrap_or(0)
-        .max(1);
-    let nn = samples
-        .iter()
-        .map(|s| s.nodes.len())
-        .max()
-        .unwrap_or(0)
-        .max(1);
-    let mut text = vec![0f32; b * lt * text_dim];
-    let mut text_mask = vec![0f32; b * lt];
-    let mut views = vec![0f32; b * n_views * view_dim];
-    let dirs = view_directions(n_views);
-    let mut view_dir = Vec::with_capacity(b * n_views * 4);
-    let mut cand_interp = vec![0f32; b * nc * n_views];
-    let mut cand_pos = vec![0f32; b * nc * 10];
-    let mut cand_mask = vec![0f32; b * nc];
-    let mut cand_to_node = vec![0f32; b * nc * nn];
-    let mut cand_type = vec![0u32; b * nc];
-    let mut start_pos = vec![0f32; b * 7];
-    let mut node_feat = vec![0f32; b * nn * view_dim];
-    let mut node_pos = vec![0f32; b * nn * 7];
-    let mut node_step = vec![0u32; b * nn];
-    let mut node_type = vec![0u32; b * nn];
-    let mut node_mask = vec![0f32; b * nn];
-    let mut pair = vec![0f32; b * (nn + 1) * (nn + 1)];
-    let mut nav = vec![0f32; b * (nn + 1)];
+    let mut p = Padded::new(samples, n_views, view_dim, text_dim);
     for (k, s) in samples.iter().enumerate() {
+        p.put_text_and_views(k, s)?;
+        p.put_cands(k, s)?;
+        p.put_nodes(k, s)?;
+        p.put_pairs(k, s)?;
+    }
+    p.into_batch()
+}
+
+/// The host buffers of a [`Batch`] being filled, padded to the batch's longest text (`lt`),
+/// most candidates (`nc`) and most map nodes (`nn`).
+struct Padded {
+    dims: [usize; 7], // b, lt, nc, nn, n_views, view_dim, text_dim
+    text: Vec<f32>,
+    text_mask: Vec<f32>,
+    views: Vec<f32>,
+    view_dir: Vec<f32>,
+    dirs: Vec<f32>,
+    cand_interp: Vec<f32>,
+    cand_pos: Vec<f32>,
+    cand_mask: Vec<f32>,
+    cand_to_node: Vec<f32>,
+    cand_type: Vec<u32>,
+    start_pos: Vec<f32>,
+    node_feat: Vec<f32>,
+    node_pos: Vec<f32>,
+    node_step: Vec<u32>,
+    node_type: Vec<u32>,
+    node_mask: Vec<f32>,
+    pair: Vec<f32>,
+    nav: Vec<f32>,
+}
+
+impl Padded {
+    fn new(samples: &[&DecisionSample], n_views: usize, view_dim: usize, text_dim: usize) -> Self {
+        let b = samples.len();
+        let longest = |f: fn(&DecisionSample) -> usize| samples.iter().map(|s| f(s)).max();
+        let lt = longest(|s| s.text.len).unwrap_or(1).max(1);
+        let nc = longest(|s| s.cands.len()).unwrap_or(0).max(1);
+        let nn = longest(|s| s.nodes.len()).unwrap_or(0).max(1);
+        Self {
+            dims: [b, lt, nc, nn, n_views, view_dim, text_dim],
+            text: vec![0f32; b * lt * text_dim],
+            text_mask: vec![0f32; b * lt],
+            views: vec![0f32; b * n_views * view_dim],
+            view_dir: Vec::with_capacity(b * n_views * 4),
+            dirs: view_directions(n_views),
+            cand_interp: vec![0f32; b * nc * n_views],
+            cand_pos: vec![0f32; b * nc * 10],
+            cand_mask: vec![0f32; b * nc],
+            cand_to_node: vec![0f32; b * nc * nn],
+            cand_type: vec![0u32; b * nc],
+            start_pos: vec![0f32; b * 7],
+            node_feat: vec![0f32; b * nn * view_dim],
+            node_pos: vec![0f32; b * nn * 7],
+            node_step: vec![0u32; b * nn],
+            node_type: vec![0u32; b * nn],
+            node_mask: vec![0f32; b * nn],
+            pair: vec![0f32; b * (nn + 1) * (nn + 1)],
+            nav: vec![0f32; b * (nn + 1)],
+        }
+    }
+
+    fn put_text_and_views(&mut self, k: usize, s: &DecisionSample) -> Result<(), RsmpError> {
+        let [_, lt, _, _, n_views, view_dim, text_dim] = self.dims;
         if s.text.dim != text_dim || s.text.data.len() != s.text.len * text_dim {
             return Err(RsmpError::Observation(format!(
                 "text states are {}-d ({} values for {} tokens), the model reads {text_dim}-d",
@@ -407,18 +440,23 @@ pub fn collate(
                 s.views.len()
             )));
         }
-        text[k * lt * text_dim..k * lt * text_dim + s.text.data.len()]
+        self.text[k * lt * text_dim..k * lt * text_dim + s.text.data.len()]
             .copy_from_slice(&s.text.data);
         for j in 0..s.text.len {
-            text_mask[k * lt + j] = 1.0;
+            self.text_mask[k * lt + j] = 1.0;
         }
-        views[k * n_views * view_dim..(k + 1) * n_views * view_dim].copy_from_slice(&s.views);
-        view_dir.extend_from_slice(&dirs);
+        self.views[k * n_views * view_dim..(k + 1) * n_views * view_dim].copy_from_slice(&s.views);
+        self.view_dir.extend_from_slice(&self.dirs);
+        Ok(())
+    }
+
+    fn put_cands(&mut self, k: usize, s: &DecisionSample) -> Result<(), RsmpError> {
+        let [_, _, nc, nn, n_views, _, _] = self.dims;
         for (c, cs) in s.cands.iter().enumerate() {
             let base = (k * nc + c) * n_views;
-            cand_interp[base..base + n_views].copy_from_slice(&cs.interp);
-            cand_pos[(k * nc + c) * 10..(k * nc + c) * 10 + 10].copy_from_slice(&cs.pos);
-            cand_mask[k * nc + c] = 1.0;
+            self.cand_interp[base..base + n_views].copy_from_slice(&cs.interp);
+            self.cand_pos[(k * nc + c) * 10..(k * nc + c) * 10 + 10].copy_from_slice(&cs.pos);
+            self.cand_mask[k * nc + c] = 1.0;
             if let Some(n) = cs.node {
                 if n >= s.nodes.len() {
                     return Err(RsmpError::Observation(format!(
@@ -426,16 +464,21 @@ pub fn collate(
                         s.nodes.len()
                     )));
                 }
-                cand_to_node[(k * nc + c) * nn + n] = 1.0;
+                self.cand_to_node[(k * nc + c) * nn + n] = 1.0;
             }
-            cand_type[k * nc + c] = if cs.back {
+            self.cand_type[k * nc + c] = if cs.back {
                 NavType::WayBack as u32
             } else {
                 NavType::Ghost as u32
             };
         }
-        start_pos[k * 7..k * 7 + 7].copy_from_slice(&s.start_pos);
-        nav[k * (nn + 1)] = 1.0;
+        self.start_pos[k * 7..k * 7 + 7].copy_from_slice(&s.start_pos);
+        Ok(())
+    }
+
+    fn put_nodes(&mut self, k: usize, s: &DecisionSample) -> Result<(), RsmpError> {
+        let [_, _, _, nn, _, view_dim, _] = self.dims;
+        self.nav[k * (nn + 1)] = 1.0;
         for (n, ns) in s.nodes.iter().enumerate() {
             if ns.feature.len() != view_dim {
                 return Err(RsmpError::Observation(format!(
@@ -445,15 +488,20 @@ pub fn collate(
                 )));
             }
             let base = (k * nn + n) * view_dim;
-            node_feat[base..base + view_dim].copy_from_slice(&ns.feature);
-            node_pos[(k * nn + n) * 7..(k * nn + n) * 7 + 7].copy_from_slice(&ns.pos);
-            node_step[k * nn + n] = ns.step;
-            node_type[k * nn + n] = if ns.ghost { 2 } else { 1 };
-            node_mask[k * nn + n] = 1.0;
+            self.node_feat[base..base + view_dim].copy_from_slice(&ns.feature);
+            self.node_pos[(k * nn + n) * 7..(k * nn + n) * 7 + 7].copy_from_slice(&ns.pos);
+            self.node_step[k * nn + n] = ns.step;
+            self.node_type[k * nn + n] = if ns.ghost { 2 } else { 1 };
+            self.node_mask[k * nn + n] = 1.0;
             if ns.ghost {
-                nav[k * (nn + 1) + n + 1] = 1.0;
+                self.nav[k * (nn + 1) + n + 1] = 1.0;
             }
         }
+        Ok(())
+    }
+
+    fn put_pairs(&mut self, k: usize, s: &DecisionSample) -> Result<(), RsmpError> {
+        let nn = self.dims[3];
         let m = s.nodes.len() + 1;
         if s.pair_dist.len() != m * m {
             return Err(RsmpError::Observation(format!(
@@ -463,29 +511,63 @@ pub fn collate(
         }
         for i in 0..m {
             for j in 0..m {
-                pair[k * (nn + 1) * (nn + 1) + i * (nn + 1) + j] = s.pair_dist[i * m + j];
+                self.pair[k * (nn + 1) * (nn + 1) + i * (nn + 1) + j] = s.pair_dist[i * m + j];
             }
         }
+        Ok(())
     }
-    let dev = Device::Cpu;
-    let t = |v: Vec<f32>, shape: &[usize]| Tensor::from_vec(v, shape, &dev);
-    Ok(Batch {
-        text: t(text, &[b, lt, text_dim])?,
-        text_mask: t(text_mask, &[b, lt])?,
-        views: t(views, &[b, n_views, view_dim])?,
-        view_dir: t(view_dir, &[b, n_views, 4])?,
-        cand_interp: t(cand_interp, &[b, nc, n_views])?,
-        cand_pos: t(cand_pos, &[b, nc, 10])?,
-        cand_mask: t(cand_mask, &[b, nc])?,
-        cand_type: Tensor::from_vec(cand_type, (b, nc), &dev)?,
-        cand_to_node: t(cand_to_node, &[b, nc, nn])?,
-        start_pos: t(start_pos, &[b, 7])?,
-        node_feat: t(node_feat, &[b, nn, view_dim])?,
-        node_pos: t(node_pos, &[b, nn, 7])?,
-        node_step: Tensor::from_vec(node_step, (b, nn), &dev)?,
-        node_type: Tensor::from_vec(node_type, (b, nn), &dev)?,
-        node_mask: t(node_mask, &[b, nn])?,
-        pair_dist: t(pair, &[b, nn + 1, nn + 1])?,
-        nav_mask: t(nav, &[b, nn + 1])?,
-    })
+
+    fn into_batch(self) -> Result<Batch, RsmpError> {
+        let [b, lt, nc, nn, n_views, view_dim, text_dim] = self.dims;
+        let dev = Device::Cpu;
+        let t = |v: Vec<f32>, shape: &[usize]| Tensor::from_vec(v, shape, &dev);
+        Ok(Batch {
+            text: t(self.text, &[b, lt, text_dim])?,
+            text_mask: t(self.text_mask, &[b, lt])?,
+            views: t(self.views, &[b, n_views, view_dim])?,
+            view_dir: t(self.view_dir, &[b, n_views, 4])?,
+            cand_interp: t(self.cand_interp, &[b, nc, n_views])?,
+            cand_pos: t(self.cand_pos, &[b, nc, 10])?,
+            cand_mask: t(self.cand_mask, &[b, nc])?,
+            cand_type: Tensor::from_vec(self.cand_type, (b, nc), &dev)?,
+            cand_to_node: t(self.cand_to_node, &[b, nc, nn])?,
+            start_pos: t(self.start_pos, &[b, 7])?,
+            node_feat: t(self.node_feat, &[b, nn, view_dim])?,
+            node_pos: t(self.node_pos, &[b, nn, 7])?,
+            node_step: Tensor::from_vec(self.node_step, (b, nn), &dev)?,
+            node_type: Tensor::from_vec(self.node_type, (b, nn), &dev)?,
+            node_mask: t(self.node_mask, &[b, nn])?,
+            pair_dist: t(self.pair, &[b, nn + 1, nn + 1])?,
+            nav_mask: t(self.nav, &[b, nn + 1])?,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plan_slots_read_back_as_what_they_were() {
+        let slots = vec![
+            PlanSlot::Stop,
+            PlanSlot::Visited("12".into()),
+            PlanSlot::Ghost(GhostId::nth(3)),
+        ];
+        let json = serde_json::to_string(&slots).expect("json");
+        assert_eq!(json, r#"["stop","12","g3"]"#);
+        let back: Vec<PlanSlot> = serde_json::from_str(&json).expect("read");
+        assert_eq!(back, slots);
+        let choices: Vec<Option<Slot>> = back.iter().map(PlanSlot::choice).collect();
+        assert_eq!(
+            choices,
+            [Some(Slot::Stop), None, Some(Slot::Ghost(GhostId::nth(3)))]
+        );
+        for bad in ["", "x3", "g", "1a"] {
+            assert!(
+                serde_json::from_str::<PlanSlot>(&format!("{bad:?}")).is_err(),
+                "{bad:?}"
+            );
+        }
+    }
 }

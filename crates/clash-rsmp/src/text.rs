@@ -254,19 +254,11 @@ pub fn export_pruned<'a>(
     let tok_path = src.join("tokenizer.json");
     let tok_text =
         std::fs::read_to_string(&tok_path).map_err(|e| ckpt_err(&tok_path, e.to_string()))?;
+    // tokenizer.json is Hugging Face's format, of which only the WordPiece vocabulary and the
+    // special-token ids are rewritten; the rest passes through as it is.
     let mut tok_json: serde_json::Value =
         serde_json::from_str(&tok_text).map_err(|e| ckpt_err(&tok_path, e.to_string()))?;
-    let vocab_obj = tok_json
-        .pointer("/model/vocab")
-        .and_then(|v| v.as_object())
-        .ok_or_else(|| ckpt_err(&tok_path, "no model.vocab (not a WordPiece tokenizer)"))?;
-    let mut old: BTreeMap<u32, String> = BTreeMap::new();
-    for (tok, id) in vocab_obj {
-        let id = id
-            .as_u64()
-            .ok_or_else(|| ckpt_err(&tok_path, format!("vocab id of {tok:?} is not a number")))?;
-        old.insert(id as u32, tok.clone());
-    }
+    let old = wordpiece_vocab(&tok_json, &tok_path)?;
     let mut keep: BTreeSet<u32> = BTreeSet::new();
     for (id, tok) in &old {
         let core = tok.strip_prefix("##").unwrap_or(tok);
@@ -280,7 +272,58 @@ pub fn export_pruned<'a>(
         n_texts += 1;
         keep.extend(enc.token_ids(t)?);
     }
-    // Old id → new id, in old order (so [PAD] stays 0).
+    prune_tokenizer(&mut tok_json, &old, &keep, &tok_path)?;
+    std::fs::create_dir_all(dst).map_err(|e| ckpt_err(dst, e.to_string()))?;
+    let idx: Vec<u32> = keep.iter().copied().collect();
+    write_pruned_weights(src, dst, &idx)?;
+    let cfg_path = src.join("config.json");
+    let mut cfg_json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(&cfg_path).map_err(|e| ckpt_err(&cfg_path, e.to_string()))?,
+    )
+    .map_err(|e| ckpt_err(&cfg_path, e.to_string()))?;
+    cfg_json["vocab_size"] = serde_json::Value::from(idx.len());
+    write_json(dst, "config.json", &cfg_json)?;
+    write_json(dst, "tokenizer.json", &tok_json)?;
+    let bytes = ["model.safetensors", "config.json", "tokenizer.json"]
+        .iter()
+        .filter_map(|f| std::fs::metadata(dst.join(f)).ok())
+        .map(|m| m.len())
+        .sum();
+    Ok(PruneReport {
+        vocab_before: old.len(),
+        vocab_after: idx.len(),
+        texts: n_texts,
+        bytes,
+    })
+}
+
+/// The WordPiece vocabulary of a tokenizer.json, by id.
+fn wordpiece_vocab(
+    tok_json: &serde_json::Value,
+    tok_path: &Path,
+) -> Result<BTreeMap<u32, String>, RsmpError> {
+    let vocab_obj = tok_json
+        .pointer("/model/vocab")
+        .and_then(|v| v.as_object())
+        .ok_or_else(|| ckpt_err(tok_path, "no model.vocab (not a WordPiece tokenizer)"))?;
+    let mut old: BTreeMap<u32, String> = BTreeMap::new();
+    for (tok, id) in vocab_obj {
+        let id = id
+            .as_u64()
+            .ok_or_else(|| ckpt_err(tok_path, format!("vocab id of {tok:?} is not a number")))?;
+        old.insert(id as u32, tok.clone());
+    }
+    Ok(old)
+}
+
+/// Keep only the `keep` ids of the vocabulary, renumbered in their old order (so [PAD]
+/// stays 0), and renumber the special tokens the tokenizer names elsewhere.
+fn prune_tokenizer(
+    tok_json: &mut serde_json::Value,
+    old: &BTreeMap<u32, String>,
+    keep: &BTreeSet<u32>,
+    tok_path: &Path,
+) -> Result<(), RsmpError> {
     let remap: BTreeMap<u32, u32> = keep
         .iter()
         .enumerate()
@@ -299,7 +342,7 @@ pub fn export_pruned<'a>(
         let id = v.as_u64().unwrap_or(u64::MAX) as u32;
         let n = remap.get(&id).ok_or_else(|| {
             ckpt_err(
-                &tok_path,
+                tok_path,
                 format!("special token id {id} not in the vocabulary"),
             )
         })?;
@@ -331,11 +374,13 @@ pub fn export_pruned<'a>(
     if let Some(pad) = tok_json.pointer_mut("/padding/pad_id") {
         remap_id(pad)?;
     }
-    std::fs::create_dir_all(dst).map_err(|e| ckpt_err(dst, e.to_string()))?;
-    let w_path = src.join("model.safetensors");
-    let tensors = load_f32(&w_path)?;
-    let idx: Vec<u32> = keep.iter().copied().collect();
-    let idx_t = Tensor::from_vec(idx.clone(), idx.len(), &Device::Cpu)?;
+    Ok(())
+}
+
+/// The encoder's weights in f16, the word embeddings cut to the rows of `idx`.
+fn write_pruned_weights(src: &Path, dst: &Path, idx: &[u32]) -> Result<(), RsmpError> {
+    let tensors = load_f32(&src.join("model.safetensors"))?;
+    let idx_t = Tensor::from_vec(idx.to_vec(), idx.len(), &Device::Cpu)?;
     let mut out: HashMap<String, Tensor> = HashMap::new();
     for (k, v) in tensors {
         let v = if k.ends_with("word_embeddings.weight") {
@@ -346,29 +391,11 @@ pub fn export_pruned<'a>(
         out.insert(k, v.to_dtype(DType::F16)?);
     }
     let out_w = dst.join("model.safetensors");
-    candle_core::safetensors::save(&out, &out_w).map_err(|e| ckpt_err(&out_w, e.to_string()))?;
-    let mut cfg_json: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(src.join("config.json"))
-            .map_err(|e| ckpt_err(&src.join("config.json"), e.to_string()))?,
-    )
-    .map_err(|e| ckpt_err(&src.join("config.json"), e.to_string()))?;
-    cfg_json["vocab_size"] = serde_json::Value::from(idx.len());
-    let write = |name: &str, v: &serde_json::Value| -> Result<(), RsmpError> {
-        let p = dst.join(name);
-        let s = serde_json::to_string_pretty(v).map_err(|e| ckpt_err(&p, e.to_string()))?;
-        std::fs::write(&p, s).map_err(|e| ckpt_err(&p, e.to_string()))
-    };
-    write("config.json", &cfg_json)?;
-    write("tokenizer.json", &tok_json)?;
-    let bytes = ["model.safetensors", "config.json", "tokenizer.json"]
-        .iter()
-        .filter_map(|f| std::fs::metadata(dst.join(f)).ok())
-        .map(|m| m.len())
-        .sum();
-    Ok(PruneReport {
-        vocab_before: old.len(),
-        vocab_after: idx.len(),
-        texts: n_texts,
-        bytes,
-    })
+    candle_core::safetensors::save(&out, &out_w).map_err(|e| ckpt_err(&out_w, e.to_string()))
+}
+
+fn write_json(dst: &Path, name: &str, v: &serde_json::Value) -> Result<(), RsmpError> {
+    let p = dst.join(name);
+    let s = serde_json::to_string_pretty(v).map_err(|e| ckpt_err(&p, e.to_string()))?;
+    std::fs::write(&p, s).map_err(|e| ckpt_err(&p, e.to_string()))
 }

@@ -169,77 +169,112 @@ fn main() -> anyhow::Result<()> {
         shipped.0, shipped_sh.0, shipped.1, shipped_sh.1, shipped.2
     );
     for run in &runs {
-        let parts: Vec<&str> = run.split(':').collect();
-        let how = &parts[0];
-        let num = |i: usize, d: f64| -> anyhow::Result<f64> {
-            Ok(parts.get(i).map_or(Ok(d), |v| v.parse())?)
-        };
-        let (lr, warmup) = (num(1, 3e-4)?, 200f64);
-        let train_s = with_text(&planner, &tr, how, 0)?;
-        let val_own = with_text(&planner, &va, how, 0)?;
-        let val_sh = with_text(&planner, &va, how, 1)?;
-        let mut rcfg = planner.config.rsmp.clone();
-        rcfg.text_layers = num(2, 0.0)? as usize;
-        let bits: Vec<bool> = parts
-            .get(3)
-            .unwrap_or(&"111")
-            .chars()
-            .map(|c| c == '1')
-            .collect();
-        if bits.len() != 3 {
-            anyhow::bail!(
-                "CAUSAL is three digits (text back-door, visual back-door, front-doors): {run}"
-            );
-        }
-        rcfg.causal.text_backdoor = bits[0];
-        rcfg.causal.visual_backdoor = bits[1];
-        rcfg.causal.frontdoor = bits[2];
-        println!(
-            "run {run}: lr {lr} warmup {warmup} text_layers {} causal {:?}",
-            rcfg.text_layers, rcfg.causal
+        fit_run(&planner, &tr, &va, run, steps)?;
+    }
+    Ok(())
+}
+
+/// One RUN of the command line: `TEXT[:LR[:TEXT_LAYERS[:CAUSAL[:INIT]]]]`.
+struct RunSpec<'a> {
+    how: &'a str,
+    lr: f64,
+    rcfg: clash_rsmp::RsmpConfig,
+    init: WeightInit,
+}
+
+fn parse_run<'a>(planner: &Planner, run: &'a str) -> anyhow::Result<RunSpec<'a>> {
+    let parts: Vec<&str> = run.split(':').collect();
+    let num = |i: usize, d: f64| -> anyhow::Result<f64> {
+        Ok(parts.get(i).map_or(Ok(d), |v| v.parse())?)
+    };
+    let mut rcfg = planner.config.rsmp.clone();
+    rcfg.text_layers = num(2, 0.0)? as usize;
+    let bits: Vec<bool> = parts
+        .get(3)
+        .unwrap_or(&"111")
+        .chars()
+        .map(|c| c == '1')
+        .collect();
+    if bits.len() != 3 {
+        anyhow::bail!(
+            "CAUSAL is three digits (text back-door, visual back-door, front-doors): {run}"
         );
-        let varmap = VarMap::new();
-        let rsmp = Rsmp::new(
-            &rcfg,
-            VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu),
-        )?;
-        let init = match parts.get(4) {
-            Some(&"kaiming") => WeightInit::Kaiming,
-            Some(&"bert") | None => WeightInit::Bert,
-            Some(other) => anyhow::bail!("INIT is kaiming or bert, not {other}"),
-        };
-        initialise(&varmap, init, 1)?;
-        println!("  weights: {init:?}");
-        let mut opt = AdamW::new(
-            varmap.all_vars(),
-            ParamsAdamW {
-                lr: 3e-4,
-                weight_decay: 0.01,
-                ..Default::default()
-            },
-        )?;
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        let tt = std::time::Instant::now();
-        for step in 1..=steps {
-            opt.set_learning_rate(lr * (step as f64 / warmup.max(1.0)).min(1.0));
-            let refs: Vec<&DecisionSample> = (0..16)
-                .map(|_| &train_s[rng.gen_range(0..train_s.len())])
-                .collect();
-            let b = planner.batch(&refs)?;
-            let t = clash_rsmp::sample::targets(&refs)?;
-            let out = rsmp.forward(&b, &planner.dicts, true)?;
-            let l = rsmp.losses(&out, &b, &t)?;
-            opt.backward_step(&l.total)?;
-            if step % (steps / 4).max(1) == 0 {
-                let tr_acc = score(&rsmp, &planner, &train_s[..train_s.len().min(300)])?;
-                let own = score(&rsmp, &planner, &val_own)?;
-                let sh = score(&rsmp, &planner, &val_sh)?;
-                println!(
-                    "text {how:6} step {step:5}: train fused {:.3}; val fused {:.3} own / {:.3} shuffled, local {:.3} / {:.3}, w {:.3} ({:.0} s)",
-                    tr_acc.0, own.0, sh.0, own.1, sh.1, own.2,
-                    tt.elapsed().as_secs_f64()
-                );
-            }
+    }
+    rcfg.causal.text_backdoor = bits[0];
+    rcfg.causal.visual_backdoor = bits[1];
+    rcfg.causal.frontdoor = bits[2];
+    let init = match parts.get(4) {
+        Some(&"kaiming") => WeightInit::Kaiming,
+        Some(&"bert") | None => WeightInit::Bert,
+        Some(other) => anyhow::bail!("INIT is kaiming or bert, not {other}"),
+    };
+    Ok(RunSpec {
+        how: parts[0],
+        lr: num(1, 3e-4)?,
+        rcfg,
+        init,
+    })
+}
+
+/// Train a fresh network on the train first decisions with RUN's text, printing train and
+/// held-out agreement four times.
+fn fit_run(
+    planner: &Planner,
+    tr: &[(DecisionSample, String)],
+    va: &[(DecisionSample, String)],
+    run: &str,
+    steps: usize,
+) -> anyhow::Result<()> {
+    let RunSpec {
+        how,
+        lr,
+        rcfg,
+        init,
+    } = parse_run(planner, run)?;
+    let warmup = 200f64;
+    let train_s = with_text(planner, tr, how, 0)?;
+    let val_own = with_text(planner, va, how, 0)?;
+    let val_sh = with_text(planner, va, how, 1)?;
+    println!(
+        "run {run}: lr {lr} warmup {warmup} text_layers {} causal {:?}",
+        rcfg.text_layers, rcfg.causal
+    );
+    let varmap = VarMap::new();
+    let rsmp = Rsmp::new(
+        &rcfg,
+        VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu),
+    )?;
+    initialise(&varmap, init, 1)?;
+    println!("  weights: {init:?}");
+    let mut opt = AdamW::new(
+        varmap.all_vars(),
+        ParamsAdamW {
+            lr: 3e-4,
+            weight_decay: 0.01,
+            ..Default::default()
+        },
+    )?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let tt = std::time::Instant::now();
+    for step in 1..=steps {
+        opt.set_learning_rate(lr * (step as f64 / warmup.max(1.0)).min(1.0));
+        let refs: Vec<&DecisionSample> = (0..16)
+            .map(|_| &train_s[rng.gen_range(0..train_s.len())])
+            .collect();
+        let b = planner.batch(&refs)?;
+        let t = clash_rsmp::sample::targets(&refs)?;
+        let out = rsmp.forward(&b, &planner.dicts, true)?;
+        let l = rsmp.losses(&out, &b, &t)?;
+        opt.backward_step(&l.total)?;
+        if step % (steps / 4).max(1) == 0 {
+            let tr_acc = score(&rsmp, planner, &train_s[..train_s.len().min(300)])?;
+            let own = score(&rsmp, planner, &val_own)?;
+            let sh = score(&rsmp, planner, &val_sh)?;
+            println!(
+                "text {how:6} step {step:5}: train fused {:.3}; val fused {:.3} own / {:.3} shuffled, local {:.3} / {:.3}, w {:.3} ({:.0} s)",
+                tr_acc.0, own.0, sh.0, own.1, sh.1, own.2,
+                tt.elapsed().as_secs_f64()
+            );
         }
     }
     Ok(())

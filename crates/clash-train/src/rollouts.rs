@@ -7,6 +7,7 @@ use clash_agent::hierarchical::HierarchicalAgent;
 use clash_agent::rsmp::{Collected, RevertedTeacher, RsmpMode, RsmpPolicy, TEACHER_STOP_M};
 use clash_agent::{Agent, WaypointKind};
 use clash_core::{ActionConfig, Environment, Episode, GeodesicOracle, SensorConfig};
+use clash_eval::MeasureId;
 use clash_rsmp::Planner;
 use clash_world::{SceneLibrary, WorldEnv};
 use rayon::prelude::*;
@@ -196,8 +197,8 @@ pub fn val_success(
                     episode_id: ep.episode_id,
                     source,
                 })?;
-            let measure = |name: &str| rec.measures.get(name).copied().flatten();
-            let (Some(sr), Some(ne)) = (measure("sr"), measure("ne")) else {
+            let (Some(sr), Some(ne)) = (rec.measure(MeasureId::Sr), rec.measure(MeasureId::Ne))
+            else {
                 return Err(TrainError::NoGoal(ep.episode_id));
             };
             let goal = ep

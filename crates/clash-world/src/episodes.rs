@@ -393,35 +393,74 @@ fn path_events(
     for w in dense.windows(2) {
         arc.push(arc.last().copied().unwrap_or(0.0) + (w[1] - w[0]).length());
     }
-    let total = *arc.last().unwrap_or(&0.0);
+    // Events at their arc length (−1: before the first step), in the order they are found;
+    // the stable sort below keeps that order among equal arcs.
     let mut timed: Vec<(f64, Event)> = Vec::new();
-    // Initial orientation.
-    if corners.len() >= 2 {
-        let h0 = heading_from_direction(Vec3::new(
-            corners[1].x - corners[0].x,
-            0.0,
-            corners[1].y - corners[0].y,
-        ));
-        let d = wrap_angle_rad(h0 - start.heading_rad);
-        if d.abs() > 135f64.to_radians() {
-            timed.push((-1.0, Event::TurnAround));
-        } else if d.abs() > 45f64.to_radians() {
-            timed.push((
-                -1.0,
-                Event::Turn {
-                    left: d > 0.0,
-                    sharp: false,
-                },
-            ));
-        }
+    if let Some(e) = initial_turn(corners, start) {
+        timed.push((-1.0, e));
     }
-    // Rooms along the dense path. A path that clips the corner of a room near a doorway for a
-    // step or two has not entered it: a room counts once the path stays in it for at least
-    // `MIN_STAY` locations (or ends there).
+    room_events(scene, &dense, &arc, &mut timed);
+    corner_turns(corners, &mut timed);
+    timed.extend(passed_objects(scene, &dense, &arc, landmark));
+    timed.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // A long stretch without events reads as "walk straight".
+    let mut events = Vec::new();
+    let mut last = 0.0;
+    for (s, e) in timed {
+        if s - last > 3.5 {
+            events.push(Event::Straight);
+        }
+        last = s.max(last);
+        events.push(e);
+    }
+    let obj = &scene.objects[landmark];
+    events.push(Event::Stop {
+        landmark: obj.describe(),
+        room: scene.rooms[obj.room].room_type,
+    });
+    events
+}
+
+fn xz_heading(from: DVec2, to: DVec2) -> f64 {
+    heading_from_direction(Vec3::new(to.x - from.x, 0.0, to.y - from.y))
+}
+
+/// The turn the path starts with, from the start heading to its first leg.
+fn initial_turn(corners: &[DVec2], start: Pose) -> Option<Event> {
+    let [c0, c1, ..] = corners else {
+        return None;
+    };
+    let d = wrap_angle_rad(xz_heading(*c0, *c1) - start.heading_rad);
+    if d.abs() > 135f64.to_radians() {
+        Some(Event::TurnAround)
+    } else if d.abs() > 45f64.to_radians() {
+        Some(Event::Turn {
+            left: d > 0.0,
+            sharp: false,
+        })
+    } else {
+        None
+    }
+}
+
+/// Rooms exited and entered along the dense path. A path that clips the corner of a room near
+/// a doorway for a step or two has not entered it: a room counts once the path stays in it
+/// for at least `MIN_STAY` locations (or ends there).
+fn room_events(
+    scene: &crate::scene::Scene,
+    dense: &[DVec2],
+    arc: &[f64],
+    timed: &mut Vec<(f64, Event)>,
+) {
     const MIN_STAY: usize = 4;
-    let room_of = |p: DVec2| scene.room_at([p.x, p.y]).map(|r| r.id);
-    let rooms: Vec<Option<usize>> = dense.iter().map(|p| room_of(*p)).collect();
-    let mut current = rooms[0];
+    let rooms: Vec<Option<usize>> = dense
+        .iter()
+        .map(|p| scene.room_at([p.x, p.y]).map(|r| r.id))
+        .collect();
+    let Some(&first) = rooms.first() else {
+        return;
+    };
+    let mut current = first;
     let mut exited = false;
     let mut k = 0;
     while k < rooms.len() {
@@ -440,36 +479,44 @@ fn path_events(
         }
         k += run.max(1);
     }
-    // Turns at corners of the geodesic (merging corners closer than 0.6 m).
+}
+
+/// Turns at corners of the geodesic (merging corners closer than 0.6 m).
+fn corner_turns(corners: &[DVec2], timed: &mut Vec<(f64, Event)>) {
     let mut s = 0.0;
     let mut pending: Option<(f64, f64)> = None; // (arc, accumulated turn)
     for i in 1..corners.len().saturating_sub(1) {
         s += (corners[i] - corners[i - 1]).length();
-        let a = heading_from_direction(Vec3::new(
-            corners[i].x - corners[i - 1].x,
-            0.0,
-            corners[i].y - corners[i - 1].y,
-        ));
-        let b = heading_from_direction(Vec3::new(
-            corners[i + 1].x - corners[i].x,
-            0.0,
-            corners[i + 1].y - corners[i].y,
-        ));
+        let a = xz_heading(corners[i - 1], corners[i]);
+        let b = xz_heading(corners[i], corners[i + 1]);
         let d = wrap_angle_rad(b - a);
         pending = match pending {
             Some((ps, acc)) if s - ps < 0.6 => Some((ps, acc + d)),
             Some((ps, acc)) => {
-                push_turn(&mut timed, ps, acc);
+                push_turn(timed, ps, acc);
                 Some((s, d))
             }
             None => Some((s, d)),
         };
     }
     if let Some((ps, acc)) = pending {
-        push_turn(&mut timed, ps, acc);
+        push_turn(timed, ps, acc);
     }
-    // Objects passed closely (not the landmark, not in the start room), the two biggest.
-    let start_room = room_of(dense[0]);
+}
+
+/// Objects passed closely (not the landmark, not in the start room, not flat on a wall or
+/// the floor), the two biggest, at the arc where the path comes closest.
+fn passed_objects(
+    scene: &crate::scene::Scene,
+    dense: &[DVec2],
+    arc: &[f64],
+    landmark: usize,
+) -> Vec<(f64, Event)> {
+    let total = *arc.last().unwrap_or(&0.0);
+    let start_room = dense
+        .first()
+        .and_then(|p| scene.room_at([p.x, p.y]))
+        .map(|r| r.id);
     let mut passes: Vec<(f64, f64, String)> = Vec::new();
     for (i, o) in scene.objects.iter().enumerate() {
         if i == landmark
@@ -493,26 +540,11 @@ fn path_events(
         }
     }
     passes.sort_by(|a, b| b.1.total_cmp(&a.1));
-    for (s, _, name) in passes.into_iter().take(2) {
-        timed.push((s, Event::Pass(name)));
-    }
-    timed.sort_by(|a, b| a.0.total_cmp(&b.0));
-    // A long stretch without events reads as "walk straight".
-    let mut events = Vec::new();
-    let mut last = 0.0;
-    for (s, e) in timed {
-        if s - last > 3.5 {
-            events.push(Event::Straight);
-        }
-        last = s.max(last);
-        events.push(e);
-    }
-    let obj = &scene.objects[landmark];
-    events.push(Event::Stop {
-        landmark: obj.describe(),
-        room: scene.rooms[obj.room].room_type,
-    });
-    events
+    passes
+        .into_iter()
+        .take(2)
+        .map(|(s, _, name)| (s, Event::Pass(name)))
+        .collect()
 }
 
 fn push_turn(timed: &mut Vec<(f64, Event)>, s: f64, d: f64) {

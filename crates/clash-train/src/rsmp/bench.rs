@@ -148,6 +148,104 @@ fn restore(vm: &VarMap, from: &HashMap<String, Tensor>) -> Result<(), TrainError
     Ok(())
 }
 
+/// The teacher's decision steps on the first `episodes` train episodes of `data`, and how
+/// many episodes there were.
+fn teacher_buffer(
+    planner: &Arc<Planner>,
+    data: &Path,
+    episodes: usize,
+    cfg: &RsmpTrainConfig,
+    progress: &dyn Progress,
+) -> Result<(usize, Vec<DecisionSample>), TrainError> {
+    let eps: Vec<_> = Dataset::new(data)
+        .split("train")?
+        .episodes
+        .into_iter()
+        .take(episodes)
+        .collect();
+    let lib = Arc::new(SceneLibrary::new(data.join("scenes"), Default::default()));
+    let buffer = rollouts_reverted(
+        planner,
+        &lib,
+        training_sensors(cfg),
+        &eps,
+        RsmpMode::Dagger { teacher_prob: 1.0 },
+        (cfg.teacher_stop(), revert::Revert::teacher(&[])),
+        0.0,
+        cfg.max_decisions,
+        "teacher rollouts",
+        progress,
+    )?
+    .samples;
+    if buffer.is_empty() {
+        return Err(TrainError::NothingCollected);
+    }
+    Ok((eps.len(), buffer))
+}
+
+/// What each implementation's timed steps start from and run on.
+struct Timed<'a> {
+    planner: &'a Arc<Planner>,
+    varmap: &'a VarMap,
+    cfg: &'a RsmpTrainConfig,
+    buffer: &'a [DecisionSample],
+    start: &'a HashMap<String, Tensor>,
+    warmup: usize,
+    steps: usize,
+}
+
+impl Timed<'_> {
+    /// `warmup + steps` optimiser steps from the planner's own weights, with the one-pass
+    /// kernels (`fused`) or candle's composed ops; the steps after the warm-up are timed.
+    fn run(&self, fused: bool, progress: &dyn Progress) -> Result<ModeTimes, TrainError> {
+        let (cfg, varmap) = (self.cfg, self.varmap);
+        clash_nn::fused::set_enabled(fused);
+        restore(varmap, self.start)?;
+        let params = ParamsAdamW {
+            lr: cfg.lr,
+            weight_decay: 0.01,
+            ..Default::default()
+        };
+        let mut opt = if fused {
+            Optimiser::fused(varmap.all_vars(), params)?
+        } else {
+            Optimiser::candle(varmap.all_vars(), params)?
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        let mut t = ModeTimes {
+            step_ms: vec![],
+            forward_backward_ms: vec![],
+            optimiser_ms: vec![],
+            losses: vec![],
+        };
+        let label = if fused {
+            "one-pass kernels"
+        } else {
+            "composed ops"
+        };
+        progress.begin(label, self.warmup + self.steps);
+        for step in 0..self.warmup + self.steps {
+            let idx: Vec<&DecisionSample> = (0..cfg.batch)
+                .map(|_| &self.buffer[rng.gen_range(0..self.buffer.len())])
+                .collect();
+            let clock = std::time::Instant::now();
+            let planner = self.planner;
+            let done = optimiser_step(planner, &planner.dicts, varmap, cfg, &idx, step, &mut opt)?;
+            let whole = clock.elapsed().as_secs_f64();
+            t.losses
+                .push([done.losses[0], done.losses[1], done.losses[2]]);
+            if step >= self.warmup {
+                t.step_ms.push(1e3 * whole);
+                t.forward_backward_ms.push(1e3 * done.forward_backward_s);
+                t.optimiser_ms.push(1e3 * done.optimiser_s);
+            }
+            progress.advance(1);
+        }
+        progress.end();
+        Ok(t)
+    }
+}
+
 /// Roll out the teacher on the first `episodes` train episodes of `data`, then time
 /// `warmup + steps` optimiser steps of batch `batch` with each implementation, each from
 /// the planner's own weights.
@@ -168,84 +266,18 @@ pub fn bench_training_steps(
         batch,
         ..Default::default()
     };
-    let ds = Dataset::new(data);
-    let eps: Vec<_> = ds
-        .split("train")?
-        .episodes
-        .into_iter()
-        .take(episodes)
-        .collect();
-    let lib = Arc::new(SceneLibrary::new(data.join("scenes"), Default::default()));
-    let buffer: Vec<DecisionSample> = rollouts_reverted(
-        &planner,
-        &lib,
-        training_sensors(&cfg),
-        &eps,
-        RsmpMode::Dagger { teacher_prob: 1.0 },
-        (cfg.teacher_stop(), revert::Revert::teacher(&[])),
-        0.0,
-        cfg.max_decisions,
-        "teacher rollouts",
-        progress,
-    )?
-    .samples;
-    if buffer.is_empty() {
-        return Err(TrainError::NothingCollected);
-    }
+    let (n_episodes, buffer) = teacher_buffer(&planner, data, episodes, &cfg, progress)?;
     let start = snapshot(&varmap)?;
-    let params = ParamsAdamW {
-        lr: cfg.lr,
-        weight_decay: 0.01,
-        ..Default::default()
+    let timed = Timed {
+        planner: &planner,
+        varmap: &varmap,
+        cfg: &cfg,
+        buffer: &buffer,
+        start: &start,
+        warmup,
+        steps,
     };
-    let run = |fused: bool| -> Result<ModeTimes, TrainError> {
-        clash_nn::fused::set_enabled(fused);
-        restore(&varmap, &start)?;
-        let mut opt = if fused {
-            Optimiser::fused(varmap.all_vars(), params.clone())?
-        } else {
-            Optimiser::candle(varmap.all_vars(), params.clone())?
-        };
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        let mut t = ModeTimes {
-            step_ms: vec![],
-            forward_backward_ms: vec![],
-            optimiser_ms: vec![],
-            losses: vec![],
-        };
-        let label = if fused {
-            "one-pass kernels"
-        } else {
-            "composed ops"
-        };
-        progress.begin(label, warmup + steps);
-        for step in 0..warmup + steps {
-            let idx: Vec<&DecisionSample> = (0..batch)
-                .map(|_| &buffer[rng.gen_range(0..buffer.len())])
-                .collect();
-            let clock = std::time::Instant::now();
-            let done = optimiser_step(
-                &planner,
-                &planner.dicts,
-                &varmap,
-                &cfg,
-                &idx,
-                step,
-                &mut opt,
-            )?;
-            let whole = clock.elapsed().as_secs_f64();
-            t.losses
-                .push([done.losses[0], done.losses[1], done.losses[2]]);
-            if step >= warmup {
-                t.step_ms.push(1e3 * whole);
-                t.forward_backward_ms.push(1e3 * done.forward_backward_s);
-                t.optimiser_ms.push(1e3 * done.optimiser_s);
-            }
-            progress.advance(1);
-        }
-        progress.end();
-        Ok(t)
-    };
+    let run = |fused: bool| timed.run(fused, progress);
     let composed = run(false);
     let fused = run(true);
     // Whatever happened, the process goes on with the kernels on, as it started.
@@ -275,7 +307,7 @@ pub fn bench_training_steps(
     Ok(TrainBench {
         torch,
         planner: planner_dir.display().to_string(),
-        episodes: eps.len(),
+        episodes: n_episodes,
         buffer: buffer.len(),
         batch,
         warmup_steps: warmup,

@@ -140,9 +140,10 @@ pub fn train_cnn(
         SensorConfig::default()
     };
     let t_render = std::time::Instant::now();
+    let how = (sensors, visual, cfg.view_cnn.colour_labels());
     let train_rows = render(
         lib,
-        (sensors, visual, cfg.view_cnn.colour_labels()),
+        how,
         &scenes,
         cfg.cnn_panoramas,
         cfg.seed,
@@ -151,16 +152,73 @@ pub fn train_cnn(
     )?;
     let val_rows = render(
         lib,
-        (sensors, visual, cfg.view_cnn.colour_labels()),
+        how,
         &val_scenes,
         (cfg.cnn_panoramas / 10).max(20),
         cfg.seed ^ 0xBEEF,
         "cnn val",
         progress,
     )?;
-    let dev = Device::Cpu;
+    let render_s = t_render.elapsed().as_secs_f64();
     let varmap = VarMap::new();
-    let cnn = ViewCnn::new(visual, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
+    let cnn = ViewCnn::new(
+        visual,
+        VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu),
+    )?;
+    let t_train = std::time::Instant::now();
+    fit(&cnn, &varmap, &train_rows, cfg, visual, progress)?;
+    let held_out = held_out_scores(&cnn, &train_rows, &val_rows, visual)?;
+    progress.report(&format!(
+        "view cnn: {} train views at {} px rendered in {render_s:.0} s, {} steps of 128 in {:.0} s; {held_out}",
+        train_rows.len(),
+        visual.input_px,
+        cfg.cnn_steps,
+        t_train.elapsed().as_secs_f64(),
+    ));
+    varmap.save(out.join(PlannerFiles::CNN))?;
+    // Raw view features of the training renders, for the visual dictionaries.
+    let mut feats = Vec::new();
+    let mut rooms = Vec::new();
+    for chunk in train_rows.chunks(256) {
+        let rows: Vec<_> = chunk.iter().collect();
+        let (x, _, _) = tensors(&rows, visual)?;
+        let f = cnn.forward(&x)?.to_vec2::<f32>()?;
+        for (r, f) in chunk.iter().zip(f) {
+            feats.extend(f);
+            feats.extend(&r.3);
+            rooms.push(r.2);
+        }
+    }
+    Ok((cnn, (feats, rooms)))
+}
+
+/// A batch of rendered views: images, object labels, room labels.
+fn tensors(
+    rows: &[&ViewRow],
+    visual: VisualConfig,
+) -> Result<(Tensor, Tensor, Tensor), TrainError> {
+    let dev = Device::Cpu;
+    let n = rows.len();
+    let x: Vec<f32> = rows.iter().flat_map(|r| r.0.iter().copied()).collect();
+    let c: Vec<f32> = rows.iter().flat_map(|r| r.1.iter().copied()).collect();
+    let room: Vec<u32> = rows.iter().map(|r| r.2 as u32).collect();
+    Ok((
+        Tensor::from_vec(x, (n, 3, visual.input_px, visual.input_px), &dev)?,
+        Tensor::from_vec(c, (n, visual.categories), &dev)?,
+        Tensor::from_vec(room, n, &dev)?,
+    ))
+}
+
+/// `cfg.cnn_steps` AdamW steps on batches of 128 views drawn from `rows`: room cross-entropy
+/// plus the scaled object BCE.
+fn fit(
+    cnn: &ViewCnn,
+    varmap: &VarMap,
+    rows: &[ViewRow],
+    cfg: &RsmpTrainConfig,
+    visual: VisualConfig,
+    progress: &dyn Progress,
+) -> Result<(), TrainError> {
     let mut opt = AdamW::new(
         varmap.all_vars(),
         ParamsAdamW {
@@ -170,27 +228,13 @@ pub fn train_cnn(
         },
     )?;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xC11);
-    let ncat = visual.categories;
-    let tensors = |rows: &[&ViewRow]| -> Result<(Tensor, Tensor, Tensor), TrainError> {
-        let n = rows.len();
-        let x: Vec<f32> = rows.iter().flat_map(|r| r.0.iter().copied()).collect();
-        let c: Vec<f32> = rows.iter().flat_map(|r| r.1.iter().copied()).collect();
-        let room: Vec<u32> = rows.iter().map(|r| r.2 as u32).collect();
-        Ok((
-            Tensor::from_vec(x, (n, 3, visual.input_px, visual.input_px), &dev)?,
-            Tensor::from_vec(c, (n, ncat), &dev)?,
-            Tensor::from_vec(room, n, &dev)?,
-        ))
-    };
-    let render_s = t_render.elapsed().as_secs_f64();
-    let t_train = std::time::Instant::now();
     progress.begin("view cnn", cfg.cnn_steps);
     let mut ema: Option<f32> = None;
     for step in 0..cfg.cnn_steps {
-        let rows: Vec<_> = (0..128)
-            .map(|_| &train_rows[rng.gen_range(0..train_rows.len())])
+        let batch: Vec<_> = (0..128)
+            .map(|_| &rows[rng.gen_range(0..rows.len())])
             .collect();
-        let (x, c, room) = tensors(&rows)?;
+        let (x, c, room) = tensors(&batch, visual)?;
         let f = cnn.forward(&x)?;
         let (rl, cl) = cnn.heads(&f)?;
         let loss = (candle_nn::loss::cross_entropy(&rl, &room)?
@@ -205,16 +249,26 @@ pub fn train_cnn(
         }
     }
     progress.end();
-    // Held-out accuracy on val_unseen renders, against the majority-class baseline.
+    Ok(())
+}
+
+/// Held-out room accuracy on the val_unseen renders against the majority class of the train
+/// renders, and object detection (category; category and colour), as the report line says.
+fn held_out_scores(
+    cnn: &ViewCnn,
+    train_rows: &[ViewRow],
+    val_rows: &[ViewRow],
+    visual: VisualConfig,
+) -> Result<String, TrainError> {
     let rows: Vec<_> = val_rows.iter().collect();
-    let (x, c, room) = tensors(&rows)?;
+    let (x, c, room) = tensors(&rows, visual)?;
     let (rl, cl) = cnn.heads(&cnn.forward(&x)?)?;
     let pred = rl.argmax(1)?.to_vec1::<u32>()?;
     let truth = room.to_vec1::<u32>()?;
     let acc =
         pred.iter().zip(&truth).filter(|(p, t)| p == t).count() as f64 / truth.len().max(1) as f64;
     let mut counts = [0usize; ROOM_CLASSES];
-    for r in &train_rows {
+    for r in train_rows {
         counts[r.2] += 1;
     }
     let major = counts
@@ -229,29 +283,10 @@ pub fn train_cnn(
     let ncat = clash_world::scene::Category::ALL.len();
     let cats = detection_scores(&pred, &truth, 0..ncat);
     let pairs = detection_scores(&pred, &truth, ncat..visual.categories);
-    progress.report(&format!(
-        "view cnn: {} train views at {} px rendered in {render_s:.0} s, {} steps of 128 in {:.0} s; val_unseen room accuracy {acc:.3} (majority class {base:.3}); objects in view: category recall {:.3} precision {:.3}, category+colour recall {:.3} precision {:.3}",
-        train_rows.len(),
-        visual.input_px,
-        cfg.cnn_steps,
-        t_train.elapsed().as_secs_f64(),
+    Ok(format!(
+        "val_unseen room accuracy {acc:.3} (majority class {base:.3}); objects in view: category recall {:.3} precision {:.3}, category+colour recall {:.3} precision {:.3}",
         cats.recall, cats.precision, pairs.recall, pairs.precision
-    ));
-    varmap.save(out.join(PlannerFiles::CNN))?;
-    // Raw view features of the training renders, for the visual dictionaries.
-    let mut feats = Vec::new();
-    let mut rooms = Vec::new();
-    for chunk in train_rows.chunks(256) {
-        let rows: Vec<_> = chunk.iter().collect();
-        let (x, _, _) = tensors(&rows)?;
-        let f = cnn.forward(&x)?.to_vec2::<f32>()?;
-        for (r, f) in chunk.iter().zip(f) {
-            feats.extend(f);
-            feats.extend(&r.3);
-            rooms.push(r.2);
-        }
-    }
-    Ok((cnn, (feats, rooms)))
+    ))
 }
 
 #[cfg(test)]

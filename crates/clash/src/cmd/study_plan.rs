@@ -39,62 +39,89 @@ pub(crate) struct Planned {
     pub(crate) calibration_call_rate: Option<f64>,
 }
 
-pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Planned>> {
-    // The curve's endpoints run whenever it does.
-    let curve = !a.call_rates.is_empty();
-    let want =
-        |r: RowKind| a.rows.contains(&r) || (curve && matches!(r, RowKind::Rsmp | RowKind::Rlmr));
-    let mut out = Vec::new();
-    let mut row = |method: String, slug: String, agent, strategy: Strategy, tau, epsilon| {
+impl Planned {
+    /// A row without τ or ε; on the equal-cost curve (`curve`) its endpoints say their
+    /// trigger and call rate.
+    fn new(method: String, slug: &str, agent: AgentKind, strategy: Strategy, curve: bool) -> Self {
         let (trigger, target) = match (&strategy, curve) {
             (Strategy::RsmpOnly, true) => (Some("never".to_string()), Some(0.0)),
             (Strategy::RlmrDirect, true) => (Some("always".to_string()), Some(1.0)),
             _ => (None, None),
         };
-        out.push(Planned {
+        Self {
             method,
-            slug,
+            slug: slug.to_string(),
             agent,
             strategy,
-            tau,
-            epsilon,
+            tau: None,
+            epsilon: None,
             trigger,
             target_call_rate: target,
             calibration_call_rate: target,
+        }
+    }
+}
+
+pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Planned>> {
+    // The curve's endpoints run whenever it does.
+    let curve = !a.call_rates.is_empty();
+    let want =
+        |r: RowKind| a.rows.contains(&r) || (curve && matches!(r, RowKind::Rsmp | RowKind::Rlmr));
+    let mut out: Vec<Planned> = fixed_rows(a)
+        .into_iter()
+        .filter(|(kind, ..)| want(*kind))
+        .map(|(_, method, slug, agent, strategy)| {
+            Planned::new(method, &slug, agent, strategy, curve)
         })
-    };
-    if want(RowKind::Rsmp) {
-        row(
+        .collect();
+    if want(RowKind::Conformal) {
+        for (t, e) in conformal_taus(a, checkpoint)? {
+            let method = match e {
+                Some(e) => format!("UCM (CP, τ = {t:.3}, ε = {e})"),
+                None => format!("UCM (CP, τ = {t:.3})"),
+            };
+            let slug = format!("conformal-tau{t:.4}");
+            let strategy = Strategy::Conformal { tau: t };
+            out.push(Planned {
+                tau: Some(t),
+                epsilon: e,
+                ..Planned::new(method, &slug, AgentKind::Clash, strategy, curve)
+            });
+        }
+    }
+    if out.is_empty() && !curve {
+        bail!("--rows selects nothing to run");
+    }
+    Ok(out)
+}
+
+/// The rows other than the conformal ones, in table order: the kind that selects each, its
+/// method, slug, agent and strategy.
+fn fixed_rows(a: &UcmArgs) -> Vec<(RowKind, String, String, AgentKind, Strategy)> {
+    vec![
+        (
+            RowKind::Rsmp,
             "RSMP alone".into(),
             "rsmp".into(),
             AgentKind::Rsmp,
             Strategy::RsmpOnly,
-            None,
-            None,
-        );
-    }
-    if want(RowKind::Rlmr) {
-        row(
+        ),
+        (
+            RowKind::Rlmr,
             "RLMR decides directly".into(),
             "rlmr-direct".into(),
             AgentKind::Clash,
             Strategy::RlmrDirect,
-            None,
-            None,
-        );
-    }
-    if want(RowKind::Arbiter) {
-        row(
+        ),
+        (
+            RowKind::Arbiter,
             "Additional VLM decides".into(),
             "arbiter".into(),
             AgentKind::Clash,
             Strategy::Arbiter,
-            None,
-            None,
-        );
-    }
-    if want(RowKind::Entropy) {
-        row(
+        ),
+        (
+            RowKind::Entropy,
             format!("UCM (entropy > {})", a.entropy_threshold),
             format!("entropy-{}", a.entropy_threshold),
             AgentKind::Clash,
@@ -102,12 +129,9 @@ pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Plan
                 threshold: a.entropy_threshold,
                 mass: clash_ucm::ENTROPY_MASS,
             },
-            None,
-            None,
-        );
-    }
-    if want(RowKind::McDropout) {
-        row(
+        ),
+        (
+            RowKind::McDropout,
             format!(
                 "UCM (MC dropout, {} passes, agreement < {})",
                 a.mc_samples, a.mc_agreement
@@ -119,30 +143,8 @@ pub(crate) fn plan(a: &UcmArgs, checkpoint: &std::path::Path) -> Result<Vec<Plan
                 agreement: a.mc_agreement,
                 tie_top_p: None,
             },
-            None,
-            None,
-        );
-    }
-    if want(RowKind::Conformal) {
-        for (t, e) in conformal_taus(a, checkpoint)? {
-            let method = match e {
-                Some(e) => format!("UCM (CP, τ = {t:.3}, ε = {e})"),
-                None => format!("UCM (CP, τ = {t:.3})"),
-            };
-            row(
-                method,
-                format!("conformal-tau{t:.4}"),
-                AgentKind::Clash,
-                Strategy::Conformal { tau: t },
-                Some(t),
-                e,
-            );
-        }
-    }
-    if out.is_empty() && !curve {
-        bail!("--rows selects nothing to run");
-    }
-    Ok(out)
+        ),
+    ]
 }
 
 /// The conformal rows' τ: one per `--epsilon` (from the calibration file), then each

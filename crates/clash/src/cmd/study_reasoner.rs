@@ -90,7 +90,7 @@ fn auto_p(a: &mut UcmArgs, records: &[CalibrationRecord]) -> Result<AutoP> {
         let job = job_on(a, p, &split, None, Some(ids.clone()), out)?;
         let e = evaluate(&job, true)?;
         e.check_failures(&job.out)?;
-        Ok(e.summary.get("sr").unwrap_or(0.0))
+        Ok(e.summary.get(clash_eval::MeasureId::Sr).unwrap_or(0.0))
     };
     eprintln!(
         "--rlmr-p auto: RSMP alone and RLMR-direct on {} calibration episodes of {split}",

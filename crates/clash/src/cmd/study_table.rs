@@ -4,6 +4,7 @@ use super::study_plan::Planned;
 use crate::job::Evaluated;
 use clash_agent::AgentKind;
 pub use clash_eval::study::{Paired, StudyRow};
+use clash_eval::MeasureId;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
@@ -19,7 +20,7 @@ pub(crate) fn successes(run: &std::path::Path) -> anyhow::Result<BTreeMap<u64, b
         .records
         .iter()
         .map(|r| {
-            let sr = r.measures.get("sr").copied().flatten().unwrap_or(0.0);
+            let sr = r.measure(MeasureId::Sr).unwrap_or(0.0);
             (r.episode_id, sr >= 0.5)
         })
         .collect())
@@ -148,11 +149,11 @@ pub(crate) fn row_of(
         epsilon: p.epsilon,
         run,
         episodes: s.episodes,
-        osr: s.get("osr"),
-        sr: s.get("sr"),
-        spl: s.get("spl"),
-        ndtw: s.get("ndtw"),
-        ne: s.get("ne"),
+        osr: s.get(MeasureId::Osr),
+        sr: s.get(MeasureId::Sr),
+        spl: s.get(MeasureId::Spl),
+        ndtw: s.get(MeasureId::Ndtw),
+        ne: s.get(MeasureId::Ne),
         rlmr_call_rate: s.rlmr_call_rate.unwrap_or(0.0),
         requests_per_episode: per(get("rlmr_requests"), s.episodes as f64),
         override_rate: per(get("rlmr_overrides"), decisions),
