@@ -430,7 +430,11 @@ pub fn write_outputs(
     let timing = Timing {
         episodes: records.len(),
         mean_episode_s: time / n,
-        mean_step_ms: if steps > 0.0 { 1000.0 * time / steps } else { 0.0 },
+        mean_step_ms: if steps > 0.0 {
+            1000.0 * time / steps
+        } else {
+            0.0
+        },
     };
     let p = dir.join("timing.json");
     std::fs::write(&p, crate::error::to_json(&p, &timing, true)?).map_err(io(&p))?;

@@ -77,12 +77,14 @@ pub struct RsmpTrainConfig {
     pub cnn_only: bool,
     /// Train episodes rolled out per DAgger round.
     pub episodes_per_round: usize,
-    /// DAgger rounds (round 0 is the teacher alone).
+    /// DAgger rounds (round 0 is the teacher alone with [`Schedule::Scratch`]).
     pub rounds: usize,
     /// Optimiser steps after each round's collection.
     pub steps_per_round: usize,
     /// Which decision steps a round's optimisation samples from ([`Replay`]).
     pub replay: Replay,
+    /// What each round rolls out ([`Schedule`]).
+    pub schedule: Schedule,
     /// Keep every round's rollouts in `OUT/rollouts/` so a resumed run reads the finished
     /// rounds instead of rolling them out again ([`kept_rollouts`]; ~50 MB a round).
     pub keep_rollouts: bool,
@@ -188,6 +190,40 @@ pub enum Replay {
     Round,
 }
 
+/// What the DAgger rounds roll out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "kebab-case")]
+pub enum Schedule {
+    /// Round 0 follows the teacher alone; round k ≥ 1 rolls out teacher-forced (at
+    /// `teacher_weight`) and following the teacher with probability `sample_ratio`^k, else
+    /// sampling from RSMP (the shipped recipe, for a network that starts untrained).
+    #[default]
+    Scratch,
+    /// CLASH's from a pretrained start: every round, round 0 included, rolls out
+    /// teacher-forced and sampled, the sampled rollout following the teacher with probability
+    /// `sample_ratio`^(k+1) ([`ss_trainer_CLASH.py`](https://github.com/CrystalSixone/VLN_CLASH/blob/53f40f6065f629c95edc8548948018ab7bbe4062/vlnce_baselines/ss_trainer_CLASH.py): 0.75^(⌊it/3000⌋+1)), so a fine-tuned start
+    /// is not first trained on the teacher's states alone.
+    Pretrained,
+}
+
+impl Schedule {
+    /// (teacher probability, loss weight) of each rollout of round `round`.
+    fn rollouts(self, round: usize, cfg: &RsmpTrainConfig) -> Vec<(f64, f64)> {
+        let k = match self {
+            Schedule::Scratch if round == 0 => return vec![(1.0, 1.0)],
+            Schedule::Scratch => round,
+            Schedule::Pretrained => round + 1,
+        };
+        let mut plan = vec![];
+        if cfg.teacher_weight > 0.0 && !cfg.reverted(revert::Revert::Dagger) {
+            plan.push((1.0, cfg.teacher_weight));
+        }
+        plan.push((cfg.sample_ratio.powi(k as i32), 1.0));
+        plan
+    }
+}
+
 /// Copy a planner folder's text encoder, view CNN, dictionaries and configuration into `out`
 /// (files already there are kept: a resumed fine-tuning run) and return its configuration.
 fn copy_init(init: &Path, out: &Path) -> Result<PlannerConfig, TrainError> {
@@ -256,6 +292,7 @@ impl RsmpTrainConfig {
         rounds: 4,
         steps_per_round: 950,
         replay: Replay::All,
+        schedule: Schedule::Scratch,
         keep_rollouts: false,
         env_drop: 0.0,
         batch: 16,
@@ -349,6 +386,9 @@ impl RsmpTrainConfig {
         }
         if self.replay == Replay::Round {
             s.push_str(" --replay round");
+        }
+        if self.schedule == Schedule::Pretrained {
+            s.push_str(" --schedule pretrained");
         }
         if self.env_drop > 0.0 {
             s.push_str(&format!(" --env-drop {}", self.env_drop));
@@ -567,16 +607,7 @@ pub fn train_rsmp(
         let eps: Vec<Episode> = (0..cfg.episodes_per_round)
             .map(|k| su.train[order[(round * cfg.episodes_per_round + k) % su.train.len()]].clone())
             .collect();
-        // (teacher probability, loss weight) of this round's rollouts.
-        let mut plan = vec![];
-        if round == 0 {
-            plan.push((1.0, 1.0));
-        } else {
-            if cfg.teacher_weight > 0.0 && !cfg.reverted(revert::Revert::Dagger) {
-                plan.push((1.0, cfg.teacher_weight));
-            }
-            plan.push((cfg.sample_ratio.powi(round as i32), 1.0));
-        }
+        let plan = cfg.schedule.rollouts(round, cfg);
         if cfg.replay == Replay::Round {
             buffer.clear();
         }
@@ -1393,4 +1424,25 @@ fn save(
     })?;
     std::fs::write(&path, text).map_err(TrainError::io(&path))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_schedules_roll_out_as_documented() {
+        let cfg = RsmpTrainConfig::DEFAULT;
+        let (w, r) = (cfg.teacher_weight, cfg.sample_ratio);
+        assert_eq!(Schedule::Scratch.rollouts(0, &cfg), [(1.0, 1.0)]);
+        assert_eq!(Schedule::Scratch.rollouts(2, &cfg), [(1.0, w), (r * r, 1.0)]);
+        // CLASH's from a pretrained start: sampled from the first round on, at 0.75^(k+1).
+        assert_eq!(Schedule::Pretrained.rollouts(0, &cfg), [(1.0, w), (r, 1.0)]);
+        assert_eq!(Schedule::Pretrained.rollouts(1, &cfg), [(1.0, w), (r * r, 1.0)]);
+        let no_teacher = RsmpTrainConfig {
+            teacher_weight: 0.0,
+            ..RsmpTrainConfig::DEFAULT
+        };
+        assert_eq!(Schedule::Pretrained.rollouts(0, &no_teacher), [(r, 1.0)]);
+    }
 }

@@ -40,7 +40,7 @@ pub struct RsmpArgs {
     /// Train episodes rolled out per DAgger round.
     #[arg(long, default_value_t = D.episodes_per_round)]
     episodes_per_round: usize,
-    /// DAgger rounds (round 0 is the teacher alone).
+    /// DAgger rounds (round 0 is the teacher alone with `--schedule scratch`).
     #[arg(long, default_value_t = D.rounds)]
     rounds: usize,
     /// Optimiser steps after each round's collection.
@@ -51,6 +51,9 @@ pub struct RsmpArgs {
     /// online rule).
     #[arg(long, value_enum, default_value_t = D.replay)]
     replay: clash_train::rsmp::Replay,
+    /// Rounds: scratch (round 0 the teacher alone) or pretrained (CLASH's: sampled from round 0).
+    #[arg(long, value_enum, default_value_t = D.schedule)]
+    schedule: clash_train::rsmp::Schedule,
     /// Keep every round's rollouts in OUT/rollouts/ (the features in f16, ~50 MB a round), so
     /// a resumed run reads the finished rounds instead of rolling them out again; a run that
     /// starts from step 0 empties the folder.
@@ -124,10 +127,8 @@ pub struct RsmpArgs {
     /// centres of token, view and node rows, fixed (the shipped recipe).
     #[arg(long, default_value_t = D.frontdoor_redraw_every, conflicts_with = "no_causal")]
     frontdoor_redraw_every: usize,
-    /// The text back-door dictionary: keywords (each encoded alone; every checkpoint so far)
-    /// or contextual (GOAT's: the mean contextual state of each direction and landmark word
-    /// over all train instructions, with its frequency as the prior P(z), which weighs the
-    /// back-door attention). Rebuilt over an --init planner's.
+    /// The text back-door dictionary: keywords or contextual (GOAT's, with frequency priors).
+    /// Rebuilt over an --init planner's.
     #[arg(long, value_enum, default_value_t = D.text_dicts, conflicts_with = "no_causal")]
     text_dicts: clash_train::rsmp::dicts::TextDicts,
     /// Where the visual back-door acts: panorama (attention from each encoded view to the
@@ -219,6 +220,7 @@ impl RsmpArgs {
             rounds: self.rounds,
             steps_per_round: self.steps_per_round,
             replay: self.replay,
+            schedule: self.schedule,
             keep_rollouts: self.keep_rollouts,
             env_drop: self.env_drop,
             batch: self.batch,
@@ -266,11 +268,8 @@ pub fn run(a: RsmpArgs) -> Result<()> {
         anyhow::bail!("--augment and --feature-cache belong to --stage pretrain");
     }
     match a.stage {
-        Stage::Full => {
-            clash_train::rsmp::train_rsmp(&data, &a.out, &cfg, &Bars::default())?;
-        }
-        Stage::Finetune => {
-            if a.init.is_none() {
+        Stage::Full | Stage::Finetune => {
+            if a.stage == Stage::Finetune && a.init.is_none() {
                 anyhow::bail!(
                     "--stage finetune needs --init PLANNER (e.g. the --out of a --stage pretrain run)"
                 );
