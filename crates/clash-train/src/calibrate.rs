@@ -207,6 +207,59 @@ impl CalibrationFile {
     }
 }
 
+/// Which of a split's episodes calibrate a checkpoint ([`calibration_set`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CalibrationPick {
+    /// Only the scenes the checkpoint was not trained on (its provenance's
+    /// `calibration_scenes`); `false`: every scene (optimistic).
+    pub heldout: bool,
+    /// The seeded share of those episodes ([`calibration_episodes`]).
+    pub fraction: f64,
+    pub seed: u64,
+    /// At most this many.
+    pub limit: Option<usize>,
+}
+
+/// The calibration episodes of split `split_name` for the checkpoint `planner` in `dir`, as
+/// `pick` says, and the held-out scene names used (empty when every scene is).
+pub fn calibration_set(
+    episodes: Vec<Episode>,
+    split_name: &str,
+    planner: &clash_rsmp::Planner,
+    dir: &std::path::Path,
+    pick: &CalibrationPick,
+) -> Result<(Vec<Episode>, Vec<String>), TrainError> {
+    let held_out: Vec<String> = if pick.heldout {
+        let names = planner.config.provenance.calibration_scenes.clone();
+        if names.is_empty() {
+            return Err(TrainError::Setting(format!(
+                "checkpoint {} lists no held-out calibration scenes (provenance.calibration_scenes); retrain it with `clash train rsmp --calibration-scenes N`, or pass --scenes all to calibrate on scenes it was trained on (optimistic)",
+                dir.display()
+            )));
+        }
+        names
+    } else {
+        Vec::new()
+    };
+    let pool = if held_out.is_empty() {
+        episodes
+    } else {
+        let (_, calib) = crate::scenes::split_by_scenes(episodes, &held_out);
+        if calib.is_empty() {
+            return Err(TrainError::Setting(format!(
+                "split {split_name} has no episodes in the checkpoint's {} held-out scenes",
+                held_out.len()
+            )));
+        }
+        calib
+    };
+    let mut episodes = calibration_episodes(&pool, pick.fraction, pick.seed);
+    if let Some(n) = pick.limit {
+        episodes.truncate(n);
+    }
+    Ok((episodes, held_out))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

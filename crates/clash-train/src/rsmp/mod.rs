@@ -1435,10 +1435,16 @@ mod tests {
         let cfg = RsmpTrainConfig::DEFAULT;
         let (w, r) = (cfg.teacher_weight, cfg.sample_ratio);
         assert_eq!(Schedule::Scratch.rollouts(0, &cfg), [(1.0, 1.0)]);
-        assert_eq!(Schedule::Scratch.rollouts(2, &cfg), [(1.0, w), (r * r, 1.0)]);
+        assert_eq!(
+            Schedule::Scratch.rollouts(2, &cfg),
+            [(1.0, w), (r * r, 1.0)]
+        );
         // CLASH's from a pretrained start: sampled from the first round on, at 0.75^(k+1).
         assert_eq!(Schedule::Pretrained.rollouts(0, &cfg), [(1.0, w), (r, 1.0)]);
-        assert_eq!(Schedule::Pretrained.rollouts(1, &cfg), [(1.0, w), (r * r, 1.0)]);
+        assert_eq!(
+            Schedule::Pretrained.rollouts(1, &cfg),
+            [(1.0, w), (r * r, 1.0)]
+        );
         let no_teacher = RsmpTrainConfig {
             teacher_weight: 0.0,
             ..RsmpTrainConfig::DEFAULT

@@ -3,6 +3,7 @@
 //! candle-nn's AdamW, on the shipped planner and a buffer of the teacher's decision steps,
 //! in one process ([`clash_train::rsmp::bench`]).
 
+use super::bench_train_pool::pool_baseline;
 use crate::progress::Bars;
 use anyhow::{Context, Result};
 use clash_train::rsmp::bench::TrainBench;
@@ -27,17 +28,11 @@ struct Report<'a> {
 
 /// A part's medians (ms): candle's composed ops, the one-pass kernels, and the speed-up.
 #[derive(Debug, Clone, Copy, Serialize, Deserialize)]
-struct Medians {
+pub(super) struct Medians {
     composed: f64,
     fused: f64,
     #[serde(default)]
     speedup: f64,
-}
-
-/// What the pool-on child run (`pool_baseline`) printed that this one reads.
-#[derive(Deserialize)]
-struct ChildReport {
-    median_ms: BTreeMap<String, Medians>,
 }
 
 #[derive(Serialize)]
@@ -62,51 +57,6 @@ fn median(v: &[f64]) -> f64 {
     let mut s = v.to_vec();
     s.sort_by(f64::total_cmp);
     super::bench::percentile(&s, 0.5)
-}
-
-/// The same benchmark in a child process with candle's elementwise pool on (as many workers
-/// as cores, candle's default; clash sets one): the "before" of the thread setting, which
-/// cannot be changed inside a process (candle sizes the pool once). `None` on a one-core
-/// machine, where there is no pool to turn off.
-fn pool_baseline(
-    planner: &std::path::Path,
-    data: &std::path::Path,
-    episodes: usize,
-    steps: usize,
-) -> Result<Option<(usize, ChildReport)>> {
-    let cores = candle_core::utils::get_num_threads();
-    if cores < 2 {
-        return Ok(None);
-    }
-    let exe = std::env::current_exe().context("locating the clash binary")?;
-    let out = std::process::Command::new(&exe)
-        .args([
-            "bench",
-            "train",
-            "--json",
-            "--no-pool-baseline",
-            "--no-python",
-        ])
-        .args([
-            "--episodes",
-            &episodes.to_string(),
-            "--steps",
-            &steps.to_string(),
-        ])
-        .arg("--planner")
-        .arg(planner)
-        .arg("--data")
-        .arg(data)
-        .env("CANDLE_NUM_THREADS", cores.to_string())
-        .stderr(std::process::Stdio::inherit())
-        .output()
-        .with_context(|| format!("running {} bench train", exe.display()))?;
-    if !out.status.success() {
-        anyhow::bail!("the pool-on baseline run failed ({})", out.status);
-    }
-    let v: ChildReport = serde_json::from_slice(&out.stdout)
-        .context("the pool-on baseline run printed no report")?;
-    Ok(Some((cores, v)))
 }
 
 /// Which network `clash bench train` trains.

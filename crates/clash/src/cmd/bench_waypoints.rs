@@ -2,14 +2,15 @@
 //! the same points when `python3` has it.
 
 use super::bench::percentile;
-use anyhow::{Context, Result};
+use super::bench_sklearn::{sklearn_kmeans, BaselineReport};
+use anyhow::Result;
 use clash_core::{ActionConfig, Pose, SensorConfig, Vec3};
 use clash_waypoints::lidar::{
     kmeans_grid, kmeans_soa, LidarConfig, LidarPrediction, LidarWaypointPredictor, StageTimes,
 };
 use clash_world::house::{generate_house, HouseConfig};
 use clash_world::{SceneLibrary, WorldEnv};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Instant;
@@ -29,17 +30,6 @@ struct Timings {
     km_metre: Vec<f64>,
     stages: Vec<StageTimes>,
     sets: Vec<Vec<[f64; 2]>>,
-}
-
-/// What `benches/kmeans_sklearn.py` prints (a library it lacks gives nulls).
-#[derive(Debug, Default, Deserialize)]
-struct BaselineReport {
-    sklearn_kmeans_median_ms: Option<f64>,
-    sklearn_kmeans_p99_ms: Option<f64>,
-    sklearn_version: Option<String>,
-    opencv_kmeans_median_ms: Option<f64>,
-    opencv_kmeans_p99_ms: Option<f64>,
-    opencv_version: Option<String>,
 }
 
 /// `--json`'s object (fields in the alphabetical order it has always had).
@@ -299,27 +289,4 @@ fn print_tables(
             println!("\nK-means speed-up over {lib} on the same sets (median): {r:.1}×");
         }
     }
-}
-
-/// Run `benches/kmeans_sklearn.py` on the point sets; no numbers (said on stderr by the
-/// runner) when Python or both libraries are missing.
-fn sklearn_kmeans(sets: &[Vec<[f64; 2]>], k: usize, max_iter: usize) -> Result<BaselineReport> {
-    let dir = tempfile::tempdir().context("a temporary folder for the baselines' input")?;
-    let input = dir.path().join("points.json");
-    #[derive(Serialize)]
-    struct Input<'a> {
-        k: usize,
-        max_iter: usize,
-        point_sets: &'a [Vec<[f64; 2]>],
-    }
-    let text = serde_json::to_string(&Input {
-        k,
-        max_iter,
-        point_sets: sets,
-    })?;
-    std::fs::write(&input, text).with_context(|| format!("writing {}", input.display()))?;
-    let Some(out) = super::bench::run_script("kmeans_sklearn.py", &input, "scikit-learn") else {
-        return Ok(BaselineReport::default());
-    };
-    serde_json::from_slice(&out).context("benches/kmeans_sklearn.py printed no report")
 }

@@ -8,7 +8,8 @@ use anyhow::{Context, Result};
 use clash_agent::rsmp::CalibrationRecord;
 use clash_data::Dataset;
 use clash_train::calibrate::{
-    calibration_episodes, collect_records, scores, threshold, top1_rate, CalibrationFile, States,
+    calibration_set, collect_records, scores, threshold, top1_rate, CalibrationFile,
+    CalibrationPick, States,
 };
 use clash_world::SceneLibrary;
 use std::io::Write;
@@ -100,16 +101,13 @@ pub fn run(a: Args) -> Result<()> {
         .clone()
         .unwrap_or_else(clash_agent::default_rsmp_checkpoint);
     let planner = clash_agent::load_planner(&dir)?;
-    let (episodes, held_out) = calibration_set(
-        split.episodes,
-        &a.split,
-        &planner,
-        &dir,
-        a.scenes == Scenes::Heldout,
-        a.fraction,
-        a.seed,
-        a.limit,
-    )?;
+    let pick = CalibrationPick {
+        heldout: a.scenes == Scenes::Heldout,
+        fraction: a.fraction,
+        seed: a.seed,
+        limit: a.limit,
+    };
+    let (episodes, held_out) = calibration_set(split.episodes, &a.split, &planner, &dir, &pick)?;
     let lib = Arc::new(SceneLibrary::new(data.join("scenes"), Default::default()));
     let t0 = std::time::Instant::now();
     let bars = Bars::default();
@@ -266,49 +264,4 @@ fn write_records(path: &std::path::Path, records: &[CalibrationRecord]) -> Resul
     f.flush()
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
-}
-
-/// The calibration episodes of a split for a checkpoint: those of the scenes it was not
-/// trained on (its provenance's `calibration_scenes`; every scene with `heldout: false`),
-/// a seeded `fraction` of them, at most `limit`; and the scene names used.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn calibration_set(
-    episodes: Vec<clash_core::Episode>,
-    split_name: &str,
-    planner: &clash_rsmp::Planner,
-    dir: &std::path::Path,
-    heldout: bool,
-    fraction: f64,
-    seed: u64,
-    limit: Option<usize>,
-) -> Result<(Vec<clash_core::Episode>, Vec<String>)> {
-    let held_out: Vec<String> = if heldout {
-        let names = planner.config.provenance.calibration_scenes.clone();
-        if names.is_empty() {
-            anyhow::bail!(
-                "checkpoint {} lists no held-out calibration scenes (provenance.calibration_scenes); retrain it with `clash train rsmp --calibration-scenes N`, or pass --scenes all to calibrate on scenes it was trained on (optimistic)",
-                dir.display()
-            );
-        }
-        names
-    } else {
-        Vec::new()
-    };
-    let pool = if held_out.is_empty() {
-        episodes
-    } else {
-        let (_, calib) = clash_train::scenes::split_by_scenes(episodes, &held_out);
-        if calib.is_empty() {
-            anyhow::bail!(
-                "split {split_name} has no episodes in the checkpoint's {} held-out scenes",
-                held_out.len()
-            );
-        }
-        calib
-    };
-    let mut episodes = calibration_episodes(&pool, fraction, seed);
-    if let Some(n) = limit {
-        episodes.truncate(n);
-    }
-    Ok((episodes, held_out))
 }

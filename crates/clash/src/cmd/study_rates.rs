@@ -77,15 +77,18 @@ pub(crate) fn calibration_states(
     }
     let ds = Dataset::new(&data);
     let planner = clash_agent::load_planner(checkpoint)?;
-    let (episodes, _) = super::calibrate::calibration_set(
+    let pick = clash_train::calibrate::CalibrationPick {
+        heldout: true,
+        fraction: a.calibration_fraction,
+        seed: a.seed,
+        limit: a.calibration_limit,
+    };
+    let (episodes, _) = clash_train::calibrate::calibration_set(
         ds.split(&a.calibration_split)?.episodes,
         &a.calibration_split,
         &planner,
         checkpoint,
-        true,
-        a.calibration_fraction,
-        a.seed,
-        a.calibration_limit,
+        &pick,
     )?;
     let manifest = StatesManifest {
         data: data.display().to_string(),
