@@ -62,8 +62,8 @@ pub trait HighLevelPolicy: Send {
         false
     }
     /// Counters of the episode so far (for the run's summary), e.g. large-model calls.
-    fn stats(&self) -> std::collections::BTreeMap<String, f64> {
-        Default::default()
+    fn stats(&self) -> clash_core::Counters {
+        clash_core::Counters::default()
     }
     /// Features to store in the map before it is updated with this observation.
     fn map_features(
@@ -271,12 +271,13 @@ impl crate::Agent for HierarchicalAgent {
         self.label.clone()
     }
 
-    fn stats(&self) -> std::collections::BTreeMap<String, f64> {
+    fn stats(&self) -> clash_core::Counters {
+        use clash_core::Counter;
         let mut s = self.policy.stats();
-        s.insert("decisions".into(), self.stats.decisions as f64);
-        s.insert("forced_stops".into(), self.stats.forced_stops as f64);
-        s.insert(
-            "controller_failures".into(),
+        s.set(Counter::Decisions, self.stats.decisions as f64);
+        s.set(Counter::ForcedStops, self.stats.forced_stops as f64);
+        s.set(
+            Counter::ControllerFailures,
             self.stats.controller_failures as f64,
         );
         s

@@ -6,7 +6,9 @@
 use crate::hierarchical::{Decision, DecisionInput, HighLevelPolicy, MapFeatures};
 use crate::rsmp::{RsmpMode, RsmpPolicy, Scored};
 use crate::AgentError;
-use clash_core::{need_oracle, Episode, GeodesicOracle, GhostId, Observation, Slot};
+use clash_core::{
+    need_oracle, Counter, Counters, Episode, GeodesicOracle, GhostId, Observation, Slot,
+};
 use clash_rlmr::prompt::{CandidateInfo, HistoryStep, PromptInput};
 use clash_rlmr::pvp::{draw_pvp, stitch, Marker, PvpConfig};
 use clash_rlmr::record::{CallContext, CallKind, CallRecorder};
@@ -306,19 +308,19 @@ impl HighLevelPolicy for UcmPolicy {
         true
     }
 
-    fn stats(&self) -> BTreeMap<String, f64> {
+    fn stats(&self) -> Counters {
         let s = &self.stats;
-        let mut m = BTreeMap::new();
-        m.insert("rlmr_calls".into(), s.rlmr_calls as f64);
-        m.insert("rlmr_requests".into(), s.rlmr_requests as f64);
-        m.insert("rlmr_answers".into(), s.rlmr_answers as f64);
-        m.insert("rlmr_truncated".into(), s.rlmr_truncated as f64);
-        m.insert("rlmr_overrides".into(), s.rlmr_overrides as f64);
-        m.insert("empty_sets".into(), s.empty_sets as f64);
+        let mut m = Counters::default();
+        m.set(Counter::RlmrCalls, s.rlmr_calls as f64);
+        m.set(Counter::RlmrRequests, s.rlmr_requests as f64);
+        m.set(Counter::RlmrAnswers, s.rlmr_answers as f64);
+        m.set(Counter::RlmrTruncated, s.rlmr_truncated as f64);
+        m.set(Counter::RlmrOverrides, s.rlmr_overrides as f64);
+        m.set(Counter::EmptySets, s.empty_sets as f64);
         let total: usize = s.fallbacks.values().sum();
-        m.insert("fallbacks".into(), total as f64);
+        m.set(Counter::Fallbacks, total as f64);
         for (k, v) in &s.fallbacks {
-            m.insert(format!("fallback_{k}"), *v as f64);
+            m.set_fallback(k, *v as f64);
         }
         m
     }

@@ -11,7 +11,7 @@ use clash_agent::hierarchical::HierarchicalAgent;
 use clash_agent::rsmp::{RsmpMode, RsmpPolicy};
 use clash_agent::ucm::{TraceStep, UcmPolicy};
 use clash_agent::{load_planner, make_predictor, Agent, WaypointKind};
-use clash_core::{Environment, Slot};
+use clash_core::{Counter, Counters, Environment, Slot};
 use clash_rlmr::client::RequestFailure;
 use clash_rlmr::parse::Answer;
 use clash_rlmr::{Fallback, Query, Reasoner, Reply};
@@ -76,7 +76,7 @@ fn pick(set: &[Slot], k: usize) -> &Slot {
 struct Run {
     trace: Vec<TraceStep>,
     asked: Vec<Vec<Slot>>,
-    stats: std::collections::BTreeMap<String, f64>,
+    stats: Counters,
 }
 
 /// Three episodes (start poses) with the CLASH policy at `tau`.
@@ -101,16 +101,14 @@ fn run(tau: f64, script: Vec<Option<(usize, f64)>>) -> Run {
         Box::new(policy),
         Box::new(clash_control::map::MapController::default()),
     );
-    let mut stats = std::collections::BTreeMap::new();
+    let mut stats = Counters::default();
     for seed in 0..3 {
         let (mut env, episode) = setup(seed);
         env.reset(&episode).expect("reset");
         agent
             .run_episode(&mut env, &episode, 1)
             .expect("CLASH runs without an oracle");
-        for (k, v) in agent.stats() {
-            *stats.entry(k).or_insert(0.0) += v;
-        }
+        stats.add(&agent.stats());
     }
     let trace = std::mem::take(&mut *trace.lock().expect("lock"));
     let asked = std::mem::take(&mut *reasoner.asked.lock().expect("lock"));
@@ -198,12 +196,11 @@ fn check(r: &Run, tau: f64, script: &[Option<(usize, f64)>]) -> (usize, usize, u
         }
     }
     assert!(calls.next().is_none(), "no call outside the asked steps");
-    assert_eq!(r.stats.get("rlmr_calls").copied(), Some(asked_steps as f64));
-    assert_eq!(
-        r.stats.get("fallback_timeout").copied().unwrap_or(0.0),
-        failed as f64
-    );
-    assert_eq!(r.stats.get("fallbacks").copied(), Some(failed as f64));
+    assert!(r.stats.has(Counter::RlmrCalls) && r.stats.has(Counter::Fallbacks));
+    assert_eq!(r.stats.get(Counter::RlmrCalls), asked_steps as f64);
+    let timeouts = r.stats.fallbacks().find(|(k, _)| *k == "timeout");
+    assert_eq!(timeouts.map_or(0.0, |(_, v)| v), failed as f64);
+    assert_eq!(r.stats.get(Counter::Fallbacks), failed as f64);
     (asked_steps, acted, failed)
 }
 

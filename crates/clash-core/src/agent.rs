@@ -4,8 +4,7 @@
 //! at STOP or at the step limit: a `step` after that returns [`CoreError::EpisodeOver`], which
 //! agents treat as the normal end of their loop ([`act`]).
 
-use crate::{Action, CoreError, Environment, Episode};
-use std::collections::BTreeMap;
+use crate::{Action, CoreError, Counters, Environment, Episode};
 use std::path::PathBuf;
 use thiserror::Error;
 
@@ -72,8 +71,8 @@ pub trait Agent: Send {
     fn name(&self) -> String;
     /// Counters of the last episode (summed over a run in its summary): decision steps,
     /// large-model calls, fallbacks, …
-    fn stats(&self) -> BTreeMap<String, f64> {
-        Default::default()
+    fn stats(&self) -> Counters {
+        Counters::default()
     }
     /// Act until the episode ends. `seed` makes any randomness reproducible per episode.
     fn run_episode(

@@ -14,6 +14,7 @@
 
 pub mod action;
 pub mod agent;
+pub mod counters;
 pub mod env;
 pub mod episode;
 pub mod error;
@@ -25,6 +26,7 @@ pub mod slot;
 
 pub use action::{Action, ActionConfig};
 pub use agent::{act, is_episode_over, Agent, AgentError, BoxError};
+pub use counters::{Counter, Counters};
 pub use env::{need_oracle, require_oracle, Environment, GeodesicOracle, StepOutcome};
 pub use episode::{Episode, EpisodeInfo, Goal, GroundTruthPath, Instruction, TaskStyle};
 pub use error::CoreError;

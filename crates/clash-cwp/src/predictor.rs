@@ -19,9 +19,27 @@ use std::path::{Path, PathBuf};
 pub struct CheckpointConfig {
     pub model: CwpConfig,
     pub nms: NmsConfig,
-    /// How it was trained (free-form, for provenance).
-    #[serde(default)]
-    pub training: serde_json::Value,
+    /// How it was trained (`clash train waypoints`); absent for a checkpoint made otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub training: Option<Training>,
+}
+
+/// How a checkpoint was trained: the command that reproduces it, its data and the
+/// validation loss. Fields in alphabetical order, as the earlier untyped record was written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Training {
+    pub command: String,
+    /// The dataset folder the samples were rendered from.
+    pub data: String,
+    /// Training samples.
+    pub samples: usize,
+    /// Wall time of the run.
+    pub seconds: f64,
+    pub train: crate::train::TrainConfig,
+    /// Mean loss on the validation samples after training.
+    pub val_loss: f64,
+    pub val_samples: usize,
 }
 
 pub struct LearnedWaypointPredictor {

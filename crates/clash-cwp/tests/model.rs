@@ -81,7 +81,7 @@ fn save_load_round_trip_gives_identical_logits() {
     let ck = CheckpointConfig {
         model: cfg,
         nms: Default::default(),
-        training: serde_json::Value::Null,
+        training: None,
     };
     save_checkpoint(dir.path(), &vm, &ck).expect("save");
     let loaded = LearnedWaypointPredictor::load(dir.path()).expect("load");
@@ -111,7 +111,7 @@ fn broken_checkpoints_are_rejected_naming_the_problem() {
     let ck = CheckpointConfig {
         model: cfg,
         nms: Default::default(),
-        training: serde_json::Value::Null,
+        training: None,
     };
     save_checkpoint(dir.path(), &vm, &ck).expect("save");
     // A config that promises a bigger model than the weights: mis-shaped tensor.

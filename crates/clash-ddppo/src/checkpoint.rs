@@ -17,14 +17,21 @@ pub const FORMAT_VERSION: u32 = 1;
 pub const CONFIG_FILE: &str = "config.json";
 pub const MODEL_FILE: &str = "model.safetensors";
 
-/// `config.json`.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+/// `config.json` as a policy reads it: the format and the network. Its `provenance` (how the
+/// checkpoint was made, `clash_train::ddppo::Provenance`) is the trainer's record, which the
+/// policy does not need.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 pub struct CheckpointConfig {
     pub format_version: u32,
     pub model: DdppoConfig,
-    /// How it was made (command, updates, frames); informational.
-    #[serde(default)]
-    pub provenance: serde_json::Value,
+}
+
+/// `config.json` as [`save`] writes it.
+#[derive(Serialize)]
+struct Written<'a, P> {
+    format_version: u32,
+    model: &'a DdppoConfig,
+    provenance: &'a P,
 }
 
 fn err(path: &Path, reason: impl Into<String>) -> DdppoError {
@@ -107,16 +114,16 @@ pub fn save(
     dir: &Path,
     model: &DdppoConfig,
     varmap: &VarMap,
-    provenance: serde_json::Value,
+    provenance: &impl Serialize,
 ) -> Result<(), DdppoError> {
     std::fs::create_dir_all(dir).map_err(|e| err(dir, e.to_string()))?;
     let tmp = dir.join(format!("{MODEL_FILE}.tmp"));
     varmap.save(&tmp).map_err(|e| err(&tmp, e.to_string()))?;
     let path = dir.join(MODEL_FILE);
     std::fs::rename(&tmp, &path).map_err(|e| err(&path, e.to_string()))?;
-    let cfg = CheckpointConfig {
+    let cfg = Written {
         format_version: FORMAT_VERSION,
-        model: *model,
+        model,
         provenance,
     };
     let text = serde_json::to_string_pretty(&cfg).map_err(|e| err(dir, e.to_string()))?;

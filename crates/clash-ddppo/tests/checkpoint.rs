@@ -22,13 +22,7 @@ fn fresh(dir: &Path) -> (VarMap, DdppoNet) {
     )
     .expect("net");
     net.initialise(&mut vm, 5).expect("init");
-    save(
-        dir,
-        &DdppoConfig::tiny(),
-        &vm,
-        serde_json::json!({"test": true}),
-    )
-    .expect("save");
+    save(dir, &DdppoConfig::tiny(), &vm, &"made by a test").expect("save");
     // The same weights as plain tensors, as a loaded checkpoint holds them: with variables,
     // clash-nn's layers take their differentiable paths, equal only to float rounding.
     drop(net);
@@ -87,7 +81,6 @@ fn a_saved_policy_loads_with_identical_outputs_and_actions() {
         config: CheckpointConfig {
             format_version: FORMAT_VERSION,
             model: DdppoConfig::tiny(),
-            provenance: serde_json::Value::Null,
         },
         net,
         dir: dir.clone(),

@@ -2,6 +2,7 @@
 
 use crate::measures::MeasureId;
 use crate::runner::EpisodeRecord;
+use clash_core::{Counter, Counters};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -46,8 +47,8 @@ pub struct Summary {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rlmr_call_rate: Option<f64>,
     /// The agent's counters summed over the episodes (decisions, rlmr_calls, fallbacks, …).
-    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
-    pub agent_totals: BTreeMap<String, f64>,
+    #[serde(default, skip_serializing_if = "Counters::is_empty")]
+    pub agent_totals: Counters,
 }
 
 /// Success distances of the sweep.
@@ -124,16 +125,14 @@ impl Summary {
                 }
             })
             .collect();
-        let mut agent_totals: BTreeMap<String, f64> = BTreeMap::new();
+        let mut agent_totals = Counters::default();
         for r in &recs {
-            for (k, v) in &r.agent_stats {
-                *agent_totals.entry(k.clone()).or_default() += v;
-            }
+            agent_totals.add(&r.agent_stats);
         }
-        let rlmr_call_rate = agent_totals.get("rlmr_calls").map(|calls| {
-            let d = agent_totals.get("decisions").copied().unwrap_or(0.0);
+        let rlmr_call_rate = agent_totals.has(Counter::RlmrCalls).then(|| {
+            let d = agent_totals.get(Counter::Decisions);
             if d > 0.0 {
-                calls / d
+                agent_totals.get(Counter::RlmrCalls) / d
             } else {
                 0.0
             }
@@ -242,7 +241,7 @@ mod tests {
             stopped: true,
             trajectory: vec![],
             wall_time_s: 0.0,
-            agent_stats: BTreeMap::new(),
+            agent_stats: Counters::default(),
         }
     }
 

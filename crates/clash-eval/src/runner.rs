@@ -13,7 +13,7 @@ use crate::recorder::Recorder;
 use crate::report::Summary;
 use crate::run_dir::RunDir;
 use clash_core::{Agent, AgentError};
-use clash_core::{CoreError, Environment, Episode, GroundTruthPath};
+use clash_core::{CoreError, Counters, Environment, Episode, GroundTruthPath};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
@@ -48,8 +48,8 @@ pub struct EpisodeRecord {
     /// Wall time of the episode (not part of the summary: it varies between runs).
     pub wall_time_s: f64,
     /// The agent's counters of the episode (decisions, large-model calls, fallbacks, …).
-    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
-    pub agent_stats: BTreeMap<String, f64>,
+    #[serde(default, skip_serializing_if = "Counters::is_empty")]
+    pub agent_stats: Counters,
 }
 
 /// `timing.json`: the run's wall time per episode and per low-level step (not in the
@@ -216,7 +216,7 @@ pub fn record_from_trace(
     success_distance: f64,
     trace: &crate::measures::EpisodeTrace,
     wall_time_s: f64,
-    agent_stats: BTreeMap<String, f64>,
+    agent_stats: Counters,
 ) -> EpisodeRecord {
     let d0 = episode
         .info

@@ -365,8 +365,8 @@ impl TopoMap {
     }
 
     /// The map as pretty JSON (to save and draw an episode's map).
-    pub fn to_json(&self) -> String {
-        serde_json::to_string_pretty(self).unwrap_or_default()
+    pub fn to_json(&self) -> serde_json::Result<String> {
+        serde_json::to_string_pretty(self)
     }
 }
 
@@ -466,7 +466,7 @@ mod tests {
         m.update(v(3.0, 0.0), 1, vec![], &[]);
         m.set_stop_score("1", 0.7);
         assert_eq!(m.best_stop_node().map(|n| n.id.as_str()), Some("1"));
-        let back: TopoMap = serde_json::from_str(&m.to_json()).expect("json");
+        let back: TopoMap = serde_json::from_str(&m.to_json().expect("serialise")).expect("json");
         assert_eq!(back, m);
         // Equal scores: the node reached latest wins, not the start.
         m.set_stop_score("0", 0.0);

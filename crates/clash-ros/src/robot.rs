@@ -25,8 +25,8 @@ use crate::node::{
 use clash_agent::hierarchical::{Decision, DecisionInput, DecisionObserver};
 use clash_control::{ControlOutcome, Controller};
 use clash_core::{
-    Action, ActionConfig, Agent, CoreError, Environment, Episode, Instruction, Observation, Pose,
-    Slot, StepOutcome, Vec3,
+    Action, ActionConfig, Agent, CoreError, Counters, Environment, Episode, Instruction,
+    Observation, Pose, Slot, StepOutcome, Vec3,
 };
 use clash_eval::{EpisodeRecord, RunManifest, TrajectoryPoint};
 use roslibrust::ros1::{NodeHandle, Publisher};
@@ -129,9 +129,14 @@ pub struct RobotCounters {
     pub master_reconnects: usize,
 }
 
+/// Episode-level robot counters beside [`RobotCounters`] (`robot_episode_errors`: the agent
+/// returned an error; `robot_interrupted`: Ctrl-C ended the episode).
+const EPISODE_ERRORS: &str = "episode_errors";
+const INTERRUPTED: &str = "interrupted";
+
 impl RobotCounters {
     /// The counters as the record's `agent_stats`, each named `robot_<field>`.
-    fn into_stats(self) -> BTreeMap<String, f64> {
+    fn into_stats(self) -> Counters {
         // Destructured, so a new counter cannot be left out.
         let RobotCounters {
             goals_sent,
@@ -161,10 +166,11 @@ impl RobotCounters {
             ("scan_unseen_rays", scan_unseen_rays),
             ("master_reconnects", master_reconnects),
         ];
-        fields
-            .into_iter()
-            .map(|(k, v)| (format!("robot_{k}"), v as f64))
-            .collect()
+        let mut stats = Counters::default();
+        for (k, v) in fields {
+            stats.set_robot(k, v as f64);
+        }
+        stats
     }
 }
 
@@ -1505,24 +1511,24 @@ fn run_episode(
     stats.extend(lock(&bridge.counters).clone().into_stats());
     let ends_run = match result {
         Err(e @ clash_core::AgentError::Env(CoreError::EpisodeOver)) => {
-            stats.insert("robot_episode_errors".into(), 1.0);
+            stats.set_robot(EPISODE_ERRORS, 1.0);
             tracing::warn!("episode {} recorded as it stood: {e}", episode.episode_id);
             None
         }
         Err(e) => {
-            stats.insert("robot_episode_errors".into(), 1.0);
+            stats.set_robot(EPISODE_ERRORS, 1.0);
             Some(e)
         }
         Ok(_) => None,
     };
     if interrupted {
-        stats.insert("robot_interrupted".into(), 1.0);
+        stats.set_robot(INTERRUPTED, 1.0);
     }
     let trajectory = lock(&bridge.trajectory).clone();
     let is_scored = scored.is_some();
     let record = match scored {
         Some(mut r) => {
-            stats.extend(r.agent_stats.clone());
+            stats.extend(std::mem::take(&mut r.agent_stats));
             r.agent_stats = stats;
             r.wall_time_s = t0.elapsed().as_secs_f64();
             r
@@ -1691,7 +1697,7 @@ fn unscored_record(
     ep: &Episode,
     traj: &[Pose],
     stopped: bool,
-    stats: BTreeMap<String, f64>,
+    stats: Counters,
     wall: f64,
 ) -> EpisodeRecord {
     let n = traj.len();

@@ -319,8 +319,8 @@ impl Server<'_> {
         }
         let trace = rec.finish();
         let g = gt.and_then(|m| m.get(&ep.episode_id.to_string()));
-        let mut stats = BTreeMap::new();
-        stats.insert("sim_goals".to_string(), state.goals as f64);
+        let mut stats = clash_core::Counters::default();
+        stats.set(clash_core::Counter::SimGoals, state.goals as f64);
         let record = record_from_trace(
             ep,
             g,

@@ -71,18 +71,96 @@ pub struct Provenance {
     /// Wall time of the training run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seconds: Option<f64>,
-    /// The trainer's per-round log and the round `--keep-best` kept, as `clash-train`
-    /// writes them (its records; nothing reads them back but people and tests).
+    /// The trainer's learning curve, one point per validation.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub history: Vec<serde_json::Value>,
+    pub history: Vec<CurvePoint>,
+    /// The round `--keep-best` kept.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub selected: Option<serde_json::Value>,
+    pub selected: Option<Selected>,
     /// Who made it when it is not a training run (`clash bench train --size base`), and
     /// from which planner.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub made_by: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub from: Option<String>,
+}
+
+/// One point of a training run's learning curve (`clash train rsmp` validates at each round's
+/// end and every `--eval-every` steps). Fields in alphabetical order, as the earlier untyped
+/// records were written, so files stay the same.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CurvePoint {
+    /// val_unseen episodes behind the `val_unseen_*` numbers (with `--eval-episodes`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub episodes: Option<usize>,
+    /// Smoothed fused, global and local losses (`null` before the first step).
+    #[serde(default)]
+    pub loss: Option<[f64; 3]>,
+    /// The instruction probe (with `--probe-episodes`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub probe: Option<ProbeScore>,
+    /// DAgger round.
+    pub round: usize,
+    /// Wall time since the run started.
+    pub seconds: f64,
+    /// Success and navigation error on the held-out selection episodes (with `--keep-best`,
+    /// at a round's end).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub select_ne: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub select_sr: Option<f64>,
+    /// Optimiser steps so far.
+    pub step: usize,
+    /// Greedy RSMP on the first `episodes` of val_unseen: NE (m), node OSR and SR.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub val_unseen_ne: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub val_unseen_osr_nodes: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub val_unseen_sr: Option<f64>,
+}
+
+/// The planner against the teacher on the instruction probe's states (`clash-train`'s
+/// `InstructionProbe`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ProbeScore {
+    /// Labelled states (the same number in both sets).
+    pub states: usize,
+    /// Share of states where the planner's top choice is the teacher's, with the episode's
+    /// own instruction.
+    pub top1_given: f64,
+    /// The same with another route's instruction of the same house.
+    pub top1_shuffled: f64,
+    /// Standard error of `top1_given − top1_shuffled`, paired by state (McNemar).
+    pub top1_gap_se: f64,
+    /// Of them, the episodes' first decisions (one visited node), where the opening words
+    /// ("turn left", "go right") pick the way.
+    pub first_states: usize,
+    /// Top-1 on the first decisions, own instruction.
+    pub first_top1_given: f64,
+    /// Top-1 on the first decisions, shuffled instruction.
+    pub first_top1_shuffled: f64,
+    /// Mean negative log-probability of the teacher's choice, own instruction (nats).
+    pub nll_given: f64,
+    /// The same, another route's instruction.
+    pub nll_shuffled: f64,
+}
+
+/// The round `--keep-best` selected, and its score on the held-out selection episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Selected {
+    pub round: usize,
+    pub step: usize,
+    pub sr: f64,
+    pub ne: f64,
+}
+
+impl Selected {
+    /// Higher success, then lower navigation error.
+    pub fn beats(&self, other: &Option<Selected>) -> bool {
+        other.is_none_or(|o| self.sr > o.sr || (self.sr == o.sr && self.ne < o.ne))
+    }
 }
 
 fn err(path: &Path, reason: impl Into<String>) -> RsmpError {

@@ -172,6 +172,36 @@ pub struct TrainState {
     pub seconds: f64,
 }
 
+/// Where a training run's checkpoint came from, as the user started it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunSource {
+    /// The command line that reproduces it.
+    pub command: String,
+    /// The dataset folder whose train scenes it trained on.
+    pub data: String,
+}
+
+/// The checkpoint's `provenance`: its [`RunSource`] and how far training got. Fields in
+/// alphabetical order, as the earlier untyped record was written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Provenance {
+    pub command: String,
+    pub data: String,
+    pub frames: u64,
+    /// A remark on the checkpoint (the shipped model's says it predates seeded weights).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub note: Option<String>,
+    /// The training settings (absent in checkpoints written before they were recorded here;
+    /// the run folder's [`STATE_FILE`] has them too).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_config: Option<DdppoTrainConfig>,
+    pub train_scenes: usize,
+    /// Training wall time, whole seconds.
+    pub train_seconds: f64,
+    pub updates: usize,
+}
+
 pub const STATE_FILE: &str = "train_state.json";
 pub const LOG_FILE: &str = "train_log.jsonl";
 
@@ -368,7 +398,7 @@ pub fn train(
     cfg: &DdppoTrainConfig,
     out: &Path,
     resume: bool,
-    provenance: serde_json::Value,
+    source: RunSource,
     progress: &dyn Progress,
 ) -> Result<TrainState, TrainError> {
     cfg.validate()?;
@@ -376,6 +406,7 @@ pub fn train(
     if train_scenes.is_empty() {
         return Err(TrainError::Setting("no train scenes".into()));
     }
+    let scenes = train_scenes.len();
     let dev = Device::Cpu;
     let mut varmap = VarMap::new();
     let net = DdppoNet::new(model, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
@@ -449,7 +480,7 @@ pub fn train(
             .is_multiple_of(cfg.checkpoint_every.max(1))
             || state.updates_done == cfg.updates
         {
-            save_all(out, &model, &varmap, &state, &provenance)?;
+            save_all(out, &model, &varmap, &state, &source, scenes)?;
             progress.report(&format!(
                 "update {} · {} frames · success {:.3} spl {:.3} · env {:.2}s act {:.2}s learn {:.2}s",
                 state.updates_done, state.frames, entry.success, entry.spl, entry.env_s, entry.act_s, entry.learn_s
@@ -457,7 +488,7 @@ pub fn train(
         }
     }
     progress.end();
-    save_all(out, &model, &varmap, &state, &provenance)?;
+    save_all(out, &model, &varmap, &state, &source, scenes)?;
     Ok(state)
 }
 
@@ -890,19 +921,20 @@ fn save_all(
     model: &DdppoConfig,
     varmap: &VarMap,
     state: &TrainState,
-    provenance: &serde_json::Value,
+    source: &RunSource,
+    train_scenes: usize,
 ) -> Result<(), TrainError> {
-    let mut prov = provenance.clone();
-    if let Some(o) = prov.as_object_mut() {
-        o.insert("updates".into(), state.updates_done.into());
-        o.insert("frames".into(), state.frames.into());
-        o.insert("train_seconds".into(), state.seconds.round().into());
-        o.insert(
-            "train_config".into(),
-            serde_json::to_value(state.config).unwrap_or_default(),
-        );
-    }
-    clash_ddppo::checkpoint::save(out, model, varmap, prov)
+    let prov = Provenance {
+        command: source.command.clone(),
+        data: source.data.clone(),
+        frames: state.frames,
+        note: None,
+        train_config: Some(state.config),
+        train_scenes,
+        train_seconds: state.seconds.round(),
+        updates: state.updates_done,
+    };
+    clash_ddppo::checkpoint::save(out, model, varmap, &prov)
         .map_err(|e| TrainError::Setting(e.to_string()))?;
     let path = out.join(STATE_FILE);
     let text = serde_json::to_string_pretty(state).map_err(|source| TrainError::Json {

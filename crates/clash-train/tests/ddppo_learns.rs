@@ -2,7 +2,7 @@
 //! separately from the training ones), and resuming continues the update count.
 
 use clash_control::ControllerKind;
-use clash_train::ddppo::{train, DdppoTrainConfig, TrainState, STATE_FILE};
+use clash_train::ddppo::{train, DdppoTrainConfig, RunSource, TrainState, STATE_FILE};
 use clash_train::pointnav::{point_goals, run_controller, summarize};
 use clash_world::house::{generate_house, HouseConfig};
 use clash_world::pointgoal::PointGoalSampling;
@@ -43,7 +43,10 @@ fn a_short_training_run_raises_point_goal_success_on_a_fixed_scene() {
         &cfg,
         &untrained,
         false,
-        serde_json::json!({}),
+        RunSource {
+            command: "a test".into(),
+            data: "generated".into(),
+        },
         &s,
     )
     .expect("untrained checkpoint");
@@ -56,7 +59,10 @@ fn a_short_training_run_raises_point_goal_success_on_a_fixed_scene() {
         &half,
         &trained,
         false,
-        serde_json::json!({}),
+        RunSource {
+            command: "a test".into(),
+            data: "generated".into(),
+        },
         &s,
     )
     .expect("train");
@@ -69,7 +75,10 @@ fn a_short_training_run_raises_point_goal_success_on_a_fixed_scene() {
         &full,
         &trained,
         true,
-        serde_json::json!({}),
+        RunSource {
+            command: "a test".into(),
+            data: "generated".into(),
+        },
         &s,
     )
     .expect("resume");

@@ -699,11 +699,7 @@ fn kmeans_grid_body<S: pulp::Simd>(
     let kc = centres.len();
     let xs32: Vec<f32> = xs.iter().map(|&x| x as f32).collect();
     let ys32: Vec<f32> = ys.iter().map(|&y| y as f32).collect();
-    // How far the kernel's f32 `|c|² − 2p·c` can be from the f64 one (inputs rounded to
-    // f32, two fused multiply-adds; every |coordinate| ≤ r, so every term is at most 4r²): a
-    // generous 64 units in the last place of 4r², well over twice the worst case.
-    let r = xs.iter().chain(&ys).fold(0.0f64, |m, v| m.max(v.abs()));
-    let slack = (64.0 * f32::EPSILON as f64 * 4.0 * r * r).max(f32::MIN_POSITIVE as f64) as f32;
+    let slack = screen_slack(&xs, &ys);
     let mut centres32: Vec<(f32, f32, f32)> = Vec::with_capacity(kc);
     let mut assign = vec![0u32; len];
     let mut changed: Vec<(u32, u32, u32)> = Vec::with_capacity(len);
@@ -738,40 +734,10 @@ fn kmeans_grid_body<S: pulp::Simd>(
             simd,
         );
         if it == 0 {
-            // Runs of equal clusters (neighbouring cells mostly share one) added in registers.
-            let mut i = 0;
-            while i < len {
-                let c = assign[i];
-                let (mut sa, mut sb, start) = (0u64, 0u64, i);
-                while i < len && assign[i] == c {
-                    sa += cols[i] as u64;
-                    sb += rows[i] as u64;
-                    i += 1;
-                }
-                let s = &mut sums[c as usize];
-                *s = (s.0 + sa, s.1 + sb, s.2 + (i - start) as u64);
-            }
+            add_runs(&assign, cols, rows, &mut sums);
         }
-        for &(p, o, n) in &changed {
-            let (a, b) = (cols[p as usize] as u64, rows[p as usize] as u64);
-            let s = &mut sums[o as usize];
-            *s = (s.0 - a, s.1 - b, s.2 - 1);
-            let s = &mut sums[n as usize];
-            *s = (s.0 + a, s.1 + b, s.2 + 1);
-        }
-        let mut shift: f64 = 0.0;
-        for (c, s) in sums.iter().enumerate() {
-            if s.2 > 0 {
-                let m = (
-                    metre(s.0 as f64 / s.2 as f64),
-                    metre(s.1 as f64 / s.2 as f64),
-                );
-                let (dx, dy) = (m.0 - centres[c].0, m.1 - centres[c].1);
-                shift = shift.max((dx * dx + dy * dy).sqrt());
-                centres[c] = m;
-            }
-        }
-        if shift < tol_m {
+        move_points(&changed, cols, rows, &mut sums);
+        if move_centres(&sums, &mut centres, metre) < tol_m {
             break;
         }
     }
@@ -786,6 +752,72 @@ fn kmeans_grid_body<S: pulp::Simd>(
         assign,
         iterations,
     }
+}
+
+/// How far the kernel's f32 `|c|² − 2p·c` can be from the f64 one (inputs rounded to f32,
+/// two fused multiply-adds; every |coordinate| ≤ r, so every term is at most 4r²): a generous
+/// 64 units in the last place of 4r², well over twice the worst case.
+fn screen_slack(xs: &[f64], ys: &[f64]) -> f32 {
+    let r = xs.iter().chain(ys).fold(0.0f64, |m, v| m.max(v.abs()));
+    (64.0 * f32::EPSILON as f64 * 4.0 * r * r).max(f32::MIN_POSITIVE as f64) as f32
+}
+
+/// The first assignment's exact per-cluster (columns, rows, count) sums: runs of equal
+/// clusters (neighbouring cells mostly share one) added in registers.
+#[inline(always)]
+fn add_runs(assign: &[u32], cols: &[u32], rows: &[u32], sums: &mut [(u64, u64, u64)]) {
+    let len = assign.len();
+    let mut i = 0;
+    while i < len {
+        let c = assign[i];
+        let (mut sa, mut sb, start) = (0u64, 0u64, i);
+        while i < len && assign[i] == c {
+            sa += cols[i] as u64;
+            sb += rows[i] as u64;
+            i += 1;
+        }
+        let s = &mut sums[c as usize];
+        *s = (s.0 + sa, s.1 + sb, s.2 + (i - start) as u64);
+    }
+}
+
+/// Moves each changed point `(point, old, new)` from its old cluster's sums to its new one's.
+#[inline(always)]
+fn move_points(
+    changed: &[(u32, u32, u32)],
+    cols: &[u32],
+    rows: &[u32],
+    sums: &mut [(u64, u64, u64)],
+) {
+    for &(p, o, n) in changed {
+        let (a, b) = (cols[p as usize] as u64, rows[p as usize] as u64);
+        let s = &mut sums[o as usize];
+        *s = (s.0 - a, s.1 - b, s.2 - 1);
+        let s = &mut sums[n as usize];
+        *s = (s.0 + a, s.1 + b, s.2 + 1);
+    }
+}
+
+/// Every non-empty cluster's centre to its cells' mean, in metres; the largest shift.
+#[inline(always)]
+fn move_centres(
+    sums: &[(u64, u64, u64)],
+    centres: &mut [(f64, f64)],
+    metre: impl Fn(f64) -> f64,
+) -> f64 {
+    let mut shift: f64 = 0.0;
+    for (c, s) in sums.iter().enumerate() {
+        if s.2 > 0 {
+            let m = (
+                metre(s.0 as f64 / s.2 as f64),
+                metre(s.1 as f64 / s.2 as f64),
+            );
+            let (dx, dy) = (m.0 - centres[c].0, m.1 - centres[c].1);
+            shift = shift.max((dx * dx + dy * dy).sqrt());
+            centres[c] = m;
+        }
+    }
+    shift
 }
 
 /// [`seed_plus_plus`] on integer points: the same draws (unless a draw lands within rounding
@@ -814,39 +846,6 @@ fn seed_plus_plus_grid<S: pulp::Simd>(
     let xs: Vec<f32> = cols.iter().map(|&a| a as f32).collect();
     let ys: Vec<f32> = rows.iter().map(|&b| b as f32).collect();
     let lanes = std::mem::size_of::<S::f32s>() / 4;
-    // The weights brought down to the squared distance to `(cx, cy)` where that is nearer,
-    // and each register's sum of them (block `b` is points `b·lanes..`), in one pass.
-    #[inline(always)]
-    fn update<S: pulp::Simd>(
-        simd: S,
-        w: &mut [f32],
-        xs: &[f32],
-        ys: &[f32],
-        (cx, cy): (f32, f32),
-        sums: &mut [f64],
-    ) {
-        let (wh, wt) = S::as_mut_simd_f32s(w);
-        let (xh, xt) = S::as_simd_f32s(xs);
-        let (yh, yt) = S::as_simd_f32s(ys);
-        let (vx, vy) = (simd.splat_f32s(cx), simd.splat_f32s(cy));
-        let regs = wh.len();
-        for (((w, x), y), s) in wh.iter_mut().zip(xh).zip(yh).zip(sums.iter_mut()) {
-            let dx = simd.sub_f32s(*x, vx);
-            let dy = simd.sub_f32s(*y, vy);
-            let d = simd.add_f32s(simd.mul_f32s(dx, dx), simd.mul_f32s(dy, dy));
-            *w = simd.min_f32s(*w, d);
-            *s = simd.reduce_sum_f32s(*w) as f64;
-        }
-        let mut tail = 0.0f32;
-        for ((w, x), y) in wt.iter_mut().zip(xt).zip(yt) {
-            let d = (x - cx) * (x - cx) + (y - cy) * (y - cy);
-            *w = if d < *w { d } else { *w };
-            tail += *w;
-        }
-        if let Some(s) = sums.get_mut(regs) {
-            *s = tail as f64;
-        }
-    }
     let len = xs.len();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let k = k.min(len).max(1);
@@ -854,7 +853,7 @@ fn seed_plus_plus_grid<S: pulp::Simd>(
     let mut picks = vec![first];
     let mut nearest = vec![f32::INFINITY; len];
     let mut sums = vec![0.0f64; len.div_ceil(lanes)];
-    update(
+    lower_weights(
         simd,
         &mut nearest,
         &xs,
@@ -865,30 +864,13 @@ fn seed_plus_plus_grid<S: pulp::Simd>(
     while picks.len() < k {
         let total: f64 = sums.iter().sum();
         let pick = if total > 0.0 {
-            let t = rng.gen::<f64>() * total;
-            let mut idx = len - 1;
-            let mut before = 0.0;
-            for (b, &s) in sums.iter().enumerate() {
-                if t < before + s {
-                    let mut run = before;
-                    for (j, &w) in nearest[b * lanes..].iter().take(lanes).enumerate() {
-                        run += w as f64;
-                        if t < run {
-                            idx = b * lanes + j;
-                            break;
-                        }
-                    }
-                    break;
-                }
-                before += s;
-            }
-            idx
+            first_past(rng.gen::<f64>() * total, &sums, &nearest, lanes)
         } else {
             rng.gen_range(0..len)
         };
         picks.push(pick);
         if picks.len() < k {
-            update(
+            lower_weights(
                 simd,
                 &mut nearest,
                 &xs,
@@ -899,6 +881,60 @@ fn seed_plus_plus_grid<S: pulp::Simd>(
         }
     }
     picks
+}
+
+/// The weights brought down to the squared distance to `(cx, cy)` where that is nearer,
+/// and each register's sum of them (block `b` is points `b·lanes..`), in one pass.
+#[inline(always)]
+fn lower_weights<S: pulp::Simd>(
+    simd: S,
+    w: &mut [f32],
+    xs: &[f32],
+    ys: &[f32],
+    (cx, cy): (f32, f32),
+    sums: &mut [f64],
+) {
+    let (wh, wt) = S::as_mut_simd_f32s(w);
+    let (xh, xt) = S::as_simd_f32s(xs);
+    let (yh, yt) = S::as_simd_f32s(ys);
+    let (vx, vy) = (simd.splat_f32s(cx), simd.splat_f32s(cy));
+    let regs = wh.len();
+    for (((w, x), y), s) in wh.iter_mut().zip(xh).zip(yh).zip(sums.iter_mut()) {
+        let dx = simd.sub_f32s(*x, vx);
+        let dy = simd.sub_f32s(*y, vy);
+        let d = simd.add_f32s(simd.mul_f32s(dx, dx), simd.mul_f32s(dy, dy));
+        *w = simd.min_f32s(*w, d);
+        *s = simd.reduce_sum_f32s(*w) as f64;
+    }
+    let mut tail = 0.0f32;
+    for ((w, x), y) in wt.iter_mut().zip(xt).zip(yt) {
+        let d = (x - cx) * (x - cx) + (y - cy) * (y - cy);
+        *w = if d < *w { d } else { *w };
+        tail += *w;
+    }
+    if let Some(s) = sums.get_mut(regs) {
+        *s = tail as f64;
+    }
+}
+
+/// The first point whose running weight sum exceeds `t`: the block by the registers' sums,
+/// then the point within it; the last point when rounding leaves `t` past them all.
+fn first_past(t: f64, sums: &[f64], weights: &[f32], lanes: usize) -> usize {
+    let mut before = 0.0;
+    for (b, &s) in sums.iter().enumerate() {
+        if t < before + s {
+            let mut run = before;
+            for (j, &w) in weights[b * lanes..].iter().take(lanes).enumerate() {
+                run += w as f64;
+                if t < run {
+                    return b * lanes + j;
+                }
+            }
+            break;
+        }
+        before += s;
+    }
+    weights.len() - 1
 }
 
 /// k-means++ seeding (seeded ChaCha8): the first centre uniformly, each next one with
@@ -1045,11 +1081,62 @@ struct AssignScreened<'a> {
     changed: &'a mut Vec<(u32, u32, u32)>,
 }
 
-impl AssignScreened<'_> {
-    /// [`Assign`]'s scalar loop for point `p`.
+/// [`Assign`]'s scalar loop, for the points the vector pass leaves.
+#[derive(Clone, Copy)]
+struct ExactNearest<'a> {
+    xs: &'a [f64],
+    ys: &'a [f64],
+    centres: &'a [(f64, f64)],
+}
+
+impl ExactNearest<'_> {
     #[inline(always)]
-    fn exact(xs: &[f64], ys: &[f64], centres: &[(f64, f64)], p: usize) -> u32 {
-        nearest_f64(xs[p], ys[p], centres) as u32
+    fn at(self, p: usize) -> u32 {
+        nearest_f64(self.xs[p], self.ys[p], self.centres) as u32
+    }
+}
+
+/// [`AssignScreened`]'s slow paths after its vector pass: the lanes too close to call in f32
+/// (`redo`: register, flags) decided again in f64, the changes of the registers whose
+/// clusters moved (`moved`: register, old clusters) listed, and the points past the last
+/// whole register assigned in f64.
+#[inline(always)]
+fn settle<S: pulp::Simd>(
+    exact: ExactNearest<'_>,
+    lanes: usize,
+    redo: Vec<(usize, S::u32s)>,
+    moved: Vec<(usize, S::u32s)>,
+    first: bool,
+    assign: &mut [u32],
+    changed: &mut Vec<(u32, u32, u32)>,
+) {
+    for (r, flags) in redo {
+        let flags: &[u32] = pulp::bytemuck::cast_slice(std::slice::from_ref(&flags));
+        for (l, &f) in flags.iter().enumerate() {
+            if f != 0 {
+                let p = r * lanes + l;
+                assign[p] = exact.at(p);
+            }
+        }
+    }
+    if !first {
+        for (r, old) in moved {
+            let old: &[u32] = pulp::bytemuck::cast_slice(std::slice::from_ref(&old));
+            for (l, &o) in old.iter().enumerate() {
+                let p = r * lanes + l;
+                if assign[p] != o {
+                    changed.push((p as u32, o, assign[p]));
+                }
+            }
+        }
+    }
+    let tail = exact.xs.len() / lanes * lanes;
+    for (p, slot) in assign.iter_mut().enumerate().skip(tail) {
+        let a = exact.at(p);
+        if !first && a != *slot {
+            changed.push((p as u32, *slot, a));
+        }
+        *slot = a;
     }
 }
 
@@ -1133,35 +1220,8 @@ impl pulp::WithSimd for AssignScreened<'_> {
             }
             g += n;
         }
-        for (r, flags) in redo {
-            let flags: &[u32] = pulp::bytemuck::cast_slice(std::slice::from_ref(&flags));
-            for (l, &f) in flags.iter().enumerate() {
-                if f != 0 {
-                    let p = r * lanes + l;
-                    assign[p] = Self::exact(xs, ys, centres, p);
-                }
-            }
-        }
-        if !first {
-            for (r, old) in moved {
-                let old: &[u32] = pulp::bytemuck::cast_slice(std::slice::from_ref(&old));
-                for (l, &o) in old.iter().enumerate() {
-                    let p = r * lanes + l;
-                    if assign[p] != o {
-                        changed.push((p as u32, o, assign[p]));
-                    }
-                }
-            }
-        }
-        // The points past the last whole register: the f64 loop.
-        let tail = regs * lanes;
-        for (p, slot) in assign.iter_mut().enumerate().skip(tail) {
-            let a = Self::exact(xs, ys, centres, p);
-            if !first && a != *slot {
-                changed.push((p as u32, *slot, a));
-            }
-            *slot = a;
-        }
+        let exact = ExactNearest { xs, ys, centres };
+        settle::<S>(exact, lanes, redo, moved, first, assign, changed);
     }
 }
 

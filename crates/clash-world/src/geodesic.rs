@@ -39,6 +39,18 @@ impl PartialOrd for Entry {
     }
 }
 
+/// The eight neighbours of a cell, as (column, row) offsets, in the order they are tried.
+const NEIGHBOURS: [(i64, i64); 8] = [
+    (-1, -1),
+    (0, -1),
+    (1, -1),
+    (-1, 0),
+    (1, 0),
+    (-1, 1),
+    (0, 1),
+    (1, 1),
+];
+
 impl DistanceField {
     /// Compute the field towards `target`. The target snaps to the nearest free cell when it is
     /// not itself navigable (as habitat-sim snaps goals onto the navmesh); `None` when no free
@@ -101,16 +113,7 @@ impl DistanceField {
             let pk = parent[k];
             let p_point = point_of(pk);
             let p_dist = dist_of(&dist, pk);
-            for (di, dj) in [
-                (-1i64, -1i64),
-                (0, -1),
-                (1, -1),
-                (-1, 0),
-                (1, 0),
-                (-1, 1),
-                (0, 1),
-                (1, 1),
-            ] {
+            for (di, dj) in NEIGHBOURS {
                 let (ni, nj) = (i as i64 + di, j as i64 + dj);
                 if ni < 0 || nj < 0 || ni >= g.nx as i64 || nj >= g.nz as i64 {
                     continue;

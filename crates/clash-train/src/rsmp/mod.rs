@@ -499,11 +499,8 @@ impl RsmpTrainConfig {
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct TrainState {
     pub step: usize,
-    /// One entry per validation (the learning curve): round, step, seconds, `loss` (the smoothed
-    /// fused, global and local losses); with
-    /// `eval_episodes`, val_unseen SR, node OSR, NE and episodes; with `probe_episodes`, the
-    /// instruction probe's [`probe::ProbeScore`] under `probe`.
-    pub history: Vec<serde_json::Value>,
+    /// One point per validation (the learning curve).
+    pub history: Vec<CurvePoint>,
     /// Smoothed fused, global and local losses at the last checkpoint.
     #[serde(default)]
     pub last_loss: Option<[f32; 3]>,
@@ -512,20 +509,7 @@ pub struct TrainState {
     pub best: Option<Selected>,
 }
 
-/// The round `keep_best` selected, and its score on the held-out selection episodes.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Selected {
-    pub round: usize,
-    pub step: usize,
-    pub sr: f64,
-    pub ne: f64,
-}
-
-impl Selected {
-    fn beats(&self, other: &Option<Selected>) -> bool {
-        other.is_none_or(|o| self.sr > o.sr || (self.sr == o.sr && self.ne < o.ne))
-    }
-}
+pub use clash_rsmp::checkpoint::{CurvePoint, Selected};
 
 /// Stage 1: the pretrained text encoder pruned to the word pieces of every split of `ds`,
 /// the `vocab_from` files and the causal keywords, written to `out` in f16.
@@ -853,11 +837,7 @@ pub(crate) fn finish(
         // `last`), so a rerun of a finished run writes the same files again.
         su.varmap.save(&last)?;
         std::fs::copy(&best_file, &weights).map_err(TrainError::io(&best_file))?;
-        let best_json = serde_json::to_value(best).map_err(|source| TrainError::Json {
-            path: out.join(PlannerFiles::CONFIG),
-            source,
-        })?;
-        final_cfg.provenance.selected = Some(best_json);
+        final_cfg.provenance.selected = Some(best);
         progress.report(&format!(
             "kept round {} (step {}): SR {:.3}, NE {:.2} m on the held-out selection episodes",
             best.round, best.step, best.sr, best.ne
@@ -1217,8 +1197,12 @@ fn validate(
     progress: &dyn Progress,
 ) -> Result<(), TrainError> {
     // Every entry has the smoothed fused, global and local losses at this point.
-    let mut entry =
-        serde_json::json!({ "round": round, "step": state.step, "loss": state.last_loss });
+    let mut entry = CurvePoint {
+        round,
+        step: state.step,
+        loss: state.last_loss.map(|l| l.map(f64::from)),
+        ..CurvePoint::default()
+    };
     if let Some(p) = run.probe {
         let s = p.score(run.planner)?;
         progress.report(&format!(
@@ -1226,10 +1210,7 @@ fn validate(
             state.step, s.top1_given, s.top1_shuffled, s.top1_gap_se, s.nll_given, s.nll_shuffled, s.states,
             s.first_top1_given, s.first_top1_shuffled, s.first_states
         ));
-        entry["probe"] = serde_json::to_value(s).map_err(|source| TrainError::Json {
-            path: run.out.join("state.json"),
-            source,
-        })?;
+        entry.probe = Some(s);
     }
     if cfg.eval_episodes > 0 {
         let tv = std::time::Instant::now();
@@ -1251,10 +1232,10 @@ fn validate(
             tv.elapsed().as_secs_f64(),
             run.t0.elapsed().as_secs_f64()
         ));
-        entry["val_unseen_sr"] = v.sr.into();
-        entry["val_unseen_osr_nodes"] = v.osr_nodes.into();
-        entry["val_unseen_ne"] = v.ne.into();
-        entry["episodes"] = v.episodes.into();
+        entry.val_unseen_sr = Some(v.sr);
+        entry.val_unseen_osr_nodes = Some(v.osr_nodes);
+        entry.val_unseen_ne = Some(v.ne);
+        entry.episodes = Some(v.episodes);
     }
     // Selection only where a round's checkpoint is written (not at `eval_every`'s points).
     if cfg.keep_best && round_end {
@@ -1284,13 +1265,13 @@ fn validate(
                 ""
             }
         ));
-        entry["select_sr"] = v.sr.into();
-        entry["select_ne"] = v.ne.into();
+        entry.select_sr = Some(v.sr);
+        entry.select_ne = Some(v.ne);
         if here.beats(&state.best) {
             state.best = Some(here);
         }
     }
-    entry["seconds"] = run.t0.elapsed().as_secs_f64().into();
+    entry.seconds = run.t0.elapsed().as_secs_f64();
     state.history.push(entry);
     Ok(())
 }
@@ -1361,29 +1342,7 @@ pub fn train_round(
         ema = Some(e);
         state.step += 1;
         progress.advance(1);
-        let matching = if cfg.match_weight > 0.0 {
-            format!(" match {:.3}", e[3])
-        } else {
-            String::new()
-        };
-        if state.step.is_multiple_of(10) {
-            progress.status(&format!(
-                "loss fused {:.3} global {:.3} local {:.3}{matching} lr {:.1e}",
-                e[0],
-                e[1],
-                e[2],
-                cfg.lr_at(state.step)
-            ));
-        }
-        if state.step.is_multiple_of(250) {
-            tracing::info!(
-                "step {}: loss fused {:.3} global {:.3} local {:.3}{matching} (uniform {uniform:.3})",
-                state.step,
-                e[0],
-                e[1],
-                e[2]
-            );
-        }
+        report_losses(progress, cfg, state.step, e, uniform);
         if state.step.is_multiple_of(cfg.checkpoint_every) || state.step == total_steps {
             state.last_loss = Some([e[0], e[1], e[2]]);
             save(run.out, run.varmap, run.planner_cfg, state)?;
@@ -1402,6 +1361,39 @@ pub fn train_round(
         backward_ms: per(tb),
     };
     Ok((times, drawn.map(|(_, d)| d)))
+}
+
+/// The smoothed losses (fused, global, local, matching) after `step`: on the progress bar
+/// every 10 steps, in the log every 250 beside the uniform choice's loss.
+fn report_losses(
+    progress: &dyn Progress,
+    cfg: &RsmpTrainConfig,
+    step: usize,
+    e: [f32; 4],
+    uniform: f64,
+) {
+    let matching = if cfg.match_weight > 0.0 {
+        format!(" match {:.3}", e[3])
+    } else {
+        String::new()
+    };
+    if step.is_multiple_of(10) {
+        progress.status(&format!(
+            "loss fused {:.3} global {:.3} local {:.3}{matching} lr {:.1e}",
+            e[0],
+            e[1],
+            e[2],
+            cfg.lr_at(step)
+        ));
+    }
+    if step.is_multiple_of(250) {
+        tracing::info!(
+            "step {step}: loss fused {:.3} global {:.3} local {:.3}{matching} (uniform {uniform:.3})",
+            e[0],
+            e[1],
+            e[2]
+        );
+    }
 }
 
 fn save(

@@ -16,7 +16,6 @@ use clash_eval::InstructionSource;
 use clash_rsmp::{DecisionSample, Planner};
 use clash_world::SceneLibrary;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
 /// The probe's labelled states, collected once (the teacher's states do not depend on the
@@ -28,30 +27,7 @@ pub struct InstructionProbe {
     pub episodes: usize,
 }
 
-/// The planner against the teacher on the probe's states.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct ProbeScore {
-    /// Labelled states (the same number in both sets).
-    pub states: usize,
-    /// Share of states where the planner's top choice is the teacher's, with the episode's
-    /// own instruction.
-    pub top1_given: f64,
-    /// The same with another route's instruction of the same house.
-    pub top1_shuffled: f64,
-    /// Standard error of `top1_given − top1_shuffled`, paired by state (McNemar).
-    pub top1_gap_se: f64,
-    /// Of them, the episodes' first decisions (one visited node), where the opening words
-    /// ("turn left", "go right") pick the way.
-    pub first_states: usize,
-    /// Top-1 on the first decisions, own instruction.
-    pub first_top1_given: f64,
-    /// Top-1 on the first decisions, shuffled instruction.
-    pub first_top1_shuffled: f64,
-    /// Mean negative log-probability of the teacher's choice, own instruction (nats).
-    pub nll_given: f64,
-    /// The same, another route's instruction.
-    pub nll_shuffled: f64,
-}
+pub use clash_rsmp::checkpoint::ProbeScore;
 
 impl InstructionProbe {
     /// Teacher-forced rollouts (the eval's sensors and decision cap) of the first `n` of

@@ -28,113 +28,35 @@ pub(super) struct Spec {
 
 use NamedColor as C;
 
+/// One row per category: its size, how it stands and its colours.
+#[rustfmt::skip]
 pub(super) fn spec(cat: Category) -> Spec {
     let (size, mount, colors): ([f64; 3], Mount, &'static [NamedColor]) = match cat {
-        Category::Bed => (
-            [1.5, 2.0, 0.55],
-            Mount::Wall,
-            &[C::White, C::Blue, C::Red, C::Gray, C::Pink, C::Green],
-        ),
-        Category::Nightstand => (
-            [0.45, 0.4, 0.55],
-            Mount::Wall,
-            &[C::Brown, C::White, C::Black],
-        ),
-        Category::Wardrobe => (
-            [1.2, 0.6, 2.0],
-            Mount::Wall,
-            &[C::Brown, C::White, C::Black, C::Gray],
-        ),
-        Category::Dresser => (
-            [1.0, 0.5, 0.9],
-            Mount::Wall,
-            &[C::Brown, C::White, C::Yellow],
-        ),
-        Category::Sofa => (
-            [2.0, 0.9, 0.85],
-            Mount::Wall,
-            &[
-                C::Gray,
-                C::Blue,
-                C::Red,
-                C::Green,
-                C::Brown,
-                C::Black,
-                C::White,
-            ],
-        ),
-        Category::Armchair => (
-            [0.85, 0.85, 0.9],
-            Mount::Wall,
-            &[C::Red, C::Blue, C::Green, C::Yellow, C::Gray, C::Orange],
-        ),
-        Category::CoffeeTable => (
-            [1.0, 0.6, 0.45],
-            Mount::Center,
-            &[C::Brown, C::Black, C::White],
-        ),
-        Category::Tv => ([1.2, 0.45, 1.2], Mount::Wall, &[C::Black, C::Gray]),
-        Category::Shelf => (
-            [0.9, 0.35, 1.9],
-            Mount::Wall,
-            &[C::Brown, C::White, C::Black],
-        ),
-        Category::Plant => ([0.45, 0.45, 1.1], Mount::Wall, &[C::Green]),
-        Category::Lamp => (
-            [0.35, 0.35, 1.6],
-            Mount::Wall,
-            &[C::White, C::Yellow, C::Orange, C::Black],
-        ),
-        Category::Rug => (
-            [2.0, 1.4, 0.01],
-            Mount::Center,
-            &[C::Red, C::Blue, C::Orange, C::Purple, C::Gray, C::Green],
-        ),
-        Category::Painting => (
-            [0.8, 0.04, 0.6],
-            Mount::Hung,
-            &[C::Blue, C::Red, C::Yellow, C::Green, C::Orange, C::Purple],
-        ),
-        Category::Piano => (
-            [1.5, 0.6, 1.2],
-            Mount::Wall,
-            &[C::Black, C::Brown, C::White],
-        ),
-        Category::Table => (
-            [1.6, 0.9, 0.75],
-            Mount::Center,
-            &[C::Brown, C::White, C::Black],
-        ),
-        Category::Chair => (
-            [0.45, 0.45, 0.9],
-            Mount::Wall,
-            &[C::Brown, C::Black, C::White, C::Red, C::Blue],
-        ),
-        Category::Desk => (
-            [1.2, 0.6, 0.75],
-            Mount::Wall,
-            &[C::Brown, C::White, C::Black, C::Gray],
-        ),
-        Category::Fridge => (
-            [0.75, 0.7, 1.8],
-            Mount::Wall,
-            &[C::White, C::Gray, C::Black, C::Red],
-        ),
-        Category::Oven => ([0.6, 0.6, 0.9], Mount::Wall, &[C::Black, C::White, C::Gray]),
-        Category::Cabinet => (
-            [1.2, 0.6, 0.9],
-            Mount::Wall,
-            &[C::White, C::Brown, C::Gray, C::Blue, C::Green],
-        ),
-        Category::Sink => ([0.6, 0.5, 0.9], Mount::Wall, &[C::White, C::Gray]),
-        Category::Toilet => ([0.4, 0.7, 0.8], Mount::Wall, &[C::White]),
-        Category::Bathtub => (
-            [1.7, 0.75, 0.55],
-            Mount::Wall,
-            &[C::White, C::Pink, C::Blue],
-        ),
-        Category::WashingMachine => ([0.6, 0.6, 0.85], Mount::Wall, &[C::White, C::Gray]),
-        Category::Mirror => ([0.6, 0.03, 0.9], Mount::Hung, &[C::Gray, C::White]),
+        Category::Bed            => ([1.5, 2.0, 0.55],   Mount::Wall,   &[C::White, C::Blue, C::Red, C::Gray, C::Pink, C::Green]),
+        Category::Nightstand     => ([0.45, 0.4, 0.55],  Mount::Wall,   &[C::Brown, C::White, C::Black]),
+        Category::Wardrobe       => ([1.2, 0.6, 2.0],    Mount::Wall,   &[C::Brown, C::White, C::Black, C::Gray]),
+        Category::Dresser        => ([1.0, 0.5, 0.9],    Mount::Wall,   &[C::Brown, C::White, C::Yellow]),
+        Category::Sofa           => ([2.0, 0.9, 0.85],   Mount::Wall,   &[C::Gray, C::Blue, C::Red, C::Green, C::Brown, C::Black, C::White]),
+        Category::Armchair       => ([0.85, 0.85, 0.9],  Mount::Wall,   &[C::Red, C::Blue, C::Green, C::Yellow, C::Gray, C::Orange]),
+        Category::CoffeeTable    => ([1.0, 0.6, 0.45],   Mount::Center, &[C::Brown, C::Black, C::White]),
+        Category::Tv             => ([1.2, 0.45, 1.2],   Mount::Wall,   &[C::Black, C::Gray]),
+        Category::Shelf          => ([0.9, 0.35, 1.9],   Mount::Wall,   &[C::Brown, C::White, C::Black]),
+        Category::Plant          => ([0.45, 0.45, 1.1],  Mount::Wall,   &[C::Green]),
+        Category::Lamp           => ([0.35, 0.35, 1.6],  Mount::Wall,   &[C::White, C::Yellow, C::Orange, C::Black]),
+        Category::Rug            => ([2.0, 1.4, 0.01],   Mount::Center, &[C::Red, C::Blue, C::Orange, C::Purple, C::Gray, C::Green]),
+        Category::Painting       => ([0.8, 0.04, 0.6],   Mount::Hung,   &[C::Blue, C::Red, C::Yellow, C::Green, C::Orange, C::Purple]),
+        Category::Piano          => ([1.5, 0.6, 1.2],    Mount::Wall,   &[C::Black, C::Brown, C::White]),
+        Category::Table          => ([1.6, 0.9, 0.75],   Mount::Center, &[C::Brown, C::White, C::Black]),
+        Category::Chair          => ([0.45, 0.45, 0.9],  Mount::Wall,   &[C::Brown, C::Black, C::White, C::Red, C::Blue]),
+        Category::Desk           => ([1.2, 0.6, 0.75],   Mount::Wall,   &[C::Brown, C::White, C::Black, C::Gray]),
+        Category::Fridge         => ([0.75, 0.7, 1.8],   Mount::Wall,   &[C::White, C::Gray, C::Black, C::Red]),
+        Category::Oven           => ([0.6, 0.6, 0.9],    Mount::Wall,   &[C::Black, C::White, C::Gray]),
+        Category::Cabinet        => ([1.2, 0.6, 0.9],    Mount::Wall,   &[C::White, C::Brown, C::Gray, C::Blue, C::Green]),
+        Category::Sink           => ([0.6, 0.5, 0.9],    Mount::Wall,   &[C::White, C::Gray]),
+        Category::Toilet         => ([0.4, 0.7, 0.8],    Mount::Wall,   &[C::White]),
+        Category::Bathtub        => ([1.7, 0.75, 0.55],  Mount::Wall,   &[C::White, C::Pink, C::Blue]),
+        Category::WashingMachine => ([0.6, 0.6, 0.85],   Mount::Wall,   &[C::White, C::Gray]),
+        Category::Mirror         => ([0.6, 0.03, 0.9],   Mount::Hung,   &[C::Gray, C::White]),
     };
     Spec {
         cat,

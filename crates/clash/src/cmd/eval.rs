@@ -4,6 +4,7 @@ use crate::job::{evaluate, EvalJob};
 use anyhow::{Context, Result};
 use clash_agent::{AgentKind, AgentSpec, WaypointKind};
 use clash_control::ControllerKind;
+use clash_core::Counter;
 use clash_eval::report::sweep_table;
 use clash_eval::runner::parse_shard_arg;
 use clash_eval::InstructionSource;
@@ -84,10 +85,9 @@ pub fn run(a: Args) -> Result<()> {
             println!(
                 "large model asked at {:.1} % of decision steps; fallbacks to RSMP: {} ({}); per-step trace in {}",
                 100.0 * r,
-                t.get("fallbacks").copied().unwrap_or(0.0),
-                t.iter()
-                    .filter(|(k, _)| k.starts_with("fallback_"))
-                    .map(|(k, v)| format!("{} {v}", &k["fallback_".len()..]))
+                t.get(Counter::Fallbacks),
+                t.fallbacks()
+                    .map(|(kind, v)| format!("{kind} {v}"))
                     .collect::<Vec<_>>()
                     .join(", "),
                 a.out.join("trace.jsonl").display()

@@ -62,8 +62,11 @@ pub(crate) fn draw_hierarchical(
     );
     image_io::overlay(&mut img, world, px, &lines, &discs);
     image_io::save_top_down(img, &out.join("topomap.png"))?;
-    std::fs::write(out.join("topomap.json"), map.to_json())
-        .with_context(|| format!("writing {}", out.join("topomap.json").display()))?;
+    let path = out.join("topomap.json");
+    let json = map
+        .to_json()
+        .with_context(|| format!("serialising the map for {}", path.display()))?;
+    std::fs::write(&path, json).with_context(|| format!("writing {}", path.display()))?;
     println!(
         "hierarchical oracle: {} visited nodes, {} ghosts left, {} steps, final distance {:.2} m; wrote topomap.png and topomap.json",
         map.nodes.len(),

@@ -3,6 +3,7 @@
 use super::study_plan::Planned;
 use crate::job::Evaluated;
 use clash_agent::AgentKind;
+use clash_core::Counter;
 pub use clash_eval::study::{Paired, StudyRow};
 use clash_eval::MeasureId;
 use std::collections::BTreeMap;
@@ -134,8 +135,7 @@ pub(crate) fn row_of(
 ) -> StudyRow {
     let s = &e.summary;
     let t = &s.agent_totals;
-    let get = |k: &str| t.get(k).copied().unwrap_or(0.0);
-    let decisions = get("decisions");
+    let decisions = t.get(Counter::Decisions);
     let per = |x: f64, n: f64| if n > 0.0 { x / n } else { 0.0 };
     StudyRow {
         index,
@@ -155,9 +155,9 @@ pub(crate) fn row_of(
         ndtw: s.get(MeasureId::Ndtw),
         ne: s.get(MeasureId::Ne),
         rlmr_call_rate: s.rlmr_call_rate.unwrap_or(0.0),
-        requests_per_episode: per(get("rlmr_requests"), s.episodes as f64),
-        override_rate: per(get("rlmr_overrides"), decisions),
-        fallbacks: get("fallbacks"),
+        requests_per_episode: per(t.get(Counter::RlmrRequests), s.episodes as f64),
+        override_rate: per(t.get(Counter::RlmrOverrides), decisions),
+        fallbacks: t.get(Counter::Fallbacks),
         wall_time_s: e.wall_time_s,
         trigger: p.trigger.clone(),
         target_call_rate: p.target_call_rate,

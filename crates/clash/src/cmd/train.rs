@@ -4,7 +4,7 @@
 use crate::dataset::ensure_builtin;
 use crate::progress::{bar, Bars};
 use anyhow::Result;
-use clash_cwp::predictor::{save_checkpoint, CheckpointConfig};
+use clash_cwp::predictor::{save_checkpoint, CheckpointConfig, Training};
 use clash_cwp::train::{evaluate_loss, train, Sample, TrainConfig};
 use clash_cwp::{CwpConfig, LearnedWaypointPredictor};
 use clash_train::scenes::scene_names;
@@ -120,10 +120,17 @@ fn waypoints(a: WaypointArgs) -> Result<()> {
     let ckpt = CheckpointConfig {
         model: cfg,
         nms,
-        training: serde_json::json!({
-            "data": data.display().to_string(), "samples": train_set.len(), "train": tc,
-            "val_samples": val_set.len(), "val_loss": val_loss, "seconds": t0.elapsed().as_secs_f64(),
-            "command": format!("clash train waypoints --samples {} --steps {} --batch {} --lr {} --seed {}", a.samples, a.steps, a.batch, a.lr, a.seed),
+        training: Some(Training {
+            command: format!(
+                "clash train waypoints --samples {} --steps {} --batch {} --lr {} --seed {}",
+                a.samples, a.steps, a.batch, a.lr, a.seed
+            ),
+            data: data.display().to_string(),
+            samples: train_set.len(),
+            seconds: t0.elapsed().as_secs_f64(),
+            train: tc,
+            val_loss,
+            val_samples: val_set.len(),
         }),
     };
     save_checkpoint(&a.out, &varmap, &ckpt)?;

@@ -5,7 +5,7 @@ use crate::dataset::ensure_builtin;
 use crate::progress::Bars;
 use anyhow::Result;
 use clash_ddppo::DdppoConfig;
-use clash_train::ddppo::{train, DdppoTrainConfig};
+use clash_train::ddppo::{train, DdppoTrainConfig, RunSource};
 use clash_train::scenes::scene_names;
 use std::path::PathBuf;
 
@@ -102,11 +102,10 @@ pub fn run(a: DdppoArgs) -> Result<()> {
     let command: Vec<String> = std::iter::once("clash".to_string())
         .chain(std::env::args().skip(1))
         .collect();
-    let provenance = serde_json::json!({
-        "command": command.join(" "),
-        "data": data.display().to_string(),
-        "train_scenes": scenes.len(),
-    });
+    let source = RunSource {
+        command: command.join(" "),
+        data: data.display().to_string(),
+    };
     let t0 = std::time::Instant::now();
     let state = train(
         &data.join("scenes"),
@@ -115,7 +114,7 @@ pub fn run(a: DdppoArgs) -> Result<()> {
         &cfg,
         &a.out,
         a.resume,
-        provenance,
+        source,
         &Bars::default(),
     )?;
     println!(
