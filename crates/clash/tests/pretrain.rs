@@ -96,6 +96,10 @@ fn pretraining_on_generated_houses_then_finetuning_the_best_round() {
     );
     let cfg = read_json(&out.join("config.json"));
     assert_eq!(cfg["provenance"]["stage"], "pretrain");
+    // The recorded command reproduces the stage, corpus included.
+    let command = cfg["provenance"]["command"].as_str().expect("command");
+    let corpus = format!("--stage pretrain --augment {}", augment.display());
+    assert!(command.contains(&corpus), "{command}");
     // A second run reads every sample from the cache.
     let again = pretrain(&data, &augment, &out_with_parts(root, "pre2"));
     assert_eq!(

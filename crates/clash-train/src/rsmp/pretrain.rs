@@ -219,6 +219,14 @@ pub fn pretrain_rsmp(
     };
     su.planner_cfg.provenance.stage = Some("pretrain".into());
     su.planner_cfg.provenance.augment = pre.augment.as_ref().map(|a| a.display().to_string());
+    // The command that reproduces the run names the stage and its corpus (the cache only
+    // saves time, so it is left out).
+    if let Some(command) = su.planner_cfg.provenance.command.as_mut() {
+        command.push_str(" --stage pretrain");
+        if let Some(a) = &pre.augment {
+            command.push_str(&format!(" --augment {}", a.display()));
+        }
+    }
     let cache_dir = match (&pre.cache_dir, &pre.augment) {
         (Some(d), _) => d.clone(),
         (None, Some(a)) => a.join("cache"),
