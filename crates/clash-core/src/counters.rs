@@ -107,10 +107,6 @@ impl Counters {
             *self.0.entry(k.clone()).or_default() += v;
         }
     }
-    /// Every counter by its name in run files.
-    pub fn iter(&self) -> impl Iterator<Item = (&str, f64)> {
-        self.0.iter().map(|(k, v)| (k.as_str(), *v))
-    }
     pub fn is_empty(&self) -> bool {
         self.0.is_empty()
     }
