@@ -90,6 +90,32 @@ pub fn top1_rate(records: &[CalibrationRecord]) -> f64 {
     top1 as f64 / records.len().max(1) as f64
 }
 
+/// How much farther from the goal (geodesic, metres) than the teacher's choice a choice may
+/// lead and still count as near it: the teacher takes the closest of ~18 candidates, often
+/// by centimetres, and the top-1 rate counts such near ties as misses.
+pub const NEAR_TEACHER_M: f64 = 1.0;
+
+/// Share of records whose RSMP argmax leads at most `margin_m` farther from the goal than the
+/// teacher's action (the teacher's own action included). A candidate with no finite distance
+/// is never near; a record without distances (older files) counts only the teacher's action.
+pub fn near_top1_rate(records: &[CalibrationRecord], margin_m: f64) -> f64 {
+    let near = records
+        .iter()
+        .filter(|r| {
+            if r.probs.is_empty() {
+                return false;
+            }
+            let best = clash_ucm::argmax(&r.probs);
+            if best == r.true_index {
+                return true;
+            }
+            let d = |i: usize| r.goal_distances_m.get(i).copied().flatten();
+            matches!((d(best), d(r.true_index)), (Some(b), Some(t)) if b <= t + margin_m)
+        })
+        .count();
+    near as f64 / records.len().max(1) as f64
+}
+
 /// The nonconformity scores `1 − p(true)` of the records, sorted.
 pub fn scores(records: &[CalibrationRecord]) -> Vec<f64> {
     let mut scores: Vec<f64> = records
@@ -116,6 +142,9 @@ pub struct Threshold {
     pub singleton_ceiling: f64,
     /// Share of held-out steps whose RSMP argmax is the teacher's action.
     pub heldout_top1_rate: f64,
+    /// Share of held-out steps whose RSMP argmax leads at most [`NEAR_TEACHER_M`] farther from
+    /// the goal than the teacher's ([`near_top1_rate`]).
+    pub heldout_top1_within_1m_rate: f64,
 }
 
 /// Split conformal τ from `scores` at `epsilon`, checked on `held`.
@@ -145,6 +174,7 @@ pub fn threshold(
             epsilon,
         ),
         heldout_top1_rate: top1_rate(held),
+        heldout_top1_within_1m_rate: near_top1_rate(held, NEAR_TEACHER_M),
     })
 }
 
@@ -164,6 +194,9 @@ pub struct CalibrationFile {
     pub heldout_split: String,
     pub heldout_steps: usize,
     pub heldout_top1_rate: f64,
+    /// [`Threshold::heldout_top1_within_1m_rate`]; absent (0) in files before it.
+    #[serde(default)]
+    pub heldout_top1_within_1m_rate: f64,
     pub mean_set_size: f64,
     pub n_calibration: usize,
     pub rank: usize,
@@ -281,6 +314,7 @@ mod tests {
             heldout_split: "val_unseen".into(),
             heldout_steps: 10,
             heldout_top1_rate: 0.5,
+            heldout_top1_within_1m_rate: 0.6,
             mean_set_size: 2.0,
             n_calibration: 2,
             rank: 1,

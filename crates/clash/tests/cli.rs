@@ -755,7 +755,9 @@ fn calibrate_on_train(limit: usize) -> std::process::Command {
 #[test]
 fn calibrate_writes_records_with_the_true_action() {
     let f = fixture();
-    let path = f.root.join("cal/records.jsonl");
+    // Its own folder: calibrate takes the records' folder as its run folder (one writer),
+    // and the other calibration tests run at the same time in `cal/`.
+    let path = f.root.join("cal-teacher/records.jsonl");
     let stdout = ok(calibrate_on_train(6)
         .args(["--states", "teacher", "--fraction", "0.5", "--records"])
         .arg(&path)
@@ -844,6 +846,31 @@ fn calibrate_json_agrees_with_the_heldout_records() {
         (top1 - right as f64 / rows.len() as f64).abs() < 1e-12,
         "{v}"
     );
+    // Near the teacher: the top choice, or one whose goal distance is at most 1 m longer.
+    let near = rows
+        .iter()
+        .filter(|r| {
+            let p: Vec<f64> = r["probs"]
+                .as_array()
+                .expect("probs")
+                .iter()
+                .map(|x| x.as_f64().expect("f64"))
+                .collect();
+            let best = (0..p.len()).fold(0, |b, i| if p[i] > p[b] { i } else { b });
+            let t = r["true_index"].as_u64().expect("true_index") as usize;
+            let d = r["goal_distances_m"].as_array().expect("goal_distances_m");
+            best == t
+                || matches!((d[best].as_f64(), d[t].as_f64()), (Some(b), Some(g)) if b <= g + 1.0)
+        })
+        .count();
+    let within = v["heldout_top1_within_1m_rate"]
+        .as_f64()
+        .expect("heldout_top1_within_1m_rate");
+    assert!(
+        (within - near as f64 / rows.len() as f64).abs() < 1e-12,
+        "{v}"
+    );
+    assert!(within >= top1, "{v}");
     let ceiling = v["singleton_ceiling"].as_f64().expect("singleton_ceiling");
     assert!((0.0..=1.0).contains(&ceiling), "{v}");
     // The ceiling can exceed the top-1 rate by at most ε (the misses it may spend).

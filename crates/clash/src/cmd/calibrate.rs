@@ -215,8 +215,9 @@ fn held_out_check(a: &Args, c: Calibrated) -> Result<()> {
         100.0 * t.singleton_rate
     );
     println!(
-        "held-out: RSMP's top choice is the teacher's in {:.1} %; a threshold on its top probability allows at most {:.1} % singletons at coverage {:.3} (the most confident steps' misses must fit in ε)",
+        "held-out: RSMP's top choice is the teacher's in {:.1} % (leads at most 1 m farther from the goal in {:.1} %); a threshold on its top probability allows at most {:.1} % singletons at coverage {:.3} (the most confident steps' misses must fit in ε)",
         100.0 * t.heldout_top1_rate,
+        100.0 * t.heldout_top1_within_1m_rate,
         100.0 * t.singleton_ceiling,
         1.0 - epsilon
     );
@@ -232,6 +233,7 @@ fn held_out_check(a: &Args, c: Calibrated) -> Result<()> {
             heldout_split: a.heldout_split.clone(),
             heldout_steps: t.heldout_steps,
             heldout_top1_rate: t.heldout_top1_rate,
+            heldout_top1_within_1m_rate: t.heldout_top1_within_1m_rate,
             mean_set_size: t.mean_set_size,
             n_calibration: cal.n,
             rank: cal.rank,
