@@ -801,6 +801,17 @@ fn calibrate_writes_records_with_the_true_action() {
     );
 }
 
+/// The index of a calibration record's highest probability (the first on ties).
+fn top_choice(r: &Value) -> usize {
+    let p: Vec<f64> = r["probs"]
+        .as_array()
+        .expect("probs")
+        .iter()
+        .map(|x| x.as_f64().expect("f64"))
+        .collect();
+    (0..p.len()).fold(0, |b, i| if p[i] > p[b] { i } else { b })
+}
+
 /// With `--epsilon`, the JSON's held-out numbers agree with the held-out records written by
 /// `--heldout-records`: the step count, the top-1 rate recomputed here from the records, and a
 /// singleton ceiling at most ε above it (only the misses ε allows can add to the right top
@@ -830,16 +841,7 @@ fn calibrate_json_agrees_with_the_heldout_records() {
     assert_eq!(v["heldout_steps"].as_u64(), Some(rows.len() as u64));
     let right = rows
         .iter()
-        .filter(|r| {
-            let p: Vec<f64> = r["probs"]
-                .as_array()
-                .expect("probs")
-                .iter()
-                .map(|x| x.as_f64().expect("f64"))
-                .collect();
-            let best = (0..p.len()).fold(0, |b, i| if p[i] > p[b] { i } else { b });
-            Some(best as u64) == r["true_index"].as_u64()
-        })
+        .filter(|r| Some(top_choice(r) as u64) == r["true_index"].as_u64())
         .count();
     let top1 = v["heldout_top1_rate"].as_f64().expect("heldout_top1_rate");
     assert!(
@@ -850,13 +852,7 @@ fn calibrate_json_agrees_with_the_heldout_records() {
     let near = rows
         .iter()
         .filter(|r| {
-            let p: Vec<f64> = r["probs"]
-                .as_array()
-                .expect("probs")
-                .iter()
-                .map(|x| x.as_f64().expect("f64"))
-                .collect();
-            let best = (0..p.len()).fold(0, |b, i| if p[i] > p[b] { i } else { b });
+            let best = top_choice(r);
             let t = r["true_index"].as_u64().expect("true_index") as usize;
             let d = r["goal_distances_m"].as_array().expect("goal_distances_m");
             best == t
