@@ -195,6 +195,7 @@ pub fn load_dictionaries(path: &Path, cfg: &RsmpConfig) -> Result<Dictionaries, 
         node_frontdoor: take("node_frontdoor")?,
         text_backdoor_prior: t.remove(Dictionaries::TEXT_PRIOR),
         visual_backdoor_prior: t.remove(Dictionaries::VISUAL_PRIOR),
+        text_backdoor_is_landmark: t.remove(Dictionaries::TEXT_IS_LANDMARK),
     };
     d.check(cfg).map_err(|e| err(path, e.to_string()))?;
     Ok(d)
@@ -240,7 +241,11 @@ impl Planner {
         let cnn = load_module(&dir.join(PlannerFiles::CNN), |vb| {
             ViewCnn::new(config.visual, vb)
         })?;
-        let dicts = load_dictionaries(&dir.join(PlannerFiles::DICTS), &config.rsmp)?;
+        let dicts_path = dir.join(PlannerFiles::DICTS);
+        let dicts = load_dictionaries(&dicts_path, &config.rsmp)?;
+        dicts
+            .check_complete(&config.rsmp)
+            .map_err(|e| err(&dicts_path, e.to_string()))?;
         let text = TextEncoder::load(&dir.join(PlannerFiles::TEXT), config.rsmp.max_text_len)?;
         if text.hidden() != config.rsmp.text_dim {
             return Err(err(

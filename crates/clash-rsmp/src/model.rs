@@ -44,6 +44,14 @@ pub struct CausalConfig {
     /// after the panorama encoder.
     #[serde(default, skip_serializing_if = "VisualBackdoorAt::is_default")]
     pub visual_backdoor_at: VisualBackdoorAt,
+    /// CLASH's text back-door: one attention over the direction rows of the dictionary and
+    /// another over its landmark rows ([`Dictionaries::text_backdoor_is_landmark`]), their
+    /// outputs summed (with the front-door's) before the gate, as the released
+    /// [`vilmodel_scalevln.py`](https://github.com/CrystalSixone/VLN_CLASH/blob/53f40f6065f629c95edc8548948018ab7bbe4062/vlnce_baselines/models/etp/vilmodel_scalevln.py)'s
+    /// `LanguageEncoder` does (`z_direc_cross_attn`, `z_landm_cross_attn`). Needs `gated`.
+    /// Off (configs without the field): one attention over all rows.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub split_text_backdoor: bool,
 }
 
 /// Where the visual back-door acts, and how.
@@ -76,6 +84,7 @@ impl CausalConfig {
             frontdoor_clusters: 24,
             gated: false,
             visual_backdoor_at: VisualBackdoorAt::Panorama,
+            split_text_backdoor: false,
         }
     }
 }
@@ -265,6 +274,11 @@ impl RsmpConfig {
         if self.cross_layers == 0 {
             return Err(Config("cross_layers must be at least 1".into()));
         }
+        if self.causal.split_text_backdoor && !(self.causal.gated && self.causal.text_backdoor) {
+            return Err(Config(
+                "split_text_backdoor sums the direction and landmark attentions before the text gate: it needs causal.gated and causal.text_backdoor".into(),
+            ));
+        }
         if self.match_head && !(self.local_branch && self.global_branch) {
             return Err(Config(
                 "match_head reads both branches' [CLS] states: it needs local_branch and global_branch".into(),
@@ -295,6 +309,10 @@ pub struct Dictionaries {
     /// smoothed), which the views back-door ([`VisualBackdoorAt::Views`]) weighs the room
     /// prototypes by. `None`: uniform.
     pub visual_backdoor_prior: Option<Tensor>,
+    /// `[K_t]`: 1 on the landmark rows of the text back-door dictionary, 0 on its direction
+    /// rows (`--text-dicts contextual` writes it), which the split text back-door
+    /// ([`CausalConfig::split_text_backdoor`]) attends to separately. `None`: no split known.
+    pub text_backdoor_is_landmark: Option<Tensor>,
 }
 
 impl Dictionaries {
@@ -317,6 +335,7 @@ impl Dictionaries {
             node_frontdoor: Tensor::zeros((k, cfg.view_dim), DType::F32, dev)?,
             text_backdoor_prior: None,
             visual_backdoor_prior: None,
+            text_backdoor_is_landmark: None,
         })
     }
 
@@ -337,7 +356,40 @@ impl Dictionaries {
         if let Some(p) = &self.visual_backdoor_prior {
             m.insert(Self::VISUAL_PRIOR.to_string(), p.clone());
         }
+        if let Some(k) = &self.text_backdoor_is_landmark {
+            m.insert(Self::TEXT_IS_LANDMARK.to_string(), k.clone());
+        }
         m
+    }
+
+    /// The optional tensor of [`Dictionaries::text_backdoor_is_landmark`].
+    pub const TEXT_IS_LANDMARK: &'static str = "text_backdoor_is_landmark";
+
+    /// The text back-door's direction rows and landmark rows, each with its `log P(z)`
+    /// bias (`None`: uniform), for the split text back-door. Without the landmark mask: an
+    /// error naming it.
+    pub fn text_backdoor_groups(&self) -> Result<[(Tensor, Option<Tensor>); 2]> {
+        let Some(mask) = &self.text_backdoor_is_landmark else {
+            return Err(candle_core::Error::Msg(format!(
+                "dictionary {}: missing; the split text back-door needs GOAT's contextual dictionary (clash train rsmp --text-dicts contextual)",
+                Self::TEXT_IS_LANDMARK
+            )));
+        };
+        let mask = mask.to_dtype(DType::F32)?.to_vec1::<f32>()?;
+        let dev = self.text_backdoor.device();
+        let log_prior = self.text_backdoor_log_prior()?;
+        let group = |landmark: bool| -> Result<(Tensor, Option<Tensor>)> {
+            let rows: Vec<u32> = (0..mask.len() as u32)
+                .filter(|&i| (mask[i as usize] > 0.5) == landmark)
+                .collect();
+            let idx = Tensor::new(rows.as_slice(), dev)?;
+            let prior = log_prior
+                .as_ref()
+                .map(|p| p.index_select(&idx, 3))
+                .transpose()?;
+            Ok((self.text_backdoor.index_select(&idx, 0)?, prior))
+        };
+        Ok([group(false)?, group(true)?])
     }
 
     /// The optional tensor of [`Dictionaries::visual_backdoor_prior`].
@@ -414,6 +466,53 @@ impl Dictionaries {
             if v.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
                 return Err(bad("every P(z) must be positive and finite".into()));
             }
+        }
+        self.check_landmark_mask(cfg)
+    }
+
+    /// [`Dictionaries::check`], and everything the network reads present: the landmark mask
+    /// for the split text back-door (a trainer may still be about to build it, so `check`
+    /// alone lets it be missing).
+    pub fn check_complete(&self, cfg: &RsmpConfig) -> std::result::Result<(), crate::RsmpError> {
+        self.check(cfg)?;
+        if cfg.causal.split_text_backdoor && self.text_backdoor_is_landmark.is_none() {
+            return Err(crate::RsmpError::Config(format!(
+                "dictionary {}: missing; the split text back-door needs GOAT's contextual dictionary (clash train rsmp --text-dicts contextual)",
+                Self::TEXT_IS_LANDMARK
+            )));
+        }
+        Ok(())
+    }
+
+    /// A landmark mask, where there is one, is 0/1, one entry per row, and for the split
+    /// text back-door has rows of both kinds.
+    fn check_landmark_mask(&self, cfg: &RsmpConfig) -> std::result::Result<(), crate::RsmpError> {
+        let name = Self::TEXT_IS_LANDMARK;
+        let bad = |why: String| crate::RsmpError::Config(format!("dictionary {name}: {why}"));
+        let Some(m) = &self.text_backdoor_is_landmark else {
+            return Ok(());
+        };
+        let k = self.text_backdoor.dims()[0];
+        if m.dims() != [k] {
+            return Err(bad(format!(
+                "shape {:?}, expected [{k}] (one per text back-door row)",
+                m.dims()
+            )));
+        }
+        let v = m
+            .to_dtype(DType::F32)
+            .and_then(|m| m.to_vec1::<f32>())
+            .map_err(|e| bad(e.to_string()))?;
+        if v.iter().any(|&x| x != 0.0 && x != 1.0) {
+            return Err(bad(
+                "every entry must be 0 (direction) or 1 (landmark)".into()
+            ));
+        }
+        let landmarks = v.iter().filter(|&&x| x == 1.0).count();
+        if cfg.causal.split_text_backdoor && (landmarks == 0 || landmarks == k) {
+            return Err(bad(format!(
+                "{landmarks} of {k} rows are landmarks; the split text back-door needs rows of both kinds"
+            )));
         }
         Ok(())
     }
@@ -562,6 +661,9 @@ pub struct Rsmp {
     text_ln: LayerNorm,
     text_layers: Vec<SelfLayer>,
     text_bd: BackDoor,
+    /// The landmark attention of [`CausalConfig::split_text_backdoor`] (`text_bd` then
+    /// attends to the direction rows).
+    text_bd_landmark: Option<BackDoor>,
     view_proj: Linear,
     dir_proj: Linear,
     view_ln: LayerNorm,
@@ -641,6 +743,11 @@ impl Rsmp {
             text_ln: ln(h, vb.pp("text_ln"))?,
             text_layers: layers(c.text_layers, "text_layers")?,
             text_bd: BackDoor::new(h, c.text_dim, nh, vb.pp("text_backdoor"))?,
+            text_bd_landmark: c
+                .causal
+                .split_text_backdoor
+                .then(|| BackDoor::new(h, c.text_dim, nh, vb.pp("text_backdoor_landmark")))
+                .transpose()?,
             view_proj: linear(c.view_dim, h, vb.pp("view_proj"))?,
             dir_proj: linear(4, h, vb.pp("dir_proj"))?,
             view_ln: ln(h, vb.pp("view_ln"))?,
@@ -738,11 +845,7 @@ impl Rsmp {
         for l in &self.text_layers {
             t = l.forward(&t, Some(&text_bias), train)?;
         }
-        let prior = dicts.text_backdoor_log_prior()?;
-        let bd = |t: &Tensor| {
-            self.text_bd
-                .forward(t, &dicts.text_backdoor, prior.as_ref())
-        };
+        let bd = |t: &Tensor| self.text_backdoor(t, dicts);
         let fd = |t: &Tensor| {
             self.fd_text
                 .forward(t, &dicts.text_frontdoor, Some(&text_bias))
@@ -796,6 +899,21 @@ impl Rsmp {
             states: t,
             bias: text_bias,
         })
+    }
+
+    /// The text back-door on the states `t`: one attention over the whole dictionary, or
+    /// with [`CausalConfig::split_text_backdoor`] the sum of the direction attention's and
+    /// the landmark attention's outputs, each over its own rows and prior.
+    fn text_backdoor(&self, t: &Tensor, dicts: &Dictionaries) -> Result<Tensor> {
+        let Some(landmark) = &self.text_bd_landmark else {
+            let prior = dicts.text_backdoor_log_prior()?;
+            return self
+                .text_bd
+                .forward(t, &dicts.text_backdoor, prior.as_ref());
+        };
+        let [(dir, dir_prior), (land, land_prior)] = dicts.text_backdoor_groups()?;
+        self.text_bd.forward(t, &dir, dir_prior.as_ref())?
+            + landmark.forward(t, &land, land_prior.as_ref())?
     }
 
     /// One decision step given its instruction's memory (`b.text` is not read; the

@@ -103,6 +103,7 @@ fn dicts(cfg: &RsmpConfig, seed: u64) -> Dictionaries {
         node_frontdoor: t(&mut rng, k, cfg.view_dim),
         text_backdoor_prior: None,
         visual_backdoor_prior: None,
+        text_backdoor_is_landmark: None,
     }
 }
 
@@ -533,6 +534,133 @@ fn closed_gates_leave_the_features_unchanged() {
     assert!(!old.causal.gated);
 }
 
+/// CLASH's split text back-door: with the gate open and the front-door off, the instruction
+/// states are the direction attention's output over the direction rows plus the landmark
+/// attention's over the landmark rows (the same weights run as two back-doors by hand, on
+/// the rows the test picks from the mask); moving a row to the other kind changes them; a
+/// missing or one-kind mask is an error naming it; an unsplit config reads as before.
+#[test]
+fn the_split_text_back_door_sums_a_direction_and_a_landmark_attention() {
+    use clash_rsmp::layers::BackDoor;
+    let dev = Device::Cpu;
+    let mut cfg = small_config();
+    cfg.causal.gated = true;
+    cfg.causal.split_text_backdoor = true;
+    cfg.causal.frontdoor = false;
+    let (vm, m) = model(&cfg);
+    set_gates(&vm, true);
+    let kinds = vec![0f32, 1.0, 0.0, 0.0, 1.0, 1.0];
+    let mask = |k: &[f32]| Some(Tensor::from_vec(k.to_vec(), k.len(), &dev).expect("mask"));
+    let d = Dictionaries {
+        text_backdoor_is_landmark: mask(&kinds),
+        ..dicts(&cfg, 3)
+    };
+    d.check_complete(&cfg).expect("a valid split dictionary");
+    let s = sample(5, 1, 2, 7);
+    let b = collate(&[&s], 12, VIEW_DIM, TEXT_DIM).expect("collate");
+    let memory = |net: &Rsmp, d: &Dictionaries| {
+        net.instruction_memory(&b.text, &b.text_mask, d, false)
+            .expect("memory")
+            .states
+    };
+    let split = memory(&m, &d);
+
+    // By hand: the projected states (the causal modules off), then the two attentions.
+    let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
+    let mut off = cfg.clone();
+    off.causal = CausalConfig::all(false);
+    let plain = memory(&Rsmp::new(&off, vb.clone()).expect("model"), &d);
+    let (h, nh) = (cfg.hidden, cfg.heads);
+    let direction = BackDoor::new(h, TEXT_DIM, nh, vb.pp("text_backdoor")).expect("module");
+    let landmark = BackDoor::new(h, TEXT_DIM, nh, vb.pp("text_backdoor_landmark")).expect("module");
+    let rows = |want: f32| {
+        let idx: Vec<u32> = (0..kinds.len() as u32)
+            .filter(|&i| kinds[i as usize] == want)
+            .collect();
+        d.text_backdoor
+            .index_select(&Tensor::new(idx.as_slice(), &dev).expect("idx"), 0)
+            .expect("rows")
+    };
+    let by_hand = (direction
+        .forward(&plain, &rows(0.0), None)
+        .expect("direction")
+        + landmark
+            .forward(&plain, &rows(1.0), None)
+            .expect("landmark"))
+    .expect("sum");
+    let diff = (split.clone() - by_hand)
+        .expect("diff")
+        .abs()
+        .expect("abs")
+        .max_all()
+        .expect("max")
+        .to_scalar::<f32>()
+        .expect("scalar");
+    assert!(
+        diff < 1e-5,
+        "split states differ from the two attentions by {diff}"
+    );
+
+    let mut moved = kinds.clone();
+    moved[0] = 1.0;
+    let other = memory(
+        &m,
+        &Dictionaries {
+            text_backdoor_is_landmark: mask(&moved),
+            ..d.clone()
+        },
+    );
+    let moved_diff = (split - other)
+        .expect("diff")
+        .abs()
+        .expect("abs")
+        .max_all()
+        .expect("max")
+        .to_scalar::<f32>()
+        .expect("scalar");
+    assert!(moved_diff > 1e-4, "a row's kind did not matter");
+
+    let none = Dictionaries {
+        text_backdoor_is_landmark: None,
+        ..d.clone()
+    };
+    none.check(&cfg)
+        .expect("a trainer may still build the mask");
+    let e = none
+        .check_complete(&cfg)
+        .expect_err("missing mask")
+        .to_string();
+    assert!(
+        e.contains("text_backdoor_is_landmark") && e.contains("contextual"),
+        "{e}"
+    );
+    for bad in [
+        vec![1f32; 6],
+        vec![0f32, 1.0, 0.5, 0.0, 1.0, 1.0],
+        vec![0f32, 1.0],
+    ] {
+        let e = Dictionaries {
+            text_backdoor_is_landmark: mask(&bad),
+            ..d.clone()
+        }
+        .check(&cfg)
+        .expect_err("a bad mask")
+        .to_string();
+        assert!(e.contains("text_backdoor_is_landmark"), "{e}");
+    }
+    let mut ungated = cfg.clone();
+    ungated.causal.gated = false;
+    assert!(
+        ungated.validate().is_err(),
+        "the split needs the gate it sums before"
+    );
+    let json = serde_json::to_value(small_config()).expect("json");
+    assert!(
+        json["causal"].get("split_text_backdoor").is_none(),
+        "written only when on"
+    );
+}
+
 /// GOAT's prior P(z) on the text back-door: a uniform one is the same as none (a constant on
 /// every logit leaves the softmax unchanged), a skewed one changes the output, and one of the
 /// wrong length or with a zero is rejected by name.
@@ -784,9 +912,11 @@ fn training_learns_a_rule_that_the_node_features_reveal() {
 #[test]
 fn every_parameter_receives_a_gradient() {
     every_parameter_of(&small_config());
-    // CLASH's layout: gates, and the visual back-door on the views (ungated).
+    // CLASH's layout: gates, the split text back-door, and the visual back-door on the views
+    // (ungated).
     let mut c = small_config();
     c.causal.gated = true;
+    c.causal.split_text_backdoor = true;
     c.causal.visual_backdoor_at = VisualBackdoorAt::Views;
     every_parameter_of(&c);
 }
@@ -794,7 +924,11 @@ fn every_parameter_receives_a_gradient() {
 fn every_parameter_of(cfg: &RsmpConfig) {
     let cfg = cfg.clone();
     let (vm, m) = model(&cfg);
-    let d = dicts(&cfg, 5);
+    let mut d = dicts(&cfg, 5);
+    if cfg.causal.split_text_backdoor {
+        let kinds = vec![0f32, 0.0, 0.0, 1.0, 1.0, 1.0];
+        d.text_backdoor_is_landmark = Some(Tensor::from_vec(kinds, 6, &Device::Cpu).expect("mask"));
+    }
     // In half the samples g0 is not a candidate of this step and there is no way back, so g0's
     // local logit is 0: otherwise the local head's output bias shifts every selectable logit
     // alike and its gradient is exactly zero (softmax is shift-invariant).

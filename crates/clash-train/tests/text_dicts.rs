@@ -56,5 +56,19 @@ fn contextual_rows_are_each_words_mean_state_and_the_prior_its_share() {
     // 2, sofa, door, hallway, bedroom (6; "chairs" is not "chair").
     let total: f32 = 8.0 + 6.0;
     assert!((prior[0] - 2.0 / total).abs() < 1e-6, "{prior:?}");
+    // The landmark mask: the 7 direction words that occur, then the 5 landmark words.
+    let kinds = d
+        .text_backdoor_is_landmark
+        .as_ref()
+        .expect("a landmark mask")
+        .to_vec1::<f32>()
+        .expect("mask");
+    let mut want = vec![0f32; 7];
+    want.extend([1f32; 5]);
+    assert_eq!(kinds, want);
     d.check(rcfg).expect("fits the network");
+    let mut split = rcfg.clone();
+    split.causal.gated = true;
+    split.causal.split_text_backdoor = true;
+    d.check_complete(&split).expect("fits a split network");
 }

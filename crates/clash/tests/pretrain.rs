@@ -208,3 +208,99 @@ fn pretraining_on_generated_houses_then_finetuning_the_best_round() {
         .output()
         .expect("eval"));
 }
+
+/// CLASH's split text back-door from the command line: refused without its gate or without
+/// GOAT's dictionary; trained, its network has the landmark attention, its dictionaries the
+/// landmark mask, and it loads and navigates.
+#[test]
+fn the_split_text_back_door_trains_and_evaluates() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let root = tmp.path();
+    let data = generate(root, TINY, 4);
+    let train = |extra: &[&str], out: &Path| {
+        bin()
+            .args([
+                "train",
+                "rsmp",
+                "--rounds",
+                "1",
+                "--episodes-per-round",
+                "3",
+            ])
+            .args([
+                "--steps-per-round",
+                "3",
+                "--warmup-steps",
+                "1",
+                "--batch",
+                "4",
+            ])
+            .args(["--max-decisions", "4", "--eval-episodes", "0"])
+            .args(["--calibration-scenes", "0"])
+            .args(extra)
+            .arg("--data")
+            .arg(&data)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .expect("run")
+    };
+    for (extra, want) in [
+        (&["--split-text-backdoor"][..], "--gated-causal"),
+        (
+            &["--gated-causal", "--split-text-backdoor"][..],
+            "add --text-dicts contextual",
+        ),
+    ] {
+        let o = train(extra, &out_with_parts(root, "refused"));
+        let err = String::from_utf8_lossy(&o.stderr).to_string();
+        assert!(
+            !o.status.success() && err.contains(want),
+            "{extra:?}: {err}"
+        );
+    }
+    let out = out_with_parts(root, "split");
+    ok(train(
+        &[
+            "--gated-causal",
+            "--split-text-backdoor",
+            "--text-dicts",
+            "contextual",
+        ],
+        &out,
+    ));
+    let cfg = read_json(&out.join("config.json"));
+    assert_eq!(cfg["rsmp"]["causal"]["split_text_backdoor"], true, "{cfg}");
+    let command = cfg["provenance"]["command"].as_str().expect("command");
+    assert!(command.contains("--split-text-backdoor"), "{command}");
+    let net = weights(&out.join("rsmp.safetensors"));
+    assert!(
+        net.keys().any(|k| k.starts_with("text_backdoor_landmark.")),
+        "no landmark attention among {:?}",
+        net.keys().take(5).collect::<Vec<_>>()
+    );
+    let dicts = weights(&out.join("dictionaries.safetensors"));
+    let kinds = &dicts["text_backdoor_is_landmark"];
+    assert!(
+        kinds.contains(&0.0) && kinds.contains(&1.0),
+        "both kinds of rows: {kinds:?}"
+    );
+    ok(bin()
+        .args([
+            "eval",
+            "--split",
+            "val_unseen",
+            "--agent",
+            "rsmp",
+            "--limit",
+            "1",
+        ])
+        .arg("--checkpoint")
+        .arg(&out)
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(root.join("eval-split"))
+        .output()
+        .expect("eval"));
+}

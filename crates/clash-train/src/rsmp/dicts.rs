@@ -69,6 +69,7 @@ pub fn build_dictionaries(
         node_frontdoor: Tensor::from_vec(node_fd, (k, vd), &dev)?,
         text_backdoor_prior: None,
         visual_backdoor_prior: Some(Tensor::from_vec(room_prior, classes, &dev)?),
+        text_backdoor_is_landmark: None,
     };
     d.check(cfg)?;
     Ok(d)
@@ -85,8 +86,9 @@ pub enum TextDicts {
     /// GOAT's: the mean contextual state of every direction word ([`clash_rsmp::dict::DIRECTIONS`])
     /// and every landmark word ([`landmarks`]) over all train instructions, each with its
     /// share of the occurrences as its prior P(z) (VLN-GOAT [`do_intervention.py`](https://github.com/CrystalSixone/VLN-GOAT/blob/d278b41d3c9a5476b01d2cb27ec1db62dd5f8cfc/map_nav_src/do_utils/do_intervention.py),
-    /// `TextReader.build_zdict_and_pz`). The two lists are rows of one dictionary here, with
-    /// one attention over both (CLASH attends to each with its own).
+    /// `TextReader.build_zdict_and_pz`). The two lists are rows of one dictionary, marked by
+    /// `text_backdoor_is_landmark`: one attention over both, or with `--split-text-backdoor`
+    /// one for each, as CLASH does.
     Contextual,
 }
 
@@ -115,7 +117,12 @@ pub fn contextual_text_backdoor(
     d: Dictionaries,
 ) -> Result<Dictionaries, TrainError> {
     let mut words: Vec<&str> = clash_rsmp::dict::DIRECTIONS.to_vec();
-    words.extend(landmarks());
+    // A landmark that is also a direction word stays a direction (so the lists share none).
+    words.extend(
+        landmarks()
+            .into_iter()
+            .filter(|w| !clash_rsmp::dict::DIRECTIONS.contains(w)),
+    );
     let means = text.word_means(instructions, &words)?;
     if means.words.is_empty() {
         return Err(TrainError::Setting(format!(
@@ -126,9 +133,20 @@ pub fn contextual_text_backdoor(
     }
     let (k, dim) = (means.words.len(), text.hidden());
     let dev = Device::Cpu;
+    // The lists share no word, so a kept word's list is known by its name.
+    let is_landmark: Vec<f32> = means
+        .words
+        .iter()
+        .map(|w| {
+            f32::from(u8::from(
+                !clash_rsmp::dict::DIRECTIONS.contains(&w.as_str()),
+            ))
+        })
+        .collect();
     let out = Dictionaries {
         text_backdoor: Tensor::from_vec(means.rows.clone(), (k, dim), &dev)?,
         text_backdoor_prior: Some(Tensor::from_vec(means.prior(), k, &dev)?),
+        text_backdoor_is_landmark: Some(Tensor::from_vec(is_landmark, k, &dev)?),
         ..d
     };
     out.check(cfg)?;

@@ -131,6 +131,10 @@ pub struct RsmpTrainConfig {
     /// CLASH's gates on the causal modules ([`clash_rsmp::CausalConfig::gated`]; a network
     /// trained from scratch only: `init` brings its own).
     pub gated_causal: bool,
+    /// CLASH's text back-door, one attention for the direction rows and one for the landmark
+    /// rows ([`clash_rsmp::CausalConfig::split_text_backdoor`]; needs `gated_causal` and
+    /// `text_dicts` contextual; a network trained from scratch only).
+    pub split_text_backdoor: bool,
     /// Front-door dictionaries as CLASH's trainer makes them ([`frontdoor`]): one random
     /// member of each K-means cluster of trajectory-level rows, drawn again every this many
     /// optimiser steps (CLASH: 3000). 0: the K-means centres, fixed (the shipped recipe).
@@ -312,6 +316,7 @@ impl RsmpTrainConfig {
         checkpoint_every: 500,
         causal: true,
         gated_causal: false,
+        split_text_backdoor: false,
         frontdoor_redraw_every: 0,
         text_dicts: dicts::TextDicts::Keywords,
         visual_backdoor_at: clash_rsmp::VisualBackdoorAt::Panorama,
@@ -353,6 +358,9 @@ impl RsmpTrainConfig {
         }
         if self.gated_causal {
             s.push_str(" --gated-causal");
+        }
+        if self.split_text_backdoor {
+            s.push_str(" --split-text-backdoor");
         }
         if self.visual_backdoor_at == clash_rsmp::VisualBackdoorAt::Views {
             s.push_str(" --visual-backdoor-at views");
@@ -765,20 +773,23 @@ pub(crate) fn with_dictionaries(
         }
         None => clash_rsmp::checkpoint::load_dictionaries(&dict_path, &su.rcfg)?,
     };
-    // GOAT's text dictionary, unless the folder's dictionaries already are (a resumed run).
-    let dicts =
-        if cfg.text_dicts == dicts::TextDicts::Contextual && dicts.text_backdoor_prior.is_none() {
-            let texts: Vec<&str> = su
-                .train
-                .iter()
-                .map(|e| e.instruction.instruction_text.as_str())
-                .collect();
-            let d = dicts::contextual_text_backdoor(&su.planner.text, &su.rcfg, &texts, dicts)?;
-            save_dictionaries(&dict_path, &d)?;
-            d
-        } else {
-            dicts
-        };
+    // GOAT's text dictionary, unless the folder's dictionaries already are (a resumed run;
+    // one written before the landmark mask is built again for the split back-door).
+    let stale = dicts.text_backdoor_prior.is_none()
+        || (su.rcfg.causal.split_text_backdoor && dicts.text_backdoor_is_landmark.is_none());
+    let dicts = if cfg.text_dicts == dicts::TextDicts::Contextual && stale {
+        let texts: Vec<&str> = su
+            .train
+            .iter()
+            .map(|e| e.instruction.instruction_text.as_str())
+            .collect();
+        let d = dicts::contextual_text_backdoor(&su.planner.text, &su.rcfg, &texts, dicts)?;
+        save_dictionaries(&dict_path, &d)?;
+        d
+    } else {
+        dicts
+    };
+    dicts.check_complete(&su.rcfg)?;
     if cfg.frontdoor_redraw_every > 0 && su.rcfg.causal.frontdoor {
         su.frontdoor = Some(frontdoor_pools(su, buffer, cfg, out)?);
     }
@@ -1039,6 +1050,12 @@ fn network_config(
         rcfg.causal = clash_rsmp::CausalConfig::all(false);
     }
     rcfg.causal.gated = cfg.gated_causal && cfg.causal;
+    rcfg.causal.split_text_backdoor = cfg.split_text_backdoor && cfg.causal;
+    if rcfg.causal.split_text_backdoor && cfg.text_dicts != dicts::TextDicts::Contextual {
+        return Err(TrainError::Setting(
+            "--split-text-backdoor attends to the direction and landmark rows of GOAT's dictionary: add --text-dicts contextual".into(),
+        ));
+    }
     rcfg.causal.visual_backdoor_at = cfg.visual_backdoor_at;
     rcfg.candidate_logits = cfg.candidate_logits;
     rcfg.text_layers = cfg.text_layers;
@@ -1077,6 +1094,12 @@ fn network_config(
     if cfg.gated_causal && !c.rsmp.causal.gated {
         return Err(TrainError::Setting(format!(
             "--gated-causal changes the network, and the --init planner {} has no gates; pretrain a gated one",
+            cfg.init.as_deref().unwrap_or(Path::new("")).display()
+        )));
+    }
+    if cfg.split_text_backdoor && !c.rsmp.causal.split_text_backdoor {
+        return Err(TrainError::Setting(format!(
+            "--split-text-backdoor changes the network, and the --init planner {} has one text back-door attention; pretrain a split one",
             cfg.init.as_deref().unwrap_or(Path::new("")).display()
         )));
     }

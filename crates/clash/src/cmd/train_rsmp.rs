@@ -120,6 +120,11 @@ pub struct RsmpArgs {
     /// front-door run side by side, summed, then gated.
     #[arg(long, conflicts_with = "no_causal")]
     gated_causal: bool,
+    /// CLASH's text back-door: one attention over the dictionary's direction rows and another
+    /// over its landmark rows, their outputs summed with the front-door's before the gate
+    /// (with --gated-causal and --text-dicts contextual). A new network only.
+    #[arg(long, requires = "gated_causal", conflicts_with = "no_causal")]
+    split_text_backdoor: bool,
     /// Front-door dictionaries as CLASH's trainer makes them: one random member of each of
     /// the 24 K-means clusters of trajectory-level rows (mean instruction state, mean view
     /// feature, mean map-node feature of each training trajectory), drawn again every N
@@ -239,6 +244,7 @@ impl RsmpArgs {
             checkpoint_every: self.checkpoint_every,
             causal: !self.no_causal,
             gated_causal: self.gated_causal,
+            split_text_backdoor: self.split_text_backdoor,
             frontdoor_redraw_every: self.frontdoor_redraw_every,
             text_dicts: self.text_dicts,
             visual_backdoor_at: self.visual_backdoor_at,
