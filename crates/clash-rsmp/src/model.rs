@@ -335,7 +335,12 @@ impl Dictionaries {
             node_frontdoor: Tensor::zeros((k, cfg.view_dim), DType::F32, dev)?,
             text_backdoor_prior: None,
             visual_backdoor_prior: None,
-            text_backdoor_is_landmark: None,
+            // Half the rows of each kind, so that a split network runs on zeros too.
+            text_backdoor_is_landmark: cfg
+                .causal
+                .split_text_backdoor
+                .then(|| Tensor::from_vec(vec![0f32, 0., 0., 0., 1., 1., 1., 1.], 8, dev))
+                .transpose()?,
         })
     }
 

@@ -304,3 +304,68 @@ fn the_split_text_back_door_trains_and_evaluates() {
         .output()
         .expect("eval"));
 }
+
+/// A fine-tuning run's first sampled rollouts (round 0 of `--schedule pretrained`) act with
+/// the `--init` planner's own dictionaries: two starts that differ only in their
+/// dictionaries roll out differently, and the same start twice rolls out the same.
+#[test]
+fn the_first_sampled_rollouts_use_the_init_planners_dictionaries() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let root = tmp.path();
+    let data = generate(root, TINY, 4);
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/rsmp-tiny");
+    let other = root.join("other-dicts");
+    copy_dir(&shipped, &other);
+    // The same planner with other dictionaries: every row scaled and shifted.
+    let dicts_path = other.join("dictionaries.safetensors");
+    let mut d = candle_core::safetensors::load(&dicts_path, &candle_core::Device::Cpu)
+        .expect("dictionaries");
+    for name in [
+        "text_backdoor",
+        "text_frontdoor",
+        "view_frontdoor",
+        "node_frontdoor",
+    ] {
+        let t = d[name].to_dtype(candle_core::DType::F32).expect("f32");
+        let t = t.affine(-8.0, 1.5).expect("affine");
+        d.insert(name.to_string(), t);
+    }
+    candle_core::safetensors::save(&d, &dicts_path).expect("save");
+    let round0 = |init: &Path, name: &str| {
+        let out = root.join(name);
+        ok(bin()
+            .args(["train", "rsmp", "--stage", "finetune", "--init"])
+            .arg(init)
+            .args(["--schedule", "pretrained", "--sample-ratio", "0.01"])
+            .args(["--rounds", "1", "--episodes-per-round", "6"])
+            .args([
+                "--steps-per-round",
+                "1",
+                "--warmup-steps",
+                "1",
+                "--batch",
+                "4",
+            ])
+            .args(["--max-decisions", "5", "--eval-episodes", "0"])
+            .args(["--calibration-scenes", "0", "--keep-rollouts"])
+            .arg("--data")
+            .arg(&data)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .expect("finetune"));
+        let sampled = out.join("rollouts/round-000-1.samples");
+        std::fs::read(&sampled).unwrap_or_else(|e| panic!("{}: {e}", sampled.display()))
+    };
+    let a = round0(&shipped, "a");
+    assert_eq!(
+        a,
+        round0(&shipped, "a-again"),
+        "the same start rolled out differently"
+    );
+    assert_ne!(
+        a,
+        round0(&other, "b"),
+        "other dictionaries, the same sampled rollouts: round 0 did not use the planner's"
+    );
+}

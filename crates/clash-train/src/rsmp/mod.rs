@@ -756,38 +756,22 @@ pub const BEST_WEIGHTS: &str = "best-rsmp.safetensors";
 pub const LAST_WEIGHTS: &str = "last-rsmp.safetensors";
 
 /// The confounder dictionaries, built from `buffer` (and the CNN's renders) when the folder
-/// has none, else loaded; the planner then uses them (its network variables are shared).
+/// had none, else the folder's that [`setup`] loaded; the planner then uses them (its
+/// network variables are shared).
 pub(crate) fn with_dictionaries(
     su: &mut Setup,
     buffer: &[DecisionSample],
     cfg: &RsmpTrainConfig,
     out: &Path,
 ) -> Result<(), TrainError> {
-    let dict_path = out.join(PlannerFiles::DICTS);
     let dicts = match &su.views_for_dicts {
         Some((feats, rooms)) => {
             let d =
                 dicts::build_dictionaries(&su.planner, &su.rcfg, feats, rooms, buffer, cfg.seed)?;
-            save_dictionaries(&dict_path, &d)?;
-            d
+            save_dictionaries(&out.join(PlannerFiles::DICTS), &d)?;
+            contextual_if_asked(d, &su.planner.text, &su.rcfg, &su.train, cfg, out)?
         }
-        None => clash_rsmp::checkpoint::load_dictionaries(&dict_path, &su.rcfg)?,
-    };
-    // GOAT's text dictionary, unless the folder's dictionaries already are (a resumed run;
-    // one written before the landmark mask is built again for the split back-door).
-    let stale = dicts.text_backdoor_prior.is_none()
-        || (su.rcfg.causal.split_text_backdoor && dicts.text_backdoor_is_landmark.is_none());
-    let dicts = if cfg.text_dicts == dicts::TextDicts::Contextual && stale {
-        let texts: Vec<&str> = su
-            .train
-            .iter()
-            .map(|e| e.instruction.instruction_text.as_str())
-            .collect();
-        let d = dicts::contextual_text_backdoor(&su.planner.text, &su.rcfg, &texts, dicts)?;
-        save_dictionaries(&dict_path, &d)?;
-        d
-    } else {
-        dicts
+        None => su.planner.dicts.clone(),
     };
     dicts.check_complete(&su.rcfg)?;
     if cfg.frontdoor_redraw_every > 0 && su.rcfg.causal.frontdoor {
@@ -802,6 +786,50 @@ pub(crate) fn with_dictionaries(
         dir: out.to_path_buf(),
     });
     Ok(())
+}
+
+/// `d` with GOAT's text dictionary over the train instructions when `cfg` asks for it and
+/// `d` is not one yet (or was written before the landmark mask, which the split back-door
+/// reads), saved in the folder.
+fn contextual_if_asked(
+    d: Dictionaries,
+    text: &TextEncoder,
+    rcfg: &RsmpConfig,
+    train: &[Episode],
+    cfg: &RsmpTrainConfig,
+    out: &Path,
+) -> Result<Dictionaries, TrainError> {
+    let stale = d.text_backdoor_prior.is_none()
+        || (rcfg.causal.split_text_backdoor && d.text_backdoor_is_landmark.is_none());
+    if cfg.text_dicts != dicts::TextDicts::Contextual || !stale {
+        return Ok(d);
+    }
+    let texts: Vec<&str> = train
+        .iter()
+        .map(|e| e.instruction.instruction_text.as_str())
+        .collect();
+    let d = dicts::contextual_text_backdoor(text, rcfg, &texts, d)?;
+    save_dictionaries(&out.join(PlannerFiles::DICTS), &d)?;
+    Ok(d)
+}
+
+/// The dictionaries of the first rollouts (round 0's, and the instruction probe's): the
+/// folder's, copied from `--init` or a resumed run's (with GOAT's text dictionary when
+/// asked), so a fine-tuning run's first sampled rollouts act with its planner's own; zeros of
+/// the right shapes when the CNN was trained now and stage 3 builds them after round 0.
+fn start_dictionaries(
+    fresh_cnn: bool,
+    text: &TextEncoder,
+    rcfg: &RsmpConfig,
+    train: &[Episode],
+    cfg: &RsmpTrainConfig,
+    out: &Path,
+) -> Result<Dictionaries, TrainError> {
+    if fresh_cnn {
+        return Ok(Dictionaries::zeros(rcfg, &Device::Cpu)?);
+    }
+    let d = clash_rsmp::checkpoint::load_dictionaries(&out.join(PlannerFiles::DICTS), rcfg)?;
+    contextual_if_asked(d, text, rcfg, train, cfg, out)
 }
 
 /// The pools of `frontdoor_redraw_every`: the folder's, else built from `buffer` and kept
@@ -905,11 +933,12 @@ pub(crate) fn setup(
             ..Default::default()
         },
     };
+    let dicts = start_dictionaries(views_for_dicts.is_some(), &text, &rcfg, &sp.train, cfg, out)?;
     let planner = Arc::new(Planner {
         config: planner_cfg.clone(),
         rsmp,
         cnn,
-        dicts: Dictionaries::zeros(&rcfg, &dev)?,
+        dicts,
         text,
         dir: out.to_path_buf(),
     });
