@@ -30,6 +30,7 @@ use candle_nn::VarBuilder;
 pub mod adamw;
 pub mod fused;
 pub mod gelu;
+pub mod packed_gemm;
 pub mod rows_gemm;
 
 /// How many entries of `t` are NaN or infinite (a checkpoint with any of them loads, and then
@@ -73,11 +74,19 @@ pub fn repeat_rows(v: &Tensor, n: usize) -> Result<Tensor> {
 pub struct Linear {
     weight: Tensor,
     bias: Option<Tensor>,
+    /// The weight as [`packed_gemm`] panels, made on the first few-rows inference call of a
+    /// weight that is not a training `Var` (a `Var` changes in place, its panels would not);
+    /// `None` inside once such a call found it one. Shared by clones.
+    packed: std::sync::Arc<std::sync::OnceLock<Option<packed_gemm::PackedWeight>>>,
 }
 
 impl Linear {
     pub fn new(weight: Tensor, bias: Option<Tensor>) -> Self {
-        Self { weight, bias }
+        Self {
+            weight,
+            bias,
+            packed: Default::default(),
+        }
     }
 
     pub fn weight(&self) -> &Tensor {
@@ -172,18 +181,28 @@ impl Linear {
             return Ok(None);
         }
         let mut y = vec![0f32; n * out];
-        let done = with_cpu_f32(x, |xs| {
-            with_cpu_f32(&self.weight, |ws| match &self.bias {
-                Some(b) => with_cpu_f32(b, |bs| {
-                    rows_gemm::rows_times_weight_t(xs, n, k, ws, out, Some(bs), &mut y)
-                })
-                .is_some(),
+        let done = match self.packed_weight(k, out) {
+            Some(p) => with_cpu_f32(x, |xs| match &self.bias {
+                Some(b) => with_cpu_f32(b, |bs| p.matmul_t(xs, n, Some(bs), &mut y)).is_some(),
                 None => {
-                    rows_gemm::rows_times_weight_t(xs, n, k, ws, out, None, &mut y);
+                    p.matmul_t(xs, n, None, &mut y);
                     true
                 }
             })
-        });
+            .map(Some),
+            None => with_cpu_f32(x, |xs| {
+                with_cpu_f32(&self.weight, |ws| match &self.bias {
+                    Some(b) => with_cpu_f32(b, |bs| {
+                        rows_gemm::rows_times_weight_t(xs, n, k, ws, out, Some(bs), &mut y)
+                    })
+                    .is_some(),
+                    None => {
+                        rows_gemm::rows_times_weight_t(xs, n, k, ws, out, None, &mut y);
+                        true
+                    }
+                })
+            }),
+        };
         if done != Some(Some(true)) {
             return Ok(None);
         }
@@ -191,6 +210,27 @@ impl Linear {
             act.in_place(&mut y);
         }
         Tensor::from_vec(y, (n, out), x.device()).map(Some)
+    }
+}
+
+impl Linear {
+    /// The packed panels of a `[out, k]` weight that is not a `Var` (see `packed`), made
+    /// once; `None` for a `Var`, or a weight not in f32 on the CPU.
+    fn packed_weight(&self, k: usize, out: usize) -> Option<&packed_gemm::PackedWeight> {
+        if !packed_gemm::enabled() {
+            return None;
+        }
+        self.packed
+            .get_or_init(|| {
+                if self.weight.is_variable() {
+                    return None;
+                }
+                with_cpu_f32(&self.weight, |ws| {
+                    packed_gemm::PackedWeight::new(ws, out, k)
+                })
+            })
+            .as_ref()
+            .filter(|p| p.n() == out && p.k() == k)
     }
 }
 

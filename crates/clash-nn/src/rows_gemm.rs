@@ -46,50 +46,58 @@ pub fn rows_times_weight_t(
     if let Some(b) = bias {
         assert!(b.len() >= n);
     }
-    let threads = candle_core::utils::get_num_threads();
-    // Inside a rayon worker the cores are already busy with parallel work (the eval's
-    // episodes, the trainer's rollouts): a second level of threads only oversubscribes them
-    // (the eval took 46 s instead of 31 s for 200 episodes when it did).
-    let nested = rayon::current_thread_index().is_some();
-    if nested || threads < 2 || m * n * k_dim < PARALLEL_MACS || n < 2 * COLS {
-        let arch = pulp::Arch::new();
-        arch.dispatch(Tile {
-            x,
-            m,
-            k_dim,
-            w,
-            cols: 0..n,
-            n,
-            bias,
-            out,
-        });
-        return;
-    }
-    // Whole tiles of columns per work unit, taken by candle's barrier pool (its workers spin
-    // between ops, where rayon's park and take a wake-up per layer: on this 2-vCPU VM the
-    // wake-ups cost more than the second core saved). Each unit writes its own buffer,
-    // copied into place after: no shared writes.
-    let tiles = n.div_ceil(COLS);
-    let parts = std::sync::Mutex::new(Vec::<(usize, Vec<f32>)>::new());
-    candle_core::utils::barrier_pool().execute_chunked(tiles, |range| {
-        let cols = range.start * COLS..(range.end * COLS).min(n);
+    split_columns(m, k_dim, n, COLS, out, |cols, part| {
         let width = cols.len();
-        let mut part = vec![0f32; m * width];
         pulp::Arch::new().dispatch(Tile {
             x,
             m,
             k_dim,
             w,
-            cols: cols.clone(),
+            cols,
             n: width,
             bias,
-            out: &mut part,
-        });
-        // A poisoned lock means another unit panicked, which the pool re-raises anyway.
+            out: part,
+        })
+    });
+}
+
+/// Runs `compute(cols, part)` over the `n` output columns of an `m`-row product with inner
+/// size `k`, `part` being `m × cols.len()`: on this thread straight into `out` (`m × n`)
+/// when the product is small or the caller is already one of several parallel workers,
+/// else split into ranges of whole `unit`s of columns between candle's pool threads.
+pub(crate) fn split_columns(
+    m: usize,
+    k: usize,
+    n: usize,
+    unit: usize,
+    out: &mut [f32],
+    compute: impl Fn(std::ops::Range<usize>, &mut [f32]) + Sync,
+) {
+    let threads = candle_core::utils::get_num_threads();
+    // Inside a rayon worker the cores are already busy with parallel work (the eval's
+    // episodes, the trainer's rollouts): a second level of threads only oversubscribes them
+    // (the eval took 46 s instead of 31 s for 200 episodes when it did).
+    let nested = rayon::current_thread_index().is_some();
+    if nested || threads < 2 || m * n * k < PARALLEL_MACS || n < 2 * unit {
+        compute(0..n, out);
+        return;
+    }
+    // Whole units of columns per work item, taken by candle's barrier pool (its workers spin
+    // between ops, where rayon's park and take a wake-up per layer: on this 2-vCPU VM the
+    // wake-ups cost more than the second core saved). Each item writes its own buffer,
+    // copied into place after: no shared writes.
+    let units = n.div_ceil(unit);
+    let parts = std::sync::Mutex::new(Vec::<(usize, Vec<f32>)>::new());
+    candle_core::utils::barrier_pool().execute_chunked(units, |range| {
+        let cols = range.start * unit..(range.end * unit).min(n);
+        let mut part = vec![0f32; m * cols.len()];
+        let start = cols.start;
+        compute(cols, &mut part);
+        // A poisoned lock means another item panicked, which the pool re-raises anyway.
         parts
             .lock()
             .unwrap_or_else(|e| e.into_inner())
-            .push((cols.start, part));
+            .push((start, part));
     });
     for (start, part) in parts.into_inner().unwrap_or_else(|e| e.into_inner()) {
         let width = part.len() / m.max(1);

@@ -1913,6 +1913,8 @@ fn bench_rsmp_rows_carry_medians_and_their_ratios() {
     for id in [
         "base_step",
         "base_instruction_memory",
+        "base_step_unpacked",
+        "base_instruction_memory_unpacked",
         "shipped_text_encoder",
     ] {
         assert!(median(id).is_some_and(|m| m > 0.0), "{id}: {rows:?}");

@@ -400,6 +400,7 @@ fn random_network_rows(
         model.forward(&b, &dicts, false)?;
         Ok::<(), TrainError>(())
     })?;
+    let previous = unpacked_times(&model, &memory, &b, &dicts, &s, iters)?;
     let mut extra = vec![
         BenchRow::new(
             &format!("{name}_instruction_memory"),
@@ -413,6 +414,18 @@ fn random_network_rows(
             "  its whole forward pass, instruction branch included (training's path)".into(),
             0,
             full,
+        ),
+        BenchRow::new(
+            &format!("{name}_step_unpacked"),
+            "  its decision step with the previous kernel (rows_gemm, weights not packed)".into(),
+            0,
+            previous.0,
+        ),
+        BenchRow::new(
+            &format!("{name}_instruction_memory_unpacked"),
+            "  its instruction memory with the previous kernel (rows_gemm)".into(),
+            0,
+            previous.1,
         ),
     ];
     if let Some(py) = torch {
@@ -445,6 +458,28 @@ fn random_network_rows(
     let mut rows = vec![step_row];
     rows.extend(extra);
     Ok(rows)
+}
+
+/// The decision step and the instruction memory with `Linear`'s packed path off (the kernel
+/// before it), to show what packing the weights gains in the same run.
+fn unpacked_times(
+    model: &Rsmp,
+    memory: &InstructionMemory,
+    b: &Batch,
+    dicts: &Dictionaries,
+    s: &DecisionSample,
+    iters: usize,
+) -> Result<((f64, f64), (f64, f64)), TrainError> {
+    clash_nn::packed_gemm::set_enabled(false);
+    let times = time_ms(iters, || step_probs(model, memory, s).map(drop)).and_then(|step| {
+        let mem = time_ms(iters.div_ceil(4), || {
+            model.instruction_memory(&b.text, &b.text_mask, dicts, false)?;
+            Ok::<(), TrainError>(())
+        })?;
+        Ok((step, mem))
+    });
+    clash_nn::packed_gemm::set_enabled(true);
+    times
 }
 
 /// The shipped planner: its view CNN on a rendered panorama, its decision step and its
