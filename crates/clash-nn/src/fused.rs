@@ -331,6 +331,58 @@ pub fn add_bias(y: &Tensor, bias: &Tensor) -> Result<Tensor> {
     y.contiguous()?.apply_op2(&bias.contiguous()?, AddBiasOp)
 }
 
+// ---------------------------------------------------------------------------------------
+// x·Wᵀ
+
+struct MatmulWeightTOp;
+
+impl CustomOp2 for MatmulWeightTOp {
+    fn name(&self) -> &'static str {
+        "clash-matmul-weight-t"
+    }
+
+    /// candle's own CPU matmul on `x` and the transposed layout of `W`: the same call, so the
+    /// same values, as `x.matmul(&w.t())`.
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        use candle_core::backend::BackendStorage;
+        let (n, k) = l1.shape().dims2()?;
+        let (out, k2) = l2.shape().dims2()?;
+        if k != k2 {
+            candle_core::bail!("x·Wᵀ: rows of {k} against a weight [{out}, {k2}]");
+        }
+        let y = s1.matmul(s2, (1, n, out, k), l1, &l2.transpose(0, 1)?)?;
+        Ok((y, Shape::from((n, out))))
+    }
+
+    /// `dx = g·W`, `dW = gᵀ·x`, each only for an input that tracks a gradient: `dW` comes out
+    /// `[out, in]` and contiguous, where `x.matmul(&w.t())` differentiates into `[in, out]`
+    /// and then a strided add through the transpose node (two zeroed weight-sized buffers
+    /// and a strided pass, per weight and step).
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let dx = x.track_op().then(|| grad.matmul(w)).transpose()?;
+        let dw = w.track_op().then(|| grad.t()?.matmul(x)).transpose()?;
+        Ok((dx, dw))
+    }
+}
+
+/// `x·Wᵀ` for `x` `[n, in]` and a weight `[out, in]`, one custom op whose backward gives the
+/// weight's gradient in the weight's own layout.
+pub fn matmul_weight_t(x: &Tensor, w: &Tensor) -> Result<Tensor> {
+    x.apply_op2(w, MatmulWeightTOp)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -108,7 +108,11 @@ impl Linear {
                 return y.reshape(shape);
             }
         }
-        let mut y = x2.matmul(&self.weight.t()?)?;
+        let mut y = if self.weight.track_op() && fused::applies(&[&x2, &self.weight]) {
+            fused::matmul_weight_t(&x2, &self.weight)?
+        } else {
+            x2.matmul(&self.weight.t()?)?
+        };
         if let Some(b) = &self.bias {
             y = if tracks_grad(&[&y, b]) {
                 if fused::applies(&[&y, b]) {
