@@ -4,7 +4,11 @@ use candle_core::{Device, Tensor, Var};
 use std::time::Instant;
 fn main() -> candle_core::Result<()> {
     let d = Device::Cpu;
-    for &(m, k, n) in &[(300usize, 768usize, 768usize), (300, 768, 3072), (300, 3072, 768)] {
+    for &(m, k, n) in &[
+        (300usize, 768usize, 768usize),
+        (300, 768, 3072),
+        (300, 3072, 768),
+    ] {
         let x = Var::from_tensor(&Tensor::randn(0f32, 1., (m, k), &d)?)?;
         let w = Var::from_tensor(&Tensor::randn(0f32, 0.02, (n, k), &d)?)?;
         let mut t = [Vec::new(), Vec::new()];
@@ -28,7 +32,10 @@ fn main() -> candle_core::Result<()> {
             v[v.len() / 2]
         };
         let (a, b) = (med(&mut t[0].clone()), med(&mut t[1].clone()));
-        println!("{m}x{k}x{n}: custom op {a:.2} ms, candle {b:.2} ms, ratio {:.2}", a / b);
+        println!(
+            "{m}x{k}x{n}: custom op {a:.2} ms, candle {b:.2} ms, ratio {:.2}",
+            a / b
+        );
     }
     Ok(())
 }

@@ -460,6 +460,9 @@ fn random_network_rows(
     Ok(rows)
 }
 
+/// (median, p99) in ms, as [`time_ms`] gives them.
+type MedianP99 = (f64, f64);
+
 /// The decision step and the instruction memory with `Linear`'s packed path off (the kernel
 /// before it), to show what packing the weights gains in the same run.
 fn unpacked_times(
@@ -469,7 +472,7 @@ fn unpacked_times(
     dicts: &Dictionaries,
     s: &DecisionSample,
     iters: usize,
-) -> Result<((f64, f64), (f64, f64)), TrainError> {
+) -> Result<(MedianP99, MedianP99), TrainError> {
     clash_nn::packed_gemm::set_enabled(false);
     let times = time_ms(iters, || step_probs(model, memory, s).map(drop)).and_then(|step| {
         let mem = time_ms(iters.div_ceil(4), || {
