@@ -219,50 +219,25 @@ impl Tile<'_> {
 mod tests {
     use super::*;
 
-    fn naive(x: &[f32], m: usize, k: usize, w: &[f32], n: usize, b: Option<&[f32]>) -> Vec<f64> {
-        let mut out = vec![0f64; m * n];
-        for i in 0..m {
-            for j in 0..n {
-                let s: f64 = (0..k)
-                    .map(|t| x[i * k + t] as f64 * w[j * k + t] as f64)
-                    .sum();
-                out[i * n + j] = s + b.map_or(0.0, |b| b[j] as f64);
-            }
-        }
-        out
-    }
-
     /// Rows not a multiple of the tile (every short tile height), columns not a multiple of
     /// the panel, the threaded split, against an f64 reference.
     #[test]
     fn matches_a_double_precision_reference_on_every_edge_shape() {
-        let val = |s: usize| ((s as f32) * 0.618).sin();
-        for &(m, k, n) in &[
-            (1, 1, 1),
-            (1, 7, 3),
-            (2, 16, 17),
-            (3, 16, 5),
-            (4, 17, 33),
-            (5, 33, 9),
-            (7, 64, 16),
-            (12, 128, 256),
-            (27, 768, 768),
-            (60, 384, 130),
-            (128, 128, 200),
-        ] {
-            let x: Vec<f32> = (0..m * k).map(val).collect();
-            let w: Vec<f32> = (0..n * k).map(|s| val(s + 7)).collect();
-            let b: Vec<f32> = (0..n).map(|s| val(s + 3)).collect();
-            let packed = PackedWeight::new(&w, n, k);
-            for bias in [None, Some(b.as_slice())] {
-                let mut out = vec![f32::NAN; m * n];
-                packed.matmul_t(&x, m, bias, &mut out);
-                let want = naive(&x, m, k, &w, n, bias);
-                for (o, r) in out.iter().zip(&want) {
-                    let tol = 1e-5 * (1.0 + r.abs()) * (k as f64).sqrt();
-                    assert!((*o as f64 - r).abs() <= tol, "m{m} k{k} n{n}: {o} vs {r}");
-                }
-            }
-        }
+        crate::rows_gemm::reference::check_shapes(
+            &[
+                (1, 1, 1),
+                (1, 7, 3),
+                (2, 16, 17),
+                (3, 16, 5),
+                (4, 17, 33),
+                (5, 33, 9),
+                (7, 64, 16),
+                (12, 128, 256),
+                (27, 768, 768),
+                (60, 384, 130),
+                (128, 128, 200),
+            ],
+            &|x, m, k, w, n, bias, out| PackedWeight::new(w, n, k).matmul_t(x, m, bias, out),
+        );
     }
 }

@@ -240,10 +240,9 @@ fn dot_tile<S: pulp::Simd, const R: usize, const C: usize>(
     out
 }
 
+/// `x·Wᵀ + b` in f64, and the check both few-rows kernels' tests make against it.
 #[cfg(test)]
-mod tests {
-    use super::*;
-
+pub(crate) mod reference {
     fn naive(x: &[f32], m: usize, k: usize, w: &[f32], n: usize, b: Option<&[f32]>) -> Vec<f64> {
         let mut out = vec![0f64; m * n];
         for i in 0..m {
@@ -257,27 +256,21 @@ mod tests {
         out
     }
 
-    /// Every edge case of the tiling (rows and columns not multiples of the tile, inner
-    /// sizes below, at and above a vector, the threaded split) against an f64 reference.
-    #[test]
-    fn matches_a_double_precision_reference_on_every_edge_shape() {
+    /// The signature of [`super::rows_times_weight_t`]: `(x, m, k, w, n, bias, out)`.
+    pub(crate) type Product<'a> =
+        &'a dyn Fn(&[f32], usize, usize, &[f32], usize, Option<&[f32]>, &mut [f32]);
+
+    /// `product` on each `(m, k, n)` of `shapes`, with and without a bias, agrees with the
+    /// f64 reference to float rounding.
+    pub(crate) fn check_shapes(shapes: &[(usize, usize, usize)], product: Product) {
         let val = |s: usize| ((s as f32) * 0.618).sin();
-        for &(m, k, n) in &[
-            (1, 1, 1),
-            (1, 7, 3),
-            (3, 16, 5),
-            (4, 17, 4),
-            (5, 33, 9),
-            (12, 128, 256),
-            (27, 768, 768),
-            (60, 384, 130),
-        ] {
+        for &(m, k, n) in shapes {
             let x: Vec<f32> = (0..m * k).map(val).collect();
             let w: Vec<f32> = (0..n * k).map(|s| val(s + 7)).collect();
             let b: Vec<f32> = (0..n).map(|s| val(s + 3)).collect();
             for bias in [None, Some(b.as_slice())] {
                 let mut out = vec![f32::NAN; m * n];
-                rows_times_weight_t(&x, m, k, &w, n, bias, &mut out);
+                product(&x, m, k, &w, n, bias, &mut out);
                 let want = naive(&x, m, k, &w, n, bias);
                 for (o, r) in out.iter().zip(&want) {
                     let tol = 1e-5 * (1.0 + r.abs()) * (k as f64).sqrt();
@@ -285,5 +278,29 @@ mod tests {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every edge case of the tiling (rows and columns not multiples of the tile, inner
+    /// sizes below, at and above a vector, the threaded split) against an f64 reference.
+    #[test]
+    fn matches_a_double_precision_reference_on_every_edge_shape() {
+        reference::check_shapes(
+            &[
+                (1, 1, 1),
+                (1, 7, 3),
+                (3, 16, 5),
+                (4, 17, 4),
+                (5, 33, 9),
+                (12, 128, 256),
+                (27, 768, 768),
+                (60, 384, 130),
+            ],
+            &rows_times_weight_t,
+        );
     }
 }
